@@ -1,0 +1,206 @@
+#!/usr/bin/env python3
+"""Author the project's simplified ANYmal-D URDF from the reference description.
+
+What it does (and why):
+  * keeps the 12 revolute leg joints; the inspection payload's pan/tilt joints are
+    treated as fixed (they are not actuated by the locomotion stack);
+  * lumps every fixed sub-link into the moving link it hangs from: total mass,
+    combined centre of mass, inertia combined with the parallel-axis theorem, so the
+    rigid-body dynamics equal the reference model's;
+  * replaces the collision set by 13 primitives (base box, thigh boxes, shank
+    cylinders, foot spheres): the notes measured the full 44-collider set ~10% slower
+    for no locomotion-relevant difference;
+  * writes one fixed `<LEG>_FOOT` link per leg, placed at the foot sphere's centre,
+    which the simulator uses as foot frame and foot collider.
+
+Run:  python3 assets/anymal_d/tools/simplify_urdf.py REFERENCE.urdf assets/anymal_d/anymal_d.urdf
+Needs numpy only.  The output is committed; rerun only when the reference changes.
+"""
+import sys
+import xml.etree.ElementTree as ET
+
+import numpy as np
+
+LEGS = ["LF", "RF", "LH", "RH"]
+PAYLOAD_JOINTS = {"inspection_payload_mount_to_pan", "inspection_payload_pan_to_tilt"}
+EFFORT_LIMIT = 80.0
+VELOCITY_LIMIT = 7.5
+
+
+def rpy_to_matrix(r, p, y):
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+def matrix_to_rpy(m):
+    pitch = np.arcsin(-np.clip(m[2, 0], -1.0, 1.0))
+    if abs(np.cos(pitch)) > 1e-9:
+        roll = np.arctan2(m[2, 1], m[2, 2])
+        yaw = np.arctan2(m[1, 0], m[0, 0])
+    else:
+        roll = np.arctan2(-m[1, 2], m[1, 1])
+        yaw = 0.0
+    return roll, pitch, yaw
+
+
+def origin_of(elem):
+    """4x4 transform of an <origin> child (identity when absent)."""
+    t = np.eye(4)
+    o = elem.find("origin") if elem is not None else None
+    if o is not None:
+        xyz = [float(v) for v in o.get("xyz", "0 0 0").split()]
+        rpy = [float(v) for v in o.get("rpy", "0 0 0").split()]
+        t[:3, :3] = rpy_to_matrix(*rpy)
+        t[:3, 3] = xyz
+    return t
+
+
+def fmt(v):
+    return " ".join(f"{x:.9g}" for x in v)
+
+
+def main(ref_path, out_path):
+    root = ET.parse(ref_path).getroot()
+    links = {l.get("name"): l for l in root.findall("link")}
+    joints = root.findall("joint")
+    children = {}
+    for j in joints:
+        children.setdefault(j.find("parent").get("link"), []).append(j)
+
+    def is_moving(j):
+        return j.get("type") in ("revolute", "continuous") and j.get("name") not in PAYLOAD_JOINTS
+
+    def collect(link_name, t_link):
+        """All (link, transform-from-moving-link) reached through fixed joints."""
+        out = [(link_name, t_link)]
+        for j in children.get(link_name, []):
+            if is_moving(j):
+                continue
+            out += collect(j.find("child").get("link"), t_link @ origin_of(j))
+        return out
+
+    def moving_joints_below(link_name, t_link):
+        """Moving joints hanging from the fixed subtree of link_name, with their pose."""
+        found = []
+        for name, t in collect(link_name, t_link):
+            for j in children.get(name, []):
+                if is_moving(j):
+                    found.append((j, t @ origin_of(j)))
+        return found
+
+    def lumped_inertial(link_name):
+        total_m, weighted = 0.0, np.zeros(3)
+        parts = []
+        for name, t in collect(link_name, np.eye(4)):
+            inert = links[name].find("inertial")
+            if inert is None:
+                continue
+            m = float(inert.find("mass").get("value"))
+            i = inert.find("inertia")
+            ixx, ixy, ixz, iyy, iyz, izz = (float(i.get(k)) for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"))
+            tensor = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+            t_in = t @ origin_of(inert)
+            rot = t_in[:3, :3]
+            parts.append((m, t_in[:3, 3], rot @ tensor @ rot.T))
+            total_m += m
+            weighted += m * t_in[:3, 3]
+        com = weighted / total_m
+        inertia = np.zeros((3, 3))
+        for m, p, tensor in parts:
+            d = p - com
+            inertia += tensor + m * (d @ d * np.eye(3) - np.outer(d, d))
+        return total_m, com, inertia
+
+    def collision_pose(link_name, t_link, shape_tag):
+        """(transform, geometry element) of the first collision of the given shape."""
+        for c in links[link_name].findall("collision"):
+            g = c.find("geometry")[0]
+            if g.tag == shape_tag:
+                return t_link @ origin_of(c), g
+        raise SystemExit(f"{link_name} has no {shape_tag} collision")
+
+    def find_in_subtree(link_name, suffix):
+        for name, t in collect(link_name, np.eye(4)):
+            if name.endswith(suffix):
+                return name, t
+        raise SystemExit(f"no link ending in {suffix} below {link_name}")
+
+    out = ET.Element("robot", name="anymal_d_simplified")
+    out.append(ET.Comment(
+        " Simplified ANYmal-D for the loco stack, generated by assets/anymal_d/tools/simplify_urdf.py "
+        "from the reference description (BSD-3, ANYbotics): fixed sub-links lumped "
+        "(mass, COM, inertia combined), primitive colliders, effort 80 Nm. "))
+
+    def add_link(name, inertial, collisions):
+        l = ET.SubElement(out, "link", name=name)
+        if inertial is not None:
+            m, com, inertia = inertial
+            ie = ET.SubElement(l, "inertial")
+            ET.SubElement(ie, "origin", xyz=fmt(com), rpy="0 0 0")
+            ET.SubElement(ie, "mass", value=f"{m:.9g}")
+            ET.SubElement(ie, "inertia", ixx=f"{inertia[0,0]:.9g}", ixy=f"{inertia[0,1]:.9g}",
+                          ixz=f"{inertia[0,2]:.9g}", iyy=f"{inertia[1,1]:.9g}",
+                          iyz=f"{inertia[1,2]:.9g}", izz=f"{inertia[2,2]:.9g}")
+        for cname, t, tag, attrs in collisions:
+            c = ET.SubElement(l, "collision", name=cname)
+            ET.SubElement(c, "origin", xyz=fmt(t[:3, 3]), rpy=fmt(matrix_to_rpy(t[:3, :3])))
+            g = ET.SubElement(c, "geometry")
+            ET.SubElement(g, tag, **attrs)
+
+    def add_joint(name, jtype, parent, child, t, axis=None, limit=None):
+        j = ET.SubElement(out, "joint", name=name, type=jtype)
+        ET.SubElement(j, "parent", link=parent)
+        ET.SubElement(j, "child", link=child)
+        ET.SubElement(j, "origin", xyz=fmt(t[:3, 3]), rpy=fmt(matrix_to_rpy(t[:3, :3])))
+        if axis is not None:
+            ET.SubElement(j, "axis", xyz=fmt(axis))
+        if limit is not None:
+            ET.SubElement(j, "limit", lower=f"{limit[0]:.9g}", upper=f"{limit[1]:.9g}",
+                          effort=f"{EFFORT_LIMIT:g}", velocity=f"{VELOCITY_LIMIT:g}")
+            ET.SubElement(j, "dynamics", damping="0", friction="0")
+
+    base_t, base_box = collision_pose("base", np.eye(4), "box")
+    add_link("base", lumped_inertial("base"), [("base", base_t, "box", {"size": base_box.get("size")})])
+
+    def walk(moving_link):
+        for j, t_joint in moving_joints_below(moving_link, np.eye(4)):
+            child = j.find("child").get("link")
+            name = j.get("name")
+            lim = j.find("limit")
+            add_joint(name, "revolute", moving_link, child, t_joint,
+                      axis=[float(v) for v in j.find("axis").get("xyz").split()],
+                      limit=(float(lim.get("lower")), float(lim.get("upper"))))
+            leg, kind = name.split("_")
+            collisions = []
+            if kind == "HFE":
+                thigh, t = find_in_subtree(child, "thigh_fixed")
+                ct, g = collision_pose(thigh, t, "box")
+                collisions.append((f"{leg}_thigh", ct, "box", {"size": g.get("size")}))
+            if kind == "KFE":
+                foot, t_foot = find_in_subtree(child, "_FOOT")
+                ct, g = collision_pose(foot, t_foot, "cylinder")
+                collisions.append((f"{leg}_shank", ct, "cylinder",
+                                   {"radius": g.get("radius"), "length": g.get("length")}))
+            add_link(child, lumped_inertial(child), collisions)
+            if kind == "KFE":
+                ct, g = collision_pose(foot, t_foot, "sphere")
+                foot_frame = np.eye(4)
+                foot_frame[:3, 3] = ct[:3, 3]
+                add_joint(f"{leg}_shank_to_foot", "fixed", child, f"{leg}_FOOT", foot_frame)
+                add_link(f"{leg}_FOOT", None,
+                         [(f"{leg}_foot", np.eye(4), "sphere", {"radius": g.get("radius")})])
+            walk(child)
+
+    walk("base")
+    ET.indent(out, space="  ")
+    ET.ElementTree(out).write(out_path, xml_declaration=True, encoding="utf-8")
+    print(f"wrote {out_path}")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) != 3:
+        raise SystemExit(__doc__)
+    main(sys.argv[1], sys.argv[2])

@@ -1,0 +1,83 @@
+//! Solver settings and collision groups: the knobs that decide speed and contact fidelity.
+
+use rapier3d::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::spec::PHYSICS_DT;
+
+/// Ground colliders are in group 1, robot colliders in group 2; robots collide with
+/// the ground only (one robot per world, no self-collision: as in Isaac Lab's default).
+pub fn ground_groups() -> InteractionGroups {
+    InteractionGroups::new(Group::GROUP_1, Group::GROUP_2, InteractionTestMode::And)
+}
+pub fn robot_groups() -> InteractionGroups {
+    InteractionGroups::new(Group::GROUP_2, Group::GROUP_1, InteractionTestMode::And)
+}
+
+/// Contact solver configuration.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SolverSettings {
+    pub solver_iterations: usize,
+    pub internal_pgs_iterations: usize,
+    pub stabilization_iterations: usize,
+    /// One Coulomb cone per contact point (true) or rapier's default "simplified"
+    /// model: one friction constraint per manifold plus a twist constraint.
+    pub coulomb_friction: bool,
+    pub contact_clustering: bool,
+    /// Distance at which predictive contacts are created, m.
+    pub prediction_distance: f32,
+}
+
+impl SolverSettings {
+    /// What the project ships (docs/sim.md, "Solver settings"): measured fastest among the
+    /// settings that pass every contact-fidelity check.
+    pub fn fast() -> Self {
+        Self {
+            solver_iterations: 1,
+            internal_pgs_iterations: 1,
+            stabilization_iterations: 1,
+            coulomb_friction: true,
+            contact_clustering: true,
+            prediction_distance: 0.002,
+        }
+    }
+
+    /// rapier 0.36's `IntegrationParameters::default()` solver settings (for comparison).
+    pub fn rapier_default() -> Self {
+        let d = IntegrationParameters::default();
+        Self {
+            solver_iterations: d.num_solver_iterations,
+            internal_pgs_iterations: d.num_internal_pgs_iterations,
+            stabilization_iterations: d.num_internal_stabilization_iterations,
+            coulomb_friction: matches!(d.friction_model, FrictionModel::Coulomb),
+            contact_clustering: d.contact_clustering,
+            prediction_distance: d.normalized_prediction_distance,
+        }
+    }
+
+    pub fn by_name(name: &str) -> Option<Self> {
+        match name {
+            "fast" => Some(Self::fast()),
+            "rapier_default" | "default" => Some(Self::rapier_default()),
+            _ => None,
+        }
+    }
+
+    pub fn integration_parameters(&self) -> IntegrationParameters {
+        let mut p = IntegrationParameters::default();
+        p.dt = PHYSICS_DT;
+        p.num_solver_iterations = self.solver_iterations.max(1);
+        p.num_internal_pgs_iterations = self.internal_pgs_iterations.max(1);
+        p.num_internal_stabilization_iterations = self.stabilization_iterations;
+        p.friction_model = if self.coulomb_friction { FrictionModel::Coulomb } else { FrictionModel::Simplified };
+        p.contact_clustering = self.contact_clustering;
+        p.normalized_prediction_distance = self.prediction_distance;
+        p
+    }
+}
+
+impl Default for SolverSettings {
+    fn default() -> Self {
+        Self::fast()
+    }
+}

@@ -1,0 +1,40 @@
+//! The robot contract shared by every crate: joint order, default pose, timing.
+//!
+//! This is the one place these constants live. Messages, observations, actions,
+//! ONNX files and the policy manifest all use [`JOINT_NAMES`] order; joint order is
+//! the most common cause of sim-to-sim failures, so nothing else may hard-code it.
+
+/// Canonical joint order (DESIGN.md): legs LF, RF, LH, RH; per leg HAA, HFE, KFE.
+pub const JOINT_NAMES: [&str; NUM_JOINTS] = [
+    "LF_HAA", "LF_HFE", "LF_KFE", "RF_HAA", "RF_HFE", "RF_KFE", "LH_HAA", "LH_HFE", "LH_KFE", "RH_HAA",
+    "RH_HFE", "RH_KFE",
+];
+/// Leg order used for per-foot quantities (contacts, air time, gait metrics).
+pub const LEG_NAMES: [&str; NUM_LEGS] = ["LF", "RF", "LH", "RH"];
+pub const NUM_JOINTS: usize = 12;
+pub const NUM_LEGS: usize = 4;
+
+/// Default (nominal standing) joint angles in canonical order, rad.
+/// HAA 0; HFE +0.4 front, -0.4 hind; KFE -0.8 front, +0.8 hind (X stance, knees in).
+pub const DEFAULT_JOINT_POS: [f32; NUM_JOINTS] = [
+    0.0, 0.4, -0.8, 0.0, 0.4, -0.8, 0.0, -0.4, 0.8, 0.0, -0.4, 0.8,
+];
+
+/// Physics step, s.
+pub const PHYSICS_DT: f32 = 0.005;
+/// Physics steps per policy step (policy at 50 Hz).
+pub const DECIMATION: usize = 4;
+/// Policy step, s.
+pub const POLICY_DT: f32 = PHYSICS_DT * DECIMATION as f32;
+
+/// Base height with the feet touching flat ground in the default pose, m
+/// (spawn height; measured by forward kinematics of `assets/anymal_d/anymal_d.urdf`).
+pub const NOMINAL_BASE_HEIGHT: f32 = 0.60;
+
+/// Standard gravity, m/s^2.
+pub const GRAVITY: f32 = 9.81;
+
+/// Index of a joint name in canonical order.
+pub fn joint_index(name: &str) -> Option<usize> {
+    JOINT_NAMES.iter().position(|n| *n == name)
+}

@@ -1,0 +1,564 @@
+//! Terrain classes, their parameter ranges (theta_c), class sampling Cat(alpha), and
+//! the generated ground: rectangular regions, each with a surface, a friction and a
+//! class. The region list is the class map (the privileged observation z) and the
+//! source of the ground colliders.
+//!
+//! Geometry choices (measured, see docs/benchmarks.md): flat ground is one cuboid;
+//! waves are a heightfield (smooth, 0.1 m cells); boxes and stepping stones are
+//! cuboid pillars, which rapier collides far faster than a fine heightfield with
+//! vertical steps.
+
+use std::fmt;
+use std::str::FromStr;
+
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{SimError, SimResult};
+
+/// The terrain classes of the paper, with fixed ids (DESIGN.md).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
+#[serde(rename_all = "snake_case")]
+pub enum TerrainClass {
+    #[default]
+    Flat = 0,
+    FlatOil = 1,
+    Waves = 2,
+    SteppingStones = 3,
+    Boxes = 4,
+}
+
+impl TerrainClass {
+    pub const ALL: [TerrainClass; 5] =
+        [TerrainClass::Flat, TerrainClass::FlatOil, TerrainClass::Waves, TerrainClass::SteppingStones, TerrainClass::Boxes];
+    pub const COUNT: usize = 5;
+
+    pub fn id(self) -> u8 {
+        self as u8
+    }
+    pub fn from_id(id: u8) -> Option<Self> {
+        Self::ALL.get(id as usize).copied()
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            TerrainClass::Flat => "flat",
+            TerrainClass::FlatOil => "flat_oil",
+            TerrainClass::Waves => "waves",
+            TerrainClass::SteppingStones => "stepping_stones",
+            TerrainClass::Boxes => "boxes",
+        }
+    }
+}
+
+impl fmt::Display for TerrainClass {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for TerrainClass {
+    type Err = SimError;
+    fn from_str(s: &str) -> SimResult<Self> {
+        Self::ALL.iter().copied().find(|c| c.name() == s).ok_or_else(|| SimError::UnknownTerrain(s.to_string()))
+    }
+}
+
+/// Parameters theta_c of one terrain patch. Lengths in m.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "class", rename_all = "snake_case", deny_unknown_fields)]
+pub enum TerrainParams {
+    Flat { friction: f32 },
+    /// Planar, low friction.
+    FlatOil { friction: f32 },
+    /// Continuous elevation: h = A/2 (sin(2 pi x / L) + sin(2 pi y / L)), so |h| <= A.
+    Waves { friction: f32, amplitude: f32, wavelength: f32 },
+    /// Square stones (tops at 0 +- height_noise) separated by gaps over a pit.
+    SteppingStones { friction: f32, stone_size: f32, gap: f32, height_noise: f32, pit_depth: f32 },
+    /// A grid of square boxes whose tops are uniform in [-max_height/2, max_height/2].
+    Boxes { friction: f32, cell_size: f32, max_height: f32 },
+}
+
+impl TerrainParams {
+    pub fn class(&self) -> TerrainClass {
+        match self {
+            TerrainParams::Flat { .. } => TerrainClass::Flat,
+            TerrainParams::FlatOil { .. } => TerrainClass::FlatOil,
+            TerrainParams::Waves { .. } => TerrainClass::Waves,
+            TerrainParams::SteppingStones { .. } => TerrainClass::SteppingStones,
+            TerrainParams::Boxes { .. } => TerrainClass::Boxes,
+        }
+    }
+    pub fn friction(&self) -> f32 {
+        match *self {
+            TerrainParams::Flat { friction }
+            | TerrainParams::FlatOil { friction }
+            | TerrainParams::Waves { friction, .. }
+            | TerrainParams::SteppingStones { friction, .. }
+            | TerrainParams::Boxes { friction, .. } => friction,
+        }
+    }
+    pub fn with_friction(mut self, mu: f32) -> Self {
+        match &mut self {
+            TerrainParams::Flat { friction }
+            | TerrainParams::FlatOil { friction }
+            | TerrainParams::Waves { friction, .. }
+            | TerrainParams::SteppingStones { friction, .. }
+            | TerrainParams::Boxes { friction, .. } => *friction = mu,
+        }
+        self
+    }
+
+    /// The nominal parameters of a class (the middle of its training range).
+    pub fn nominal(class: TerrainClass) -> Self {
+        TerrainRanges::default().nominal(class)
+    }
+
+    pub fn validate(&self) -> SimResult<()> {
+        let bad = |m: String| Err(SimError::TerrainParams(format!("{}: {m}", self.class())));
+        let mu = self.friction();
+        if !(mu.is_finite() && mu > 0.0 && mu <= 10.0) {
+            return bad(format!("friction must be in (0, 10], got {mu}"));
+        }
+        match *self {
+            TerrainParams::Waves { amplitude, wavelength, .. } => {
+                if !(amplitude.is_finite() && (0.0..=1.0).contains(&amplitude)) {
+                    return bad(format!("amplitude must be in [0, 1] m, got {amplitude}"));
+                }
+                if !(wavelength.is_finite() && wavelength >= 0.4) {
+                    return bad(format!("wavelength must be >= 0.4 m (heightfield cells are 0.1 m), got {wavelength}"));
+                }
+            }
+            TerrainParams::SteppingStones { stone_size, gap, height_noise, pit_depth, .. } => {
+                if !(stone_size.is_finite() && stone_size >= 0.1) {
+                    return bad(format!("stone_size must be >= 0.1 m, got {stone_size}"));
+                }
+                if !(gap.is_finite() && (0.0..=1.0).contains(&gap)) {
+                    return bad(format!("gap must be in [0, 1] m, got {gap}"));
+                }
+                if !(height_noise.is_finite() && (0.0..=0.2).contains(&height_noise)) {
+                    return bad(format!("height_noise must be in [0, 0.2] m, got {height_noise}"));
+                }
+                if !(pit_depth.is_finite() && (0.05..=5.0).contains(&pit_depth)) {
+                    return bad(format!("pit_depth must be in [0.05, 5] m, got {pit_depth}"));
+                }
+            }
+            TerrainParams::Boxes { cell_size, max_height, .. } => {
+                if !(cell_size.is_finite() && cell_size >= 0.1) {
+                    return bad(format!("cell_size must be >= 0.1 m, got {cell_size}"));
+                }
+                if !(max_height.is_finite() && (0.0..=1.0).contains(&max_height)) {
+                    return bad(format!("max_height must be in [0, 1] m, got {max_height}"));
+                }
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+}
+
+/// A closed interval `[min, max]` sampled uniformly.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Range {
+    pub min: f32,
+    pub max: f32,
+}
+
+impl Range {
+    pub const fn new(min: f32, max: f32) -> Self {
+        Self { min, max }
+    }
+    pub fn mid(&self) -> f32 {
+        0.5 * (self.min + self.max)
+    }
+    pub fn sample(&self, rng: &mut impl Rng) -> f32 {
+        if self.max > self.min {
+            rng.random_range(self.min..=self.max)
+        } else {
+            self.min
+        }
+    }
+}
+
+/// The parameter ranges theta_c^min..theta_c^max of every class, and the class
+/// weights alpha of Cat(alpha) for the generalist.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TerrainRanges {
+    /// Class weights in class-id order (normalised when sampling).
+    pub alpha: [f32; TerrainClass::COUNT],
+    pub flat_friction: Range,
+    /// Oil: low enough that the fixed default pose splays, high enough that a gait
+    /// exists (docs/sim.md, "Oil friction").
+    pub oil_friction: Range,
+    pub waves_amplitude: Range,
+    pub waves_wavelength: Range,
+    pub stone_size: Range,
+    pub stone_gap: Range,
+    pub stone_height_noise: f32,
+    pub stone_pit_depth: f32,
+    pub box_cell_size: Range,
+    pub box_max_height: Range,
+}
+
+impl Default for TerrainRanges {
+    fn default() -> Self {
+        Self {
+            alpha: [0.2; TerrainClass::COUNT],
+            flat_friction: Range::new(0.6, 1.2),
+            oil_friction: Range::new(0.25, 0.45),
+            waves_amplitude: Range::new(0.02, 0.15),
+            waves_wavelength: Range::new(1.5, 3.0),
+            stone_size: Range::new(0.4, 0.7),
+            stone_gap: Range::new(0.05, 0.2),
+            stone_height_noise: 0.02,
+            stone_pit_depth: 0.5,
+            box_cell_size: Range::new(0.4, 0.8),
+            box_max_height: Range::new(0.02, 0.15),
+        }
+    }
+}
+
+impl TerrainRanges {
+    pub fn nominal(&self, class: TerrainClass) -> TerrainParams {
+        let friction = self.flat_friction.mid();
+        match class {
+            TerrainClass::Flat => TerrainParams::Flat { friction: 1.0 },
+            TerrainClass::FlatOil => TerrainParams::FlatOil { friction: self.oil_friction.mid() },
+            TerrainClass::Waves => TerrainParams::Waves {
+                friction,
+                amplitude: self.waves_amplitude.mid(),
+                wavelength: self.waves_wavelength.mid(),
+            },
+            TerrainClass::SteppingStones => TerrainParams::SteppingStones {
+                friction,
+                stone_size: self.stone_size.mid(),
+                gap: self.stone_gap.mid(),
+                height_noise: self.stone_height_noise,
+                pit_depth: self.stone_pit_depth,
+            },
+            TerrainClass::Boxes => TerrainParams::Boxes {
+                friction,
+                cell_size: self.box_cell_size.mid(),
+                max_height: self.box_max_height.mid(),
+            },
+        }
+    }
+
+    /// theta_c ~ U(theta_min, theta_max) for a given class.
+    pub fn sample_params(&self, class: TerrainClass, rng: &mut impl Rng) -> TerrainParams {
+        let friction = self.flat_friction.sample(rng);
+        match class {
+            TerrainClass::Flat => TerrainParams::Flat { friction },
+            TerrainClass::FlatOil => TerrainParams::FlatOil { friction: self.oil_friction.sample(rng) },
+            TerrainClass::Waves => TerrainParams::Waves {
+                friction,
+                amplitude: self.waves_amplitude.sample(rng),
+                wavelength: self.waves_wavelength.sample(rng),
+            },
+            TerrainClass::SteppingStones => TerrainParams::SteppingStones {
+                friction,
+                stone_size: self.stone_size.sample(rng),
+                gap: self.stone_gap.sample(rng),
+                height_noise: self.stone_height_noise,
+                pit_depth: self.stone_pit_depth,
+            },
+            TerrainClass::Boxes => TerrainParams::Boxes {
+                friction,
+                cell_size: self.box_cell_size.sample(rng),
+                max_height: self.box_max_height.sample(rng),
+            },
+        }
+    }
+
+    /// c ~ Cat(alpha).
+    pub fn sample_class(&self, rng: &mut impl Rng) -> TerrainClass {
+        let total: f32 = self.alpha.iter().sum();
+        let mut u = rng.random_range(0.0..total.max(f32::MIN_POSITIVE));
+        for (i, w) in self.alpha.iter().enumerate() {
+            if u < *w {
+                return TerrainClass::ALL[i];
+            }
+            u -= *w;
+        }
+        TerrainClass::ALL[TerrainClass::COUNT - 1]
+    }
+}
+
+/// An axis-aligned rectangle in the ground plane.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Rect {
+    pub x0: f32,
+    pub x1: f32,
+    pub y0: f32,
+    pub y1: f32,
+}
+
+impl Rect {
+    pub fn centered(size_x: f32, size_y: f32) -> Self {
+        Self { x0: -0.5 * size_x, x1: 0.5 * size_x, y0: -0.5 * size_y, y1: 0.5 * size_y }
+    }
+    pub fn contains(&self, x: f32, y: f32) -> bool {
+        x >= self.x0 && x < self.x1 && y >= self.y0 && y < self.y1
+    }
+    pub fn width(&self) -> f32 {
+        self.x1 - self.x0
+    }
+    pub fn depth(&self) -> f32 {
+        self.y1 - self.y0
+    }
+}
+
+/// The generated shape of one region.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Surface {
+    /// Plane at height `z`.
+    Flat { z: f32 },
+    /// Waves, tapered to 0 within `taper` of the region's x edges so that
+    /// neighbouring segments meet without a step.
+    Waves { amplitude: f32, wavelength: f32, phase_x: f32, phase_y: f32, taper: f32 },
+    /// Grid of pillars with the given top heights (row-major, `nx` along x); `None`
+    /// is a gap down to `floor_z`.
+    Pillars { cell: f32, pitch: f32, nx: usize, ny: usize, tops: Vec<Option<f32>>, floor_z: f32 },
+}
+
+/// One region of the ground: where, what class, which friction, which surface.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Region {
+    pub rect: Rect,
+    pub class: TerrainClass,
+    pub friction: f32,
+    pub surface: Surface,
+}
+
+impl Region {
+    /// Generate a region of the given parameters. `keep_flat` is an area (the spawn
+    /// pad) that stays solid and level at height 0.
+    pub fn generate(rect: Rect, params: &TerrainParams, keep_flat: Option<Rect>, rng: &mut impl Rng) -> Self {
+        let surface = match *params {
+            TerrainParams::Flat { .. } | TerrainParams::FlatOil { .. } => Surface::Flat { z: 0.0 },
+            TerrainParams::Waves { amplitude, wavelength, .. } => Surface::Waves {
+                amplitude,
+                wavelength,
+                phase_x: rng.random_range(0.0..std::f32::consts::TAU),
+                phase_y: rng.random_range(0.0..std::f32::consts::TAU),
+                taper: 0.5,
+            },
+            TerrainParams::SteppingStones { stone_size, gap, height_noise, pit_depth, .. } => {
+                let pitch = stone_size + gap;
+                let (nx, ny) = ((rect.width() / pitch).floor().max(1.0) as usize, (rect.depth() / pitch).floor().max(1.0) as usize);
+                let mut tops = Vec::with_capacity(nx * ny);
+                for j in 0..ny {
+                    for i in 0..nx {
+                        let noise = if height_noise > 0.0 { rng.random_range(-height_noise..=height_noise) } else { 0.0 };
+                        let _ = (i, j);
+                        tops.push(Some(noise));
+                    }
+                }
+                Surface::Pillars { cell: stone_size, pitch, nx, ny, tops, floor_z: -pit_depth }
+            }
+            TerrainParams::Boxes { cell_size, max_height, .. } => {
+                let (nx, ny) =
+                    ((rect.width() / cell_size).floor().max(1.0) as usize, (rect.depth() / cell_size).floor().max(1.0) as usize);
+                let tops = (0..nx * ny)
+                    .map(|_| Some(if max_height > 0.0 { rng.random_range(-0.5 * max_height..=0.5 * max_height) } else { 0.0 }))
+                    .collect();
+                Surface::Pillars { cell: cell_size, pitch: cell_size, nx, ny, tops, floor_z: -0.5 * max_height - 0.1 }
+            }
+        };
+        let mut region = Region { rect, class: params.class(), friction: params.friction(), surface };
+        if let Some(pad) = keep_flat {
+            region.flatten(pad);
+        }
+        region
+    }
+
+    /// Make the pillars under `pad` solid and level at 0 (spawn pads).
+    fn flatten(&mut self, pad: Rect) {
+        let rect = self.rect;
+        if let Surface::Pillars { pitch, nx, ny, tops, .. } = &mut self.surface {
+            let (ox, oy) = pillar_origin(&rect, *pitch, *nx, *ny);
+            for j in 0..*ny {
+                for i in 0..*nx {
+                    let cx0 = ox + i as f32 * *pitch;
+                    let cy0 = oy + j as f32 * *pitch;
+                    let overlaps = cx0 < pad.x1 && cx0 + *pitch > pad.x0 && cy0 < pad.y1 && cy0 + *pitch > pad.y0;
+                    if overlaps {
+                        tops[j * *nx + i] = Some(0.0);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Ground height at (x, y), which must lie in the region.
+    pub fn height_at(&self, x: f32, y: f32) -> f32 {
+        match &self.surface {
+            Surface::Flat { z } => *z,
+            Surface::Waves { amplitude, wavelength, phase_x, phase_y, taper } => {
+                waves_height(&self.rect, *amplitude, *wavelength, *phase_x, *phase_y, *taper, x, y)
+            }
+            Surface::Pillars { cell, pitch, nx, ny, tops, floor_z } => {
+                let (ox, oy) = pillar_origin(&self.rect, *pitch, *nx, *ny);
+                let (fx, fy) = ((x - ox) / pitch, (y - oy) / pitch);
+                if fx < 0.0 || fy < 0.0 {
+                    return *floor_z;
+                }
+                let (i, j) = (fx.floor() as usize, fy.floor() as usize);
+                if i >= *nx || j >= *ny {
+                    return *floor_z;
+                }
+                // Stones are centred in their pitch cell; gaps around them fall to the floor.
+                let margin = 0.5 * (pitch - cell);
+                let (lx, ly) = (x - ox - i as f32 * pitch, y - oy - j as f32 * pitch);
+                let on_stone = lx >= margin && lx <= pitch - margin && ly >= margin && ly <= pitch - margin;
+                match tops[j * nx + i] {
+                    Some(top) if on_stone => top,
+                    _ => *floor_z,
+                }
+            }
+        }
+    }
+}
+
+/// Lower-left corner of the pillar grid: the grid is centred in the region.
+pub(crate) fn pillar_origin(rect: &Rect, pitch: f32, nx: usize, ny: usize) -> (f32, f32) {
+    let ox = rect.x0 + 0.5 * (rect.width() - nx as f32 * pitch);
+    let oy = rect.y0 + 0.5 * (rect.depth() - ny as f32 * pitch);
+    (ox, oy)
+}
+
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn waves_height(rect: &Rect, a: f32, l: f32, px: f32, py: f32, taper: f32, x: f32, y: f32) -> f32 {
+    let k = std::f32::consts::TAU / l;
+    let raw = 0.5 * a * ((k * x + px).sin() + (k * y + py).sin());
+    let d = (x - rect.x0).min(rect.x1 - x).max(0.0);
+    let w = if taper > 0.0 { (d / taper).min(1.0) } else { 1.0 };
+    // smoothstep keeps the slope continuous at the segment edge
+    raw * w * w * (3.0 - 2.0 * w)
+}
+
+/// The whole ground: regions (later ones win where they overlap, so a track can lay
+/// patches over a base) plus an outer flat apron that catches robots walking off.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Terrain {
+    pub regions: Vec<Region>,
+    /// Flat ground around everything (class flat, friction `apron_friction`).
+    pub apron: Rect,
+    pub apron_friction: f32,
+}
+
+impl Terrain {
+    /// A square training patch of one class with a level spawn pad at the origin.
+    pub fn patch(params: &TerrainParams, size: f32, rng: &mut impl Rng) -> SimResult<Self> {
+        params.validate()?;
+        if !(size.is_finite() && size >= 2.0) {
+            return Err(SimError::TerrainParams(format!("patch size must be >= 2 m, got {size}")));
+        }
+        let rect = Rect::centered(size, size);
+        // Level spawn pad under the standing robot's footprint (1.0 m x 0.62 m), part
+        // of the same class (same friction) so the class map stays uniform.
+        let pad = Rect::centered(1.6, 1.2);
+        let mut regions = vec![Region::generate(rect, params, Some(pad), rng)];
+        if matches!(regions[0].surface, Surface::Pillars { .. }) {
+            regions.push(Region { rect: pad, class: params.class(), friction: params.friction(), surface: Surface::Flat { z: 0.0 } });
+        }
+        Ok(Terrain { regions, apron: Rect::centered(size + 20.0, size + 20.0), apron_friction: params.friction() })
+    }
+
+    /// The region that owns (x, y): the last one listed that contains it.
+    pub fn region_at(&self, x: f32, y: f32) -> Option<&Region> {
+        self.regions.iter().rev().find(|r| r.rect.contains(x, y))
+    }
+
+    /// The class map: which terrain class is at (x, y) (flat outside every region).
+    pub fn class_at(&self, x: f32, y: f32) -> TerrainClass {
+        self.region_at(x, y).map_or(TerrainClass::Flat, |r| r.class)
+    }
+
+    pub fn friction_at(&self, x: f32, y: f32) -> f32 {
+        self.region_at(x, y).map_or(self.apron_friction, |r| r.friction)
+    }
+
+    pub fn height_at(&self, x: f32, y: f32) -> f32 {
+        self.region_at(x, y).map_or(0.0, |r| r.height_at(x, y))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn class_names_round_trip_and_unknown_is_an_error() {
+        for c in TerrainClass::ALL {
+            assert_eq!(c.name().parse::<TerrainClass>().unwrap(), c);
+            assert_eq!(TerrainClass::from_id(c.id()), Some(c));
+        }
+        let err = "lava".parse::<TerrainClass>().unwrap_err().to_string();
+        assert!(err.contains("unknown terrain class 'lava'") && err.contains("stepping_stones"), "{err}");
+    }
+
+    #[test]
+    fn cat_alpha_respects_weights() {
+        let mut ranges = TerrainRanges::default();
+        ranges.alpha = [0.0, 0.0, 1.0, 0.0, 3.0];
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let mut counts = [0usize; 5];
+        for _ in 0..4000 {
+            counts[ranges.sample_class(&mut rng) as usize] += 1;
+        }
+        assert_eq!(counts[0] + counts[1] + counts[3], 0);
+        let share = counts[4] as f32 / 4000.0;
+        assert!((share - 0.75).abs() < 0.03, "{share}");
+    }
+
+    #[test]
+    fn sampled_params_stay_in_range() {
+        let ranges = TerrainRanges::default();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        for _ in 0..200 {
+            for c in TerrainClass::ALL {
+                let p = ranges.sample_params(c, &mut rng);
+                p.validate().unwrap();
+                assert_eq!(p.class(), c);
+                if let TerrainParams::FlatOil { friction } = p {
+                    assert!(friction >= ranges.oil_friction.min && friction <= ranges.oil_friction.max);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn invalid_params_are_reported() {
+        let e = TerrainParams::Waves { friction: 1.0, amplitude: f32::NAN, wavelength: 2.0 }.validate().unwrap_err();
+        assert!(e.to_string().contains("amplitude"), "{e}");
+        let e = TerrainParams::Flat { friction: -1.0 }.validate().unwrap_err();
+        assert!(e.to_string().contains("friction"), "{e}");
+    }
+
+    #[test]
+    fn waves_taper_to_zero_at_region_edges() {
+        let rect = Rect { x0: 5.0, x1: 10.0, y0: -2.0, y1: 2.0 };
+        for y in [-1.0, 0.3, 1.7] {
+            assert!(waves_height(&rect, 0.2, 2.0, 0.3, 1.1, 0.5, 5.0, y).abs() < 1e-6);
+            assert!(waves_height(&rect, 0.2, 2.0, 0.3, 1.1, 0.5, 10.0, y).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn stepping_stones_have_gaps_and_a_solid_spawn_pad() {
+        let p = TerrainParams::nominal(TerrainClass::SteppingStones);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let t = Terrain::patch(&p, 8.0, &mut rng).unwrap();
+        assert_eq!(t.height_at(0.0, 0.0), 0.0);
+        let mut gaps = 0;
+        for i in 0..200 {
+            let x = 2.0 + i as f32 * 0.01;
+            if t.height_at(x, 2.3) < -0.3 {
+                gaps += 1;
+            }
+        }
+        assert!(gaps > 0, "a 2 m line across stones must cross a gap");
+    }
+}
