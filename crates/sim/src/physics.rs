@@ -36,7 +36,10 @@ impl SolverSettings {
             solver_iterations: 1,
             internal_pgs_iterations: 1,
             stabilization_iterations: 1,
-            coulomb_friction: true,
+            // Per-point Coulomb cones under-enforce friction on multi-point contacts at
+            // 1 iteration (a sliding box decelerates at 0.90 mu g); the simplified model
+            // is exact there, exact on single-point feet, and faster (docs/sim.md).
+            coulomb_friction: false,
             contact_clustering: true,
             prediction_distance: 0.002,
         }
