@@ -82,6 +82,8 @@ pub struct RobotState {
     pub projected_gravity: [f32; 3],
     pub foot_pos: [[f32; 3]; NUM_LEGS],
     pub foot_vel: [[f32; 3]; NUM_LEGS],
+    /// Horizontal speed of each foot's lowest point (slip while in contact), m/s.
+    pub foot_slip_speed: [f32; NUM_LEGS],
     /// Largest normal contact force on each foot during the last policy step, N.
     pub foot_force: [f32; NUM_LEGS],
     /// Largest tangential (friction) contact force on each foot during the step, N.
@@ -339,6 +341,7 @@ impl SimEnv {
         let fv = r.foot_velocities(w);
         s.foot_pos = std::array::from_fn(|i| fp[i].to_array());
         s.foot_vel = std::array::from_fn(|i| fv[i].to_array());
+        s.foot_slip_speed = r.foot_slip_speeds(w);
         s.terrain_class = self.terrain.class_at(pose.translation.x, pose.translation.y);
         s.ground_height = self.terrain.height_at(pose.translation.x, pose.translation.y);
     }

@@ -265,4 +265,17 @@ impl Robot {
             rb.velocity_at_point(rb.position().transform_point(f.center))
         })
     }
+
+    /// Horizontal speed of the lowest point of each foot sphere (the contact point on
+    /// flat ground): the slip speed. The sphere centre also moves when the foot rolls
+    /// as the leg pivots, which is not slip.
+    pub fn foot_slip_speeds(&self, world: &PhysicsWorld) -> [f32; NUM_LEGS] {
+        std::array::from_fn(|leg| {
+            let f = &self.model.feet[leg];
+            let rb = &world.bodies[self.body_handles[f.body]];
+            let bottom = rb.position().transform_point(f.center) - Vector::Z * f.radius;
+            let v = rb.velocity_at_point(bottom);
+            (v.x * v.x + v.y * v.y).sqrt()
+        })
+    }
 }
