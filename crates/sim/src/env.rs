@@ -147,7 +147,7 @@ impl SimEnv {
             added_base_mass: mass,
             base_push_force: Vector::ZERO,
         };
-        env.refresh_state(&[0.0; NUM_JOINTS], &[0.0; NUM_JOINTS]);
+        env.refresh_state();
         Ok(env)
     }
 
@@ -193,7 +193,7 @@ impl SimEnv {
         self.targets = DEFAULT_JOINT_POS;
         self.base_push_force = Vector::ZERO;
         self.state = RobotState::default();
-        self.refresh_state(&[0.0; NUM_JOINTS], &[0.0; NUM_JOINTS]);
+        self.refresh_state();
         Ok(&self.state)
     }
 
@@ -316,12 +316,12 @@ impl SimEnv {
         }
         s.non_foot_contacts = non_foot;
         s.base_contact = base_contact;
-        self.refresh_state(&q, &qd);
+        self.refresh_state();
         Ok(&self.state)
     }
 
     /// Kinematic part of the state (after reset or a step).
-    fn refresh_state(&mut self, _q: &[f32; NUM_JOINTS], _qd: &[f32; NUM_JOINTS]) {
+    fn refresh_state(&mut self) {
         let w = &self.world;
         let r = &self.robot;
         let pose = r.base_pose(w);

@@ -346,14 +346,9 @@ impl Region {
             TerrainParams::SteppingStones { stone_size, gap, height_noise, pit_depth, .. } => {
                 let pitch = stone_size + gap;
                 let (nx, ny) = ((rect.width() / pitch).floor().max(1.0) as usize, (rect.depth() / pitch).floor().max(1.0) as usize);
-                let mut tops = Vec::with_capacity(nx * ny);
-                for j in 0..ny {
-                    for i in 0..nx {
-                        let noise = if height_noise > 0.0 { rng.random_range(-height_noise..=height_noise) } else { 0.0 };
-                        let _ = (i, j);
-                        tops.push(Some(noise));
-                    }
-                }
+                let tops = (0..nx * ny)
+                    .map(|_| Some(if height_noise > 0.0 { rng.random_range(-height_noise..=height_noise) } else { 0.0 }))
+                    .collect();
                 Surface::Pillars { cell: stone_size, pitch, nx, ny, tops, floor_z: -pit_depth }
             }
             TerrainParams::Boxes { cell_size, max_height, .. } => {

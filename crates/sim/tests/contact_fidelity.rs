@@ -6,7 +6,6 @@ use common::*;
 use loco_sim::ground::build_ground;
 use loco_sim::physics::robot_groups;
 use loco_sim::spec::{DEFAULT_JOINT_POS, GRAVITY, PHYSICS_DT, POLICY_DT};
-use loco_sim::terrain::Rect;
 use loco_sim::*;
 use rand::SeedableRng;
 use rapier3d::math::Vector;
@@ -22,7 +21,6 @@ fn world_with_body(mu: f32, solver: &SolverSettings, shape: ColliderBuilder, mas
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     let terrain = Terrain::patch(&TerrainParams::Flat { friction: mu }, 20.0, &mut rng).unwrap();
     build_ground(&mut world, &terrain);
-    let _ = Rect::centered(1.0, 1.0);
     let rb = world.insert_body(RigidBodyBuilder::dynamic().translation(Vector::new(0.0, 0.0, z)).can_sleep(false));
     world.insert_collider(
         shape.mass(mass).friction(1.0).friction_combine_rule(CoefficientCombineRule::Multiply).collision_groups(robot_groups()),
