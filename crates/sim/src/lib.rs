@@ -11,6 +11,7 @@ pub mod actuator;
 pub mod env;
 pub mod error;
 pub mod ground;
+pub mod patterns;
 pub mod physics;
 pub mod robot;
 pub mod spec;

@@ -3,20 +3,10 @@ mod common;
 use std::sync::Arc;
 
 use common::*;
-use loco_sim::spec::{DEFAULT_JOINT_POS, NUM_JOINTS, POLICY_DT};
+use loco_sim::spec::{DEFAULT_JOINT_POS, POLICY_DT};
 use loco_sim::*;
 
-fn trot(t: f32) -> [f32; NUM_JOINTS] {
-    let mut q = DEFAULT_JOINT_POS;
-    for leg in 0..4 {
-        let phase = if leg == 0 || leg == 3 { 0.0 } else { std::f32::consts::PI };
-        let s = (std::f32::consts::TAU * 2.0 * t + phase).sin();
-        let sign = if leg < 2 { 1.0 } else { -1.0 };
-        q[leg * 3 + 1] += 0.3 * s;
-        q[leg * 3 + 2] -= 0.5 * sign * s.max(0.0);
-    }
-    q
-}
+use loco_sim::patterns::trot_targets as trot;
 
 fn randomized() -> Scenario {
     Scenario::Randomized { ranges: TerrainRanges::default(), class: None, patch_size: 8.0, added_mass: Range::new(-2.0, 5.0) }

@@ -7,7 +7,8 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use clap::Parser;
-use loco_sim::spec::{DECIMATION, DEFAULT_JOINT_POS, JOINT_NAMES, NUM_JOINTS, POLICY_DT};
+use loco_sim::patterns::trot_targets;
+use loco_sim::spec::{DECIMATION, DEFAULT_JOINT_POS, NUM_JOINTS, POLICY_DT};
 use loco_sim::{EnvConfig, RobotModel, Scenario, SolverSettings, TerrainClass, TerrainParams, VecEnv};
 
 #[derive(Parser, Debug)]
@@ -44,22 +45,6 @@ struct Args {
     /// Terrain patch size, m.
     #[arg(long, default_value_t = 12.0)]
     patch: f32,
-}
-
-/// Trot-like PD targets at time t: the same pattern as launch_scripts/mujoco_anymal.py.
-fn trot_targets(t: f32) -> [f32; NUM_JOINTS] {
-    let mut q = DEFAULT_JOINT_POS;
-    for (j, name) in JOINT_NAMES.iter().enumerate() {
-        let phase = if name.starts_with("LF") || name.starts_with("RH") { 0.0 } else { std::f32::consts::PI };
-        let s = (std::f32::consts::TAU * 2.0 * t + phase).sin();
-        let front = name.as_bytes()[1] == b'F';
-        if name.ends_with("HFE") {
-            q[j] += 0.3 * s;
-        } else if name.ends_with("KFE") {
-            q[j] -= 0.5 * if front { 1.0 } else { -1.0 } * s.max(0.0);
-        }
-    }
-    q
 }
 
 fn main() {
