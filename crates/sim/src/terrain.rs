@@ -39,6 +39,9 @@ impl TerrainClass {
     pub fn from_id(id: u8) -> Option<Self> {
         Self::ALL.get(id as usize).copied()
     }
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.iter().copied().find(|c| c.name() == name)
+    }
     pub fn name(self) -> &'static str {
         match self {
             TerrainClass::Flat => "flat",

@@ -1,0 +1,24 @@
+//! `loco-policy`: the policy contract, shared by `loco-train` (in-process rollouts)
+//! and the ROS `controller` node (from messages). No ROS.
+//!
+//! - [`obs`]: the 33-value proprioceptive frame, the 15-frame history, the 509-value input.
+//! - [`action`]: action -> PD joint targets (scale, default pose, joint limits).
+//! - [`manifest`]: `policies/manifest.toml`, one entry per shipped policy, and the
+//!   contract check that refuses a policy whose layout, joints or gains differ.
+//! - [`runtime`]: ONNX inference through ONNX Runtime (`ort`, loaded at run time).
+//!
+//! The same code builds the observation in training and in deployment: that is what
+//! makes "walks in `loco-train play`" imply "walks through the ROS graph".
+
+pub mod action;
+pub mod error;
+pub mod manifest;
+pub mod obs;
+pub mod runtime;
+pub mod selector;
+
+pub use action::ActionMapping;
+pub use error::{PolicyError, PolicyResult};
+pub use manifest::{Contract, Manifest, PolicyEntry};
+pub use obs::{Command, ObservationHistory, ProprioFrame, FRAME_DIM, HISTORY_LEN, OBS_DIM, OBS_LAYOUT};
+pub use runtime::OnnxPolicy;

@@ -1,0 +1,301 @@
+//! `policies/manifest.toml`: the policy library. One `[[policy]]` entry per ONNX
+//! file, with everything needed to run it correctly: the observation layout, joint
+//! order, action scale, default pose and PD gains it was trained with, the command
+//! ranges it was trained on, and how it was produced (command, git revision).
+//!
+//! [`Contract`] is what a consumer (trainer, controller node) expects; loading a
+//! policy whose entry differs fails with a message listing every difference.
+
+use std::path::{Path, PathBuf};
+
+use loco_sim::spec::{DEFAULT_JOINT_POS, JOINT_NAMES, NUM_JOINTS};
+use loco_sim::{ActuatorConfig, TerrainClass};
+use serde::{Deserialize, Serialize};
+
+use crate::action::ACTION_SCALE;
+use crate::error::{PolicyError, PolicyResult};
+use crate::obs::{ACTION_DIM, OBS_DIM, OBS_LAYOUT};
+
+/// The terrain a policy serves: one class (a specialist) or `all` (the generalist).
+pub const GENERALIST_TERRAIN: &str = "all";
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicyEntry {
+    pub name: String,
+    /// Terrain class name (`flat`, `flat_oil`, ...) or `all`.
+    pub terrain: String,
+    /// ONNX file, relative to the manifest's directory.
+    pub file: String,
+    pub obs_layout: String,
+    pub obs_dim: usize,
+    pub action_dim: usize,
+    pub joint_order: Vec<String>,
+    pub action_scale: f32,
+    pub default_pose: Vec<f32>,
+    pub kp: f32,
+    pub kd: f32,
+    /// Command ranges the policy was trained on (the curriculum's unlocked bounds).
+    pub vx_range: [f32; 2],
+    pub wz_range: [f32; 2],
+    pub training_command: String,
+    pub git_revision: String,
+    #[serde(default)]
+    pub iterations: u64,
+    #[serde(default)]
+    pub samples: u64,
+    #[serde(default)]
+    pub wall_clock_s: f64,
+}
+
+impl PolicyEntry {
+    /// The terrain class served, or None for the generalist.
+    pub fn terrain_class(&self) -> Option<TerrainClass> {
+        TerrainClass::from_name(&self.terrain)
+    }
+    pub fn is_generalist(&self) -> bool {
+        self.terrain == GENERALIST_TERRAIN
+    }
+    /// Clamp a command to the trained ranges.
+    pub fn clamp_command(&self, vx: f32, wz: f32) -> (f32, f32) {
+        (vx.clamp(self.vx_range[0], self.vx_range[1]), wz.clamp(self.wz_range[0], self.wz_range[1]))
+    }
+}
+
+/// What a program running policies expects of them.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Contract {
+    pub obs_layout: String,
+    pub obs_dim: usize,
+    pub action_dim: usize,
+    pub joint_order: Vec<String>,
+    pub action_scale: f32,
+    pub default_pose: [f32; NUM_JOINTS],
+    pub kp: f32,
+    pub kd: f32,
+}
+
+impl Contract {
+    /// This build's contract with the given actuator gains.
+    pub fn current(actuator: &ActuatorConfig) -> Self {
+        Self {
+            obs_layout: OBS_LAYOUT.to_string(),
+            obs_dim: OBS_DIM,
+            action_dim: ACTION_DIM,
+            joint_order: JOINT_NAMES.iter().map(|s| s.to_string()).collect(),
+            action_scale: ACTION_SCALE,
+            default_pose: DEFAULT_JOINT_POS,
+            kp: actuator.kp,
+            kd: actuator.kd,
+        }
+    }
+
+    /// Every way `entry` differs from this contract (empty: compatible).
+    pub fn differences(&self, entry: &PolicyEntry) -> Vec<String> {
+        let mut d = Vec::new();
+        if entry.obs_layout != self.obs_layout {
+            d.push(format!("observation layout: policy has '{}', expected '{}'", entry.obs_layout, self.obs_layout));
+        }
+        if entry.obs_dim != self.obs_dim {
+            d.push(format!("observation size: policy has {}, expected {}", entry.obs_dim, self.obs_dim));
+        }
+        if entry.action_dim != self.action_dim {
+            d.push(format!("action size: policy has {}, expected {}", entry.action_dim, self.action_dim));
+        }
+        if entry.joint_order != self.joint_order {
+            let first = entry
+                .joint_order
+                .iter()
+                .zip(&self.joint_order)
+                .position(|(a, b)| a != b)
+                .unwrap_or(entry.joint_order.len().min(self.joint_order.len()));
+            d.push(format!(
+                "joint order differs from position {first}: policy has [{}], expected [{}]",
+                entry.joint_order.join(" "),
+                self.joint_order.join(" ")
+            ));
+        }
+        if (entry.action_scale - self.action_scale).abs() > 1e-6 {
+            d.push(format!("action scale: policy has {}, expected {}", entry.action_scale, self.action_scale));
+        }
+        if entry.default_pose.len() != NUM_JOINTS
+            || entry.default_pose.iter().zip(&self.default_pose).any(|(a, b)| (a - b).abs() > 1e-6)
+        {
+            d.push(format!("default pose: policy has {:?}, expected {:?}", entry.default_pose, self.default_pose));
+        }
+        if (entry.kp - self.kp).abs() > 1e-6 || (entry.kd - self.kd).abs() > 1e-6 {
+            d.push(format!(
+                "PD gains: policy trained with kp {} kd {}, this simulator runs kp {} kd {}",
+                entry.kp, entry.kd, self.kp, self.kd
+            ));
+        }
+        d
+    }
+
+    pub fn check(&self, entry: &PolicyEntry) -> PolicyResult<()> {
+        let differences = self.differences(entry);
+        if differences.is_empty() {
+            Ok(())
+        } else {
+            Err(PolicyError::ContractMismatch { name: entry.name.clone(), differences })
+        }
+    }
+
+    /// A manifest entry carrying this contract (the rest filled by the caller).
+    pub fn entry(&self, name: &str, terrain: &str, file: &str) -> PolicyEntry {
+        PolicyEntry {
+            name: name.into(),
+            terrain: terrain.into(),
+            file: file.into(),
+            obs_layout: self.obs_layout.clone(),
+            obs_dim: self.obs_dim,
+            action_dim: self.action_dim,
+            joint_order: self.joint_order.clone(),
+            action_scale: self.action_scale,
+            default_pose: self.default_pose.to_vec(),
+            kp: self.kp,
+            kd: self.kd,
+            vx_range: [0.0, 0.0],
+            wz_range: [0.0, 0.0],
+            training_command: String::new(),
+            git_revision: String::new(),
+            iterations: 0,
+            samples: 0,
+            wall_clock_s: 0.0,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Manifest {
+    /// Policy used for a class with no specialist (the generalist when shipped).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub default_policy: Option<String>,
+    #[serde(default, rename = "policy")]
+    pub policies: Vec<PolicyEntry>,
+    /// Directory the manifest lives in (policy files are relative to it).
+    #[serde(skip)]
+    pub dir: PathBuf,
+}
+
+impl Manifest {
+    pub fn load(path: &Path) -> PolicyResult<Self> {
+        let err = |msg: String| PolicyError::Manifest { path: path.display().to_string(), msg };
+        let text = std::fs::read_to_string(path).map_err(|e| err(format!("cannot read: {e}")))?;
+        let mut m: Manifest = toml::from_str(&text).map_err(|e| err(format!("not a valid manifest: {e}")))?;
+        m.dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        m.validate().map_err(err)?;
+        Ok(m)
+    }
+
+    /// Load, or an empty manifest in `path`'s directory if the file does not exist.
+    pub fn load_or_empty(path: &Path) -> PolicyResult<Self> {
+        if path.exists() {
+            Self::load(path)
+        } else {
+            Ok(Manifest { dir: path.parent().map(Path::to_path_buf).unwrap_or_default(), ..Default::default() })
+        }
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        for (i, p) in self.policies.iter().enumerate() {
+            if self.policies[..i].iter().any(|q| q.name == p.name) {
+                return Err(format!("policy name '{}' appears twice", p.name));
+            }
+            if p.terrain != GENERALIST_TERRAIN && TerrainClass::from_name(&p.terrain).is_none() {
+                return Err(format!(
+                    "policy '{}': unknown terrain '{}' (expected one of {} or '{GENERALIST_TERRAIN}')",
+                    p.name,
+                    p.terrain,
+                    TerrainClass::ALL.map(|c| c.name()).join(", ")
+                ));
+            }
+        }
+        if let Some(d) = &self.default_policy {
+            if self.get(d).is_none() {
+                return Err(format!("default_policy '{d}' is not a listed policy"));
+            }
+        }
+        Ok(())
+    }
+
+    pub fn get(&self, name: &str) -> Option<&PolicyEntry> {
+        self.policies.iter().find(|p| p.name == name)
+    }
+    pub fn index_of(&self, name: &str) -> Option<usize> {
+        self.policies.iter().position(|p| p.name == name)
+    }
+    pub fn file_path(&self, entry: &PolicyEntry) -> PathBuf {
+        self.dir.join(&entry.file)
+    }
+
+    /// The specialist for a class, if the library has one.
+    pub fn specialist_for(&self, class: TerrainClass) -> Option<&PolicyEntry> {
+        self.policies.iter().find(|p| p.terrain_class() == Some(class))
+    }
+
+    /// Insert or replace an entry by name.
+    pub fn upsert(&mut self, entry: PolicyEntry) {
+        match self.policies.iter_mut().find(|p| p.name == entry.name) {
+            Some(p) => *p = entry,
+            None => self.policies.push(entry),
+        }
+    }
+
+    /// Write atomically (temp file + rename): a crash never leaves half a manifest.
+    pub fn save(&self, path: &Path) -> PolicyResult<()> {
+        let err = |msg: String| PolicyError::Manifest { path: path.display().to_string(), msg };
+        self.validate().map_err(err)?;
+        let text = toml::to_string_pretty(self).map_err(|e| err(e.to_string()))?;
+        let header = "# Policy library: one [[policy]] per ONNX file. Written by `loco-train export`;\n\
+                      # the controller checks each entry's contract (layout, joints, scale, pose, gains) at load.\n\n";
+        let tmp = path.with_extension("toml.tmp");
+        std::fs::write(&tmp, format!("{header}{text}")).map_err(|e| err(e.to_string()))?;
+        std::fs::rename(&tmp, path).map_err(|e| err(e.to_string()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn contract_lists_every_difference() {
+        let c = Contract::current(&ActuatorConfig::default());
+        let mut e = c.entry("flat", "flat", "flat.onnx");
+        assert!(c.differences(&e).is_empty());
+        e.joint_order.swap(0, 1);
+        e.kp = 40.0;
+        e.obs_dim = 48;
+        let d = c.differences(&e);
+        assert_eq!(d.len(), 3, "{d:?}");
+        let msg = c.check(&e).unwrap_err().to_string();
+        assert!(msg.contains("joint order differs from position 0"), "{msg}");
+        assert!(msg.contains("kp 40"), "{msg}");
+        assert!(msg.contains("observation size: policy has 48"), "{msg}");
+    }
+
+    #[test]
+    fn manifest_roundtrip_and_validation() {
+        let dir = std::env::temp_dir().join(format!("manifest-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("manifest.toml");
+        let c = Contract::current(&ActuatorConfig::default());
+        let mut m = Manifest::load_or_empty(&path).unwrap();
+        m.upsert(c.entry("flat", "flat", "flat.onnx"));
+        m.upsert(c.entry("generalist", "all", "generalist.onnx"));
+        m.default_policy = Some("generalist".into());
+        m.save(&path).unwrap();
+        let back = Manifest::load(&path).unwrap();
+        assert_eq!(back.policies, m.policies);
+        assert_eq!(back.specialist_for(TerrainClass::Flat).unwrap().name, "flat");
+        std::fs::write(&path, "[[policy]]\nname = 'x'\n").unwrap();
+        let e = Manifest::load(&path).unwrap_err().to_string();
+        assert!(e.contains("not a valid manifest"), "{e}");
+        let mut bad = m.clone();
+        bad.policies[0].terrain = "lava".into();
+        assert!(bad.save(&path).unwrap_err().to_string().contains("unknown terrain 'lava'"));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

@@ -1,0 +1,177 @@
+//! The observation contract (DESIGN.md, "Observation and action").
+//!
+//! Frame `o = [q - q_default (12), qdot (12), projected gravity (3),
+//! base linear velocity in base frame (3), base angular velocity in base frame (3)]`;
+//! policy input = 15 frames oldest first, then the command (vx, wz), then the
+//! previous action: 15 * 33 + 2 + 12 = 509 values. No scaling here: the empirical
+//! normalisation learned in training is baked into the ONNX graph.
+
+use loco_sim::spec::{DEFAULT_JOINT_POS, NUM_JOINTS};
+use loco_sim::RobotState;
+
+use crate::error::{PolicyError, PolicyResult};
+
+pub const FRAME_DIM: usize = 33;
+pub const HISTORY_LEN: usize = 15;
+pub const COMMAND_DIM: usize = 2;
+pub const ACTION_DIM: usize = NUM_JOINTS;
+pub const OBS_DIM: usize = HISTORY_LEN * FRAME_DIM + COMMAND_DIM + ACTION_DIM;
+/// Layout identifier stored in the manifest; bump it when anything above changes.
+pub const OBS_LAYOUT: &str = "anymal_d.proprio33.hist15.cmd2.act12.v1";
+
+/// Velocity command: forward speed vx [m/s] and yaw rate wz [rad/s].
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Command {
+    pub vx: f32,
+    pub wz: f32,
+}
+
+/// One proprioceptive frame, from the simulator state or from ROS messages.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ProprioFrame {
+    pub joint_pos: [f32; NUM_JOINTS],
+    pub joint_vel: [f32; NUM_JOINTS],
+    pub projected_gravity: [f32; 3],
+    pub base_lin_vel: [f32; 3],
+    pub base_ang_vel: [f32; 3],
+}
+
+impl ProprioFrame {
+    pub fn from_state(s: &RobotState) -> Self {
+        Self {
+            joint_pos: s.joint_pos,
+            joint_vel: s.joint_vel,
+            projected_gravity: s.projected_gravity,
+            base_lin_vel: s.base_lin_vel,
+            base_ang_vel: s.base_ang_vel,
+        }
+    }
+
+    /// The 33 observation values of this frame.
+    pub fn values(&self) -> [f32; FRAME_DIM] {
+        let mut o = [0.0; FRAME_DIM];
+        for j in 0..NUM_JOINTS {
+            o[j] = self.joint_pos[j] - DEFAULT_JOINT_POS[j];
+            o[NUM_JOINTS + j] = self.joint_vel[j];
+        }
+        o[24..27].copy_from_slice(&self.projected_gravity);
+        o[27..30].copy_from_slice(&self.base_lin_vel);
+        o[30..33].copy_from_slice(&self.base_ang_vel);
+        o
+    }
+
+    pub fn validate(&self) -> PolicyResult<()> {
+        let v = self.values();
+        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+            return Err(PolicyError::InvalidObservation(format!("frame value {i} is {}", v[i])));
+        }
+        Ok(())
+    }
+}
+
+/// The last `HISTORY_LEN` frames. After a reset the whole history is filled with
+/// the first frame (as Isaac Lab's history buffers do), so the first policy input
+/// looks like a robot that has been standing still.
+#[derive(Clone, Debug)]
+pub struct ObservationHistory {
+    frames: [[f32; FRAME_DIM]; HISTORY_LEN],
+    /// Index of the oldest frame.
+    head: usize,
+    started: bool,
+}
+
+impl Default for ObservationHistory {
+    fn default() -> Self {
+        Self { frames: [[0.0; FRAME_DIM]; HISTORY_LEN], head: 0, started: false }
+    }
+}
+
+impl ObservationHistory {
+    /// Forget everything: the next `push` fills the whole history.
+    pub fn reset(&mut self) {
+        self.started = false;
+        self.head = 0;
+    }
+
+    pub fn is_empty(&self) -> bool {
+        !self.started
+    }
+
+    pub fn push(&mut self, frame: &ProprioFrame) {
+        let v = frame.values();
+        if !self.started {
+            self.frames = [v; HISTORY_LEN];
+            self.head = 0;
+            self.started = true;
+        } else {
+            self.frames[self.head] = v;
+            self.head = (self.head + 1) % HISTORY_LEN;
+        }
+    }
+
+    /// Write the 509-value policy input into `out`.
+    pub fn write_input(&self, command: Command, prev_action: &[f32; ACTION_DIM], out: &mut [f32]) {
+        assert_eq!(out.len(), OBS_DIM, "policy input buffer must hold {OBS_DIM} values");
+        for k in 0..HISTORY_LEN {
+            let f = &self.frames[(self.head + k) % HISTORY_LEN];
+            out[k * FRAME_DIM..(k + 1) * FRAME_DIM].copy_from_slice(f);
+        }
+        let c = HISTORY_LEN * FRAME_DIM;
+        out[c] = command.vx;
+        out[c + 1] = command.wz;
+        out[c + COMMAND_DIM..].copy_from_slice(prev_action);
+    }
+
+    pub fn input(&self, command: Command, prev_action: &[f32; ACTION_DIM]) -> Vec<f32> {
+        let mut v = vec![0.0; OBS_DIM];
+        self.write_input(command, prev_action, &mut v);
+        v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame(x: f32) -> ProprioFrame {
+        ProprioFrame {
+            joint_pos: std::array::from_fn(|j| DEFAULT_JOINT_POS[j] + x),
+            joint_vel: [x; NUM_JOINTS],
+            projected_gravity: [0.0, 0.0, -1.0],
+            base_lin_vel: [x, 0.0, 0.0],
+            base_ang_vel: [0.0, 0.0, x],
+        }
+    }
+
+    #[test]
+    fn layout_is_509_oldest_first() {
+        assert_eq!(OBS_DIM, 509);
+        let mut h = ObservationHistory::default();
+        h.push(&frame(1.0));
+        let v = h.input(Command { vx: 0.7, wz: -0.2 }, &[0.5; 12]);
+        // Filled with the first frame.
+        for k in 0..HISTORY_LEN {
+            assert_eq!(v[k * FRAME_DIM], 1.0);
+        }
+        for i in 2..=16 {
+            h.push(&frame(i as f32));
+        }
+        let v = h.input(Command { vx: 0.7, wz: -0.2 }, &[0.5; 12]);
+        // Frames 2..16 pushed after 1: history holds 2..16, oldest first.
+        for k in 0..HISTORY_LEN {
+            assert!((v[k * FRAME_DIM] - (k + 2) as f32).abs() < 1e-5, "frame {k}: {}", v[k * FRAME_DIM]);
+            assert_eq!(v[k * FRAME_DIM + 26], -1.0);
+            assert_eq!(v[k * FRAME_DIM + 27], (k + 2) as f32);
+        }
+        assert_eq!(v[495], 0.7);
+        assert_eq!(v[496], -0.2);
+        assert!(v[497..].iter().all(|&a| a == 0.5));
+    }
+
+    #[test]
+    fn non_finite_frame_is_rejected() {
+        let mut f = frame(0.0);
+        f.joint_vel[3] = f32::NAN;
+        assert!(f.validate().unwrap_err().to_string().contains("frame value 15"));
+    }
+}

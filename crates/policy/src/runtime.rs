@@ -1,0 +1,123 @@
+//! ONNX inference through ONNX Runtime (`ort` with `load-dynamic`).
+//!
+//! The runtime library is not downloaded at build time (the build machines have no
+//! internet); it comes from the PyPI `onnxruntime` wheel that
+//! `launch_scripts/setup_venv.sh` installs into `.venv`. [`runtime_library`] finds
+//! it: `ORT_DYLIB_PATH` if set, else the wheel inside the repository's `.venv`.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use ort::session::Session;
+use ort::value::Tensor;
+
+use crate::error::{PolicyError, PolicyResult};
+use crate::obs::{ACTION_DIM, OBS_DIM};
+
+pub const INPUT_NAME: &str = "obs";
+pub const OUTPUT_NAME: &str = "actions";
+
+/// Path of `libonnxruntime.so`: `ORT_DYLIB_PATH`, or the wheel in `<repo>/.venv`.
+pub fn runtime_library() -> PolicyResult<PathBuf> {
+    if let Ok(p) = std::env::var("ORT_DYLIB_PATH") {
+        let p = PathBuf::from(p);
+        if p.is_file() {
+            return Ok(p);
+        }
+        return Err(PolicyError::Runtime(format!("ORT_DYLIB_PATH={} does not exist", p.display())));
+    }
+    let venv_lib = loco_sim::repo_root().join(".venv/lib");
+    if let Ok(pythons) = std::fs::read_dir(&venv_lib) {
+        for py in pythons.flatten() {
+            let capi = py.path().join("site-packages/onnxruntime/capi");
+            if let Ok(files) = std::fs::read_dir(&capi) {
+                for f in files.flatten() {
+                    let name = f.file_name().to_string_lossy().to_string();
+                    if name.starts_with("libonnxruntime.so") {
+                        return Ok(f.path());
+                    }
+                }
+            }
+        }
+    }
+    Err(PolicyError::Runtime(format!(
+        "libonnxruntime.so not found: run launch_scripts/setup_venv.sh (installs the onnxruntime wheel into {}) \
+         or set ORT_DYLIB_PATH",
+        loco_sim::repo_root().join(".venv").display()
+    )))
+}
+
+static ENVIRONMENT: OnceLock<Result<ort::environment::Environment, String>> = OnceLock::new();
+
+fn environment() -> PolicyResult<&'static ort::environment::Environment> {
+    ENVIRONMENT
+        .get_or_init(|| {
+            let lib = runtime_library().map_err(|e| e.to_string())?;
+            ort::init_from(&lib)
+                .map_err(|e| format!("cannot load {}: {e}", lib.display()))?
+                .with_name("loco")
+                .build()
+                .map_err(|e| e.to_string())
+        })
+        .as_ref()
+        .map_err(|e| PolicyError::Runtime(e.clone()))
+}
+
+/// One ONNX policy: input `obs` [N, 509] -> output `actions` [N, 12].
+pub struct OnnxPolicy {
+    session: Session,
+    path: PathBuf,
+}
+
+impl OnnxPolicy {
+    /// Load and check the graph's interface (names, widths); `threads` intra-op threads.
+    pub fn load(path: &Path, threads: usize) -> PolicyResult<Self> {
+        let file_err = |msg: String| PolicyError::PolicyFile { path: path.display().to_string(), msg };
+        if !path.is_file() {
+            return Err(file_err("no such file".into()));
+        }
+        let env = environment()?;
+        let session = Session::builder(env)
+            .and_then(|b| b.with_intra_threads(threads.max(1)).map_err(Into::into))
+            .and_then(|mut b| b.commit_from_file(path))
+            .map_err(|e| file_err(format!("not a loadable ONNX model: {e}")))?;
+        let inputs: Vec<String> = session.inputs().iter().map(|i| i.name().to_string()).collect();
+        let outputs: Vec<String> = session.outputs().iter().map(|o| o.name().to_string()).collect();
+        if inputs != [INPUT_NAME] || outputs != [OUTPUT_NAME] {
+            return Err(file_err(format!(
+                "expected input '{INPUT_NAME}' and output '{OUTPUT_NAME}', the graph has inputs {inputs:?} and outputs {outputs:?}"
+            )));
+        }
+        let mut policy = OnnxPolicy { session, path: path.to_path_buf() };
+        // Probe the widths with one zero observation: a graph built for another
+        // layout fails here, at load, not at the first control step.
+        let out = policy.run(&[0.0; OBS_DIM]).map_err(|e| file_err(format!("does not take [1, {OBS_DIM}] observations: {e}")))?;
+        if out.len() != ACTION_DIM {
+            return Err(file_err(format!("outputs {} actions per observation, expected {ACTION_DIM}", out.len())));
+        }
+        Ok(policy)
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Actions for a batch of observations (row-major [N, 509]) -> [N, 12].
+    pub fn run(&mut self, obs: &[f32]) -> PolicyResult<Vec<f32>> {
+        if obs.is_empty() || obs.len() % OBS_DIM != 0 {
+            return Err(PolicyError::InvalidObservation(format!(
+                "expected a multiple of {OBS_DIM} observation values, got {}",
+                obs.len()
+            )));
+        }
+        let n = obs.len() / OBS_DIM;
+        let input = Tensor::from_array(([n, OBS_DIM], obs.to_vec())).map_err(|e| PolicyError::Runtime(e.to_string()))?;
+        let outputs = self
+            .session
+            .run(ort::inputs![INPUT_NAME => input])
+            .map_err(|e| PolicyError::Runtime(e.to_string()))?;
+        let (_, data) =
+            outputs[OUTPUT_NAME].try_extract_tensor::<f32>().map_err(|e| PolicyError::Runtime(e.to_string()))?;
+        Ok(data.to_vec())
+    }
+}

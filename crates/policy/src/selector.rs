@@ -1,0 +1,116 @@
+//! Terrain class -> policy, with a dwell time so a noisy estimate cannot make the
+//! controller chatter between specialists.
+
+use loco_sim::TerrainClass;
+
+use crate::manifest::Manifest;
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Selection {
+    pub policy_index: usize,
+    pub policy_name: String,
+    pub terrain: TerrainClass,
+    /// True when the class has no specialist and the default policy was chosen.
+    pub fallback: bool,
+    pub switch_count: u32,
+}
+
+/// Picks the specialist for the estimated class once that class has been reported
+/// continuously for `dwell_s`; before the first estimate it picks the default.
+#[derive(Clone, Debug)]
+pub struct Selector {
+    manifest: Manifest,
+    dwell_s: f64,
+    current: Option<Selection>,
+    candidate: Option<(TerrainClass, f64)>,
+    switches: u32,
+}
+
+impl Selector {
+    pub fn new(manifest: Manifest, dwell_s: f64) -> Result<Self, String> {
+        if manifest.policies.is_empty() {
+            return Err("the policy manifest lists no policies".into());
+        }
+        Ok(Self { manifest, dwell_s, current: None, candidate: None, switches: 0 })
+    }
+
+    pub fn current(&self) -> Option<&Selection> {
+        self.current.as_ref()
+    }
+
+    fn choose(&self, class: TerrainClass) -> (usize, bool) {
+        if let Some(p) = self.manifest.specialist_for(class) {
+            return (self.manifest.index_of(&p.name).unwrap(), false);
+        }
+        let default = self.manifest.default_policy.as_deref().and_then(|d| self.manifest.index_of(d));
+        let generalist = self.manifest.policies.iter().position(|p| p.is_generalist());
+        (default.or(generalist).unwrap_or(0), true)
+    }
+
+    /// Feed one estimate at time `t` (s). Returns the new selection when it changed.
+    pub fn update(&mut self, class: TerrainClass, t: f64) -> Option<&Selection> {
+        let first = self.current.is_none();
+        if !first && self.current.as_ref().unwrap().terrain == class {
+            self.candidate = None;
+            return None;
+        }
+        let since = match self.candidate {
+            Some((c, since)) if c == class => since,
+            _ => {
+                self.candidate = Some((class, t));
+                t
+            }
+        };
+        if !first && t - since < self.dwell_s {
+            return None;
+        }
+        self.candidate = None;
+        let (index, fallback) = self.choose(class);
+        let changed_policy = self.current.as_ref().map(|c| c.policy_index != index).unwrap_or(true);
+        if changed_policy && !first {
+            self.switches += 1;
+        }
+        self.current = Some(Selection {
+            policy_index: index,
+            policy_name: self.manifest.policies[index].name.clone(),
+            terrain: class,
+            fallback,
+            switch_count: self.switches,
+        });
+        self.current.as_ref()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::manifest::Contract;
+    use loco_sim::ActuatorConfig;
+
+    fn manifest() -> Manifest {
+        let c = Contract::current(&ActuatorConfig::default());
+        let mut m = Manifest::default();
+        m.upsert(c.entry("flat", "flat", "flat.onnx"));
+        m.upsert(c.entry("oil", "flat_oil", "oil.onnx"));
+        m.upsert(c.entry("generalist", "all", "generalist.onnx"));
+        m.default_policy = Some("generalist".into());
+        m
+    }
+
+    #[test]
+    fn dwell_suppresses_chatter_and_fallback_is_flagged() {
+        let mut s = Selector::new(manifest(), 0.3).unwrap();
+        assert_eq!(s.update(TerrainClass::Flat, 0.0).unwrap().policy_name, "flat");
+        // A one-sample blip of oil does not switch.
+        assert!(s.update(TerrainClass::FlatOil, 0.1).is_none());
+        assert!(s.update(TerrainClass::Flat, 0.2).is_none());
+        assert!(s.update(TerrainClass::FlatOil, 0.3).is_none());
+        assert!(s.update(TerrainClass::FlatOil, 0.5).is_none());
+        let sel = s.update(TerrainClass::FlatOil, 0.61).unwrap().clone();
+        assert_eq!((sel.policy_name.as_str(), sel.switch_count, sel.fallback), ("oil", 1, false));
+        // No waves specialist: the default (generalist) serves, flagged as fallback.
+        s.update(TerrainClass::Waves, 1.0);
+        let sel = s.update(TerrainClass::Waves, 1.4).unwrap();
+        assert_eq!((sel.policy_name.as_str(), sel.fallback, sel.switch_count), ("generalist", true, 2));
+    }
+}

@@ -1,0 +1,169 @@
+//! Checkpoints: everything needed to resume training exactly where it stopped
+//! (network, Adam moments, adaptive learning rate, observation normaliser,
+//! curriculum grid, iteration and sample counters, configuration) and to export
+//! (a batch of recorded raw observations for the export equality check).
+//!
+//! File layout: `LOCOCKPT` magic, format version (u32 LE), JSON header length
+//! (u64 LE), the JSON header, then the f32 LE sections the header lists, in order.
+//! Written to a temporary file and renamed, so a kill never leaves half a file.
+
+use std::io::{Read, Write};
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::curriculum::GridCurriculum;
+use crate::nn::{Adam, Mlp};
+use crate::normalizer::Normalizer;
+use crate::ppo::{ActorCritic, Ppo};
+use crate::trainer::TrainConfig;
+
+const MAGIC: &[u8; 8] = b"LOCOCKPT";
+const FORMAT: u32 = 1;
+
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("checkpoint {path}: {msg}")]
+    Invalid { path: String, msg: String },
+    #[error("checkpoint {path}: {source}")]
+    Io { path: String, source: std::io::Error },
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Header {
+    pub config: TrainConfig,
+    pub iteration: u64,
+    pub samples: u64,
+    pub wall_clock_s: f64,
+    pub learning_rate: f64,
+    pub curriculum: GridCurriculum,
+    pub normalizer: Normalizer,
+    pub actor_dims: Vec<usize>,
+    pub critic_dims: Vec<usize>,
+    pub adam_steps: [u64; 3],
+    pub obs_sample_rows: usize,
+    /// (name, length) of each f32 section after the header.
+    pub sections: Vec<(String, usize)>,
+}
+
+#[derive(Clone, Debug)]
+pub struct Checkpoint {
+    pub header: Header,
+    pub ppo: Ppo,
+    /// Raw (unnormalised) policy inputs recorded in the last rollout, [rows, 509].
+    pub obs_sample: Vec<f32>,
+}
+
+impl Checkpoint {
+    pub fn save(&self, path: &Path) -> Result<(), CheckpointError> {
+        let io = |source| CheckpointError::Io { path: path.display().to_string(), source };
+        let p = &self.ppo;
+        let sections: Vec<(&str, &[f32])> = vec![
+            ("actor", &p.ac.actor.params),
+            ("critic", &p.ac.critic.params),
+            ("log_std", &p.ac.log_std),
+            ("adam_actor_m", &p.adam_actor.m),
+            ("adam_actor_v", &p.adam_actor.v),
+            ("adam_critic_m", &p.adam_critic.m),
+            ("adam_critic_v", &p.adam_critic.v),
+            ("adam_log_std_m", &p.adam_log_std.m),
+            ("adam_log_std_v", &p.adam_log_std.v),
+            ("obs_sample", &self.obs_sample),
+        ];
+        let mut header = self.header.clone();
+        header.sections = sections.iter().map(|(n, s)| (n.to_string(), s.len())).collect();
+        header.adam_steps = [p.adam_actor.t, p.adam_critic.t, p.adam_log_std.t];
+        header.learning_rate = p.learning_rate;
+        header.actor_dims = p.ac.actor.dims.clone();
+        header.critic_dims = p.ac.critic.dims.clone();
+        let json = serde_json::to_vec(&header).expect("header serialises");
+        let tmp = path.with_extension("tmp");
+        let mut f = std::io::BufWriter::new(std::fs::File::create(&tmp).map_err(io)?);
+        f.write_all(MAGIC).map_err(io)?;
+        f.write_all(&FORMAT.to_le_bytes()).map_err(io)?;
+        f.write_all(&(json.len() as u64).to_le_bytes()).map_err(io)?;
+        f.write_all(&json).map_err(io)?;
+        for (_, s) in &sections {
+            for v in s.iter() {
+                f.write_all(&v.to_le_bytes()).map_err(io)?;
+            }
+        }
+        f.into_inner().map_err(|e| io(e.into_error()))?.sync_all().map_err(io)?;
+        std::fs::rename(&tmp, path).map_err(io)
+    }
+
+    pub fn load(path: &Path) -> Result<Self, CheckpointError> {
+        let bad = |msg: String| CheckpointError::Invalid { path: path.display().to_string(), msg };
+        let mut bytes = Vec::new();
+        std::fs::File::open(path)
+            .and_then(|mut f| f.read_to_end(&mut bytes))
+            .map_err(|source| CheckpointError::Io { path: path.display().to_string(), source })?;
+        if bytes.len() < 8 || &bytes[..8] != MAGIC {
+            return Err(bad("not a loco-train checkpoint (bad magic)".into()));
+        }
+        if bytes.len() < 20 {
+            return Err(bad(format!("truncated: {} bytes, shorter than the file header", bytes.len())));
+        }
+        let format = u32::from_le_bytes(bytes[8..12].try_into().unwrap());
+        if format != FORMAT {
+            return Err(bad(format!("format version {format}, this build reads {FORMAT}")));
+        }
+        let hlen = u64::from_le_bytes(bytes[12..20].try_into().unwrap()) as usize;
+        let body = bytes.get(20..20usize.saturating_add(hlen)).ok_or_else(|| bad("truncated header".into()))?;
+        let header: Header = serde_json::from_slice(body).map_err(|e| bad(format!("corrupt header: {e}")))?;
+        let mut off = 20 + hlen;
+        let expected: usize = header.sections.iter().map(|(_, n)| n * 4).sum();
+        if bytes.len() - off != expected {
+            return Err(bad(format!(
+                "truncated or padded: {} data bytes after the header, the header lists {expected}",
+                bytes.len() - off
+            )));
+        }
+        let mut take = |name: &str, len: usize| -> Result<Vec<f32>, CheckpointError> {
+            let (n, l) = header
+                .sections
+                .iter()
+                .find(|(n, _)| n == name)
+                .ok_or_else(|| bad(format!("missing section {name}")))?
+                .clone();
+            let _ = n;
+            if len != usize::MAX && l != len {
+                return Err(bad(format!("section {name} has {l} values, expected {len}")));
+            }
+            let v = bytes[off..off + l * 4].chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
+            off += l * 4;
+            Ok(v)
+        };
+        let na = Mlp::<f32>::num_params(&header.actor_dims);
+        let nc = Mlp::<f32>::num_params(&header.critic_dims);
+        let act_dim = *header.actor_dims.last().ok_or_else(|| bad("empty actor dims".into()))?;
+        let actor = take("actor", na)?;
+        let critic = take("critic", nc)?;
+        let log_std = take("log_std", act_dim)?;
+        let mut adams = Vec::new();
+        for (k, len) in [na, na, nc, nc, act_dim, act_dim].into_iter().enumerate() {
+            let name = ["adam_actor_m", "adam_actor_v", "adam_critic_m", "adam_critic_v", "adam_log_std_m", "adam_log_std_v"][k];
+            adams.push(take(name, len)?);
+        }
+        let obs_sample = take("obs_sample", usize::MAX)?;
+        if let Some(i) = actor.iter().chain(&critic).chain(&log_std).position(|v| !v.is_finite()) {
+            return Err(bad(format!("network parameter {i} is not finite")));
+        }
+        let mk = |m: Vec<f32>, v: Vec<f32>, t: u64| Adam { m, v, t, ..Adam::new(0) };
+        let mut it = adams.into_iter();
+        let mut next = || it.next().unwrap();
+        let ppo = Ppo {
+            cfg: header.config.ppo.clone(),
+            ac: ActorCritic {
+                actor: Mlp { dims: header.actor_dims.clone(), params: actor },
+                critic: Mlp { dims: header.critic_dims.clone(), params: critic },
+                log_std,
+            },
+            adam_actor: mk(next(), next(), header.adam_steps[0]),
+            adam_critic: mk(next(), next(), header.adam_steps[1]),
+            adam_log_std: mk(next(), next(), header.adam_steps[2]),
+            learning_rate: header.learning_rate,
+        };
+        Ok(Self { header, ppo, obs_sample })
+    }
+}

@@ -1,0 +1,137 @@
+//! `export`: checkpoint -> `policies/<name>.onnx` + its `manifest.toml` entry (+ the
+//! run's log, plots and checkpoint under `policies/<name>/`).
+//!
+//! Nothing is overwritten until everything checked out: the ONNX file is written
+//! to a temporary name, run through ONNX Runtime on the checkpoint's recorded
+//! observations and compared with the training network (max |diff| <= 1e-5); a
+//! manifest entry of the same name with another contract is an error.
+
+use std::path::{Path, PathBuf};
+
+use loco_policy::runtime::{INPUT_NAME, OUTPUT_NAME};
+use loco_policy::{Contract, Manifest, OnnxPolicy, OBS_DIM};
+use loco_sim::spec::NUM_JOINTS;
+use serde::Serialize;
+
+use crate::checkpoint::Checkpoint;
+use crate::onnx::export_actor;
+
+/// Largest allowed |ONNX - training network| over the recorded observations.
+pub const EXPORT_TOLERANCE: f32 = 1e-5;
+
+#[derive(Debug, Serialize)]
+pub struct ExportReport {
+    pub name: String,
+    pub onnx: PathBuf,
+    pub manifest: PathBuf,
+    pub checked_observations: usize,
+    pub max_abs_diff: f32,
+    pub vx_range: [f32; 2],
+    pub wz_range: [f32; 2],
+    pub iteration: u64,
+}
+
+pub fn export(checkpoint: &Path, policies_dir: &Path, name: &str, terrain: Option<&str>) -> Result<ExportReport, String> {
+    let ck = Checkpoint::load(checkpoint).map_err(|e| e.to_string())?;
+    let h = &ck.header;
+    let ac = &ck.ppo.ac;
+    if ac.actor.dims[0] != OBS_DIM || ac.act_dim() != NUM_JOINTS {
+        return Err(format!(
+            "checkpoint network is [{} -> {}], this build's contract is [{OBS_DIM} -> {NUM_JOINTS}]",
+            ac.actor.dims[0],
+            ac.act_dim()
+        ));
+    }
+    let contract = Contract::current(&h.config.task.env.actuator);
+    let manifest_path = policies_dir.join("manifest.toml");
+    let mut manifest = Manifest::load_or_empty(&manifest_path).map_err(|e| e.to_string())?;
+    let terrain = terrain.map(str::to_string).unwrap_or_else(|| match h.config.task.terrain {
+        Some(c) => c.name().to_string(),
+        None => loco_policy::manifest::GENERALIST_TERRAIN.to_string(),
+    });
+    if let Some(old) = manifest.get(name) {
+        let diff = contract.differences(old);
+        if !diff.is_empty() {
+            return Err(format!(
+                "{} already has a policy '{name}' with another contract; nothing was written. Differences:\n  {}\n\
+                 Export under another --name, or remove that entry first.",
+                manifest_path.display(),
+                diff.join("\n  ")
+            ));
+        }
+    }
+    let rows = ck.obs_sample.len() / OBS_DIM;
+    if rows == 0 {
+        return Err(format!("{}: the checkpoint holds no recorded observations to check the export on", checkpoint.display()));
+    }
+    let (offset, divisor) = h.normalizer.affine();
+    let bounds = h.curriculum.bounds();
+    let meta = vec![
+        ("policy_name".to_string(), name.to_string()),
+        ("terrain".to_string(), terrain.clone()),
+        ("obs_layout".to_string(), contract.obs_layout.clone()),
+        ("joint_order".to_string(), contract.joint_order.join(",")),
+        ("iteration".to_string(), h.iteration.to_string()),
+    ];
+    let bytes = export_actor(&ac.actor, &offset, &divisor, INPUT_NAME, OUTPUT_NAME, &meta);
+    std::fs::create_dir_all(policies_dir).map_err(|e| format!("{}: {e}", policies_dir.display()))?;
+    let onnx_path = policies_dir.join(format!("{name}.onnx"));
+    let tmp = policies_dir.join(format!(".{name}.onnx.tmp"));
+    std::fs::write(&tmp, &bytes).map_err(|e| format!("{}: {e}", tmp.display()))?;
+    let check = (|| {
+        let mut rt = OnnxPolicy::load(&tmp, 1).map_err(|e| e.to_string())?;
+        let got = rt.run(&ck.obs_sample).map_err(|e| e.to_string())?;
+        let mut normed = ck.obs_sample.clone();
+        h.normalizer.apply(&mut normed);
+        let want = ac.actor.predict(&normed, rows);
+        Ok::<f32, String>(got.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max))
+    })();
+    let max_abs_diff = match check {
+        Ok(d) if d <= EXPORT_TOLERANCE => d,
+        Ok(d) => {
+            std::fs::remove_file(&tmp).ok();
+            return Err(format!("exported ONNX differs from the training network by {d} (> {EXPORT_TOLERANCE}); nothing was written"));
+        }
+        Err(e) => {
+            std::fs::remove_file(&tmp).ok();
+            return Err(format!("exported ONNX could not be checked ({e}); nothing was written"));
+        }
+    };
+    std::fs::rename(&tmp, &onnx_path).map_err(|e| e.to_string())?;
+    let mut entry = contract.entry(name, &terrain, &format!("{name}.onnx"));
+    entry.vx_range = bounds.vx;
+    entry.wz_range = bounds.wz;
+    entry.training_command = h.config.command_line.clone();
+    entry.git_revision = h.config.git_revision.clone();
+    entry.iterations = h.iteration;
+    entry.samples = h.samples;
+    entry.wall_clock_s = (h.wall_clock_s * 10.0).round() / 10.0;
+    manifest.upsert(entry);
+    if terrain == loco_policy::manifest::GENERALIST_TERRAIN {
+        manifest.default_policy = Some(name.to_string());
+    }
+    manifest.save(&manifest_path).map_err(|e| e.to_string())?;
+    // Ship the run's evidence beside the policy: log, plots, latest checkpoint.
+    let report_dir = policies_dir.join(name);
+    std::fs::create_dir_all(&report_dir).map_err(|e| e.to_string())?;
+    let run_dir = checkpoint.parent().unwrap_or(Path::new("."));
+    for f in ["train_log.csv", "return.png", "curriculum.png"] {
+        let src = run_dir.join(f);
+        if src.exists() && src.canonicalize().ok() != report_dir.join(f).canonicalize().ok() {
+            std::fs::copy(&src, report_dir.join(f)).map_err(|e| format!("{}: {e}", src.display()))?;
+        }
+    }
+    if checkpoint.canonicalize().ok() != report_dir.join("checkpoint.bin").canonicalize().ok() {
+        std::fs::copy(checkpoint, report_dir.join("checkpoint.bin")).map_err(|e| e.to_string())?;
+    }
+    Ok(ExportReport {
+        name: name.to_string(),
+        onnx: onnx_path,
+        manifest: manifest_path,
+        checked_observations: rows,
+        max_abs_diff,
+        vx_range: bounds.vx,
+        wz_range: bounds.wz,
+        iteration: h.iteration,
+    })
+}

@@ -1,0 +1,336 @@
+//! `loco-train`: train, export, play, bench. Run `loco-train <subcommand> --help`.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use loco_policy::Command;
+use loco_sim::{EnvConfig, RobotModel, TerrainClass};
+use loco_train::checkpoint::Checkpoint;
+use loco_train::plot;
+use loco_train::ppo::PpoConfig;
+use loco_train::rewards::RewardTable;
+use loco_train::task::TaskConfig;
+use loco_train::trainer::{CsvLog, RunFiles, TrainConfig, Trainer};
+
+#[derive(Parser)]
+#[command(name = "loco-train", about = "Train, export, play and benchmark ANYmal-D locomotion policies (PPO, no ROS)")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Train a specialist (--terrain CLASS) or the generalist (--terrain all) with PPO.
+    Train(TrainArgs),
+    /// Export a checkpoint to policies/<name>.onnx and its manifest entry, checked through ONNX Runtime.
+    Export(ExportArgs),
+    /// Run an ONNX policy in-process on a terrain with a fixed command; report tracking and gait.
+    Play(PlayArgs),
+    /// Measure rollout samples/s and PPO update time.
+    Bench(BenchArgs),
+}
+
+#[derive(clap::Args)]
+struct TrainArgs {
+    /// Terrain class (flat, flat_oil, waves, stepping_stones, boxes) or `all` (the generalist).
+    #[arg(long)]
+    terrain: String,
+    /// Run name (default: the terrain, or `generalist` for all).
+    #[arg(long)]
+    name: Option<String>,
+    /// Output directory (default: runs/<name>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long, default_value_t = 512)]
+    envs: usize,
+    /// Steps per env per iteration.
+    #[arg(long, default_value_t = 24)]
+    steps: usize,
+    /// Stop after this many iterations in total (a resumed run counts its past ones).
+    #[arg(long, default_value_t = 1500)]
+    iterations: u64,
+    /// Stop after this much wall-clock time in this invocation, minutes.
+    #[arg(long)]
+    minutes: Option<f64>,
+    #[arg(long, default_value_t = 25)]
+    checkpoint_every: u64,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Reward table: `paper` (shipped: air-time form of r_air) or `as_written`.
+    #[arg(long, default_value = "paper")]
+    rewards: String,
+    /// Continue from <out>/checkpoint.bin.
+    #[arg(long)]
+    resume: bool,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// No progress bar (logs one line per iteration instead).
+    #[arg(long)]
+    no_progress: bool,
+}
+
+#[derive(clap::Args)]
+struct ExportArgs {
+    /// Checkpoint file (runs/<name>/checkpoint.bin).
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Policy name (default: the run's name).
+    #[arg(long)]
+    name: Option<String>,
+    /// Policy library directory.
+    #[arg(long, default_value = "policies")]
+    policies: PathBuf,
+}
+
+#[derive(clap::Args)]
+struct PlayArgs {
+    #[arg(long)]
+    policy: PathBuf,
+    #[arg(long, default_value = "flat")]
+    terrain: String,
+    #[arg(long, default_value_t = 1.0)]
+    vx: f32,
+    #[arg(long, default_value_t = 0.0)]
+    wz: f32,
+    #[arg(long, default_value_t = 20.0)]
+    seconds: f32,
+    /// Override the terrain's nominal friction.
+    #[arg(long)]
+    friction: Option<f32>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Tracking and gait are measured after this warm-up, s.
+    #[arg(long, default_value_t = 1.0)]
+    warmup: f32,
+    /// One JSON line on stdout (otherwise a readable report).
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args)]
+struct BenchArgs {
+    #[arg(long, default_value_t = 512)]
+    envs: usize,
+    #[arg(long, default_value_t = 24)]
+    steps: usize,
+    #[arg(long, default_value_t = 3)]
+    iterations: usize,
+    #[arg(long, default_value = "flat")]
+    terrain: String,
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+fn parse_terrain(s: &str) -> Result<Option<TerrainClass>, String> {
+    if s == "all" {
+        return Ok(None);
+    }
+    TerrainClass::from_name(s).map(Some).ok_or_else(|| {
+        format!("unknown terrain '{s}': expected one of {} or 'all'", TerrainClass::ALL.map(|c| c.name()).join(", "))
+    })
+}
+
+fn load_model() -> Result<Arc<RobotModel>, String> {
+    RobotModel::anymal_d().map(Arc::new).map_err(|e| e.to_string())
+}
+
+fn set_threads(t: Option<usize>) {
+    if let Some(t) = t {
+        rayon::ThreadPoolBuilder::new().num_threads(t).build_global().ok();
+    }
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let r = match cli.cmd {
+        Cmd::Train(a) => train(a),
+        Cmd::Export(a) => export(a),
+        Cmd::Play(a) => play(a),
+        Cmd::Bench(a) => bench(a),
+    };
+    if let Err(e) = r {
+        eprintln!("error: {e}");
+        std::process::exit(1);
+    }
+}
+
+fn write_plots(files: &RunFiles, trainer: &Trainer) {
+    let title = &trainer.cfg.name;
+    let r = plot::read_return_curve(&files.log()).and_then(|pts| plot::plot_return_curve(&pts, title, &files.return_plot()));
+    let c = plot::plot_curriculum(&trainer.task.curriculum, title, &files.curriculum_plot());
+    for e in [r, c].into_iter().filter_map(Result::err) {
+        eprintln!("warning: plot skipped: {e}");
+    }
+}
+
+fn train(a: TrainArgs) -> Result<(), String> {
+    set_threads(a.threads);
+    let terrain = parse_terrain(&a.terrain)?;
+    let rewards = RewardTable::by_name(&a.rewards).ok_or(format!("unknown reward table '{}': paper or as_written", a.rewards))?;
+    let name = a.name.clone().unwrap_or_else(|| terrain.map(|c| c.name().to_string()).unwrap_or("generalist".into()));
+    let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(&name));
+    let files = RunFiles { dir: out.clone() };
+    let model = load_model()?;
+    let mut trainer = if a.resume {
+        let ck = Checkpoint::load(&files.checkpoint()).map_err(|e| format!("--resume: {e}"))?;
+        let want = terrain;
+        if ck.header.config.task.terrain != want {
+            return Err(format!(
+                "--resume: the checkpoint trains terrain {:?}, not {:?}",
+                ck.header.config.task.terrain.map(|c| c.name()),
+                want.map(|c| c.name())
+            ));
+        }
+        Trainer::resume(model, ck).map_err(|e| e.to_string())?
+    } else {
+        if files.checkpoint().exists() {
+            return Err(format!(
+                "{} already holds a run; pass --resume to continue it or --out for a new directory",
+                out.display()
+            ));
+        }
+        let cfg = TrainConfig {
+            name: name.clone(),
+            task: TaskConfig::new(a.envs, terrain, rewards),
+            ppo: PpoConfig::default(),
+            steps_per_env: a.steps,
+            checkpoint_every: a.checkpoint_every,
+            seed: a.seed,
+            command_line: std::env::args().collect::<Vec<_>>().join(" "),
+            git_revision: loco_train::git_revision(),
+        };
+        Trainer::new(model, cfg).map_err(|e| e.to_string())?
+    };
+    std::fs::create_dir_all(&out).map_err(|e| format!("{}: {e}", out.display()))?;
+    let mut log = CsvLog::open(&files.log(), &trainer.term_names, a.resume.then_some(trainer.iteration))
+        .map_err(|e| format!("{}: {e}", files.log().display()))?;
+    let start = Instant::now();
+    let first = trainer.iteration;
+    let total = a.iterations.max(first);
+    let bar = if a.no_progress { ProgressBar::hidden() } else { ProgressBar::new(total) };
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} [{elapsed_precise} eta {eta_precise}] {bar:30} {pos}/{len} it  {msg}")
+            .unwrap(),
+    );
+    bar.set_prefix(trainer.cfg.name.clone());
+    bar.set_position(first);
+    eprintln!(
+        "training '{}' on {} with {} envs x {} steps, {} parameters; output {}",
+        trainer.cfg.name,
+        a.terrain,
+        trainer.task.len(),
+        trainer.cfg.steps_per_env,
+        trainer.ppo.ac.num_params(),
+        out.display()
+    );
+    while trainer.iteration < total {
+        if a.minutes.is_some_and(|m| start.elapsed().as_secs_f64() > m * 60.0) {
+            eprintln!("wall-clock budget of {} min reached", a.minutes.unwrap());
+            break;
+        }
+        let l = trainer.iterate().map_err(|e| e.to_string())?;
+        log.write(&l, &trainer.last_terms).map_err(|e| e.to_string())?;
+        let msg = format!(
+            "ret {:.2} len {:.1}s fall {:.2} | cells {} vx [{:.2},{:.2}] wz [{:.2},{:.2}] | lr {:.1e} kl {:.4} std {:.2} | {:.0} samp/s",
+            l.mean_return, l.mean_episode_s, l.fall_rate, l.unlocked_cells, l.vx_min, l.vx_max, l.wz_min, l.wz_max,
+            l.learning_rate, l.kl, l.action_std, l.samples_per_s
+        );
+        if a.no_progress {
+            eprintln!("it {} {msg}", l.iteration);
+        }
+        bar.set_message(msg);
+        bar.set_position(trainer.iteration);
+        if trainer.iteration % trainer.cfg.checkpoint_every == 0 || trainer.iteration == total {
+            trainer.checkpoint().save(&files.checkpoint()).map_err(|e| e.to_string())?;
+            write_plots(&files, &trainer);
+        }
+    }
+    trainer.checkpoint().save(&files.checkpoint()).map_err(|e| e.to_string())?;
+    write_plots(&files, &trainer);
+    bar.finish();
+    eprintln!(
+        "done: {} iterations, {} samples, {:.1} min of training in total; checkpoint {}",
+        trainer.iteration,
+        trainer.samples,
+        trainer.wall_clock_s / 60.0,
+        files.checkpoint().display()
+    );
+    Ok(())
+}
+
+fn export(a: ExportArgs) -> Result<(), String> {
+    let name = match a.name {
+        Some(n) => n,
+        None => Checkpoint::load(&a.checkpoint).map_err(|e| e.to_string())?.header.config.name,
+    };
+    let r = loco_train::export::export(&a.checkpoint, &a.policies, &name, None)?;
+    println!("{}", serde_json::to_string(&r).unwrap());
+    Ok(())
+}
+
+fn play(a: PlayArgs) -> Result<(), String> {
+    let terrain = parse_terrain(&a.terrain)?.ok_or("play needs one terrain class, not 'all'")?;
+    let cmd = Command { vx: a.vx, wz: a.wz };
+    if !(cmd.vx.is_finite() && cmd.wz.is_finite()) {
+        return Err("the command must be finite".into());
+    }
+    let args = loco_train::play::PlayArgs {
+        policy: Path::new(&a.policy),
+        terrain,
+        friction: a.friction,
+        command: cmd,
+        seconds: a.seconds,
+        seed: a.seed,
+        warmup_s: a.warmup,
+    };
+    let r = loco_train::play::play(load_model()?, EnvConfig::default(), &args)?;
+    if a.json {
+        println!("{}", serde_json::to_string(&r).unwrap());
+    } else {
+        println!("{}", serde_json::to_string_pretty(&r).unwrap());
+    }
+    Ok(())
+}
+
+fn bench(a: BenchArgs) -> Result<(), String> {
+    set_threads(a.threads);
+    let terrain = parse_terrain(&a.terrain)?;
+    let cfg = TrainConfig {
+        name: "bench".into(),
+        task: TaskConfig::new(a.envs, terrain, RewardTable::paper()),
+        ppo: PpoConfig::default(),
+        steps_per_env: a.steps,
+        checkpoint_every: u64::MAX,
+        seed: 7,
+        command_line: String::new(),
+        git_revision: String::new(),
+    };
+    let mut t = Trainer::new(load_model()?, cfg).map_err(|e| e.to_string())?;
+    // One warm-up iteration (allocations, page faults), then measure.
+    t.iterate().map_err(|e| e.to_string())?;
+    let (mut c, mut u) = (0.0, 0.0);
+    for _ in 0..a.iterations {
+        c += t.collect().map_err(|e| e.to_string())?;
+        u += t.update().1;
+    }
+    let n = a.iterations as f64;
+    let samples = (a.envs * a.steps) as f64;
+    let json = serde_json::json!({
+        "envs": a.envs, "steps_per_env": a.steps, "samples_per_iteration": samples, "terrain": a.terrain,
+        "threads": rayon::current_num_threads(),
+        "rollout_samples_per_s": samples * n / c,
+        "collect_s_per_iteration": c / n,
+        "update_s_per_iteration": u / n,
+        "collect_share": c / (c + u),
+        "update_share": u / (c + u),
+        "end_to_end_samples_per_s": samples * n / (c + u),
+        "update": {"epochs": 5, "minibatches": 4, "params": t.ppo.ac.num_params()},
+    });
+    println!("{json}");
+    Ok(())
+}

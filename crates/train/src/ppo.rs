@@ -1,0 +1,511 @@
+//! PPO as rsl_rl does it (and as the paper's Table sets it): act, store the step,
+//! compute GAE returns, update with clipped surrogate + clipped value loss + entropy,
+//! KL-adaptive learning rate, global gradient-norm clipping.
+//!
+//! Read top to bottom: [`PpoConfig`] (the Table), [`ActorCritic`] (the two MLPs and
+//! the learned log-std), [`Rollout`] (storage + [`compute_gae`]), [`ppo_loss`] (loss
+//! and its gradient, checked by finite differences in the tests), [`Ppo::update`].
+
+use rand::Rng;
+use rand_distr::{Distribution, StandardNormal};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::nn::{Adam, Mlp, Real};
+
+/// PPO hyperparameters (defaults: the paper's Table; rsl_rl's for the rest).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PpoConfig {
+    pub clip: f64,
+    pub learning_rate: f64,
+    pub gamma: f64,
+    pub lambda: f64,
+    pub desired_kl: f64,
+    pub entropy_coef: f64,
+    pub value_coef: f64,
+    pub max_grad_norm: f64,
+    pub epochs: usize,
+    pub minibatches: usize,
+    pub hidden: Vec<usize>,
+    pub init_std: f64,
+    /// rsl_rl bounds for the adaptive learning rate.
+    pub lr_min: f64,
+    pub lr_max: f64,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        Self {
+            clip: 0.2,
+            learning_rate: 1e-3,
+            gamma: 0.99,
+            lambda: 0.95,
+            desired_kl: 0.01,
+            entropy_coef: 0.005,
+            value_coef: 1.0,
+            max_grad_norm: 1.0,
+            epochs: 5,
+            minibatches: 4,
+            hidden: vec![256, 256, 128],
+            init_std: 1.0,
+            lr_min: 1e-5,
+            lr_max: 1e-2,
+        }
+    }
+}
+
+/// Actor (Gaussian mean), critic (value) and the state-independent log std.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ActorCritic<T: Real> {
+    pub actor: Mlp<T>,
+    pub critic: Mlp<T>,
+    pub log_std: Vec<T>,
+}
+
+impl<T: Real> ActorCritic<T> {
+    pub fn new(obs_dim: usize, act_dim: usize, hidden: &[usize], init_std: f64, rng: &mut impl Rng) -> Self {
+        let dims = |out: usize| [&[obs_dim][..], hidden, &[out]].concat();
+        Self {
+            actor: Mlp::new(&dims(act_dim), 0.01, rng),
+            critic: Mlp::new(&dims(1), 1.0, rng),
+            log_std: vec![T::from_f64(init_std.ln()); act_dim],
+        }
+    }
+    pub fn obs_dim(&self) -> usize {
+        self.actor.dims[0]
+    }
+    pub fn act_dim(&self) -> usize {
+        self.log_std.len()
+    }
+    pub fn num_params(&self) -> usize {
+        self.actor.params.len() + self.critic.params.len() + self.log_std.len()
+    }
+    pub fn cast<U: Real>(&self) -> ActorCritic<U> {
+        ActorCritic {
+            actor: self.actor.cast(),
+            critic: self.critic.cast(),
+            log_std: self.log_std.iter().map(|v| U::from_f64(v.to_f64())).collect(),
+        }
+    }
+}
+
+/// Gradient of the loss, laid out like [`ActorCritic`].
+#[derive(Clone, Debug)]
+pub struct Grads<T> {
+    pub actor: Vec<T>,
+    pub critic: Vec<T>,
+    pub log_std: Vec<T>,
+}
+
+impl<T: Real> Grads<T> {
+    pub fn norm(&self) -> f64 {
+        self.actor.iter().chain(&self.critic).chain(&self.log_std).map(|g| g.to_f64() * g.to_f64()).sum::<f64>().sqrt()
+    }
+    fn scale(&mut self, s: T) {
+        for g in self.actor.iter_mut().chain(self.critic.iter_mut()).chain(self.log_std.iter_mut()) {
+            *g = *g * s;
+        }
+    }
+}
+
+/// One minibatch as the loss sees it (row-major, `n` rows).
+pub struct Batch<'a, T> {
+    pub obs: &'a [T],
+    pub actions: &'a [T],
+    pub old_log_prob: &'a [T],
+    pub old_values: &'a [T],
+    pub advantages: &'a [T],
+    pub returns: &'a [T],
+    pub old_mean: &'a [T],
+    pub old_std: &'a [T],
+    pub n: usize,
+}
+
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
+pub struct LossStats {
+    pub total: f64,
+    pub surrogate: f64,
+    pub value: f64,
+    pub entropy: f64,
+    /// Mean KL(old || new) over the batch.
+    pub kl: f64,
+    pub clip_fraction: f64,
+}
+
+const HALF_LN_2PI: f64 = 0.918_938_533_204_672_7;
+
+/// Gaussian log-density of `a` under N(mu, exp(ls)^2), summed over the action dims.
+pub fn log_prob<T: Real>(a: &[T], mu: &[T], log_std: &[T]) -> T {
+    let mut s = T::zero();
+    for j in 0..a.len() {
+        let z = (a[j] - mu[j]) / log_std[j].exp();
+        s += T::from_f64(-0.5) * z * z - log_std[j] - T::from_f64(HALF_LN_2PI);
+    }
+    s
+}
+
+/// The PPO loss (rsl_rl's form) and its exact gradient.
+///
+/// `L = mean(max(-A r, -A clip(r, 1-e, 1+e))) + c_v mean(max((V-R)^2, (Vc-R)^2))
+///      - c_e mean(entropy)`, with `r = exp(logp - logp_old)` and
+/// `Vc = V_old + clip(V - V_old, -e, e)`.
+pub fn ppo_loss<T: Real>(ac: &ActorCritic<T>, b: &Batch<T>, cfg: &PpoConfig) -> (LossStats, Grads<T>) {
+    let (n, na) = (b.n, ac.act_dim());
+    let inv_n = T::from_f64(1.0 / n as f64);
+    let clip = T::from_f64(cfg.clip);
+    let (actor_part, critic_part) = rayon::join(
+        || {
+            let (mu, cache) = ac.actor.forward(b.obs, n);
+            let std: Vec<T> = ac.log_std.iter().map(|l| l.exp()).collect();
+            let mut d_mu = vec![T::zero(); n * na];
+            let mut d_ls = vec![T::zero(); na];
+            let (mut surr, mut kl, mut clipped) = (0.0, 0.0, 0usize);
+            for i in 0..n {
+                let (a, m) = (&b.actions[i * na..(i + 1) * na], &mu[i * na..(i + 1) * na]);
+                let lp = log_prob(a, m, &ac.log_std);
+                let ratio = (lp - b.old_log_prob[i]).exp();
+                let adv = b.advantages[i];
+                let unclipped = -adv * ratio;
+                let clipped_r = ratio.max(T::one() - clip).min(T::one() + clip);
+                let clipped_v = -adv * clipped_r;
+                // Gradient flows only through the branch the max picks (ties: unclipped).
+                let d_lp = if unclipped >= clipped_v {
+                    surr += unclipped.to_f64();
+                    -adv * ratio * inv_n
+                } else {
+                    surr += clipped_v.to_f64();
+                    clipped += 1;
+                    T::zero()
+                };
+                for j in 0..na {
+                    let s2 = std[j] * std[j];
+                    let diff = a[j] - m[j];
+                    // d logp / d mu = (a - mu) / s^2; d logp / d log s = (a - mu)^2 / s^2 - 1
+                    d_mu[i * na + j] = d_lp * diff / s2;
+                    d_ls[j] += d_lp * (diff * diff / s2 - T::one());
+                    let (mo, so) = (b.old_mean[i * na + j].to_f64(), b.old_std[i * na + j].to_f64());
+                    let (mn, sn) = (m[j].to_f64(), std[j].to_f64());
+                    kl += (sn / so).ln() + (so * so + (mo - mn).powi(2)) / (2.0 * sn * sn) - 0.5;
+                }
+            }
+            // Entropy of a diagonal Gaussian: sum_j (log s_j + 0.5 ln(2 pi e)); its
+            // gradient w.r.t. each log s_j is 1.
+            let entropy: f64 = ac.log_std.iter().map(|l| l.to_f64() + HALF_LN_2PI + 0.5).sum();
+            for g in &mut d_ls {
+                *g += T::from_f64(-cfg.entropy_coef);
+            }
+            let mut g_actor = vec![T::zero(); ac.actor.params.len()];
+            ac.actor.backward(&cache, &d_mu, &mut g_actor);
+            (surr / n as f64, kl / n as f64, clipped as f64 / n as f64, entropy, g_actor, d_ls)
+        },
+        || {
+            let (v, cache) = ac.critic.forward(b.obs, n);
+            let mut d_v = vec![T::zero(); n];
+            let mut vloss = 0.0;
+            let cv = T::from_f64(cfg.value_coef);
+            for i in 0..n {
+                let (vi, vo, ret) = (v[i], b.old_values[i], b.returns[i]);
+                let delta = vi - vo;
+                let inside = delta > -clip && delta < clip;
+                let vc = vo + delta.max(-clip).min(clip);
+                let (l1, l2) = ((vi - ret) * (vi - ret), (vc - ret) * (vc - ret));
+                let two = T::from_f64(2.0);
+                d_v[i] = if l1 >= l2 {
+                    vloss += l1.to_f64();
+                    two * (vi - ret) * cv * inv_n
+                } else {
+                    vloss += l2.to_f64();
+                    if inside {
+                        two * (vc - ret) * cv * inv_n
+                    } else {
+                        T::zero()
+                    }
+                };
+            }
+            let mut g_critic = vec![T::zero(); ac.critic.params.len()];
+            ac.critic.backward(&cache, &d_v, &mut g_critic);
+            (vloss / n as f64, g_critic)
+        },
+    );
+    let (surrogate, kl, clip_fraction, entropy, g_actor, g_ls) = actor_part;
+    let (value, g_critic) = critic_part;
+    let total = surrogate + cfg.value_coef * value - cfg.entropy_coef * entropy;
+    (
+        LossStats { total, surrogate, value, entropy, kl, clip_fraction },
+        Grads { actor: g_actor, critic: g_critic, log_std: g_ls },
+    )
+}
+
+/// Generalised advantage estimation over a [steps, envs] rollout (rsl_rl's
+/// `compute_returns`): `delta = r + gamma V' (1 - done) - V`,
+/// `A = delta + gamma lambda (1 - done) A'`, `R = A + V`.
+pub fn compute_gae(
+    rewards: &[f32],
+    dones: &[bool],
+    values: &[f32],
+    last_values: &[f32],
+    envs: usize,
+    gamma: f32,
+    lambda: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    let steps = rewards.len() / envs;
+    let mut adv = vec![0.0; rewards.len()];
+    let mut ret = vec![0.0; rewards.len()];
+    for e in 0..envs {
+        let mut next_adv = 0.0;
+        let mut next_value = last_values[e];
+        for t in (0..steps).rev() {
+            let i = t * envs + e;
+            let not_done = if dones[i] { 0.0 } else { 1.0 };
+            let delta = rewards[i] + gamma * next_value * not_done - values[i];
+            next_adv = delta + gamma * lambda * not_done * next_adv;
+            adv[i] = next_adv;
+            ret[i] = next_adv + values[i];
+            next_value = values[i];
+        }
+    }
+    (adv, ret)
+}
+
+/// Rollout storage for one iteration: [steps, envs], env-minor.
+#[derive(Default)]
+pub struct Rollout {
+    pub envs: usize,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub obs: Vec<f32>,
+    pub actions: Vec<f32>,
+    pub log_prob: Vec<f32>,
+    pub values: Vec<f32>,
+    pub rewards: Vec<f32>,
+    pub dones: Vec<bool>,
+    pub mean: Vec<f32>,
+    pub std: Vec<f32>,
+}
+
+impl Rollout {
+    pub fn new(envs: usize, obs_dim: usize, act_dim: usize) -> Self {
+        Self { envs, obs_dim, act_dim, ..Default::default() }
+    }
+    pub fn clear(&mut self) {
+        self.obs.clear();
+        self.actions.clear();
+        self.log_prob.clear();
+        self.values.clear();
+        self.rewards.clear();
+        self.dones.clear();
+        self.mean.clear();
+        self.std.clear();
+    }
+    pub fn len(&self) -> usize {
+        self.values.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.values.is_empty()
+    }
+}
+
+/// What one `act` call returns for a batch of envs.
+pub struct Acted {
+    pub actions: Vec<f32>,
+    pub mean: Vec<f32>,
+    pub values: Vec<f32>,
+    pub log_prob: Vec<f32>,
+}
+
+/// Rows per parallel forward chunk during rollouts.
+const ACT_CHUNK: usize = 128;
+
+/// PPO state: the network, its optimiser and the adaptive learning rate.
+#[derive(Clone, Debug)]
+pub struct Ppo {
+    pub cfg: PpoConfig,
+    pub ac: ActorCritic<f32>,
+    pub adam_actor: Adam,
+    pub adam_critic: Adam,
+    pub adam_log_std: Adam,
+    pub learning_rate: f64,
+}
+
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
+pub struct UpdateStats {
+    pub surrogate: f64,
+    pub value: f64,
+    pub entropy: f64,
+    pub kl: f64,
+    pub clip_fraction: f64,
+    pub grad_norm: f64,
+    /// Learning rate after the update (KL-adapted per minibatch).
+    pub learning_rate: f64,
+    pub lr_min_seen: f64,
+    pub lr_max_seen: f64,
+    pub mean_std: f64,
+}
+
+impl Ppo {
+    pub fn new(cfg: PpoConfig, obs_dim: usize, act_dim: usize, rng: &mut impl Rng) -> Self {
+        let ac = ActorCritic::new(obs_dim, act_dim, &cfg.hidden, cfg.init_std, rng);
+        Self {
+            adam_actor: Adam::new(ac.actor.params.len()),
+            adam_critic: Adam::new(ac.critic.params.len()),
+            adam_log_std: Adam::new(ac.log_std.len()),
+            learning_rate: cfg.learning_rate,
+            cfg,
+            ac,
+        }
+    }
+
+    /// Sample actions for `n` normalised observations; also the values, means and
+    /// log-probs the update needs. Rows are split across cores.
+    pub fn act(&self, obs: &[f32], n: usize, rng: &mut impl Rng) -> Acted {
+        let (od, na) = (self.ac.obs_dim(), self.ac.act_dim());
+        let chunks: Vec<(Vec<f32>, Vec<f32>)> = obs
+            .par_chunks(ACT_CHUNK * od)
+            .map(|x| {
+                let rows = x.len() / od;
+                (self.ac.actor.predict(x, rows), self.ac.critic.predict(x, rows))
+            })
+            .collect();
+        let mut mean = Vec::with_capacity(n * na);
+        let mut values = Vec::with_capacity(n);
+        for (m, v) in chunks {
+            mean.extend(m);
+            values.extend(v);
+        }
+        let std: Vec<f32> = self.ac.log_std.iter().map(|l| l.exp()).collect();
+        let mut actions = mean.clone();
+        for (i, a) in actions.iter_mut().enumerate() {
+            let z: f32 = StandardNormal.sample(rng);
+            *a += std[i % na] * z;
+        }
+        let log_prob = (0..n).map(|i| log_prob(&actions[i * na..(i + 1) * na], &mean[i * na..(i + 1) * na], &self.ac.log_std)).collect();
+        Acted { actions, mean, values, log_prob }
+    }
+
+    /// Deterministic actions (the policy mean), as exported.
+    pub fn act_mean(&self, obs: &[f32]) -> Vec<f32> {
+        let od = self.ac.obs_dim();
+        obs.par_chunks(ACT_CHUNK * od).flat_map_iter(|x| self.ac.actor.predict(x, x.len() / od)).collect()
+    }
+
+    pub fn values(&self, obs: &[f32]) -> Vec<f32> {
+        let od = self.ac.obs_dim();
+        obs.par_chunks(ACT_CHUNK * od).flat_map_iter(|x| self.ac.critic.predict(x, x.len() / od)).collect()
+    }
+
+    /// The update: GAE, batch-normalised advantages, `epochs` x `minibatches`
+    /// passes in random order, KL-adaptive rate per minibatch (rsl_rl's rule:
+    /// KL > 2 target -> lr / 1.5, KL < target / 2 -> lr * 1.5, within bounds),
+    /// global gradient-norm clipping, Adam.
+    pub fn update(&mut self, ro: &Rollout, last_values: &[f32], rng: &mut impl Rng) -> UpdateStats {
+        let (od, na, n) = (ro.obs_dim, ro.act_dim, ro.len());
+        let (mut adv, returns) =
+            compute_gae(&ro.rewards, &ro.dones, &ro.values, last_values, ro.envs, self.cfg.gamma as f32, self.cfg.lambda as f32);
+        let mean_adv = adv.iter().map(|&a| a as f64).sum::<f64>() / n as f64;
+        let std_adv = (adv.iter().map(|&a| (a as f64 - mean_adv).powi(2)).sum::<f64>() / (n as f64 - 1.0).max(1.0)).sqrt();
+        for a in &mut adv {
+            *a = ((*a as f64 - mean_adv) / (std_adv + 1e-8)) as f32;
+        }
+        let mb = n / self.cfg.minibatches;
+        let mut stats = UpdateStats { lr_min_seen: self.learning_rate, lr_max_seen: self.learning_rate, ..Default::default() };
+        let mut passes = 0.0;
+        // Gather buffers reused across minibatches.
+        let (mut g_obs, mut g_act, mut g_lp, mut g_val, mut g_adv, mut g_ret, mut g_mu, mut g_std) =
+            (vec![], vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
+        for _ in 0..self.cfg.epochs {
+            let mut perm: Vec<usize> = (0..n).collect();
+            for i in (1..n).rev() {
+                perm.swap(i, rng.random_range(0..=i));
+            }
+            for chunk in perm.chunks(mb).take(self.cfg.minibatches) {
+                g_obs.clear();
+                g_act.clear();
+                g_lp.clear();
+                g_val.clear();
+                g_adv.clear();
+                g_ret.clear();
+                g_mu.clear();
+                g_std.clear();
+                for &i in chunk {
+                    g_obs.extend_from_slice(&ro.obs[i * od..(i + 1) * od]);
+                    g_act.extend_from_slice(&ro.actions[i * na..(i + 1) * na]);
+                    g_mu.extend_from_slice(&ro.mean[i * na..(i + 1) * na]);
+                    g_std.extend_from_slice(&ro.std[i * na..(i + 1) * na]);
+                    g_lp.push(ro.log_prob[i]);
+                    g_val.push(ro.values[i]);
+                    g_adv.push(adv[i]);
+                    g_ret.push(returns[i]);
+                }
+                let batch = Batch {
+                    obs: &g_obs,
+                    actions: &g_act,
+                    old_log_prob: &g_lp,
+                    old_values: &g_val,
+                    advantages: &g_adv,
+                    returns: &g_ret,
+                    old_mean: &g_mu,
+                    old_std: &g_std,
+                    n: chunk.len(),
+                };
+                let (ls, mut grads) = ppo_loss(&self.ac, &batch, &self.cfg);
+                // KL-adaptive learning rate, before the step (as rsl_rl).
+                if self.cfg.desired_kl > 0.0 {
+                    if ls.kl > 2.0 * self.cfg.desired_kl {
+                        self.learning_rate = (self.learning_rate / 1.5).max(self.cfg.lr_min);
+                    } else if ls.kl < self.cfg.desired_kl / 2.0 && ls.kl > 0.0 {
+                        self.learning_rate = (self.learning_rate * 1.5).min(self.cfg.lr_max);
+                    }
+                }
+                stats.lr_min_seen = stats.lr_min_seen.min(self.learning_rate);
+                stats.lr_max_seen = stats.lr_max_seen.max(self.learning_rate);
+                let norm = grads.norm();
+                if norm > self.cfg.max_grad_norm {
+                    grads.scale((self.cfg.max_grad_norm / (norm + 1e-6)) as f32);
+                }
+                let lr = self.learning_rate as f32;
+                self.adam_actor.step(&mut self.ac.actor.params, &grads.actor, lr);
+                self.adam_critic.step(&mut self.ac.critic.params, &grads.critic, lr);
+                self.adam_log_std.step(&mut self.ac.log_std, &grads.log_std, lr);
+                stats.surrogate += ls.surrogate;
+                stats.value += ls.value;
+                stats.entropy += ls.entropy;
+                stats.kl += ls.kl;
+                stats.clip_fraction += ls.clip_fraction;
+                stats.grad_norm += norm;
+                passes += 1.0;
+            }
+        }
+        for v in [&mut stats.surrogate, &mut stats.value, &mut stats.entropy, &mut stats.kl, &mut stats.clip_fraction, &mut stats.grad_norm]
+        {
+            *v /= passes;
+        }
+        stats.learning_rate = self.learning_rate;
+        stats.mean_std = self.ac.log_std.iter().map(|l| (l.exp()) as f64).sum::<f64>() / na as f64;
+        stats
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gae_on_a_known_sequence() {
+        // One env, 3 steps, done at t=1: the episode boundary cuts the recursion.
+        let (g, l) = (0.9f32, 0.5f32);
+        let rewards = [1.0, 2.0, 3.0];
+        let values = [0.5, 1.0, 1.5];
+        let dones = [false, true, false];
+        let (adv, ret) = compute_gae(&rewards, &dones, &values, &[2.0], 1, g, l);
+        let d2 = 3.0 + g * 2.0 - 1.5;
+        let d1 = 2.0 - 1.0;
+        let d0 = 1.0 + g * 1.0 - 0.5;
+        let a2 = d2;
+        let a1 = d1;
+        let a0 = d0 + g * l * a1;
+        for (x, y) in adv.iter().zip([a0, a1, a2]) {
+            assert!((x - y).abs() < 1e-6, "{adv:?}");
+        }
+        assert!((ret[0] - (a0 + 0.5)).abs() < 1e-6);
+    }
+}

@@ -1,0 +1,187 @@
+//! The reward: the paper's Table as one data table, one row per term
+//! (name, function, weight), Isaac-Lab style. The per-step reward is
+//! `dt * sum_i weight_i * f_i(state)` (dt = 0.02 s, the convention of Isaac Lab and
+//! legged_gym whose ANYmal weights the paper's Table reuses), so a weight reads as
+//! "per second".
+//!
+//! Paper Table rows (weights unchanged): r_vx 1.0, r_wz 0.5, r_vyz -2.0, r_wxy -0.05,
+//! r_tau -1e-5, r_qdd -2.5e-7, r_da -0.01, r_air 0.2, r_contact -1.0.
+//!
+//! Constants the paper does not give, named here:
+//! - [`TRACKING_SIGMA2`] = 0.25 (Isaac Lab's `std = sqrt(0.25)`).
+//! - r_air: the Table's plain count of feet in the air ([`RewardFn::FeetInAir`],
+//!   variant `as_written`) and the standard air-time form ([`RewardFn::FeetAirTime`]:
+//!   on each touchdown, `t_air - AIR_TIME_THRESHOLD`, only while the command is
+//!   non-zero), used by the shipped `paper` table. Why: docs/training.md.
+//! - A termination penalty ([`RewardFn::Termination`], weight -100 per second, i.e.
+//!   -2 per fall): with the bare table the per-step reward under the initial action
+//!   noise is negative and falling on purpose is optimal (measured on this
+//!   simulator; docs/training.md).
+
+use loco_policy::Command;
+use loco_sim::spec::{NUM_JOINTS, NUM_LEGS, POLICY_DT};
+use loco_sim::RobotState;
+use serde::{Deserialize, Serialize};
+
+/// exp(-err^2 / sigma^2) tracking kernels: sigma^2 (Isaac Lab's value).
+pub const TRACKING_SIGMA2: f64 = 0.25;
+/// Air time that a touchdown must exceed to earn reward, s. 0.5 s is legged_gym's
+/// value for ANYmal; its reward rate grows with stride period, and 0.5 s only pays
+/// for strides slower than 1 Hz, which is below the 1 touchdown/s gait we want at
+/// 1 m/s. 0.25 s pays from 2 Hz strides down.
+pub const AIR_TIME_THRESHOLD: f64 = 0.25;
+/// Below this command norm the air-time term is off (standing still is allowed).
+pub const AIR_TIME_MIN_COMMAND: f64 = 0.1;
+
+/// Everything a reward term may read for one env and one policy step.
+pub struct RewardInputs<'a> {
+    pub state: &'a RobotState,
+    pub command: Command,
+    pub action: &'a [f32; NUM_JOINTS],
+    pub prev_action: &'a [f32; NUM_JOINTS],
+    /// The episode ended by a fall this step (not by time-out).
+    pub terminated: bool,
+}
+
+/// The term functions. Each is a plain function of [`RewardInputs`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "fn", rename_all = "snake_case")]
+pub enum RewardFn {
+    /// exp(-(vx_cmd - vx)^2 / sigma2), base frame.
+    TrackLinVelX { sigma2: f64 },
+    /// exp(-(wz_cmd - wz)^2 / sigma2), base frame.
+    TrackAngVelZ { sigma2: f64 },
+    /// ||v_yz||^2, base frame.
+    LinVelYz,
+    /// ||w_xy||^2, base frame.
+    AngVelXy,
+    /// ||tau||^2.
+    Torques,
+    /// ||qdd||^2.
+    JointAcc,
+    /// ||a_t - a_{t-1}||^2.
+    ActionRate,
+    /// Number of feet in the air (the Table as written).
+    FeetInAir,
+    /// Sum over feet touching down this step of (t_air - threshold), while
+    /// ||command|| > min_command.
+    FeetAirTime { threshold: f64, min_command: f64 },
+    /// Number of non-foot bodies in contact (force above threshold).
+    NonFootContacts,
+    /// 1 on the step an episode ends by a fall.
+    Termination,
+}
+
+impl RewardFn {
+    pub fn eval(&self, x: &RewardInputs) -> f64 {
+        let s = x.state;
+        let sq = |v: f32| (v as f64) * (v as f64);
+        match *self {
+            RewardFn::TrackLinVelX { sigma2 } => (-sq(x.command.vx - s.base_lin_vel[0]) / sigma2).exp(),
+            RewardFn::TrackAngVelZ { sigma2 } => (-sq(x.command.wz - s.base_ang_vel[2]) / sigma2).exp(),
+            RewardFn::LinVelYz => sq(s.base_lin_vel[1]) + sq(s.base_lin_vel[2]),
+            RewardFn::AngVelXy => sq(s.base_ang_vel[0]) + sq(s.base_ang_vel[1]),
+            RewardFn::Torques => s.joint_torque.iter().map(|&t| sq(t)).sum(),
+            RewardFn::JointAcc => s.joint_acc.iter().map(|&a| sq(a)).sum(),
+            RewardFn::ActionRate => x.action.iter().zip(x.prev_action).map(|(a, b)| sq(a - b)).sum(),
+            RewardFn::FeetInAir => s.foot_contact.iter().filter(|c| !**c).count() as f64,
+            RewardFn::FeetAirTime { threshold, min_command } => {
+                let cmd = (sq(x.command.vx) + sq(x.command.wz)).sqrt();
+                if cmd <= min_command {
+                    return 0.0;
+                }
+                (0..NUM_LEGS)
+                    .filter(|&l| s.foot_first_contact[l])
+                    .map(|l| s.foot_last_air_time[l] as f64 - threshold)
+                    .sum()
+            }
+            RewardFn::NonFootContacts => s.non_foot_contacts as f64,
+            RewardFn::Termination => {
+                if x.terminated {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
+        }
+    }
+}
+
+/// One row of the table.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RewardTerm {
+    pub name: String,
+    pub weight: f64,
+    #[serde(flatten)]
+    pub func: RewardFn,
+}
+
+/// The reward table; variants change only the rows that differ.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RewardTable {
+    pub terms: Vec<RewardTerm>,
+}
+
+fn row(name: &str, weight: f64, func: RewardFn) -> RewardTerm {
+    RewardTerm { name: name.into(), weight, func }
+}
+
+impl RewardTable {
+    /// The paper's Table exactly as written (r_air = count of feet in the air),
+    /// plus the termination penalty.
+    pub fn as_written() -> Self {
+        Self {
+            terms: vec![
+                row("track_lin_vel_x", 1.0, RewardFn::TrackLinVelX { sigma2: TRACKING_SIGMA2 }),
+                row("track_ang_vel_z", 0.5, RewardFn::TrackAngVelZ { sigma2: TRACKING_SIGMA2 }),
+                row("lin_vel_yz", -2.0, RewardFn::LinVelYz),
+                row("ang_vel_xy", -0.05, RewardFn::AngVelXy),
+                row("torques", -1.0e-5, RewardFn::Torques),
+                row("joint_acc", -2.5e-7, RewardFn::JointAcc),
+                row("action_rate", -0.01, RewardFn::ActionRate),
+                row("feet_air", 0.2, RewardFn::FeetInAir),
+                row("non_foot_contact", -1.0, RewardFn::NonFootContacts),
+                row("termination", -100.0, RewardFn::Termination),
+            ],
+        }
+    }
+
+    /// The shipped table: as written, with r_air in the standard air-time form.
+    pub fn paper() -> Self {
+        let mut t = Self::as_written();
+        t.replace(row(
+            "feet_air",
+            0.2,
+            RewardFn::FeetAirTime { threshold: AIR_TIME_THRESHOLD, min_command: AIR_TIME_MIN_COMMAND },
+        ));
+        t
+    }
+
+    pub fn by_name(name: &str) -> Option<Self> {
+        match name {
+            "paper" => Some(Self::paper()),
+            "as_written" => Some(Self::as_written()),
+            _ => None,
+        }
+    }
+
+    /// Replace the row with the same name.
+    pub fn replace(&mut self, term: RewardTerm) {
+        let r = self.terms.iter_mut().find(|t| t.name == term.name).expect("replace: no row of that name");
+        *r = term;
+    }
+
+    /// Per-term contributions `dt * weight * f` for one step, in table order.
+    pub fn eval_terms(&self, x: &RewardInputs, out: &mut [f64]) -> f64 {
+        let mut total = 0.0;
+        for (o, t) in out.iter_mut().zip(&self.terms) {
+            *o = POLICY_DT as f64 * t.weight * t.func.eval(x);
+            total += *o;
+        }
+        total
+    }
+
+    pub fn names(&self) -> Vec<String> {
+        self.terms.iter().map(|t| t.name.clone()).collect()
+    }
+}

@@ -1,0 +1,259 @@
+//! The training task: N robots on randomised terrain, each with its command,
+//! observation history, previous action, episode clock and curriculum bookkeeping.
+//! The observation and action code is `loco-policy`'s, the same the controller
+//! node runs.
+//!
+//! Episode: 20 s, ends early on a fall ([`RobotState::fallen`]: base contact, base
+//! tilted past 60 deg or below 0.2 m; also a non-finite state). Commands are drawn
+//! from the curriculum at reset and every 10 s; the tracking error of a command is
+//! averaged from 2 s after it was set (the robot needs time to get there) and fed to
+//! the curriculum at the next resample or time-out; a fall feeds nothing.
+
+use std::sync::Arc;
+
+use loco_policy::{ActionMapping, Command, ObservationHistory, ProprioFrame, OBS_DIM};
+use loco_sim::spec::{NUM_JOINTS, POLICY_DT};
+use loco_sim::{EnvConfig, Range, RobotModel, RobotState, Scenario, SimResult, TerrainClass, TerrainRanges, VecEnv};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::curriculum::GridCurriculum;
+use crate::rewards::{RewardInputs, RewardTable};
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TaskConfig {
+    pub envs: usize,
+    /// `None`: the generalist (classes ~ Cat(alpha)); `Some(c)`: a specialist.
+    pub terrain: Option<TerrainClass>,
+    pub episode_s: f32,
+    pub command_resample_s: f32,
+    pub curriculum_settle_s: f32,
+    pub patch_size: f32,
+    /// Added base mass range, kg (randomised per episode).
+    pub added_mass: [f32; 2],
+    pub rewards: RewardTable,
+    pub ranges: TerrainRanges,
+    pub env: EnvConfig,
+}
+
+impl TaskConfig {
+    pub fn new(envs: usize, terrain: Option<TerrainClass>, rewards: RewardTable) -> Self {
+        Self {
+            envs,
+            terrain,
+            episode_s: 20.0,
+            command_resample_s: 10.0,
+            curriculum_settle_s: 2.0,
+            patch_size: 16.0,
+            added_mass: [-5.0, 5.0],
+            rewards,
+            ranges: TerrainRanges::default(),
+            env: EnvConfig::default(),
+        }
+    }
+    pub fn episode_steps(&self) -> u32 {
+        (self.episode_s / POLICY_DT).round() as u32
+    }
+    fn steps(&self, s: f32) -> u32 {
+        (s / POLICY_DT).round() as u32
+    }
+}
+
+/// Per-env bookkeeping.
+#[derive(Clone, Debug, Default)]
+struct Slot {
+    history: ObservationHistory,
+    prev_action: [f32; NUM_JOINTS],
+    command: Command,
+    episode_step: u32,
+    command_step: u32,
+    err_vx: f64,
+    err_wz: f64,
+    err_n: u32,
+    episode_return: f64,
+    term_sums: Vec<f64>,
+}
+
+/// Statistics of the episodes that ended during a step.
+#[derive(Clone, Debug, Default)]
+pub struct EpisodeEnd {
+    pub ret: f64,
+    pub length: u32,
+    pub fell: bool,
+    pub term_sums: Vec<f64>,
+}
+
+pub struct StepResult {
+    pub rewards: Vec<f32>,
+    /// Episode ended (fall or time-out).
+    pub dones: Vec<bool>,
+    /// Ended by time-out (value bootstrapped by the trainer).
+    pub timeouts: Vec<bool>,
+    pub ended: Vec<EpisodeEnd>,
+}
+
+pub struct LocomotionTask {
+    pub cfg: TaskConfig,
+    pub venv: VecEnv,
+    pub mapping: ActionMapping,
+    pub curriculum: GridCurriculum,
+    slots: Vec<Slot>,
+    rng: ChaCha8Rng,
+    seed: u64,
+    resets: u64,
+}
+
+impl LocomotionTask {
+    pub fn new(model: Arc<RobotModel>, cfg: TaskConfig, curriculum: GridCurriculum, seed: u64) -> SimResult<Self> {
+        let scenario = Scenario::Randomized {
+            ranges: cfg.ranges.clone(),
+            class: cfg.terrain,
+            patch_size: cfg.patch_size,
+            added_mass: Range::new(cfg.added_mass[0], cfg.added_mass[1]),
+        };
+        let seeds: Vec<u64> = (0..cfg.envs as u64).map(|i| Self::env_seed(seed, i)).collect();
+        let venv = VecEnv::new(model.clone(), scenario, cfg.env.clone(), &seeds)?;
+        let mapping = ActionMapping::for_model(&model);
+        let rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_7a5c);
+        let episode_steps = cfg.episode_steps();
+        let slots = vec![Slot::default(); seeds.len()];
+        let mut task = Self { cfg, venv, mapping, curriculum, slots, rng, seed, resets: seeds.len() as u64 };
+        for i in 0..task.slots.len() {
+            task.start_episode(i);
+            // Stagger the episode clocks so time-outs do not all land together.
+            task.slots[i].episode_step = task.rng.random_range(0..episode_steps);
+        }
+        Ok(task)
+    }
+
+    fn env_seed(seed: u64, k: u64) -> u64 {
+        seed.wrapping_mul(0x9e37_79b9_7f4a_7c15).wrapping_add(k)
+    }
+
+    pub fn len(&self) -> usize {
+        self.slots.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.slots.is_empty()
+    }
+
+    pub fn command(&self, i: usize) -> Command {
+        self.slots[i].command
+    }
+
+    fn new_command(&mut self, i: usize) {
+        let (vx, wz) = self.curriculum.sample(&mut self.rng);
+        let s = &mut self.slots[i];
+        s.command = Command { vx, wz };
+        s.command_step = 0;
+        s.err_vx = 0.0;
+        s.err_wz = 0.0;
+        s.err_n = 0;
+    }
+
+    /// Fresh bookkeeping for env i after its sim env was reset.
+    fn start_episode(&mut self, i: usize) {
+        let frame = ProprioFrame::from_state(self.venv.env(i).state());
+        let n_terms = self.cfg.rewards.terms.len();
+        let s = &mut self.slots[i];
+        s.history.reset();
+        s.history.push(&frame);
+        s.prev_action = [0.0; NUM_JOINTS];
+        s.episode_step = 0;
+        s.episode_return = 0.0;
+        s.term_sums = vec![0.0; n_terms];
+        self.new_command(i);
+    }
+
+    /// Feed the finished command interval of env i to the curriculum.
+    fn feed_curriculum(&mut self, i: usize) {
+        let s = &self.slots[i];
+        if s.err_n as f32 * POLICY_DT >= 1.0 {
+            let e = ((s.err_vx / s.err_n as f64) as f32, (s.err_wz / s.err_n as f64) as f32);
+            self.curriculum.update((s.command.vx, s.command.wz), e);
+        }
+    }
+
+    /// Write the [N, 509] raw policy inputs.
+    pub fn observations(&self, out: &mut Vec<f32>) {
+        out.resize(self.slots.len() * OBS_DIM, 0.0);
+        out.par_chunks_mut(OBS_DIM).zip(&self.slots).for_each(|(o, s)| s.history.write_input(s.command, &s.prev_action, o));
+    }
+
+    /// Apply actions ([N, 12]), step physics, compute rewards, reset finished envs.
+    pub fn step(&mut self, actions: &[f32]) -> SimResult<StepResult> {
+        let n = self.slots.len();
+        if let Some(k) = actions.iter().position(|a| !a.is_finite()) {
+            return Err(loco_sim::SimError::InvalidAction(format!(
+                "the policy produced a non-finite action ({}) for env {}: the network has diverged",
+                actions[k],
+                k / NUM_JOINTS
+            )));
+        }
+        let targets: Vec<f32> =
+            actions.chunks(NUM_JOINTS).flat_map(|a| self.mapping.targets_unchecked(a)).collect();
+        self.venv.step(&targets)?;
+        let episode_steps = self.cfg.episode_steps();
+        let settle = self.cfg.steps(self.cfg.curriculum_settle_s);
+        let rewards_table = &self.cfg.rewards;
+        let states: Vec<&RobotState> = self.venv.states().collect();
+        let per_env: Vec<(f32, bool, bool)> = self
+            .slots
+            .par_iter_mut()
+            .zip(states.par_iter())
+            .zip(actions.par_chunks(NUM_JOINTS))
+            .map(|((s, st), a)| {
+                let action: [f32; NUM_JOINTS] = a.try_into().unwrap();
+                s.episode_step += 1;
+                s.command_step += 1;
+                let fell = st.fallen() || !st.is_finite();
+                let timeout = !fell && s.episode_step >= episode_steps;
+                let inputs = RewardInputs { state: st, command: s.command, action: &action, prev_action: &s.prev_action, terminated: fell };
+                let mut terms = vec![0.0; rewards_table.terms.len()];
+                let r = rewards_table.eval_terms(&inputs, &mut terms);
+                for (acc, t) in s.term_sums.iter_mut().zip(&terms) {
+                    *acc += t;
+                }
+                s.episode_return += r;
+                if s.command_step > settle {
+                    s.err_vx += (s.command.vx - st.base_lin_vel[0]).abs() as f64;
+                    s.err_wz += (s.command.wz - st.base_ang_vel[2]).abs() as f64;
+                    s.err_n += 1;
+                }
+                s.prev_action = action;
+                if !fell && st.is_finite() {
+                    s.history.push(&ProprioFrame::from_state(st));
+                }
+                (r as f32, fell, timeout)
+            })
+            .collect();
+        drop(states);
+        let resample = self.cfg.steps(self.cfg.command_resample_s);
+        let mut result = StepResult { rewards: vec![0.0; n], dones: vec![false; n], timeouts: vec![false; n], ended: vec![] };
+        let mut to_reset = Vec::new();
+        for (i, &(r, fell, timeout)) in per_env.iter().enumerate() {
+            result.rewards[i] = r;
+            if fell || timeout {
+                result.dones[i] = true;
+                result.timeouts[i] = timeout;
+                if timeout {
+                    self.feed_curriculum(i);
+                }
+                let s = &self.slots[i];
+                result.ended.push(EpisodeEnd { ret: s.episode_return, length: s.episode_step, fell, term_sums: s.term_sums.clone() });
+                to_reset.push((i, Self::env_seed(self.seed, self.resets)));
+                self.resets += 1;
+            } else if self.slots[i].command_step >= resample {
+                self.feed_curriculum(i);
+                self.new_command(i);
+            }
+        }
+        self.venv.reset_many(&to_reset)?;
+        for &(i, _) in &to_reset {
+            self.start_episode(i);
+        }
+        Ok(result)
+    }
+}

@@ -1,0 +1,367 @@
+//! The training loop (rsl_rl's OnPolicyRunner): collect `steps_per_env` steps on
+//! every env, update PPO, log, checkpoint, repeat.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use loco_policy::OBS_DIM;
+use loco_sim::spec::NUM_JOINTS;
+use loco_sim::RobotModel;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::checkpoint::{Checkpoint, Header};
+use crate::curriculum::GridCurriculum;
+use crate::normalizer::Normalizer;
+use crate::ppo::{Ppo, PpoConfig, Rollout, UpdateStats};
+use crate::task::{EpisodeEnd, LocomotionTask, TaskConfig};
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TrainConfig {
+    pub name: String,
+    pub task: TaskConfig,
+    pub ppo: PpoConfig,
+    pub steps_per_env: usize,
+    pub checkpoint_every: u64,
+    pub seed: u64,
+    /// How this run was started (recorded in the manifest at export).
+    pub command_line: String,
+    pub git_revision: String,
+}
+
+/// Raw observations kept in the checkpoint for the export equality check.
+const OBS_SAMPLE_ROWS: usize = 256;
+
+/// One CSV row per iteration.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct IterationLog {
+    pub iteration: u64,
+    pub samples: u64,
+    pub wall_s: f64,
+    pub collect_s: f64,
+    pub update_s: f64,
+    pub samples_per_s: f64,
+    pub mean_return: f64,
+    pub mean_episode_s: f64,
+    pub fall_rate: f64,
+    pub episodes: usize,
+    pub mean_step_reward: f64,
+    pub learning_rate: f64,
+    pub lr_min: f64,
+    pub lr_max: f64,
+    pub kl: f64,
+    pub surrogate: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    pub clip_fraction: f64,
+    pub grad_norm: f64,
+    pub action_std: f64,
+    pub unlocked_cells: usize,
+    pub vx_min: f32,
+    pub vx_max: f32,
+    pub wz_min: f32,
+    pub wz_max: f32,
+}
+
+pub struct Trainer {
+    pub cfg: TrainConfig,
+    pub task: LocomotionTask,
+    pub ppo: Ppo,
+    pub normalizer: Normalizer,
+    pub iteration: u64,
+    pub samples: u64,
+    pub wall_clock_s: f64,
+    rng: ChaCha8Rng,
+    rollout: Rollout,
+    obs_raw: Vec<f32>,
+    obs_sample: Vec<f32>,
+    /// Running means over the last iterations' finished episodes (for logging).
+    recent: Vec<EpisodeEnd>,
+    pub term_names: Vec<String>,
+    /// Mean per-episode sum of each reward term over the last iteration's episodes.
+    pub last_terms: Vec<f64>,
+}
+
+impl Trainer {
+    pub fn new(model: Arc<RobotModel>, cfg: TrainConfig) -> loco_sim::SimResult<Self> {
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        let ppo = Ppo::new(cfg.ppo.clone(), OBS_DIM, NUM_JOINTS, &mut rng);
+        let task = LocomotionTask::new(model, cfg.task.clone(), GridCurriculum::paper(), cfg.seed)?;
+        Ok(Self::assemble(cfg, task, ppo, Normalizer::new(OBS_DIM), 0, 0, 0.0, vec![], rng))
+    }
+
+    /// Continue from a checkpoint: same network, optimiser state, learning rate,
+    /// normaliser, curriculum and counters. The envs start fresh episodes (physics
+    /// state is not checkpointed); the random streams are re-derived from the seed
+    /// and the iteration, so a resumed run is itself reproducible.
+    pub fn resume(model: Arc<RobotModel>, ck: Checkpoint) -> loco_sim::SimResult<Self> {
+        let h = ck.header;
+        let cfg = h.config.clone();
+        let seed = cfg.seed ^ h.iteration.wrapping_mul(0x2545_f491_4f6c_dd1d);
+        let task = LocomotionTask::new(model, cfg.task.clone(), h.curriculum.clone(), seed)?;
+        let rng = ChaCha8Rng::seed_from_u64(seed);
+        Ok(Self::assemble(cfg, task, ck.ppo, h.normalizer, h.iteration, h.samples, h.wall_clock_s, ck.obs_sample, rng))
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn assemble(
+        cfg: TrainConfig,
+        task: LocomotionTask,
+        ppo: Ppo,
+        normalizer: Normalizer,
+        iteration: u64,
+        samples: u64,
+        wall_clock_s: f64,
+        obs_sample: Vec<f32>,
+        rng: ChaCha8Rng,
+    ) -> Self {
+        let n = task.len();
+        Self {
+            term_names: cfg.task.rewards.names(),
+            last_terms: vec![],
+            rollout: Rollout::new(n, OBS_DIM, NUM_JOINTS),
+            cfg,
+            task,
+            ppo,
+            normalizer,
+            iteration,
+            samples,
+            wall_clock_s,
+            rng,
+            obs_raw: Vec::new(),
+            obs_sample,
+            recent: Vec::new(),
+        }
+    }
+
+    pub fn checkpoint(&self) -> Checkpoint {
+        Checkpoint {
+            header: Header {
+                config: self.cfg.clone(),
+                iteration: self.iteration,
+                samples: self.samples,
+                wall_clock_s: self.wall_clock_s,
+                learning_rate: self.ppo.learning_rate,
+                curriculum: self.task.curriculum.clone(),
+                normalizer: self.normalizer.clone(),
+                actor_dims: vec![],
+                critic_dims: vec![],
+                adam_steps: [0; 3],
+                obs_sample_rows: self.obs_sample.len() / OBS_DIM,
+                sections: vec![],
+            },
+            ppo: self.ppo.clone(),
+            obs_sample: self.obs_sample.clone(),
+        }
+    }
+
+    /// Normalised observations of the current step (updating the normaliser).
+    fn observe(&mut self, update_normalizer: bool) -> Vec<f32> {
+        self.task.observations(&mut self.obs_raw);
+        let n = self.task.len();
+        if update_normalizer {
+            self.normalizer.update(&self.obs_raw, n);
+        }
+        let mut obs = self.obs_raw.clone();
+        self.normalizer.apply(&mut obs);
+        obs
+    }
+
+    /// Collect one rollout. Returns the wall time spent.
+    pub fn collect(&mut self) -> loco_sim::SimResult<f64> {
+        let t0 = Instant::now();
+        let n = self.task.len();
+        self.rollout.clear();
+        let std: Vec<f32> = self.ppo.ac.log_std.iter().map(|l| l.exp()).collect();
+        for step in 0..self.cfg.steps_per_env {
+            let obs = self.observe(true);
+            if step + 1 == self.cfg.steps_per_env {
+                let rows = OBS_SAMPLE_ROWS.min(n);
+                self.obs_sample = self.obs_raw[..rows * OBS_DIM].to_vec();
+            }
+            let acted = self.ppo.act(&obs, n, &mut self.rng);
+            let res = self.task.step(&acted.actions)?;
+            let gamma = self.cfg.ppo.gamma as f32;
+            for i in 0..n {
+                let mut r = res.rewards[i];
+                // Time-outs are not failures: bootstrap with the value (rsl_rl).
+                if res.timeouts[i] {
+                    r += gamma * acted.values[i];
+                }
+                self.rollout.rewards.push(r);
+                self.rollout.dones.push(res.dones[i]);
+            }
+            self.rollout.obs.extend_from_slice(&obs);
+            self.rollout.actions.extend_from_slice(&acted.actions);
+            self.rollout.log_prob.extend_from_slice(&acted.log_prob);
+            self.rollout.values.extend_from_slice(&acted.values);
+            self.rollout.mean.extend_from_slice(&acted.mean);
+            for _ in 0..n {
+                self.rollout.std.extend_from_slice(&std);
+            }
+            self.recent.extend(res.ended);
+        }
+        self.samples += (n * self.cfg.steps_per_env) as u64;
+        Ok(t0.elapsed().as_secs_f64())
+    }
+
+    /// One PPO update on the collected rollout. Returns stats and wall time.
+    pub fn update(&mut self) -> (UpdateStats, f64) {
+        let t0 = Instant::now();
+        let obs = self.observe(false);
+        let last_values = self.ppo.values(&obs);
+        let stats = self.ppo.update(&self.rollout, &last_values, &mut self.rng);
+        (stats, t0.elapsed().as_secs_f64())
+    }
+
+    /// One full iteration; returns its log row.
+    pub fn iterate(&mut self) -> loco_sim::SimResult<IterationLog> {
+        let collect_s = self.collect()?;
+        let (st, update_s) = self.update();
+        self.iteration += 1;
+        self.wall_clock_s += collect_s + update_s;
+        let eps = std::mem::take(&mut self.recent);
+        self.last_terms = term_means(&eps, self.term_names.len());
+        let ne = eps.len().max(1) as f64;
+        let b = self.task.curriculum.bounds();
+        let n = self.rollout.len() as f64;
+        Ok(IterationLog {
+            iteration: self.iteration,
+            samples: self.samples,
+            wall_s: self.wall_clock_s,
+            collect_s,
+            update_s,
+            samples_per_s: n / (collect_s + update_s),
+            mean_return: eps.iter().map(|e| e.ret).sum::<f64>() / ne,
+            mean_episode_s: eps.iter().map(|e| e.length as f64).sum::<f64>() / ne * loco_sim::spec::POLICY_DT as f64,
+            fall_rate: eps.iter().filter(|e| e.fell).count() as f64 / ne,
+            episodes: eps.len(),
+            mean_step_reward: self.rollout.rewards.iter().map(|&r| r as f64).sum::<f64>() / n,
+            learning_rate: st.learning_rate,
+            lr_min: st.lr_min_seen,
+            lr_max: st.lr_max_seen,
+            kl: st.kl,
+            surrogate: st.surrogate,
+            value_loss: st.value,
+            entropy: st.entropy,
+            clip_fraction: st.clip_fraction,
+            grad_norm: st.grad_norm,
+            action_std: st.mean_std,
+            unlocked_cells: self.task.curriculum.unlocked_count(),
+            vx_min: b.vx[0],
+            vx_max: b.vx[1],
+            wz_min: b.wz[0],
+            wz_max: b.wz[1],
+        })
+    }
+}
+
+/// Per-term mean episode sums of the finished episodes.
+fn term_means(eps: &[EpisodeEnd], n: usize) -> Vec<f64> {
+    let mut m = vec![0.0; n];
+    for e in eps {
+        for (a, b) in m.iter_mut().zip(&e.term_sums) {
+            *a += b;
+        }
+    }
+    m.iter_mut().for_each(|v| *v /= eps.len().max(1) as f64);
+    m
+}
+
+/// The CSV log: `train_log.csv`, one row per iteration, appended on resume.
+pub struct CsvLog {
+    file: std::fs::File,
+}
+
+impl CsvLog {
+    pub fn open(path: &Path, term_names: &[String], resume_at: Option<u64>) -> std::io::Result<Self> {
+        let header = Self::header(term_names);
+        if let Some(iter) = resume_at {
+            if path.exists() {
+                // Keep rows up to the checkpoint's iteration: rows logged after it
+                // (lost work) would otherwise appear twice.
+                let text = std::fs::read_to_string(path)?;
+                let mut kept: Vec<&str> = vec![];
+                for (k, line) in text.lines().enumerate() {
+                    let it: Option<u64> = line.split(',').next().and_then(|v| v.parse().ok());
+                    if k == 0 || it.is_some_and(|i| i <= iter) {
+                        kept.push(line);
+                    }
+                }
+                std::fs::write(path, kept.join("\n") + "\n")?;
+                let file = std::fs::OpenOptions::new().append(true).open(path)?;
+                return Ok(Self { file });
+            }
+        }
+        let mut file = std::fs::File::create(path)?;
+        writeln!(file, "{header}")?;
+        Ok(Self { file })
+    }
+
+    fn header(term_names: &[String]) -> String {
+        let base = "iteration,samples,wall_s,collect_s,update_s,samples_per_s,mean_return,mean_episode_s,fall_rate,episodes,\
+                    mean_step_reward,learning_rate,lr_min,lr_max,kl,surrogate,value_loss,entropy,clip_fraction,grad_norm,\
+                    action_std,unlocked_cells,vx_min,vx_max,wz_min,wz_max";
+        let terms: Vec<String> = term_names.iter().map(|t| format!("rew_{t}")).collect();
+        format!("{base},{}", terms.join(","))
+    }
+
+    pub fn write(&mut self, l: &IterationLog, terms: &[f64]) -> std::io::Result<()> {
+        let t: Vec<String> = terms.iter().map(|v| format!("{v:.5}")).collect();
+        writeln!(
+            self.file,
+            "{},{},{:.2},{:.3},{:.3},{:.1},{:.4},{:.3},{:.4},{},{:.5},{:.3e},{:.3e},{:.3e},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{}",
+            l.iteration,
+            l.samples,
+            l.wall_s,
+            l.collect_s,
+            l.update_s,
+            l.samples_per_s,
+            l.mean_return,
+            l.mean_episode_s,
+            l.fall_rate,
+            l.episodes,
+            l.mean_step_reward,
+            l.learning_rate,
+            l.lr_min,
+            l.lr_max,
+            l.kl,
+            l.surrogate,
+            l.value_loss,
+            l.entropy,
+            l.clip_fraction,
+            l.grad_norm,
+            l.action_std,
+            l.unlocked_cells,
+            l.vx_min,
+            l.vx_max,
+            l.wz_min,
+            l.wz_max,
+            t.join(",")
+        )?;
+        self.file.flush()
+    }
+}
+
+/// Files a run writes into its output directory.
+pub struct RunFiles {
+    pub dir: PathBuf,
+}
+
+impl RunFiles {
+    pub fn checkpoint(&self) -> PathBuf {
+        self.dir.join("checkpoint.bin")
+    }
+    pub fn log(&self) -> PathBuf {
+        self.dir.join("train_log.csv")
+    }
+    pub fn return_plot(&self) -> PathBuf {
+        self.dir.join("return.png")
+    }
+    pub fn curriculum_plot(&self) -> PathBuf {
+        self.dir.join("curriculum.png")
+    }
+}

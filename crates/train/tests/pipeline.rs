@@ -1,0 +1,156 @@
+//! The trainer end to end, small: a 2-iteration training run, exact resume,
+//! export checked through ONNX Runtime, play, and the bad-input paths of the CLI.
+//! Needs the onnxruntime wheel in .venv (launch_scripts/setup_venv.sh).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use loco_train::checkpoint::Checkpoint;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_loco-train"))
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("loco-train-test-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn run(cmd: &mut Command) -> (bool, String, String) {
+    let o = cmd.output().unwrap();
+    (o.status.success(), String::from_utf8_lossy(&o.stdout).into(), String::from_utf8_lossy(&o.stderr).into())
+}
+
+fn train(out: &Path, iterations: u64, resume: bool) -> (bool, String, String) {
+    let mut c = bin();
+    c.args(["train", "--terrain", "flat", "--envs", "4", "--steps", "8", "--checkpoint-every", "1", "--no-progress"])
+        .args(["--iterations", &iterations.to_string(), "--out"])
+        .arg(out);
+    if resume {
+        c.arg("--resume");
+    }
+    run(&mut c)
+}
+
+#[test]
+fn smoke_train_resume_export_play() {
+    let dir = tmp("pipeline");
+    let out = dir.join("run");
+    let (ok, _, err) = train(&out, 2, false);
+    assert!(ok, "train failed: {err}");
+    for f in ["checkpoint.bin", "train_log.csv", "return.png", "curriculum.png"] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let ck2 = Checkpoint::load(&out.join("checkpoint.bin")).unwrap();
+    assert_eq!(ck2.header.iteration, 2);
+    assert_eq!(ck2.header.samples, 2 * 4 * 8);
+
+    // A second run into the same directory without --resume is refused.
+    let (ok, _, err) = train(&out, 3, false);
+    assert!(!ok && err.contains("--resume"), "{err}");
+
+    // Resume: same iteration count, curriculum, normaliser, network, optimiser.
+    let resumed = loco_train::trainer::Trainer::resume(
+        std::sync::Arc::new(loco_sim::RobotModel::anymal_d().unwrap()),
+        Checkpoint::load(&out.join("checkpoint.bin")).unwrap(),
+    )
+    .unwrap();
+    let again = resumed.checkpoint();
+    assert_eq!(again.header.iteration, 2);
+    assert_eq!(again.header.curriculum, ck2.header.curriculum);
+    assert_eq!(again.header.normalizer, ck2.header.normalizer);
+    assert_eq!(again.ppo.ac, ck2.ppo.ac);
+    assert_eq!(again.ppo.adam_actor, ck2.ppo.adam_actor);
+    assert_eq!(again.ppo.learning_rate, ck2.ppo.learning_rate);
+    let (ok, _, err) = train(&out, 3, true);
+    assert!(ok, "resume failed: {err}");
+    let ck3 = Checkpoint::load(&out.join("checkpoint.bin")).unwrap();
+    assert_eq!(ck3.header.iteration, 3);
+    assert_eq!(ck3.header.samples, 3 * 4 * 8);
+    let log = std::fs::read_to_string(out.join("train_log.csv")).unwrap();
+    let iters: Vec<&str> = log.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
+    assert_eq!(iters, ["1", "2", "3"]);
+
+    // Export: ONNX + manifest + the run's evidence; checked through ort.
+    let policies = dir.join("policies");
+    let (ok, stdout, err) =
+        run(bin().args(["export", "--checkpoint"]).arg(out.join("checkpoint.bin")).arg("--policies").arg(&policies));
+    assert!(ok, "export failed: {err}");
+    let rep: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert!(rep["max_abs_diff"].as_f64().unwrap() <= 1e-5);
+    assert_eq!(rep["checked_observations"].as_u64().unwrap(), 4);
+    assert!(policies.join("flat.onnx").is_file() && policies.join("flat/train_log.csv").is_file());
+    let m = loco_policy::Manifest::load(&policies.join("manifest.toml")).unwrap();
+    let e = m.get("flat").unwrap();
+    assert_eq!((e.terrain.as_str(), e.iterations, e.obs_dim), ("flat", 3, 509));
+    assert!(e.training_command.contains("train --terrain flat"));
+
+    // Play prints every field DESIGN.md lists.
+    let (ok, stdout, err) = run(bin()
+        .args(["play", "--policy"])
+        .arg(policies.join("flat.onnx"))
+        .args(["--terrain", "flat", "--vx", "0.5", "--wz", "0.0", "--seconds", "2", "--json"]));
+    assert!(ok, "play failed: {err}");
+    let p: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    for k in ["mean_abs_err_vx", "mean_abs_err_wz", "distance_m", "fell", "time_to_fall_s", "foot_slip_mps", "non_foot_contact_frac"] {
+        assert!(p.get(k).is_some(), "play JSON lacks {k}: {stdout}");
+    }
+    assert_eq!(p["contact_frac"].as_array().unwrap().len(), 4);
+    assert_eq!(p["touchdowns_per_s"].as_array().unwrap().len(), 4);
+
+    // A manifest entry of the same name with another contract: refused, nothing overwritten.
+    let manifest_path = policies.join("manifest.toml");
+    let text = std::fs::read_to_string(&manifest_path).unwrap().replace("kp = 80.0", "kp = 40.0");
+    std::fs::write(&manifest_path, &text).unwrap();
+    let onnx_before = std::fs::read(policies.join("flat.onnx")).unwrap();
+    let (ok, _, err) =
+        run(bin().args(["export", "--checkpoint"]).arg(out.join("checkpoint.bin")).arg("--policies").arg(&policies));
+    assert!(!ok && err.contains("another contract") && err.contains("kp 40"), "{err}");
+    assert_eq!(std::fs::read_to_string(&manifest_path).unwrap(), text);
+    assert_eq!(std::fs::read(policies.join("flat.onnx")).unwrap(), onnx_before);
+    // ... and play refuses the mismatched policy, saying what differs.
+    let (ok, _, err) = run(bin().args(["play", "--policy"]).arg(policies.join("flat.onnx")).args(["--seconds", "1"]));
+    assert!(!ok && err.contains("PD gains"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn bad_inputs_give_clear_errors() {
+    let dir = tmp("bad");
+    let (ok, _, err) = run(bin().args(["train", "--terrain", "lava", "--out"]).arg(dir.join("x")));
+    assert!(!ok && err.contains("unknown terrain 'lava'") && err.contains("flat_oil"), "{err}");
+    let (ok, _, err) = run(bin().args(["train", "--terrain", "flat", "--resume", "--out"]).arg(dir.join("none")));
+    assert!(!ok && err.contains("--resume") && err.contains("checkpoint.bin"), "{err}");
+    let missing = dir.join("missing.bin");
+    let (ok, _, err) = run(bin().args(["export", "--checkpoint"]).arg(&missing).arg("--policies").arg(dir.join("p")));
+    assert!(!ok && err.contains("missing.bin"), "{err}");
+    let corrupt = dir.join("corrupt.bin");
+    std::fs::write(&corrupt, b"LOCOCKPT\x01\0\0\0garbage").unwrap();
+    let (ok, _, err) = run(bin().args(["export", "--checkpoint"]).arg(&corrupt).arg("--policies").arg(dir.join("p")));
+    assert!(!ok && err.contains("corrupt.bin") && err.contains("truncated"), "{err}");
+    std::fs::write(&corrupt, b"not a checkpoint at all").unwrap();
+    let (ok, _, err) = run(bin().args(["export", "--checkpoint"]).arg(&corrupt).arg("--policies").arg(dir.join("p")));
+    assert!(!ok && err.contains("bad magic"), "{err}");
+    assert!(!dir.join("p").exists(), "a failed export must not create the policy library");
+    let (ok, _, err) = run(bin().args(["play", "--policy"]).arg(dir.join("nope.onnx")));
+    assert!(!ok && err.contains("manifest"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn truncated_checkpoint_is_refused() {
+    let dir = tmp("trunc");
+    let out = dir.join("run");
+    let (ok, _, err) = train(&out, 1, false);
+    assert!(ok, "{err}");
+    let path = out.join("checkpoint.bin");
+    let bytes = std::fs::read(&path).unwrap();
+    std::fs::write(&path, &bytes[..bytes.len() - 100]).unwrap();
+    let e = Checkpoint::load(&path).unwrap_err().to_string();
+    assert!(e.contains("truncated"), "{e}");
+    let (ok, _, err) = train(&out, 2, true);
+    assert!(!ok && err.contains("truncated"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
