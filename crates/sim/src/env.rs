@@ -57,6 +57,13 @@ impl Scenario {
     }
 }
 
+/// Gravity direction in the base frame from the base orientation quaternion
+/// `[x, y, z, w]`. The simulator's state and the controller node (which gets the
+/// quaternion from /imu) both call this, so their observations are bit-identical.
+pub fn projected_gravity(base_quat: [f32; 4]) -> [f32; 3] {
+    (Rotation::from_array(base_quat).inverse() * Vector::new(0.0, 0.0, -1.0)).to_array()
+}
+
 /// Full per-robot state after a policy step (all vectors in SI units).
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
 pub struct RobotState {
@@ -215,6 +222,19 @@ impl SimEnv {
     pub fn robot(&self) -> &Robot {
         &self.robot
     }
+    /// Pose of every leg link relative to its parent link (for /tf):
+    /// (parent name, child name, translation, rotation [x, y, z, w]).
+    pub fn link_transforms(&self) -> Vec<(String, String, [f32; 3], [f32; 4])> {
+        let bodies = &self.model.bodies;
+        (1..bodies.len())
+            .filter_map(|b| {
+                let parent = bodies[b].parent?;
+                let rel = self.robot.body_pose(&self.world, parent).inverse() * self.robot.body_pose(&self.world, b);
+                Some((bodies[parent].name.clone(), bodies[b].name.clone(), rel.translation.to_array(), rel.rotation.to_array()))
+            })
+            .collect()
+    }
+
     pub fn targets(&self) -> &[f32; NUM_JOINTS] {
         &self.targets
     }
@@ -336,7 +356,7 @@ impl SimEnv {
         s.base_lin_vel_world = v.to_array();
         s.base_lin_vel = (inv * v).to_array();
         s.base_ang_vel = (inv * om).to_array();
-        s.projected_gravity = (inv * Vector::new(0.0, 0.0, -1.0)).to_array();
+        s.projected_gravity = projected_gravity(s.base_quat);
         let fp = r.foot_positions(w);
         let fv = r.foot_velocities(w);
         s.foot_pos = std::array::from_fn(|i| fp[i].to_array());

@@ -6,8 +6,15 @@
 //! Episode: 20 s, ends early on a fall ([`RobotState::fallen`]: base contact, base
 //! tilted past 60 deg or below 0.2 m; also a non-finite state). Commands are drawn
 //! from the curriculum at reset and every 10 s; the tracking error of a command is
-//! averaged from 2 s after it was set (the robot needs time to get there) and fed to
+//! measured from 2 s after it was set (the robot needs time to get there) and fed to
 //! the curriculum at the next resample or time-out; a fall feeds nothing.
+//!
+//! The error fed to the curriculum is, by default, that of the mean velocity over
+//! the window, `|cmd - mean(v)|` ([`CurriculumError::MeanVelocity`]): the base
+//! velocity of a walking robot swings by +-0.1-0.2 m/s within every stride, so the
+//! mean of the instantaneous |error| ([`CurriculumError::MeanAbsolute`]) mostly
+//! measures that swing and held the grid at |vx| <= 0.5 m/s for 70 iterations of
+//! the first flat run (docs/training.md).
 
 use std::sync::Arc;
 
@@ -22,8 +29,21 @@ use serde::{Deserialize, Serialize};
 use crate::curriculum::GridCurriculum;
 use crate::rewards::{RewardInputs, RewardTable};
 
+/// Which tracking error the curriculum thresholds (epsilon) apply to.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CurriculumError {
+    /// |cmd - mean(v)| over the window.
+    #[default]
+    MeanVelocity,
+    /// mean(|cmd - v|) over the window.
+    MeanAbsolute,
+}
+
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct TaskConfig {
+    #[serde(default)]
+    pub curriculum_error: CurriculumError,
     pub envs: usize,
     /// `None`: the generalist (classes ~ Cat(alpha)); `Some(c)`: a specialist.
     pub terrain: Option<TerrainClass>,
@@ -41,6 +61,7 @@ pub struct TaskConfig {
 impl TaskConfig {
     pub fn new(envs: usize, terrain: Option<TerrainClass>, rewards: RewardTable) -> Self {
         Self {
+            curriculum_error: CurriculumError::default(),
             envs,
             terrain,
             episode_s: 20.0,
@@ -71,6 +92,8 @@ struct Slot {
     command_step: u32,
     err_vx: f64,
     err_wz: f64,
+    sum_vx: f64,
+    sum_wz: f64,
     err_n: u32,
     episode_return: f64,
     term_sums: Vec<f64>,
@@ -150,6 +173,8 @@ impl LocomotionTask {
         s.command_step = 0;
         s.err_vx = 0.0;
         s.err_wz = 0.0;
+        s.sum_vx = 0.0;
+        s.sum_wz = 0.0;
         s.err_n = 0;
     }
 
@@ -171,7 +196,13 @@ impl LocomotionTask {
     fn feed_curriculum(&mut self, i: usize) {
         let s = &self.slots[i];
         if s.err_n as f32 * POLICY_DT >= 1.0 {
-            let e = ((s.err_vx / s.err_n as f64) as f32, (s.err_wz / s.err_n as f64) as f32);
+            let n = s.err_n as f64;
+            let e = match self.cfg.curriculum_error {
+                CurriculumError::MeanAbsolute => ((s.err_vx / n) as f32, (s.err_wz / n) as f32),
+                CurriculumError::MeanVelocity => {
+                    ((s.command.vx as f64 - s.sum_vx / n).abs() as f32, (s.command.wz as f64 - s.sum_wz / n).abs() as f32)
+                }
+            };
             self.curriculum.update((s.command.vx, s.command.wz), e);
         }
     }
@@ -220,6 +251,8 @@ impl LocomotionTask {
                 if s.command_step > settle {
                     s.err_vx += (s.command.vx - st.base_lin_vel[0]).abs() as f64;
                     s.err_wz += (s.command.wz - st.base_ang_vel[2]).abs() as f64;
+                    s.sum_vx += st.base_lin_vel[0] as f64;
+                    s.sum_wz += st.base_ang_vel[2] as f64;
                     s.err_n += 1;
                 }
                 s.prev_action = action;

@@ -1,0 +1,11 @@
+# Terrain class under the robot, as estimated (or the privileged ground truth).
+std_msgs/Header header
+# Class name: flat, flat_oil, waves, stepping_stones, boxes
+string terrain
+# Class id (0 flat, 1 flat_oil, 2 waves, 3 stepping_stones, 4 boxes)
+uint8 class_id
+float32 confidence
+# Probability per class id
+float32[] probabilities
+# "ground_truth", "privileged" or "proprioceptive"
+string source

@@ -1,0 +1,175 @@
+//! Shared by the nodes: thin ROS 2 plumbing around `ros2-client`, nothing about
+//! locomotion (that lives in the libraries).
+//!
+//! - [`context`]: a ROS 2 context on `ROS_DOMAIN_ID` (ros2-client ignores the
+//!   variable by itself and would use domain 0).
+//! - [`qos`]: explicit QoS presets (ros2-client's defaults differ from rclpy's).
+//! - [`RosNode`]: a node with its spinner running (graph, rosout), typed
+//!   publishers and subscriptions by message type.
+//! - [`params`]: parameters from a YAML file (ROS 2 `ros__parameters` layout or flat).
+//! - [`log`]: one-line logs prefixed with the node name.
+
+use std::path::Path;
+use std::time::Duration;
+
+use locomotion_msgs::RosMessage;
+use ros2_client::{Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions};
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+
+pub use ros2_client::{Publisher, QosProfile, Subscription};
+
+pub type RosResult<T> = Result<T, String>;
+
+/// The domain from `ROS_DOMAIN_ID` (default 0), validated.
+pub fn domain_id() -> RosResult<u16> {
+    match std::env::var("ROS_DOMAIN_ID") {
+        Err(_) => Ok(0),
+        Ok(s) if s.trim().is_empty() => Ok(0),
+        Ok(s) => s
+            .trim()
+            .parse::<u16>()
+            .ok()
+            .filter(|d| *d <= 232)
+            .ok_or_else(|| format!("ROS_DOMAIN_ID='{s}' is not a domain id (0-232)")),
+    }
+}
+
+pub fn context() -> RosResult<Context> {
+    let id = domain_id()?;
+    Context::with_options(ContextOptions::new().domain_id(id)).map_err(|e| format!("cannot start DDS on domain {id}: {e:?}"))
+}
+
+pub mod qos {
+    pub use ros2_client::qos::{Durability, History, Reliability, WhenFull};
+    use ros2_client::QosProfile;
+
+    /// Reliable, volatile, keep last `depth` (rclpy's default profile).
+    pub fn reliable(depth: usize) -> QosProfile {
+        QosProfile::publisher_default()
+            .reliability_reliable(WhenFull::DEFAULT)
+            .durability(Durability::Volatile)
+            .history(History::KeepLast { depth })
+    }
+    /// Best effort, keep last `depth` (sensor data). A best-effort subscriber
+    /// accepts reliable and best-effort publishers alike.
+    pub fn best_effort(depth: usize) -> QosProfile {
+        QosProfile::publisher_default()
+            .reliability_best_effort()
+            .durability(Durability::Volatile)
+            .history(History::KeepLast { depth })
+    }
+    /// Reliable + transient local, depth 1 (latched, e.g. /robot_description).
+    pub fn latched() -> QosProfile {
+        reliable(1).durability(Durability::TransientLocal)
+    }
+}
+
+/// A node with its spinner running on a background thread.
+pub struct RosNode {
+    pub node: Node,
+    pub name: String,
+}
+
+impl RosNode {
+    pub fn new(name: &str) -> RosResult<Self> {
+        let ctx = context()?;
+        let mut node = ctx
+            .new_node(NodeName::new("/", name).map_err(|e| format!("{e:?}"))?, NodeOptions::new().enable_rosout(true))
+            .map_err(|e| format!("cannot create node {name}: {e:?}"))?;
+        let spinner = node.spinner().map_err(|e| format!("{e:?}"))?;
+        std::thread::Builder::new()
+            .name(format!("{name}-spin"))
+            .spawn(move || {
+                let _ = futures::executor::block_on(spinner.spin());
+            })
+            .map_err(|e| e.to_string())?;
+        Ok(Self { node, name: name.to_string() })
+    }
+
+    fn topic<M: RosMessage>(&mut self, topic: &str, qos: &QosProfile) -> RosResult<ros2_client::dds::rustdds::Topic> {
+        let mut parts = M::TYPE_NAME.split("/msg/");
+        let (pkg, ty) = (parts.next().unwrap_or_default(), parts.next().unwrap_or_default());
+        let name = Name::parse(topic).map_err(|e| format!("bad topic name {topic}: {e:?}"))?;
+        self.node
+            .create_topic(&name, MessageTypeName::new(pkg, ty), qos)
+            .map_err(|e| format!("cannot create topic {topic}: {e:?}"))
+    }
+
+    pub fn publisher<M: RosMessage + Serialize>(&mut self, topic: &str, qos: QosProfile) -> RosResult<Publisher<M>> {
+        let t = self.topic::<M>(topic, &qos)?;
+        self.node.create_publisher(&t, Some(qos)).map_err(|e| format!("cannot publish {topic}: {e:?}"))
+    }
+
+    pub fn subscription<M: RosMessage + DeserializeOwned + 'static>(
+        &mut self,
+        topic: &str,
+        qos: QosProfile,
+    ) -> RosResult<Subscription<M>> {
+        let t = self.topic::<M>(topic, &qos)?;
+        self.node.create_subscription(&t, Some(qos)).map_err(|e| format!("cannot subscribe {topic}: {e:?}"))
+    }
+}
+
+/// Take every pending message, keeping the last (and counting decode errors).
+pub fn take_latest<M: DeserializeOwned + 'static>(sub: &Subscription<M>, errors: &mut u64) -> Option<M> {
+    let mut last = None;
+    loop {
+        match sub.take() {
+            Ok(Some((m, _))) => last = Some(m),
+            Ok(None) => return last,
+            Err(_) => {
+                *errors += 1;
+                return last;
+            }
+        }
+    }
+}
+
+/// Take every pending message in order.
+pub fn take_all<M: DeserializeOwned + 'static>(sub: &Subscription<M>, errors: &mut u64) -> Vec<M> {
+    let mut v = Vec::new();
+    loop {
+        match sub.take() {
+            Ok(Some((m, _))) => v.push(m),
+            Ok(None) => return v,
+            Err(_) => {
+                *errors += 1;
+                return v;
+            }
+        }
+    }
+}
+
+pub mod params {
+    use super::*;
+
+    /// Load parameters of type `T` from a YAML file: either the ROS 2 layout
+    /// (`<node>: {ros__parameters: {...}}` or `/**: {ros__parameters: ...}`) or a
+    /// flat mapping. Unknown keys are an error (a typo must not pass silently).
+    pub fn load<T: DeserializeOwned + Default>(path: Option<&Path>, node: &str) -> RosResult<T> {
+        let Some(path) = path else { return Ok(T::default()) };
+        let text = std::fs::read_to_string(path).map_err(|e| format!("parameter file {}: {e}", path.display()))?;
+        let doc: serde_yaml::Value =
+            serde_yaml::from_str(&text).map_err(|e| format!("parameter file {}: not YAML: {e}", path.display()))?;
+        let section = ["/**", node, &format!("/{node}")]
+            .iter()
+            .find_map(|k| doc.get(*k).and_then(|v| v.get("ros__parameters")))
+            .cloned()
+            .unwrap_or(doc);
+        serde_yaml::from_value(section).map_err(|e| format!("parameter file {}: {e}", path.display()))
+    }
+}
+
+/// Log one line to stderr, prefixed with the node name (run_stack.sh prefixes again per node).
+#[macro_export]
+macro_rules! log {
+    ($node:expr, $($arg:tt)*) => {
+        eprintln!("[{}] {}", $node, format!($($arg)*))
+    };
+}
+
+/// Sleep helper for poll loops.
+pub fn nap(d: Duration) {
+    std::thread::sleep(d);
+}

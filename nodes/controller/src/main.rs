@@ -1,0 +1,349 @@
+//! `controller`: robot state + /cmd_vel -> policy -> /joint_targets, 50 Hz (one
+//! answer per /joint_states step).
+//!
+//! The observation and action code is `loco-policy`'s, the same `loco-train` trains
+//! and plays with; one observation history is kept across policy switches.
+//! Safety rules (DESIGN.md):
+//! - /cmd_vel watchdog: no valid command for `cmd_timeout_s` (0.5 s) -> zero command.
+//! - Commands are clamped to the active policy's trained range; non-finite ones and
+//!   absurd ones (|v| > `max_abs_command`) are refused with a log line.
+//! - A joint state whose matching /imu and /odom have not arrived within
+//!   `state_timeout_s`, or an invalid one, gets the hold pose, never a policy step
+//!   on half a state. Wrong-length messages are rejected with a log line.
+//! - Every policy is checked against this build's contract at load; a mismatch
+//!   stops the node with a message listing what differs.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use clap::Parser;
+use loco_policy::{ActionMapping, Command, Contract, Manifest, ObservationHistory, OnnxPolicy, PolicyEntry, ProprioFrame};
+use loco_ros::{log, qos, take_all, RosNode};
+use loco_sim::spec::{JOINT_NAMES, NUM_JOINTS, POLICY_DT};
+use loco_sim::{ActuatorConfig, RobotModel};
+use locomotion_msgs as m;
+use serde::Deserialize;
+
+const NODE: &str = "controller";
+
+#[derive(Parser)]
+#[command(name = "controller", about = "Runs the ONNX locomotion policy on the robot state and publishes PD joint targets")]
+struct Cli {
+    #[arg(long)]
+    params: Option<PathBuf>,
+    /// Run this one policy (by manifest name) instead of following the selector.
+    #[arg(long)]
+    policy: Option<String>,
+    /// Policy manifest (overrides the parameter file).
+    #[arg(long)]
+    manifest: Option<PathBuf>,
+    /// Do not answer robot states until the first valid /cmd_vel arrives.
+    #[arg(long)]
+    wait_for_command: bool,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct Params {
+    manifest: String,
+    /// Empty: follow /selector/active_policy (starting with the manifest's default).
+    policy: String,
+    cmd_timeout_s: f64,
+    state_timeout_s: f64,
+    max_abs_command: f64,
+    wait_for_command: bool,
+    inference_threads: usize,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Self {
+            manifest: "policies/manifest.toml".into(),
+            policy: String::new(),
+            cmd_timeout_s: 0.5,
+            state_timeout_s: 0.1,
+            max_abs_command: 10.0,
+            wait_for_command: false,
+            inference_threads: 1,
+        }
+    }
+}
+
+struct Loaded {
+    entry: PolicyEntry,
+    runtime: OnnxPolicy,
+}
+
+/// The parts of one state step, keyed by stamp.
+#[derive(Default)]
+struct Pending {
+    joints: Option<m::JointState>,
+    imu: Option<m::Imu>,
+    odom: Option<m::Odometry>,
+    since: Option<Instant>,
+}
+
+fn main() {
+    if let Err(e) = run() {
+        log!(NODE, "fatal: {e}");
+        std::process::exit(1);
+    }
+}
+
+fn step_of(t: &m::Time) -> u64 {
+    (t.as_secs() / POLICY_DT as f64).round() as u64
+}
+
+/// Joint positions/velocities in canonical order, validated.
+fn joints_canonical(js: &m::JointState) -> Result<([f32; NUM_JOINTS], [f32; NUM_JOINTS]), String> {
+    if js.position.len() != NUM_JOINTS || js.velocity.len() != NUM_JOINTS {
+        return Err(format!(
+            "{} positions and {} velocities, expected {NUM_JOINTS} each",
+            js.position.len(),
+            js.velocity.len()
+        ));
+    }
+    let order: Vec<usize> = if js.name.is_empty() {
+        (0..NUM_JOINTS).collect()
+    } else {
+        JOINT_NAMES
+            .iter()
+            .map(|j| js.name.iter().position(|n| n == j).ok_or(format!("joint {j} missing from names")))
+            .collect::<Result<_, _>>()?
+    };
+    let q: [f32; NUM_JOINTS] = std::array::from_fn(|j| js.position[order[j]] as f32);
+    let qd: [f32; NUM_JOINTS] = std::array::from_fn(|j| js.velocity[order[j]] as f32);
+    if q.iter().chain(&qd).any(|v| !v.is_finite()) {
+        return Err("non-finite joint position or velocity".into());
+    }
+    Ok((q, qd))
+}
+
+fn frame(js: &m::JointState, imu: &m::Imu, odom: &m::Odometry) -> Result<ProprioFrame, String> {
+    let (q, qd) = joints_canonical(js)?;
+    let o = imu.orientation;
+    let quat = [o.x as f32, o.y as f32, o.z as f32, o.w as f32];
+    let w = imu.angular_velocity;
+    let v = odom.twist.twist.linear;
+    let f = ProprioFrame {
+        joint_pos: q,
+        joint_vel: qd,
+        projected_gravity: loco_sim::projected_gravity(quat),
+        base_lin_vel: [v.x as f32, v.y as f32, v.z as f32],
+        base_ang_vel: [w.x as f32, w.y as f32, w.z as f32],
+    };
+    f.validate().map_err(|e| e.to_string())?;
+    Ok(f)
+}
+
+fn run() -> Result<(), String> {
+    let cli = Cli::parse();
+    let mut p: Params = loco_ros::params::load(cli.params.as_deref(), NODE)?;
+    if let Some(mf) = cli.manifest {
+        p.manifest = mf.display().to_string();
+    }
+    if let Some(pol) = cli.policy {
+        p.policy = pol;
+    }
+    p.wait_for_command |= cli.wait_for_command;
+    let path = {
+        let m = PathBuf::from(&p.manifest);
+        if m.is_absolute() { m } else { loco_sim::repo_root().join(m) }
+    };
+    let manifest = Manifest::load(&path).map_err(|e| e.to_string())?;
+    let actuator = ActuatorConfig::default();
+    let contract = Contract::current(&actuator);
+    let wanted: Vec<&PolicyEntry> = if p.policy.is_empty() {
+        manifest.policies.iter().collect()
+    } else {
+        vec![manifest.get(&p.policy).ok_or_else(|| {
+            format!(
+                "policy '{}' is not in {} (it lists: {})",
+                p.policy,
+                path.display(),
+                manifest.policies.iter().map(|e| e.name.as_str()).collect::<Vec<_>>().join(", ")
+            )
+        })?]
+    };
+    let mut policies = Vec::new();
+    for e in &wanted {
+        contract.check(e).map_err(|err| err.to_string())?;
+        let runtime = OnnxPolicy::load(&manifest.file_path(e), p.inference_threads).map_err(|err| err.to_string())?;
+        policies.push(Loaded { entry: (*e).clone(), runtime });
+    }
+    if policies.is_empty() {
+        return Err(format!("{} lists no policies", path.display()));
+    }
+    let policy_names: Vec<String> = policies.iter().map(|l| l.entry.name.clone()).collect();
+    let index_of = |name: &str| policy_names.iter().position(|n| n == name);
+    let mut active = manifest.default_policy.as_deref().and_then(index_of).unwrap_or(0);
+    let model = RobotModel::anymal_d().map_err(|e| e.to_string())?;
+    let mapping = ActionMapping::for_model(&model);
+
+    let mut node = RosNode::new(NODE)?;
+    let js_sub = node.subscription::<m::JointState>("/joint_states", qos::reliable(10))?;
+    let imu_sub = node.subscription::<m::Imu>("/imu", qos::reliable(10))?;
+    let odom_sub = node.subscription::<m::Odometry>("/odom", qos::reliable(10))?;
+    // Best effort accepts both reliable and best-effort /cmd_vel publishers.
+    let cmd_sub = node.subscription::<m::Twist>("/cmd_vel", qos::best_effort(10))?;
+    let sel_sub = node.subscription::<m::PolicySelection>(
+        "/selector/active_policy",
+        qos::reliable(10).durability(qos::Durability::TransientLocal),
+    )?;
+    let out = node.publisher::<m::JointTargets>("/joint_targets", qos::reliable(10))?;
+    log!(
+        NODE,
+        "policies: {}; active {}; {}",
+        policies.iter().map(|l| l.entry.name.as_str()).collect::<Vec<_>>().join(", "),
+        policies[active].entry.name,
+        if p.policy.is_empty() { "following /selector/active_policy" } else { "fixed policy" }
+    );
+
+    let mut history = ObservationHistory::default();
+    let mut prev_action = [0.0f32; NUM_JOINTS];
+    let mut command = Command::default();
+    let mut last_cmd: Option<Instant> = None;
+    let mut watchdog_tripped = false;
+    let mut pending: BTreeMap<u64, Pending> = BTreeMap::new();
+    let mut errors = 0u64;
+    let mut answered: Option<u64> = None;
+    let timeout = Duration::from_secs_f64(p.state_timeout_s);
+    let names: Vec<String> = JOINT_NAMES.iter().map(|s| s.to_string()).collect();
+    let publish = |step: u64, stamp: m::Time, targets: &[f32; NUM_JOINTS]| {
+        let _ = out.publish(m::JointTargets {
+            header: m::Header { stamp, frame_id: "base".into() },
+            name: names.clone(),
+            position: targets.iter().map(|&t| t as f64).collect(),
+            kp: vec![actuator.kp as f64; NUM_JOINTS],
+            kd: vec![actuator.kd as f64; NUM_JOINTS],
+            step,
+        });
+    };
+    loop {
+        let mut got = false;
+        for c in take_all(&cmd_sub, &mut errors) {
+            got = true;
+            let (vx, wz) = (c.linear.x, c.angular.z);
+            if !(vx.is_finite() && wz.is_finite()) {
+                log!(NODE, "refused /cmd_vel with non-finite values (vx {vx}, wz {wz}); keeping the last valid command");
+                continue;
+            }
+            if vx.abs() > p.max_abs_command || wz.abs() > p.max_abs_command {
+                log!(NODE, "refused /cmd_vel (vx {vx}, wz {wz}): beyond +-{} ; keeping the last valid command", p.max_abs_command);
+                continue;
+            }
+            let e = &policies[active].entry;
+            let (cvx, cwz) = e.clamp_command(vx as f32, wz as f32);
+            if (cvx as f64 - vx).abs() > 1e-6 || (cwz as f64 - wz).abs() > 1e-6 {
+                log!(NODE, "/cmd_vel (vx {vx:.2}, wz {wz:.2}) clamped to policy '{}' range: (vx {cvx:.2}, wz {cwz:.2})", e.name);
+            }
+            command = Command { vx: cvx, wz: cwz };
+            last_cmd = Some(Instant::now());
+            if watchdog_tripped {
+                log!(NODE, "/cmd_vel back: command (vx {cvx:.2}, wz {cwz:.2})");
+                watchdog_tripped = false;
+            }
+        }
+        if let Some(t) = last_cmd {
+            if t.elapsed().as_secs_f64() > p.cmd_timeout_s && !watchdog_tripped {
+                log!(NODE, "no /cmd_vel for {} s: zero command", p.cmd_timeout_s);
+                command = Command::default();
+                watchdog_tripped = true;
+            }
+        }
+        for s in take_all(&sel_sub, &mut errors) {
+            got = true;
+            if !p.policy.is_empty() {
+                continue;
+            }
+            match index_of(&s.policy_name) {
+                Some(i) if i != active => {
+                    log!(NODE, "switching to policy '{}' for terrain {}", s.policy_name, s.terrain);
+                    active = i;
+                }
+                Some(_) => {}
+                None => log!(NODE, "selector chose '{}', which is not loaded; keeping '{}'", s.policy_name, policies[active].entry.name),
+            }
+        }
+        for js in take_all(&js_sub, &mut errors) {
+            got = true;
+            if let Err(e) = joints_canonical(&js) {
+                log!(NODE, "rejected /joint_states: {e}");
+                continue;
+            }
+            let e = pending.entry(step_of(&js.header.stamp)).or_default();
+            e.joints = Some(js);
+            e.since.get_or_insert_with(Instant::now);
+        }
+        for imu in take_all(&imu_sub, &mut errors) {
+            got = true;
+            let e = pending.entry(step_of(&imu.header.stamp)).or_default();
+            e.imu = Some(imu);
+            e.since.get_or_insert_with(Instant::now);
+        }
+        for od in take_all(&odom_sub, &mut errors) {
+            got = true;
+            let e = pending.entry(step_of(&od.header.stamp)).or_default();
+            e.odom = Some(od);
+            e.since.get_or_insert_with(Instant::now);
+        }
+        // Answer the newest complete step; older ones are superseded.
+        let ready = pending
+            .iter()
+            .rev()
+            .find(|(_, v)| v.joints.is_some() && ((v.imu.is_some() && v.odom.is_some()) || v.since.is_some_and(|t| t.elapsed() > timeout)))
+            .map(|(k, _)| *k);
+        if let Some(step) = ready {
+            let v = pending.remove(&step).unwrap();
+            pending.retain(|k, _| *k > step);
+            let js = v.joints.unwrap();
+            if answered.is_some_and(|a| a >= step) {
+                continue; // a re-published state already answered
+            }
+            if p.wait_for_command && last_cmd.is_none() {
+                continue;
+            }
+            let stamp = js.header.stamp;
+            let targets = match (&v.imu, &v.odom) {
+                (Some(imu), Some(odom)) => match frame(&js, imu, odom) {
+                    Ok(f) => {
+                        history.push(&f);
+                        let obs = history.input(command, &prev_action);
+                        match policies[active].runtime.run(&obs).map_err(|e| e.to_string()).and_then(|a| {
+                            let t = mapping.targets(&a).map_err(|e| e.to_string())?;
+                            Ok((a, t))
+                        }) {
+                            Ok((a, t)) => {
+                                prev_action.copy_from_slice(&a);
+                                t
+                            }
+                            Err(e) => {
+                                log!(NODE, "policy step failed ({e}): hold pose");
+                                mapping.hold_pose()
+                            }
+                        }
+                    }
+                    Err(e) => {
+                        log!(NODE, "invalid state at step {step} ({e}): hold pose");
+                        mapping.hold_pose()
+                    }
+                },
+                _ => {
+                    log!(NODE, "stale state at step {step} (/imu or /odom missing after {} s): hold pose", p.state_timeout_s);
+                    mapping.hold_pose()
+                }
+            };
+            publish(step, stamp, &targets);
+            answered = Some(step);
+            continue;
+        }
+        if errors > 0 {
+            log!(NODE, "{errors} messages could not be decoded and were dropped");
+            errors = 0;
+        }
+        if !got {
+            std::thread::sleep(Duration::from_micros(50));
+        }
+    }
+}

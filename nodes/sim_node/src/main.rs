@@ -1,0 +1,353 @@
+//! `sim_node`: the simulated ANYmal-D on a track, as a ROS 2 node.
+//!
+//! Publishes /clock, /joint_states, /imu, /odom, /tf, /robot_description (latched)
+//! and /terrain/ground_truth after every policy step (50 Hz of sim time); applies
+//! /joint_targets through the simulator's PD actuators; /sim/reset (std_msgs/String,
+//! optional seed) restarts the episode.
+//!
+//! Modes: `realtime` (paced by the wall clock; the latest valid targets are held)
+//! and `lockstep` (step k+1 happens only when the targets answering step k have
+//! arrived: deterministic, as fast as the controller answers).
+//! Invalid targets (wrong length or names, non-finite, outside the joint limits,
+//! other gains) are rejected with a log line; the robot keeps its last valid
+//! targets (the default standing pose at start).
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use clap::Parser;
+use loco_ros::{log, qos, take_all, RosNode};
+use loco_sim::spec::{JOINT_NAMES, NUM_JOINTS, POLICY_DT};
+use loco_sim::{EnvConfig, RobotModel, RobotState, Scenario, SimEnv, TerrainClass, Track};
+use locomotion_msgs as m;
+use serde::Deserialize;
+
+const NODE: &str = "sim_node";
+
+#[derive(Parser)]
+#[command(name = "sim_node", about = "Simulated ANYmal-D on a track (rapier), as a ROS 2 node")]
+struct Cli {
+    /// YAML parameter file (ROS 2 `sim_node: ros__parameters:` layout or flat).
+    #[arg(long)]
+    params: Option<PathBuf>,
+    /// realtime or lockstep (overrides the parameter file).
+    #[arg(long)]
+    mode: Option<String>,
+    /// Track TOML (overrides the parameter file).
+    #[arg(long)]
+    track: Option<PathBuf>,
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Instead of the track: one 40 m patch of this class at its nominal
+    /// parameters (the ground `loco-train play` uses, for parity runs).
+    #[arg(long)]
+    terrain: Option<String>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct Params {
+    /// Track file, relative to the repository root unless absolute.
+    track: String,
+    mode: String,
+    seed: u64,
+    /// Publish base -> leg link transforms on /tf (odom -> base always).
+    publish_link_tf: bool,
+    /// Lockstep: log a line when waiting longer than this for targets, s.
+    lockstep_warn_after_s: f64,
+    /// Lockstep: re-publish the current state this often while waiting (a
+    /// controller that joined late has missed it), s.
+    lockstep_republish_s: f64,
+    /// Realtime: no valid targets for this long -> back to the standing pose, s.
+    targets_timeout_s: f64,
+    /// See --terrain (empty: the track).
+    terrain: String,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Self {
+            track: "assets/tracks/multi_terrain.toml".into(),
+            mode: "realtime".into(),
+            seed: 0,
+            publish_link_tf: true,
+            lockstep_warn_after_s: 5.0,
+            lockstep_republish_s: 0.5,
+            targets_timeout_s: 0.5,
+            terrain: String::new(),
+        }
+    }
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum Mode {
+    Realtime,
+    Lockstep,
+}
+
+fn main() {
+    if let Err(e) = run() {
+        log!(NODE, "fatal: {e}");
+        std::process::exit(1);
+    }
+}
+
+fn stamp(step: u64) -> m::Time {
+    m::Time::from_secs(step as f64 * POLICY_DT as f64)
+}
+
+fn header(step: u64, frame: &str) -> m::Header {
+    m::Header { stamp: stamp(step), frame_id: frame.into() }
+}
+
+/// Validate a JointTargets message against the sim: names (any order, all 12),
+/// lengths, finiteness, gains, limits. Returns targets in canonical order.
+fn validate(msg: &m::JointTargets, env: &SimEnv) -> Result<[f32; NUM_JOINTS], String> {
+    if msg.position.len() != NUM_JOINTS {
+        return Err(format!("{} positions, expected {NUM_JOINTS}", msg.position.len()));
+    }
+    let order: Vec<usize> = if msg.name.is_empty() {
+        (0..NUM_JOINTS).collect()
+    } else {
+        if msg.name.len() != NUM_JOINTS {
+            return Err(format!("{} names, expected {NUM_JOINTS}", msg.name.len()));
+        }
+        JOINT_NAMES
+            .iter()
+            .map(|j| msg.name.iter().position(|n| n == j).ok_or(format!("joint {j} missing from names")))
+            .collect::<Result<_, _>>()?
+    };
+    let a = &env.config.actuator;
+    for (what, gains, want) in [("kp", &msg.kp, a.kp), ("kd", &msg.kd, a.kd)] {
+        if !gains.is_empty() && (gains.len() != NUM_JOINTS || gains.iter().any(|g| (*g as f32 - want).abs() > 1e-4)) {
+            return Err(format!("{what} {gains:?} differs from the simulator's actuators ({what} {want} on every joint)"));
+        }
+    }
+    let t: Vec<f32> = order.iter().map(|&i| msg.position[i] as f32).collect();
+    env.validate_targets(&t).map_err(|e| e.to_string())
+}
+
+struct Pubs {
+    clock: loco_ros::Publisher<m::Clock>,
+    joints: loco_ros::Publisher<m::JointState>,
+    imu: loco_ros::Publisher<m::Imu>,
+    odom: loco_ros::Publisher<m::Odometry>,
+    tf: loco_ros::Publisher<m::TFMessage>,
+    truth: loco_ros::Publisher<m::TerrainEstimate>,
+}
+
+fn publish_state(p: &Pubs, env: &SimEnv, step: u64, prev_vel_world: [f32; 3], link_tf: bool) {
+    let s: &RobotState = env.state();
+    let v3 = |a: [f32; 3]| m::Vector3 { x: a[0] as f64, y: a[1] as f64, z: a[2] as f64 };
+    let quat = m::Quaternion { x: s.base_quat[0] as f64, y: s.base_quat[1] as f64, z: s.base_quat[2] as f64, w: s.base_quat[3] as f64 };
+    // Specific force in the base frame, as an accelerometer measures it: R^T (a - g).
+    let a_world: [f32; 3] = std::array::from_fn(|i| (s.base_lin_vel_world[i] - prev_vel_world[i]) / POLICY_DT);
+    let f_world = [a_world[0], a_world[1], a_world[2] + loco_sim::spec::GRAVITY];
+    let acc_body = rotate_to_body(s.base_quat, f_world);
+    let _ = p.clock.publish(m::Clock { clock: stamp(step) });
+    let _ = p.imu.publish(m::Imu {
+        header: header(step, "base"),
+        orientation: quat,
+        angular_velocity: v3(s.base_ang_vel),
+        linear_acceleration: v3(acc_body),
+        ..Default::default()
+    });
+    let _ = p.odom.publish(m::Odometry {
+        header: header(step, "odom"),
+        child_frame_id: "base".into(),
+        pose: m::PoseWithCovariance {
+            pose: m::Pose { position: m::Point { x: s.base_pos[0] as f64, y: s.base_pos[1] as f64, z: s.base_pos[2] as f64 }, orientation: quat },
+            ..Default::default()
+        },
+        twist: m::TwistWithCovariance { twist: m::Twist { linear: v3(s.base_lin_vel), angular: v3(s.base_ang_vel) }, ..Default::default() },
+    });
+    let mut tfs = vec![m::TransformStamped {
+        header: header(step, "odom"),
+        child_frame_id: "base".into(),
+        transform: m::Transform { translation: v3(s.base_pos), rotation: quat },
+    }];
+    if link_tf {
+        for (parent, child, t, q) in env.link_transforms() {
+            tfs.push(m::TransformStamped {
+                header: header(step, &parent),
+                child_frame_id: child,
+                transform: m::Transform {
+                    translation: v3(t),
+                    rotation: m::Quaternion { x: q[0] as f64, y: q[1] as f64, z: q[2] as f64, w: q[3] as f64 },
+                },
+            });
+        }
+    }
+    let _ = p.tf.publish(m::TFMessage { transforms: tfs });
+    let class = s.terrain_class;
+    let _ = p.truth.publish(m::TerrainEstimate {
+        header: header(step, "odom"),
+        terrain: class.name().into(),
+        class_id: class.id(),
+        confidence: 1.0,
+        probabilities: TerrainClass::ALL.iter().map(|c| if *c == class { 1.0 } else { 0.0 }).collect(),
+        source: "ground_truth".into(),
+    });
+    // Joint states last: the controller answers a step once its joint state is in.
+    let _ = p.joints.publish(m::JointState {
+        header: header(step, "base"),
+        name: JOINT_NAMES.iter().map(|s| s.to_string()).collect(),
+        position: s.joint_pos.iter().map(|&v| v as f64).collect(),
+        velocity: s.joint_vel.iter().map(|&v| v as f64).collect(),
+        effort: s.joint_torque.iter().map(|&v| v as f64).collect(),
+    });
+}
+
+fn rotate_to_body(q: [f32; 4], v: [f32; 3]) -> [f32; 3] {
+    // v_body = R^T v, with R from the unit quaternion (x, y, z, w).
+    let [x, y, z, w] = q;
+    let r = [
+        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
+        [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
+        [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
+    ];
+    std::array::from_fn(|i| r[0][i] * v[0] + r[1][i] * v[1] + r[2][i] * v[2])
+}
+
+fn run() -> Result<(), String> {
+    let cli = Cli::parse();
+    let mut p: Params = loco_ros::params::load(cli.params.as_deref(), NODE)?;
+    if let Some(mode) = cli.mode {
+        p.mode = mode;
+    }
+    if let Some(t) = cli.track {
+        p.track = t.display().to_string();
+    }
+    if let Some(s) = cli.seed {
+        p.seed = s;
+    }
+    if let Some(t) = cli.terrain {
+        p.terrain = t;
+    }
+    let mode = match p.mode.as_str() {
+        "realtime" => Mode::Realtime,
+        "lockstep" => Mode::Lockstep,
+        other => return Err(format!("mode '{other}': expected realtime or lockstep")),
+    };
+    let track_path = {
+        let t = PathBuf::from(&p.track);
+        if t.is_absolute() { t } else { loco_sim::repo_root().join(t) }
+    };
+    let model = std::sync::Arc::new(RobotModel::anymal_d().map_err(|e| e.to_string())?);
+    let (scenario, ground) = if p.terrain.is_empty() {
+        let track = Track::from_file(&track_path).map_err(|e| e.to_string())?;
+        (Scenario::track(&track), format!("track {} ({:.0} m)", track_path.display(), track.length()))
+    } else {
+        let class = TerrainClass::from_name(&p.terrain).ok_or_else(|| format!("unknown terrain '{}'", p.terrain))?;
+        let params = loco_sim::TerrainParams::nominal(class);
+        (Scenario::patch(params, 40.0, p.seed).map_err(|e| e.to_string())?, format!("40 m patch of {}", class.name()))
+    };
+    let mut env = SimEnv::new(model.clone(), scenario, EnvConfig::default(), p.seed).map_err(|e| e.to_string())?;
+
+    let mut node = RosNode::new(NODE)?;
+    let pubs = Pubs {
+        clock: node.publisher("/clock", qos::best_effort(1))?,
+        joints: node.publisher("/joint_states", qos::reliable(10))?,
+        imu: node.publisher("/imu", qos::reliable(10))?,
+        odom: node.publisher("/odom", qos::reliable(10))?,
+        tf: node.publisher("/tf", qos::reliable(100))?,
+        truth: node.publisher("/terrain/ground_truth", qos::reliable(10))?,
+    };
+    let description: loco_ros::Publisher<m::StringMsg> = node.publisher("/robot_description", qos::latched())?;
+    description.publish(m::StringMsg { data: model.urdf_text.clone() }).map_err(|e| format!("{e:?}"))?;
+    let targets_sub = node.subscription::<m::JointTargets>("/joint_targets", qos::reliable(10))?;
+    let reset_sub = node.subscription::<m::StringMsg>("/sim/reset", qos::reliable(10))?;
+    log!(
+        NODE,
+        "{ground}, mode {}, domain {}; waiting for /joint_targets (holding the standing pose)",
+        p.mode,
+        loco_ros::domain_id()?
+    );
+
+    let mut step: u64 = 0;
+    let mut targets = *env.targets();
+    let mut prev_vel = env.state().base_lin_vel_world;
+    let mut errors = 0u64;
+    let mut rejected = 0u64;
+    publish_state(&pubs, &env, step, prev_vel, p.publish_link_tf);
+    let period = Duration::from_secs_f64(POLICY_DT as f64);
+    let mut next_tick = Instant::now() + period;
+    let mut waiting_since = Instant::now();
+    let mut last_warn = Instant::now();
+    let mut last_republish = Instant::now();
+    let mut last_valid_targets: Option<Instant> = None;
+    let mut holding = true;
+    loop {
+        for r in take_all(&reset_sub, &mut errors) {
+            let seed = r.data.trim().parse().unwrap_or(p.seed);
+            env.reset(seed).map_err(|e| e.to_string())?;
+            targets = *env.targets();
+            log!(NODE, "reset at step {step} with seed {seed}");
+        }
+        let mut answered = false;
+        for msg in take_all(&targets_sub, &mut errors) {
+            match validate(&msg, &env) {
+                Ok(t) => {
+                    targets = t;
+                    last_valid_targets = Some(Instant::now());
+                    if holding {
+                        log!(NODE, "receiving /joint_targets");
+                        holding = false;
+                    }
+                    if msg.step == step {
+                        answered = true;
+                    }
+                }
+                Err(e) => {
+                    rejected += 1;
+                    log!(NODE, "rejected /joint_targets for step {} ({e}); holding the last valid targets [{rejected} so far]", msg.step);
+                }
+            }
+        }
+        if mode == Mode::Realtime
+            && !holding
+            && last_valid_targets.is_some_and(|t| t.elapsed().as_secs_f64() > p.targets_timeout_s)
+        {
+            log!(NODE, "no valid /joint_targets for {} s: back to the standing pose", p.targets_timeout_s);
+            targets = loco_sim::spec::DEFAULT_JOINT_POS;
+            holding = true;
+        }
+        let go = match mode {
+            Mode::Realtime => Instant::now() >= next_tick,
+            Mode::Lockstep => answered,
+        };
+        if go {
+            prev_vel = env.state().base_lin_vel_world;
+            env.step(&targets).map_err(|e| e.to_string())?;
+            step += 1;
+            publish_state(&pubs, &env, step, prev_vel, p.publish_link_tf);
+            next_tick += period;
+            if Instant::now() > next_tick + period * 10 {
+                next_tick = Instant::now() + period; // fell far behind: do not burst
+            }
+            waiting_since = Instant::now();
+            last_republish = Instant::now();
+        } else {
+            if mode == Mode::Lockstep && last_republish.elapsed().as_secs_f64() > p.lockstep_republish_s {
+                publish_state(&pubs, &env, step, prev_vel, p.publish_link_tf);
+                last_republish = Instant::now();
+            }
+            if mode == Mode::Lockstep
+                && waiting_since.elapsed().as_secs_f64() > p.lockstep_warn_after_s
+                && last_warn.elapsed().as_secs_f64() > p.lockstep_warn_after_s
+            {
+                log!(NODE, "lockstep: waiting {:.0} s for /joint_targets answering step {step}", waiting_since.elapsed().as_secs_f64());
+                last_warn = Instant::now();
+            }
+            let nap = match mode {
+                Mode::Realtime => next_tick.saturating_duration_since(Instant::now()).min(Duration::from_micros(500)),
+                Mode::Lockstep => Duration::from_micros(50),
+            };
+            std::thread::sleep(nap);
+        }
+        if errors > 0 {
+            log!(NODE, "{errors} messages could not be decoded and were dropped");
+            errors = 0;
+        }
+    }
+}

@@ -1,0 +1,94 @@
+//! `terrain_estimator`: /terrain/ground_truth (+ proprioception later) -> /terrain/estimate.
+//!
+//! Estimators implement [`Estimator`]; the node only moves messages. `privileged`
+//! forwards the simulator's privileged class (the paper's deployment setting). A
+//! proprioceptive estimator (a classifier on /joint_states and /imu history) plugs
+//! in as another implementation; asking for a mode that does not exist is an error.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use clap::Parser;
+use loco_ros::{log, qos, take_all, RosNode};
+use locomotion_msgs as m;
+use serde::Deserialize;
+
+const NODE: &str = "terrain_estimator";
+
+#[derive(Parser)]
+#[command(name = "terrain_estimator", about = "Terrain class estimation for the policy selector")]
+struct Cli {
+    /// YAML parameter file.
+    #[arg(long)]
+    params: Option<PathBuf>,
+    /// privileged (the only mode implemented so far).
+    #[arg(long)]
+    mode: Option<String>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct Params {
+    mode: String,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Self { mode: "privileged".into() }
+    }
+}
+
+/// One way of estimating the terrain class.
+trait Estimator {
+    /// Called for each ground-truth message; returns an estimate to publish.
+    fn on_ground_truth(&mut self, truth: &m::TerrainEstimate) -> Option<m::TerrainEstimate>;
+}
+
+/// The paper's setting: the privileged class is the estimate.
+struct Privileged;
+
+impl Estimator for Privileged {
+    fn on_ground_truth(&mut self, truth: &m::TerrainEstimate) -> Option<m::TerrainEstimate> {
+        Some(m::TerrainEstimate { source: "privileged".into(), ..truth.clone() })
+    }
+}
+
+fn estimator(mode: &str) -> Result<Box<dyn Estimator>, String> {
+    match mode {
+        "privileged" => Ok(Box::new(Privileged)),
+        "proprioceptive" => Err("mode 'proprioceptive' is not implemented yet; use 'privileged'".into()),
+        other => Err(format!("unknown mode '{other}'; available: privileged")),
+    }
+}
+
+fn main() {
+    if let Err(e) = run() {
+        log!(NODE, "fatal: {e}");
+        std::process::exit(1);
+    }
+}
+
+fn run() -> Result<(), String> {
+    let cli = Cli::parse();
+    let mut p: Params = loco_ros::params::load(cli.params.as_deref(), NODE)?;
+    if let Some(mode) = cli.mode {
+        p.mode = mode;
+    }
+    let mut est = estimator(&p.mode)?;
+    let mut node = RosNode::new(NODE)?;
+    let truth = node.subscription::<m::TerrainEstimate>("/terrain/ground_truth", qos::reliable(10))?;
+    let out = node.publisher::<m::TerrainEstimate>("/terrain/estimate", qos::reliable(10))?;
+    log!(NODE, "mode {}, domain {}", p.mode, loco_ros::domain_id()?);
+    let mut errors = 0;
+    loop {
+        let msgs = take_all(&truth, &mut errors);
+        for t in &msgs {
+            if let Some(e) = est.on_ground_truth(t) {
+                let _ = out.publish(e);
+            }
+        }
+        if msgs.is_empty() {
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+}
