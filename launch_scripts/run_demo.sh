@@ -1,7 +1,20 @@
 #!/usr/bin/env bash
-# The main job until the ROS graph exists: build loco-sim and drop ANYmal-D on the
-# 65 m multi-terrain track, hold the standing pose for 10 s, print a state report.
+# The main job: the whole stack on the multi-terrain track with the shipped
+# policies, driven at 1 m/s along the centre line, recorded to a bag, summarised.
+# Everything is local (no robot, no services). Usage: launch_scripts/run_demo.sh [SPEED]
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
-cargo build --release -q -p loco-sim --manifest-path "$root/Cargo.toml"
-exec "$root/target/release/sim-demo" "$@"
+cd "$root"
+speed="${1:-1.0}"
+launch_scripts/setup_venv.sh
+cargo build --release -q -p sim_node -p terrain_estimator -p selector -p controller -p bag_recorder
+mkdir -p runs
+bag="runs/demo_$(date +%Y%m%d_%H%M%S)"
+LOCO_NO_BUILD=1 launch_scripts/run_stack.sh --record "$bag" &
+stack=$!
+trap 'kill -TERM $stack 2>/dev/null || true' EXIT
+.venv/bin/python launch_scripts/drive_track.py --speed "$speed" | tee "$bag.summary.json"
+kill -TERM "$stack" 2>/dev/null || true
+wait "$stack" 2>/dev/null || true
+trap - EXIT
+.venv/bin/python launch_scripts/bag_summary.py "$bag"

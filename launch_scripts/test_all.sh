@@ -1,10 +1,13 @@
 #!/usr/bin/env bash
-# Every test of the project. Installs what the tests need first: the Python venv
-# (.venv) with the onnxruntime wheel whose libonnxruntime.so the ONNX tests load.
-# Dependencies are optimised even in test builds (see Cargo.toml), so the
-# physics-heavy tests run at near-release speed.
+# Every test of the project:
+#   1. the Python venv (.venv: onnxruntime, rclpy + Fast DDS, rosbags, pytest),
+#   2. the Rust tests (cargo test; dependencies optimised even in test builds),
+#   3. the rclpy harness (tests/ros) against the release binaries, inside a
+#      loopback-only network namespace with its own ROS_DOMAIN_ID.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
 launch_scripts/setup_venv.sh
 cargo test --workspace --all-targets
+cargo build --release -p sim_node -p terrain_estimator -p selector -p controller -p bag_recorder -p loco-ros -p loco-train
+tests/ros/run.sh

@@ -110,6 +110,9 @@ struct PlayArgs {
     /// One JSON line on stdout (otherwise a readable report).
     #[arg(long)]
     json: bool,
+    /// Write every step's joint positions to this CSV (for parity checks).
+    #[arg(long)]
+    trajectory: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -287,6 +290,7 @@ fn play(a: PlayArgs) -> Result<(), String> {
         seconds: a.seconds,
         seed: a.seed,
         warmup_s: a.warmup,
+        trajectory: a.trajectory.as_deref(),
     };
     let r = loco_train::play::play(load_model()?, EnvConfig::default(), &args)?;
     if a.json {

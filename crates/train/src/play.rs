@@ -57,6 +57,8 @@ pub struct PlayArgs<'a> {
     pub seconds: f32,
     pub seed: u64,
     pub warmup_s: f32,
+    /// Write the joint positions of every step (CSV: step, 12 joints) here.
+    pub trajectory: Option<&'a Path>,
 }
 
 pub fn play(model: Arc<RobotModel>, env_cfg: EnvConfig, a: &PlayArgs) -> Result<PlayReport, String> {
@@ -82,6 +84,13 @@ pub fn play(model: Arc<RobotModel>, env_cfg: EnvConfig, a: &PlayArgs) -> Result<
     let mut distance = 0.0f64;
     let mut last_xy = [env.state().base_pos[0], env.state().base_pos[1]];
     let mut fell_at = None;
+    let mut traj = String::new();
+    let mut record = |step: usize, q: &[f32; NUM_JOINTS]| {
+        if a.trajectory.is_some() {
+            traj += &format!("{step},{}\n", q.iter().map(|v| format!("{v:.9}")).collect::<Vec<_>>().join(","));
+        }
+    };
+    record(0, &env.state().joint_pos);
     for k in 0..steps {
         let obs = history.input(a.command, &prev_action);
         let act = policy.run(&obs).map_err(|e| e.to_string())?;
@@ -89,6 +98,7 @@ pub fn play(model: Arc<RobotModel>, env_cfg: EnvConfig, a: &PlayArgs) -> Result<
         let s = env.step(&targets).map_err(|e| e.to_string())?.clone();
         prev_action.copy_from_slice(&act);
         history.push(&ProprioFrame::from_state(&s));
+        record(k + 1, &s.joint_pos);
         distance += ((s.base_pos[0] - last_xy[0]).hypot(s.base_pos[1] - last_xy[1])) as f64;
         last_xy = [s.base_pos[0], s.base_pos[1]];
         if s.fallen() || !s.is_finite() {
@@ -116,6 +126,10 @@ pub fn play(model: Arc<RobotModel>, env_cfg: EnvConfig, a: &PlayArgs) -> Result<
                 }
             }
         }
+    }
+    if let Some(path) = a.trajectory {
+        let header = format!("step,{}\n", loco_sim::spec::JOINT_NAMES.join(","));
+        std::fs::write(path, header + &traj).map_err(|e| format!("{}: {e}", path.display()))?;
     }
     let nf = n.max(1) as f64;
     let dur = n as f64 * POLICY_DT as f64;

@@ -13,6 +13,8 @@
 //!   variant `as_written`) and the standard air-time form ([`RewardFn::FeetAirTime`]:
 //!   on each touchdown, `t_air - AIR_TIME_THRESHOLD`, only while the command is
 //!   non-zero), used by the shipped `paper` table. Why: docs/training.md.
+//! - A foot-slip penalty ([`RewardFn::FootSlip`], [`FOOT_SLIP_WEIGHT`]): the table
+//!   has no term against loaded feet sliding, and the first policy skated.
 //! - A termination penalty ([`RewardFn::Termination`], weight -100 per second, i.e.
 //!   -2 per fall): with the bare table the per-step reward under the initial action
 //!   noise is negative and falling on purpose is optimal (measured on this
@@ -30,6 +32,11 @@ pub const TRACKING_SIGMA2: f64 = 0.25;
 /// for strides slower than 1 Hz, which is below the 1 touchdown/s gait we want at
 /// 1 m/s. 0.25 s pays from 2 Hz strides down.
 pub const AIR_TIME_THRESHOLD: f64 = 0.25;
+/// Weight of the foot-slip penalty (per second, per m/s of slip summed over the
+/// feet in contact). Without it the first flat run skated: at 1 m/s its feet slid
+/// at 0.42 m/s while loaded (docs/training.md); Isaac Lab's `feet_slide` term is
+/// the same idea.
+pub const FOOT_SLIP_WEIGHT: f64 = -0.5;
 /// Below this command norm the air-time term is off (standing still is allowed).
 pub const AIR_TIME_MIN_COMMAND: f64 = 0.1;
 
@@ -68,6 +75,8 @@ pub enum RewardFn {
     FeetAirTime { threshold: f64, min_command: f64 },
     /// Number of non-foot bodies in contact (force above threshold).
     NonFootContacts,
+    /// Sum over feet in contact of the contact point's slip speed, m/s.
+    FootSlip,
     /// 1 on the step an episode ends by a fall.
     Termination,
 }
@@ -96,6 +105,7 @@ impl RewardFn {
                     .sum()
             }
             RewardFn::NonFootContacts => s.non_foot_contacts as f64,
+            RewardFn::FootSlip => (0..NUM_LEGS).filter(|&l| s.foot_contact[l]).map(|l| s.foot_slip_speed[l] as f64).sum(),
             RewardFn::Termination => {
                 if x.terminated {
                     1.0
@@ -146,7 +156,8 @@ impl RewardTable {
         }
     }
 
-    /// The shipped table: as written, with r_air in the standard air-time form.
+    /// The shipped table: as written, with r_air in the standard air-time form and
+    /// a foot-slip penalty (both documented fixes, docs/training.md).
     pub fn paper() -> Self {
         let mut t = Self::as_written();
         t.replace(row(
@@ -154,6 +165,7 @@ impl RewardTable {
             0.2,
             RewardFn::FeetAirTime { threshold: AIR_TIME_THRESHOLD, min_command: AIR_TIME_MIN_COMMAND },
         ));
+        t.terms.push(row("foot_slip", FOOT_SLIP_WEIGHT, RewardFn::FootSlip));
         t
     }
 

@@ -52,6 +52,12 @@ fn each_term_matches_hand_computation() {
     // ... and off while standing still.
     close(eval(air, Command { vx: 0.05, wz: 0.0 }, false), 0.0);
     close(eval(RewardFn::NonFootContacts, cmd, false), 2.0);
+    // Slip counted on the two feet in contact only (LF, RH).
+    let mut st = state();
+    st.foot_slip_speed = [0.3, 9.0, 9.0, 0.1];
+    let a = [0.0f32; 12];
+    let x = RewardInputs { state: &st, command: cmd, action: &a, prev_action: &a, terminated: false };
+    close(RewardFn::FootSlip.eval(&x), 0.4);
     close(eval(RewardFn::Termination, cmd, true), 1.0);
     close(eval(RewardFn::Termination, cmd, false), 0.0);
 }
@@ -73,10 +79,12 @@ fn table_holds_the_paper_weights_and_scales_by_dt() {
             ("feet_air", 0.2),
             ("non_foot_contact", -1.0),
             ("termination", -100.0),
+            ("foot_slip", -0.5),
         ]
     );
-    // The as-written variant differs only in r_air.
+    // The as-written variant differs only in r_air (and lacks the slip penalty).
     let a = RewardTable::as_written();
+    assert_eq!(a.terms.len() + 1, t.terms.len());
     let differing: Vec<&str> =
         t.terms.iter().zip(&a.terms).filter(|(x, y)| x != y).map(|(x, _)| x.name.as_str()).collect();
     assert_eq!(differing, ["feet_air"]);

@@ -4,8 +4,7 @@
 //! - [`context`]: a ROS 2 context on `ROS_DOMAIN_ID` (ros2-client ignores the
 //!   variable by itself and would use domain 0).
 //! - [`qos`]: explicit QoS presets (ros2-client's defaults differ from rclpy's).
-//! - [`RosNode`]: a node with its spinner running (graph, rosout), typed
-//!   publishers and subscriptions by message type.
+//! - [`RosNode`]: a node with typed publishers and subscriptions by message type.
 //! - [`params`]: parameters from a YAML file (ROS 2 `ros__parameters` layout or flat).
 //! - [`log`]: one-line logs prefixed with the node name.
 
@@ -65,7 +64,7 @@ pub mod qos {
     }
 }
 
-/// A node with its spinner running on a background thread.
+/// A ROS 2 node (names, topics and types visible to rclpy and the ros2 CLI).
 pub struct RosNode {
     pub node: Node,
     pub name: String,
@@ -74,16 +73,13 @@ pub struct RosNode {
 impl RosNode {
     pub fn new(name: &str) -> RosResult<Self> {
         let ctx = context()?;
-        let mut node = ctx
+        let node = ctx
             .new_node(NodeName::new("/", name).map_err(|e| format!("{e:?}"))?, NodeOptions::new().enable_rosout(true))
             .map_err(|e| format!("cannot create node {name}: {e:?}"))?;
-        let spinner = node.spinner().map_err(|e| format!("{e:?}"))?;
-        std::thread::Builder::new()
-            .name(format!("{name}-spin"))
-            .spawn(move || {
-                let _ = futures::executor::block_on(spinner.spin());
-            })
-            .map_err(|e| e.to_string())?;
+        // No Spinner: ros2-client's spinner subscribes /clock as
+        // builtin_interfaces/msg/Time, which puts a second, wrong type on /clock
+        // (rosgraph_msgs/msg/Clock is ours). The graph entries (node names, topics)
+        // are announced by the context without it; we use no parameter services.
         Ok(Self { node, name: name.to_string() })
     }
 
@@ -161,11 +157,16 @@ pub mod params {
     }
 }
 
-/// Log one line to stderr, prefixed with the node name (run_stack.sh prefixes again per node).
+/// Log one line to stderr, prefixed with the node name (unless the launcher
+/// prefixes lines itself: `LOCO_LOG_PREFIXED=1`, set by run_stack.sh).
 #[macro_export]
 macro_rules! log {
     ($node:expr, $($arg:tt)*) => {
-        eprintln!("[{}] {}", $node, format!($($arg)*))
+        if std::env::var_os("LOCO_LOG_PREFIXED").is_some() {
+            eprintln!("{}", format!($($arg)*))
+        } else {
+            eprintln!("[{}] {}", $node, format!($($arg)*))
+        }
     };
 }
 

@@ -1,0 +1,120 @@
+#!/usr/bin/env python3
+"""Drive the running stack along the multi-terrain track from rclpy.
+
+Publishes /cmd_vel at 20 Hz: constant vx, and a P controller on heading and
+lateral offset (from /odom) that keeps the robot on the track's centre line
+(y = 0, heading +x), as in the paper's track evaluation. Stops at the end of the
+track, on a fall, or after --timeout seconds of sim time, then prints a JSON
+summary. With --bag, the summary adds what the recorded bag holds (read with
+rosbags after the recorder has finished: pass --bag only from run_demo.sh).
+"""
+import argparse
+import json
+import math
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import rclpy
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+
+def track_end(path: Path) -> float:
+    segs = tomllib.loads(path.read_text())["segment"]
+    return max(s["end"] for s in segs)
+
+
+class Driver(Node):
+    def __init__(self, speed, end_x, k_heading, k_lateral):
+        super().__init__("track_driver")
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.pub = self.create_publisher(Twist, "/cmd_vel", qos)
+        self.create_subscription(Odometry, "/odom", self.on_odom, 10)
+        self.speed, self.end_x, self.kh, self.kl = speed, end_x, k_heading, k_lateral
+        self.odom = None
+        self.start = None
+        self.samples = []
+
+    def on_odom(self, m):
+        self.odom = m
+        t = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+        p = m.pose.pose.position
+        if self.start is None:
+            self.start = (t, p.x)
+        self.samples.append((t, p.x, p.y, p.z, m.twist.twist.linear.x))
+
+    def command(self):
+        m = Twist()
+        if self.odom is None:
+            return m
+        q = self.odom.pose.pose.orientation
+        yaw = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
+        y = self.odom.pose.pose.position.y
+        m.linear.x = self.speed
+        m.angular.z = max(-1.0, min(1.0, -self.kh * yaw - self.kl * y))
+        return m
+
+
+def fallen(m):
+    q = m.pose.pose.orientation
+    # Body z axis' world z component (cos of tilt).
+    up = 1 - 2 * (q.x * q.x + q.y * q.y)
+    return up < 0.5 or m.pose.pose.position.z < 0.25
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--speed", type=float, default=1.0)
+    ap.add_argument("--track", default=str(Path(__file__).resolve().parent.parent / "assets/tracks/multi_terrain.toml"))
+    ap.add_argument("--timeout", type=float, default=200.0, help="sim seconds")
+    ap.add_argument("--wait", type=float, default=30.0, help="wall seconds to wait for /odom")
+    ap.add_argument("--k-heading", type=float, default=1.5)
+    ap.add_argument("--k-lateral", type=float, default=0.8)
+    a = ap.parse_args()
+    rclpy.init()
+    d = Driver(a.speed, track_end(Path(a.track)), a.k_heading, a.k_lateral)
+    t_wall = time.time()
+    outcome = "timeout"
+    while rclpy.ok():
+        rclpy.spin_once(d, timeout_sec=0.05)
+        d.pub.publish(d.command())
+        if d.odom is None:
+            if time.time() - t_wall > a.wait:
+                print("drive_track.py: no /odom from the stack", file=sys.stderr)
+                sys.exit(1)
+            continue
+        t = d.samples[-1][0]
+        if d.samples[-1][1] >= d.end_x:
+            outcome = "finished"
+            break
+        if fallen(d.odom):
+            outcome = "fell"
+            break
+        if t - d.start[0] > a.timeout:
+            break
+    for _ in range(10):
+        d.pub.publish(Twist())
+        time.sleep(0.02)
+    s = d.samples
+    dur = s[-1][0] - s[0][0]
+    vx = [x[4] for x in s]
+    summary = {
+        "outcome": outcome,
+        "commanded_vx": a.speed,
+        "sim_time_s": round(dur, 2),
+        "distance_x_m": round(s[-1][1] - s[0][1], 2),
+        "mean_vx": round(sum(vx) / len(vx), 3),
+        "mean_abs_err_vx": round(sum(abs(a.speed - v) for v in vx) / len(vx), 3),
+        "max_abs_y_m": round(max(abs(x[2]) for x in s), 3),
+    }
+    print(json.dumps(summary))
+    d.destroy_node()
+    rclpy.shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,246 @@
+"""The ROS 2 graph from a user's side: real rclpy (Fast DDS) against our nodes."""
+import csv
+import json
+import math
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+import rclpy
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosbags.highlevel import AnyReader
+from sensor_msgs.msg import JointState
+
+from conftest import BIN, MANIFEST, ROOT, wait_until
+
+EXPECTED_TOPICS = {
+    "/cmd_vel": "geometry_msgs/msg/Twist",
+    "/joint_states": "sensor_msgs/msg/JointState",
+    "/imu": "sensor_msgs/msg/Imu",
+    "/odom": "nav_msgs/msg/Odometry",
+    "/tf": "tf2_msgs/msg/TFMessage",
+    "/robot_description": "std_msgs/msg/String",
+    "/clock": "rosgraph_msgs/msg/Clock",
+    "/terrain/ground_truth": "locomotion_msgs/msg/TerrainEstimate",
+    "/terrain/estimate": "locomotion_msgs/msg/TerrainEstimate",
+    "/selector/active_policy": "locomotion_msgs/msg/PolicySelection",
+    "/joint_targets": "locomotion_msgs/msg/JointTargets",
+}
+
+
+class OdomWatch:
+    def __init__(self, node):
+        self.last = None
+        node.create_subscription(Odometry, "/odom", self.cb, 10)
+
+    def cb(self, m):
+        self.last = m
+
+    def x(self):
+        return self.last.pose.pose.position.x
+
+    def upright(self):
+        q = self.last.pose.pose.orientation
+        return 1 - 2 * (q.x * q.x + q.y * q.y) > 0.7 and self.last.pose.pose.position.z > 0.3
+
+
+def drive(node, pub, vx, seconds, wz=0.0):
+    m = Twist()
+    m.linear.x, m.angular.z = float(vx), float(wz)
+    t0 = time.time()
+    while time.time() - t0 < seconds:
+        pub.publish(m)
+        rclpy.spin_once(node, timeout_sec=0.05)
+
+
+def spin_for(node, seconds):
+    t0 = time.time()
+    while time.time() - t0 < seconds:
+        rclpy.spin_once(node, timeout_sec=0.05)
+
+
+def cmd_pub(node, reliable=True):
+    q = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT)
+    pub = node.create_publisher(Twist, "/cmd_vel", q)
+    wait_until(lambda: pub.get_subscription_count() > 0, 30, "the controller to subscribe /cmd_vel", node)
+    return pub
+
+
+def read_bag(path, topics):
+    out = {t: [] for t in topics}
+    with AnyReader([Path(path)]) as r:
+        cons = [c for c in r.connections if c.topic in topics]
+        for con, _, raw in r.messages(connections=cons):
+            out[con.topic].append(r.deserialize(raw, con.msgtype))
+    return out
+
+
+def test_every_design_topic_exists_with_its_type(stack, node):
+    stack.full()
+
+    def all_there():
+        types = dict(node.get_topic_names_and_types())
+        names = node.get_node_names()
+        return all(types.get(t) == [ty] for t, ty in EXPECTED_TOPICS.items()) and all(
+            n in names for n in ["sim_node", "terrain_estimator", "selector", "controller"])
+
+    try:
+        wait_until(all_there, 30, "every topic of DESIGN.md", node)
+    finally:
+        types = dict(node.get_topic_names_and_types())
+    for t, ty in EXPECTED_TOPICS.items():
+        assert types.get(t) == [ty], f"{t}: {types.get(t)}"
+    names = node.get_node_names()
+    for n in ["sim_node", "terrain_estimator", "selector", "controller"]:
+        assert n in names, names
+
+
+@pytest.mark.parametrize("reliable", [True, False], ids=["reliable", "best_effort"])
+def test_cmd_vel_moves_the_robot_and_the_watchdog_stops_it(stack, node, reliable):
+    stack.full()
+    odom = OdomWatch(node)
+    pub = cmd_pub(node, reliable)
+    wait_until(lambda: odom.last is not None, 30, "/odom", node)
+    x0 = odom.x()
+    drive(node, pub, 0.8, 4.0)
+    assert odom.upright(), "the robot fell"
+    assert odom.x() - x0 > 1.0, f"moved only {odom.x() - x0:.2f} m in 4 s at 0.8 m/s"
+    # Stop publishing: the watchdog zeroes the command after 0.5 s.
+    spin_for(node, 3.0)
+    assert "no /cmd_vel for 0.5 s: zero command" in stack.log("controller")
+    assert abs(odom.last.twist.twist.linear.x) < 0.3, odom.last.twist.twist.linear.x
+    assert odom.upright()
+
+
+def test_nan_and_huge_commands_are_refused(stack, node):
+    stack.full()
+    odom = OdomWatch(node)
+    pub = cmd_pub(node)
+    wait_until(lambda: odom.last is not None, 30, "/odom", node)
+    drive(node, pub, float("nan"), 1.0)
+    drive(node, pub, 1e6, 1.0, wz=-1e9)
+    drive(node, pub, float("inf"), 0.5)
+    log = stack.log("controller")
+    assert "refused /cmd_vel with non-finite values" in log, log
+    assert "refused /cmd_vel (vx 1000000" in log, log
+    # Nothing moved the robot, nothing crashed.
+    assert abs(odom.last.twist.twist.linear.x) < 0.3 and odom.upright()
+    assert all(stack.alive(n) for n in ["controller", "sim_node"])
+    # A command beyond the trained range is clamped, not refused.
+    drive(node, pub, 5.0, 0.5)
+    assert "clamped to policy" in stack.log("controller")
+
+
+def test_wrong_length_messages_are_rejected_without_a_crash(stack, node):
+    stack.full()
+    odom = OdomWatch(node)
+    wait_until(lambda: odom.last is not None, 30, "/odom", node)
+    js_pub = node.create_publisher(JointState, "/joint_states", 10)
+    wait_until(lambda: js_pub.get_subscription_count() > 0, 30, "controller on /joint_states", node)
+    bad = JointState()
+    bad.name = [f"j{i}" for i in range(11)]
+    bad.position = [0.0] * 11
+    bad.velocity = [0.0] * 11
+    for _ in range(5):
+        js_pub.publish(bad)
+        spin_for(node, 0.05)
+    wait_until(lambda: "rejected /joint_states" in stack.log("controller"), 10, "the controller's rejection line")
+    # JointTargets with 11 positions, published like `ros2 topic pub` would.
+    r = subprocess.run(
+        [str(BIN / "loco_pub"), "/joint_targets", "JointTargets", json.dumps({"position": [0.0] * 11, "step": 1}), "--count", "3"],
+        capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    wait_until(lambda: "rejected /joint_targets" in stack.log("sim_node"), 10, "the simulator's rejection line")
+    assert "11 positions, expected 12" in stack.log("sim_node")
+    spin_for(node, 1.0)
+    assert all(stack.alive(n) for n in ["controller", "sim_node"])
+    assert odom.upright()
+
+
+def test_crossing_a_segment_changes_estimate_and_selection_in_the_bag(stack, node, tmp_path):
+    bag = tmp_path / "cross"
+    stack.full(mode="lockstep", record=bag)
+    wait_until(lambda: (bag / "metadata.yaml").exists(), 30, "the recorder to start")
+    odom = OdomWatch(node)
+    pub = cmd_pub(node)
+    wait_until(lambda: odom.last is not None, 30, "/odom", node)
+    # The first boundary (flat -> waves) is at x = 5 m; the robot starts at 0.5 m.
+    t0 = time.time()
+    m = Twist()
+    m.linear.x = 1.0
+    while odom.x() < 6.5:
+        pub.publish(m)
+        rclpy.spin_once(node, timeout_sec=0.02)
+        assert time.time() - t0 < 120, f"did not reach x = 6.5 m (at {odom.x():.2f})"
+        assert odom.upright(), "the robot fell"
+    spin_for(node, 0.5)
+    stack.stop_all()
+    msgs = read_bag(bag, ["/terrain/estimate", "/selector/active_policy"])
+    terrains = [m.terrain for m in msgs["/terrain/estimate"]]
+    assert terrains[0] == "flat" and "waves" in terrains, sorted(set(terrains))
+    assert all(m.source == "privileged" for m in msgs["/terrain/estimate"])
+    sel = [(m.terrain, m.policy_name, m.fallback) for m in msgs["/selector/active_policy"]]
+    assert sel[0][0] == "flat" and any(s[0] == "waves" for s in sel), sel
+
+
+def lockstep_run(stack_factory, node, tmp, name, steps, sim_args=()):
+    bag = tmp / name
+    stack = stack_factory
+    stack.start("bag_recorder", "--out", bag, "--topics", "/joint_states")
+    wait_until(lambda: (bag / "metadata.yaml").exists(), 30, "the recorder")
+    stack.start("controller", "--manifest", MANIFEST, "--policy", "flat", "--wait-for-command")
+    stack.start("sim_node", "--mode", "lockstep", *sim_args)
+    seen = {"n": 0}
+    node.create_subscription(JointState, "/joint_states", lambda m: seen.__setitem__("n", seen["n"] + 1), 10)
+    pub = cmd_pub(node)
+    m = Twist()
+    m.linear.x = 1.0
+    t0 = time.time()
+    while seen["n"] < steps + 20:
+        pub.publish(m)
+        rclpy.spin_once(node, timeout_sec=0.01)
+        assert time.time() - t0 < 120, "lockstep run too slow"
+    stack.stop("sim_node")
+    stack.stop("controller")
+    spin_for(node, 0.3)
+    stack.stop("bag_recorder")
+    js = read_bag(bag, ["/joint_states"])["/joint_states"]
+    by_step = {}
+    for j in js:
+        k = round((j.header.stamp.sec + j.header.stamp.nanosec * 1e-9) / 0.02)
+        by_step.setdefault(k, list(j.position))
+    return by_step
+
+
+def test_two_lockstep_runs_give_identical_joint_states(tmp_path, node):
+    from conftest import Stack
+    a = lockstep_run(Stack(tmp_path), node, tmp_path, "run_a", 250)
+    b = lockstep_run(Stack(tmp_path), node, tmp_path, "run_b", 250)
+    steps = sorted(set(a) & set(b))
+    assert len(steps) >= 250, len(steps)
+    diff = [k for k in steps if a[k] != b[k]]
+    assert not diff, f"first differing step {diff[0]}"
+
+
+def test_lockstep_parity_with_in_process_play(tmp_path, node):
+    """Same policy, same command, same ground: ROS graph in lockstep vs
+    `loco-train play` in-process, joint trajectories within 1e-4 rad over 10 s."""
+    from conftest import Stack
+    steps = 500
+    ros = lockstep_run(Stack(tmp_path), node, tmp_path, "parity", steps, sim_args=("--terrain", "flat", "--seed", "0"))
+    traj = tmp_path / "play.csv"
+    policy = MANIFEST.parent / "flat.onnx"
+    r = subprocess.run([str(BIN / "loco-train"), "play", "--policy", str(policy), "--terrain", "flat", "--vx", "1.0",
+                        "--wz", "0.0", "--seconds", str(steps * 0.02), "--seed", "0", "--json", "--trajectory", str(traj)],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    play = {int(row["step"]): [float(v) for k, v in row.items() if k != "step"] for row in csv.DictReader(open(traj))}
+    worst = 0.0
+    for k in range(steps + 1):
+        assert k in ros, f"ROS run lacks step {k}"
+        worst = max(worst, max(abs(a - b) for a, b in zip(ros[k], play[k])))
+    print(f"parity: worst joint difference over {steps} steps = {worst:.3e} rad")
+    assert worst <= 1e-4, worst
