@@ -72,6 +72,7 @@ def main():
     ap.add_argument("--track", default=str(Path(__file__).resolve().parent.parent / "assets/tracks/multi_terrain.toml"))
     ap.add_argument("--timeout", type=float, default=200.0, help="sim seconds")
     ap.add_argument("--wait", type=float, default=30.0, help="wall seconds to wait for /odom")
+    ap.add_argument("--wall-timeout", type=float, default=None, help="stop after this many wall seconds")
     ap.add_argument("--k-heading", type=float, default=1.5)
     ap.add_argument("--k-lateral", type=float, default=0.8)
     a = ap.parse_args()
@@ -95,6 +96,8 @@ def main():
             outcome = "fell"
             break
         if t - d.start[0] > a.timeout:
+            break
+        if a.wall_timeout is not None and time.time() - t_wall > a.wall_timeout:
             break
     for _ in range(10):
         d.pub.publish(Twist())

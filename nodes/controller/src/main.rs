@@ -84,6 +84,16 @@ struct Pending {
     since: Option<Instant>,
 }
 
+const STATS_PERIOD: Duration = Duration::from_secs(2);
+
+fn pct(v: &mut [f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
 fn main() {
     if let Err(e) = run() {
         log!(NODE, "fatal: {e}");
@@ -208,6 +218,11 @@ fn run() -> Result<(), String> {
     let mut pending: BTreeMap<u64, Pending> = BTreeMap::new();
     let mut errors = 0u64;
     let mut answered: Option<u64> = None;
+    // Latency from "the step's last state message taken" to "targets published",
+    // and ONNX inference time, reported every `STATS_PERIOD` (wall clock).
+    let mut lat_us: Vec<f64> = Vec::new();
+    let mut inf_us: Vec<f64> = Vec::new();
+    let mut last_stats = Instant::now();
     let timeout = Duration::from_secs_f64(p.state_timeout_s);
     let names: Vec<String> = JOINT_NAMES.iter().map(|s| s.to_string()).collect();
     let publish = |step: u64, stamp: m::Time, targets: &[f32; NUM_JOINTS]| {
@@ -305,12 +320,17 @@ fn run() -> Result<(), String> {
                 continue;
             }
             let stamp = js.header.stamp;
+            let t_ready = Instant::now();
+            let mut t_inf = 0.0;
             let targets = match (&v.imu, &v.odom) {
                 (Some(imu), Some(odom)) => match frame(&js, imu, odom) {
                     Ok(f) => {
                         history.push(&f);
                         let obs = history.input(command, &prev_action);
-                        match policies[active].runtime.run(&obs).map_err(|e| e.to_string()).and_then(|a| {
+                        let t0 = Instant::now();
+                        let ran = policies[active].runtime.run(&obs);
+                        t_inf = t0.elapsed().as_secs_f64() * 1e6;
+                        match ran.map_err(|e| e.to_string()).and_then(|a| {
                             let t = mapping.targets(&a).map_err(|e| e.to_string())?;
                             Ok((a, t))
                         }) {
@@ -335,7 +355,16 @@ fn run() -> Result<(), String> {
                 }
             };
             publish(step, stamp, &targets);
+            lat_us.push(t_ready.elapsed().as_secs_f64() * 1e6);
+            inf_us.push(t_inf);
             answered = Some(step);
+            if last_stats.elapsed() >= STATS_PERIOD {
+                log!(NODE, "stats: {} steps, latency state->targets p50 {:.0} us p99 {:.0} us, inference p50 {:.0} us p99 {:.0} us",
+                    lat_us.len(), pct(&mut lat_us, 0.5), pct(&mut lat_us, 0.99), pct(&mut inf_us, 0.5), pct(&mut inf_us, 0.99));
+                lat_us.clear();
+                inf_us.clear();
+                last_stats = Instant::now();
+            }
             continue;
         }
         if errors > 0 {

@@ -277,7 +277,15 @@ fn run() -> Result<(), String> {
     let mut last_republish = Instant::now();
     let mut last_valid_targets: Option<Instant> = None;
     let mut holding = true;
+    let mut stats_t = Instant::now();
+    let mut stats_steps = 0u64;
     loop {
+        if stats_t.elapsed().as_secs_f64() >= 2.0 {
+            let wall = stats_t.elapsed().as_secs_f64();
+            log!(NODE, "stats: {} steps in {:.1} s: {:.0} steps/s, real-time factor {:.2}", stats_steps, wall, stats_steps as f64 / wall, stats_steps as f64 * POLICY_DT as f64 / wall);
+            stats_t = Instant::now();
+            stats_steps = 0;
+        }
         for r in take_all(&reset_sub, &mut errors) {
             let seed = r.data.trim().parse().unwrap_or(p.seed);
             env.reset(seed).map_err(|e| e.to_string())?;
@@ -320,6 +328,7 @@ fn run() -> Result<(), String> {
             prev_vel = env.state().base_lin_vel_world;
             env.step(&targets).map_err(|e| e.to_string())?;
             step += 1;
+            stats_steps += 1;
             publish_state(&pubs, &env, step, prev_vel, p.publish_link_tf);
             next_tick += period;
             if Instant::now() > next_tick + period * 10 {

@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# ROS graph benchmarks, inside a loopback-only network namespace (needs root):
+#  - lockstep: real-time factor and controller latency/inference (20 s of driving),
+#  - realtime: message rates achieved per topic (10 s recorded to a bag).
+# On a 40 m flat patch (no falls to cut a run short).
+# Usage: launch_scripts/bench_ros.sh [MANIFEST]   (default policies/manifest.toml)
+set -euo pipefail
+root="$(cd "$(dirname "$0")/.." && pwd)"
+cd "$root"
+manifest="${1:-policies/manifest.toml}"
+cargo build --release -q -p sim_node -p terrain_estimator -p selector -p controller -p bag_recorder
+ns="loco_bench_$$"
+ip netns add "$ns"
+trap 'ip netns del "$ns" 2>/dev/null || true' EXIT
+ip netns exec "$ns" ip link set lo up
+out="$(mktemp -d)"
+ip netns exec "$ns" env ROS_DOMAIN_ID=$(( ($$ % 200) + 20 )) bash -c "
+  set -e
+  for mode in lockstep realtime; do
+    rec=''
+    [ \$mode = realtime ] && rec=\"--record $out/bag\"
+    LOCO_NO_BUILD=1 launch_scripts/run_stack.sh --\$mode --terrain flat --manifest $manifest \$rec > $out/\$mode.log 2>&1 &
+    pid=\$!
+    secs=20; [ \$mode = realtime ] && secs=10
+    timeout \$((secs + 60)) .venv/bin/python launch_scripts/drive_track.py --speed 1.0 --timeout 1000 --wall-timeout \$secs > $out/\$mode.json || true
+    kill -TERM \$pid; wait \$pid || true
+  done
+"
+echo "== lockstep =="
+grep -h "stats:" "$out/lockstep.log" | tail -4
+echo "== realtime =="
+grep -h "stats:" "$out/realtime.log" | tail -2
+.venv/bin/python - "$out/bag" <<'PY'
+import sys
+from collections import Counter
+from pathlib import Path
+from rosbags.highlevel import AnyReader
+c, t = Counter(), {}
+with AnyReader([Path(sys.argv[1])]) as r:
+    for con, ts, _ in r.messages():
+        c[con.topic] += 1
+        lo, hi = t.get(con.topic, (ts, ts))
+        t[con.topic] = (min(lo, ts), max(hi, ts))
+for k in sorted(c):
+    lo, hi = t[k]
+    rate = (c[k] - 1) / ((hi - lo) * 1e-9) if hi > lo else 0.0
+    print(f"rate {k}: {rate:.1f} Hz ({c[k]} messages)")
+PY
+echo "logs: $out"
