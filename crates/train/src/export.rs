@@ -31,6 +31,18 @@ pub struct ExportReport {
     pub iteration: u64,
 }
 
+/// Largest |ONNX action - training network action| over the checkpoint's recorded
+/// observations, running the file through ONNX Runtime.
+pub fn max_abs_diff(onnx: &Path, ck: &Checkpoint) -> Result<f32, String> {
+    let rows = ck.obs_sample.len() / OBS_DIM;
+    let mut rt = OnnxPolicy::load(onnx, 1).map_err(|e| e.to_string())?;
+    let got = rt.run(&ck.obs_sample).map_err(|e| e.to_string())?;
+    let mut normed = ck.obs_sample.clone();
+    ck.header.normalizer.apply(&mut normed);
+    let want = ck.ppo.ac.actor.predict(&normed, rows);
+    Ok(got.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max))
+}
+
 pub fn export(checkpoint: &Path, policies_dir: &Path, name: &str, terrain: Option<&str>) -> Result<ExportReport, String> {
     let ck = Checkpoint::load(checkpoint).map_err(|e| e.to_string())?;
     let h = &ck.header;
@@ -78,14 +90,7 @@ pub fn export(checkpoint: &Path, policies_dir: &Path, name: &str, terrain: Optio
     let onnx_path = policies_dir.join(format!("{name}.onnx"));
     let tmp = policies_dir.join(format!(".{name}.onnx.tmp"));
     std::fs::write(&tmp, &bytes).map_err(|e| format!("{}: {e}", tmp.display()))?;
-    let check = (|| {
-        let mut rt = OnnxPolicy::load(&tmp, 1).map_err(|e| e.to_string())?;
-        let got = rt.run(&ck.obs_sample).map_err(|e| e.to_string())?;
-        let mut normed = ck.obs_sample.clone();
-        h.normalizer.apply(&mut normed);
-        let want = ac.actor.predict(&normed, rows);
-        Ok::<f32, String>(got.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max))
-    })();
+    let check = max_abs_diff(&tmp, &ck);
     let max_abs_diff = match check {
         Ok(d) if d <= EXPORT_TOLERANCE => d,
         Ok(d) => {

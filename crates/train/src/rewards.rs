@@ -15,6 +15,8 @@
 //!   non-zero), used by the shipped `paper` table. Why: docs/training.md.
 //! - A foot-slip penalty ([`RewardFn::FootSlip`], [`FOOT_SLIP_WEIGHT`]): the table
 //!   has no term against loaded feet sliding, and the first policy skated.
+//! - A held-up-leg penalty ([`RewardFn::FeetAirTooLong`]): with the slip penalty
+//!   a policy learned to keep one foot in the air for good.
 //! - A termination penalty ([`RewardFn::Termination`], weight -100 per second, i.e.
 //!   -2 per fall): with the bare table the per-step reward under the initial action
 //!   noise is negative and falling on purpose is optimal (measured on this
@@ -37,6 +39,12 @@ pub const AIR_TIME_THRESHOLD: f64 = 0.25;
 /// at 0.42 m/s while loaded (docs/training.md); Isaac Lab's `feet_slide` term is
 /// the same idea.
 pub const FOOT_SLIP_WEIGHT: f64 = -0.5;
+/// A swing longer than this is a leg held up, s.
+pub const MAX_AIR_TIME: f64 = 0.5;
+/// Weight of the held-up-leg penalty (per second per foot). The slip penalty
+/// alone trained a three-legged gait (one hind foot held up for good: it never
+/// slips); this prices that at what tracking earns.
+pub const FEET_AIR_TOO_LONG_WEIGHT: f64 = -1.0;
 /// Below this command norm the air-time term is off (standing still is allowed).
 pub const AIR_TIME_MIN_COMMAND: f64 = 0.1;
 
@@ -77,6 +85,8 @@ pub enum RewardFn {
     NonFootContacts,
     /// Sum over feet in contact of the contact point's slip speed, m/s.
     FootSlip,
+    /// Number of feet that have been in the air for longer than `max_air_s`.
+    FeetAirTooLong { max_air_s: f64 },
     /// 1 on the step an episode ends by a fall.
     Termination,
 }
@@ -105,6 +115,7 @@ impl RewardFn {
                     .sum()
             }
             RewardFn::NonFootContacts => s.non_foot_contacts as f64,
+            RewardFn::FeetAirTooLong { max_air_s } => s.foot_air_time.iter().filter(|&&t| t as f64 > max_air_s).count() as f64,
             RewardFn::FootSlip => (0..NUM_LEGS).filter(|&l| s.foot_contact[l]).map(|l| s.foot_slip_speed[l] as f64).sum(),
             RewardFn::Termination => {
                 if x.terminated {
@@ -157,7 +168,8 @@ impl RewardTable {
     }
 
     /// The shipped table: as written, with r_air in the standard air-time form and
-    /// a foot-slip penalty (both documented fixes, docs/training.md).
+    /// a foot-slip penalty and a held-up-leg penalty (documented fixes,
+/// docs/training.md).
     pub fn paper() -> Self {
         let mut t = Self::as_written();
         t.replace(row(
@@ -166,6 +178,7 @@ impl RewardTable {
             RewardFn::FeetAirTime { threshold: AIR_TIME_THRESHOLD, min_command: AIR_TIME_MIN_COMMAND },
         ));
         t.terms.push(row("foot_slip", FOOT_SLIP_WEIGHT, RewardFn::FootSlip));
+        t.terms.push(row("feet_air_too_long", FEET_AIR_TOO_LONG_WEIGHT, RewardFn::FeetAirTooLong { max_air_s: MAX_AIR_TIME }));
         t
     }
 

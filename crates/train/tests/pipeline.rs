@@ -82,6 +82,13 @@ fn smoke_train_resume_export_play() {
     assert!(rep["max_abs_diff"].as_f64().unwrap() <= 1e-5);
     assert_eq!(rep["checked_observations"].as_u64().unwrap(), 4);
     assert!(policies.join("flat.onnx").is_file() && policies.join("flat/train_log.csv").is_file());
+    // The equality check does catch a network that differs from the file.
+    let mut other = Checkpoint::load(&out.join("checkpoint.bin")).unwrap();
+    assert!(loco_train::export::max_abs_diff(&policies.join("flat.onnx"), &other).unwrap() <= 1e-5);
+    let last = other.ppo.ac.actor.params.len() - 1;
+    other.ppo.ac.actor.params[last] += 1e-3; // one output bias
+    let d = loco_train::export::max_abs_diff(&policies.join("flat.onnx"), &other).unwrap();
+    assert!(d > 1e-5, "a changed network went unnoticed ({d})");
     let m = loco_policy::Manifest::load(&policies.join("manifest.toml")).unwrap();
     let e = m.get("flat").unwrap();
     assert_eq!((e.terrain.as_str(), e.iterations, e.obs_dim), ("flat", 3, 509));

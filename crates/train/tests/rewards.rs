@@ -58,6 +58,9 @@ fn each_term_matches_hand_computation() {
     let a = [0.0f32; 12];
     let x = RewardInputs { state: &st, command: cmd, action: &a, prev_action: &a, terminated: false };
     close(RewardFn::FootSlip.eval(&x), 0.4);
+    st.foot_air_time = [0.0, 0.7, 0.3, 2.0];
+    let x = RewardInputs { state: &st, command: cmd, action: &a, prev_action: &a, terminated: false };
+    close(RewardFn::FeetAirTooLong { max_air_s: 0.5 }.eval(&x), 2.0);
     close(eval(RewardFn::Termination, cmd, true), 1.0);
     close(eval(RewardFn::Termination, cmd, false), 0.0);
 }
@@ -80,11 +83,12 @@ fn table_holds_the_paper_weights_and_scales_by_dt() {
             ("non_foot_contact", -1.0),
             ("termination", -100.0),
             ("foot_slip", -0.5),
+            ("feet_air_too_long", -1.0),
         ]
     );
     // The as-written variant differs only in r_air (and lacks the slip penalty).
     let a = RewardTable::as_written();
-    assert_eq!(a.terms.len() + 1, t.terms.len());
+    assert_eq!(a.terms.len() + 2, t.terms.len());
     let differing: Vec<&str> =
         t.terms.iter().zip(&a.terms).filter(|(x, y)| x != y).map(|(x, _)| x.name.as_str()).collect();
     assert_eq!(differing, ["feet_air"]);

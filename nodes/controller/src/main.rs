@@ -376,3 +376,58 @@ fn run() -> Result<(), String> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use loco_sim::{EnvConfig, Scenario, SimEnv, TerrainClass, TerrainParams};
+
+    /// Messages built the way sim_node builds them.
+    fn messages(s: &loco_sim::RobotState) -> (m::JointState, m::Imu, m::Odometry) {
+        let v3 = |a: [f32; 3]| m::Vector3 { x: a[0] as f64, y: a[1] as f64, z: a[2] as f64 };
+        let q = m::Quaternion { x: s.base_quat[0] as f64, y: s.base_quat[1] as f64, z: s.base_quat[2] as f64, w: s.base_quat[3] as f64 };
+        (
+            m::JointState {
+                name: JOINT_NAMES.iter().map(|s| s.to_string()).collect(),
+                position: s.joint_pos.iter().map(|&v| v as f64).collect(),
+                velocity: s.joint_vel.iter().map(|&v| v as f64).collect(),
+                ..Default::default()
+            },
+            m::Imu { orientation: q, angular_velocity: v3(s.base_ang_vel), ..Default::default() },
+            m::Odometry {
+                twist: m::TwistWithCovariance { twist: m::Twist { linear: v3(s.base_lin_vel), angular: v3(s.base_ang_vel) }, ..Default::default() },
+                ..Default::default()
+            },
+        )
+    }
+
+    #[test]
+    fn frame_from_messages_is_bit_identical_to_the_simulator_state() {
+        let model = std::sync::Arc::new(RobotModel::anymal_d().unwrap());
+        let sc = Scenario::patch(TerrainParams::nominal(TerrainClass::Waves), 8.0, 3).unwrap();
+        let mut env = SimEnv::new(model, sc, EnvConfig::default(), 3).unwrap();
+        for k in 0..30 {
+            let t: Vec<f32> = loco_sim::patterns::trot_targets(k as f32 * 0.02).to_vec();
+            env.step(&t).unwrap();
+        }
+        let s = env.state().clone();
+        let (js, imu, odom) = messages(&s);
+        assert_eq!(frame(&js, &imu, &odom).unwrap(), ProprioFrame::from_state(&s));
+    }
+
+    #[test]
+    fn joint_states_are_checked_and_reordered() {
+        let s = loco_sim::RobotState { joint_pos: std::array::from_fn(|j| j as f32 * 0.1), ..Default::default() };
+        let (mut js, _, _) = messages(&s);
+        js.name.swap(2, 7);
+        js.position.swap(2, 7);
+        js.velocity.swap(2, 7);
+        let (q, _) = joints_canonical(&js).unwrap();
+        assert_eq!(q, s.joint_pos);
+        js.position.pop();
+        assert!(joints_canonical(&js).unwrap_err().contains("11 positions"));
+        let (mut nan, _, _) = messages(&s);
+        nan.velocity[0] = f64::INFINITY;
+        assert!(joints_canonical(&nan).unwrap_err().contains("non-finite"));
+    }
+}

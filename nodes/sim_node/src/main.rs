@@ -360,3 +360,64 @@ fn run() -> Result<(), String> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use loco_sim::spec::DEFAULT_JOINT_POS;
+
+    fn env() -> SimEnv {
+        let model = std::sync::Arc::new(RobotModel::anymal_d().unwrap());
+        let sc = Scenario::patch(loco_sim::TerrainParams::nominal(TerrainClass::Flat), 4.0, 0).unwrap();
+        SimEnv::new(model, sc, EnvConfig::default(), 0).unwrap()
+    }
+
+    fn msg() -> m::JointTargets {
+        m::JointTargets {
+            name: JOINT_NAMES.iter().map(|s| s.to_string()).collect(),
+            position: DEFAULT_JOINT_POS.iter().map(|&v| v as f64).collect(),
+            kp: vec![80.0; 12],
+            kd: vec![2.0; 12],
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn targets_are_validated_and_reordered_by_name() {
+        let e = env();
+        assert_eq!(validate(&msg(), &e).unwrap(), DEFAULT_JOINT_POS);
+        // Names in another order: positions follow their names.
+        let mut r = msg();
+        r.name.swap(0, 1);
+        r.position.swap(0, 1);
+        assert_eq!(validate(&r, &e).unwrap(), DEFAULT_JOINT_POS);
+        let mut short = msg();
+        short.position.pop();
+        assert!(validate(&short, &e).unwrap_err().contains("11 positions, expected 12"));
+        let mut nan = msg();
+        nan.position[4] = f64::NAN;
+        assert!(validate(&nan, &e).unwrap_err().contains("finite"));
+        let mut far = msg();
+        far.position[0] = 3.0;
+        assert!(validate(&far, &e).unwrap_err().contains("joint limits"));
+        let mut gains = msg();
+        gains.kp = vec![40.0; 12];
+        assert!(validate(&gains, &e).unwrap_err().contains("kp"));
+        let mut unknown = msg();
+        unknown.name[3] = "XX_HAA".into();
+        assert!(validate(&unknown, &e).unwrap_err().contains("RF_HAA missing"));
+    }
+
+    #[test]
+    fn body_frame_rotation_matches_projected_gravity() {
+        // R^T (0, 0, -1) through the accelerometer helper equals the state's gravity.
+        let q = [0.1f32, -0.2, 0.3, 0.927];
+        let n = (q.iter().map(|v| v * v).sum::<f32>()).sqrt();
+        let q = q.map(|v| v / n);
+        let a = rotate_to_body(q, [0.0, 0.0, -1.0]);
+        let b = loco_sim::projected_gravity(q);
+        for i in 0..3 {
+            assert!((a[i] - b[i]).abs() < 1e-5, "{a:?} vs {b:?}");
+        }
+    }
+}
