@@ -174,3 +174,12 @@ macro_rules! log {
 pub fn nap(d: Duration) {
     std::thread::sleep(d);
 }
+
+/// A node's `main`: run it, and on error log "fatal: ..." and exit with status 1
+/// (run_stack.sh then stops the other nodes).
+pub fn exit_on_error(node: &str, result: RosResult<()>) {
+    if let Err(e) = result {
+        log!(node, "fatal: {e}");
+        std::process::exit(1);
+    }
+}

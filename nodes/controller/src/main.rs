@@ -95,10 +95,7 @@ fn pct(v: &mut [f64], q: f64) -> f64 {
 }
 
 fn main() {
-    if let Err(e) = run() {
-        log!(NODE, "fatal: {e}");
-        std::process::exit(1);
-    }
+    loco_ros::exit_on_error(NODE, run());
 }
 
 fn step_of(t: &m::Time) -> u64 {

@@ -43,10 +43,7 @@ impl Default for Params {
 }
 
 fn main() {
-    if let Err(e) = run() {
-        log!(NODE, "fatal: {e}");
-        std::process::exit(1);
-    }
+    loco_ros::exit_on_error(NODE, run());
 }
 
 fn run() -> Result<(), String> {

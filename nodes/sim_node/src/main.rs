@@ -86,10 +86,7 @@ enum Mode {
 }
 
 fn main() {
-    if let Err(e) = run() {
-        log!(NODE, "fatal: {e}");
-        std::process::exit(1);
-    }
+    loco_ros::exit_on_error(NODE, run());
 }
 
 fn stamp(step: u64) -> m::Time {

@@ -62,10 +62,7 @@ fn estimator(mode: &str) -> Result<Box<dyn Estimator>, String> {
 }
 
 fn main() {
-    if let Err(e) = run() {
-        log!(NODE, "fatal: {e}");
-        std::process::exit(1);
-    }
+    loco_ros::exit_on_error(NODE, run());
 }
 
 fn run() -> Result<(), String> {
