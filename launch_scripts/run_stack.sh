@@ -3,7 +3,7 @@
 #   sim_node, terrain_estimator, selector, controller (+ bag_recorder with --record).
 # Usage: launch_scripts/run_stack.sh [--lockstep] [--record DIR] [--policy NAME]
 #                                    [--manifest FILE] [--track FILE] [--terrain CLASS]
-#                                    [--seed N] [--wait-for-command]
+#                                    [--seed N] [--wait-for-command] [--params YAML]
 # Realtime by default. Every log line is prefixed with its node's name. Ctrl-C or
 # SIGTERM stops every node; if one node dies, the others are stopped too.
 # Honours ROS_DOMAIN_ID. Builds the nodes first unless LOCO_NO_BUILD=1.
@@ -12,6 +12,7 @@ root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
 
 mode=realtime record="" policy="" manifest="policies/manifest.toml" track="" terrain="" seed="" wait_cmd=""
+params="launch_scripts/params/stack.yaml"
 while [ $# -gt 0 ]; do
   case "$1" in
     --lockstep) mode=lockstep ;;
@@ -23,6 +24,7 @@ while [ $# -gt 0 ]; do
     --terrain) terrain="$2"; shift ;;
     --seed) seed="$2"; shift ;;
     --wait-for-command) wait_cmd=1 ;;
+    --params) params="$2"; shift ;;
     -h|--help) sed -n '2,10p' "$0"; exit 0 ;;
     *) echo "run_stack.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
@@ -53,18 +55,18 @@ stop_all() {
 }
 trap 'echo "run_stack.sh: stopping"; stop_all; exit 0' INT TERM
 
-sim_args=(--mode "$mode")
+sim_args=(--params "$params" --mode "$mode")
 [ -n "$track" ] && sim_args+=(--track "$track")
 [ -n "$terrain" ] && sim_args+=(--terrain "$terrain")
 [ -n "$seed" ] && sim_args+=(--seed "$seed")
-ctl_args=(--manifest "$manifest")
+ctl_args=(--params "$params" --manifest "$manifest")
 [ -n "$policy" ] && ctl_args+=(--policy "$policy")
 [ -n "$wait_cmd" ] && ctl_args+=(--wait-for-command)
 
-[ -n "$record" ] && start bag_recorder "$bin/bag_recorder" --out "$record"
+[ -n "$record" ] && start bag_recorder "$bin/bag_recorder" --params "$params" --out "$record"
 start controller "$bin/controller" "${ctl_args[@]}"
-start selector "$bin/selector" --manifest "$manifest"
-start terrain_estimator "$bin/terrain_estimator"
+start selector "$bin/selector" --params "$params" --manifest "$manifest"
+start terrain_estimator "$bin/terrain_estimator" --params "$params"
 start sim_node "$bin/sim_node" "${sim_args[@]}"
 echo "run_stack.sh: ${#pids[@]} nodes up (mode $mode, ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-0}); drive it with /cmd_vel, Ctrl-C to stop"
 

@@ -244,3 +244,29 @@ def test_lockstep_parity_with_in_process_play(tmp_path, node):
         worst = max(worst, max(abs(a - b) for a, b in zip(ros[k], play[k])))
     print(f"parity: worst joint difference over {steps} steps = {worst:.3e} rad")
     assert worst <= 1e-4, worst
+
+
+def test_a_killed_recorder_leaves_a_readable_bag(stack, node, tmp_path):
+    bag = tmp_path / "killed"
+    stack.full(record=bag)
+    odom = OdomWatch(node)
+    wait_until(lambda: odom.last is not None, 30, "/odom", node)
+    # Let at least two splits finish (2 s each), then SIGKILL the recorder.
+    wait_until(lambda: len(list(bag.glob("*.mcap"))) >= 3, 30, "three bag splits")
+    stack.procs["bag_recorder"][0].kill()
+    stack.procs["bag_recorder"][0].wait()
+    msgs = read_bag(bag, ["/joint_states", "/terrain/estimate"])
+    assert len(msgs["/joint_states"]) >= 100, len(msgs["/joint_states"])
+    assert msgs["/terrain/estimate"][0].terrain == "flat"
+
+
+def test_nodes_take_the_shared_parameter_file(stack, node):
+    params = ROOT / "launch_scripts" / "params" / "stack.yaml"
+    stack.start("sim_node", "--params", params, "--terrain", "waves")
+    stack.start("controller", "--params", params, "--manifest", MANIFEST)
+    wait_until(lambda: "40 m patch of waves" in stack.log("sim_node"), 30, "sim_node to start from the file")
+    wait_until(lambda: "policies:" in stack.log("controller"), 30, "controller to start from the file")
+    bad = stack.tmp / "bad.yaml"
+    bad.write_text("sim_node:\n  ros__parameters:\n    mdoe: lockstep\n")
+    r = subprocess.run([str(BIN / "sim_node"), "--params", str(bad)], capture_output=True, text=True, timeout=30)
+    assert r.returncode != 0 and "mdoe" in r.stderr, r.stderr

@@ -1,0 +1,35 @@
+# Parameters of every node (ROS 2 layout: one section per node name, or /** for all).
+# run_stack.sh passes this file to each node; each reads its own section.
+# Values here are the defaults; unknown keys are an error.
+sim_node:
+  ros__parameters:
+    track: assets/tracks/multi_terrain.toml
+    mode: realtime            # or lockstep (run_stack.sh --lockstep overrides)
+    seed: 0
+    publish_link_tf: true
+    lockstep_warn_after_s: 5.0
+    lockstep_republish_s: 0.5
+    targets_timeout_s: 0.5
+    terrain: ""               # a class name: a 40 m patch instead of the track
+terrain_estimator:
+  ros__parameters:
+    mode: privileged
+selector:
+  ros__parameters:
+    manifest: policies/manifest.toml
+    dwell_s: 0.2
+    republish_period_s: 1.0
+controller:
+  ros__parameters:
+    manifest: policies/manifest.toml
+    policy: ""                # empty: follow /selector/active_policy
+    cmd_timeout_s: 0.5
+    state_timeout_s: 0.1
+    max_abs_command: 10.0
+    wait_for_command: false
+    inference_threads: 1
+bag_recorder:
+  ros__parameters:
+    topics: [/clock, /joint_states, /imu, /odom, /tf, /robot_description, /terrain/ground_truth,
+             /terrain/estimate, /selector/active_policy, /joint_targets, /cmd_vel]
+    split_period_s: 2.0
