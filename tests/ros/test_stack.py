@@ -172,11 +172,17 @@ def test_crossing_a_segment_changes_estimate_and_selection_in_the_bag(stack, nod
     m = Twist()
     m.linear.x = 1.0
     while odom.x() < 6.5:
+        # Stay on the centre line (the track is 4 m wide): P control on heading and y.
+        q = odom.last.pose.pose.orientation
+        yaw = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
+        m.angular.z = max(-1.0, min(1.0, -1.5 * yaw - 0.8 * odom.last.pose.pose.position.y))
         pub.publish(m)
         rclpy.spin_once(node, timeout_sec=0.02)
         assert time.time() - t0 < 120, f"did not reach x = 6.5 m (at {odom.x():.2f})"
         assert odom.upright(), "the robot fell"
-    spin_for(node, 0.5)
+    # Stop the sim first and give the recorder a moment to drain what it queued.
+    stack.stop("sim_node")
+    spin_for(node, 1.0)
     stack.stop_all()
     msgs = read_bag(bag, ["/terrain/estimate", "/selector/active_policy"])
     terrains = [m.terrain for m in msgs["/terrain/estimate"]]

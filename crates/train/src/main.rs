@@ -32,6 +32,15 @@ enum Cmd {
     Play(PlayArgs),
     /// Measure rollout samples/s and PPO update time.
     Bench(BenchArgs),
+    /// (Re)draw a run directory's plots from its train_log.csv and checkpoint.bin.
+    Plot(PlotArgs),
+}
+
+#[derive(clap::Args)]
+struct PlotArgs {
+    /// Run directory (holds checkpoint.bin and train_log.csv).
+    #[arg(long)]
+    run: PathBuf,
 }
 
 #[derive(clap::Args)]
@@ -155,6 +164,7 @@ fn main() {
         Cmd::Export(a) => export(a),
         Cmd::Play(a) => play(a),
         Cmd::Bench(a) => bench(a),
+        Cmd::Plot(a) => plot_run(a),
     };
     if let Err(e) = r {
         eprintln!("error: {e}");
@@ -263,6 +273,17 @@ fn train(a: TrainArgs) -> Result<(), String> {
         trainer.wall_clock_s / 60.0,
         files.checkpoint().display()
     );
+    Ok(())
+}
+
+fn plot_run(a: PlotArgs) -> Result<(), String> {
+    let files = RunFiles { dir: a.run.clone() };
+    let ck = Checkpoint::load(&files.checkpoint()).map_err(|e| e.to_string())?;
+    let title = &ck.header.config.name;
+    let pts = plot::read_return_curve(&files.log())?;
+    plot::plot_return_curve(&pts, title, &files.return_plot())?;
+    plot::plot_curriculum(&ck.header.curriculum, title, &files.curriculum_plot())?;
+    eprintln!("wrote {} and {}", files.return_plot().display(), files.curriculum_plot().display());
     Ok(())
 }
 

@@ -78,7 +78,7 @@ fn topic_qos(topic: &str) -> (QosProfile, String) {
         "/cmd_vel" | "/clock" => (qos::best_effort(100), 2, 2, 100),
         "/robot_description" => (qos::latched(), 1, 1, 1),
         "/selector/active_policy" => (qos::reliable(100).durability(qos::Durability::TransientLocal), 1, 1, 100),
-        _ => (qos::reliable(100), 1, 2, 100),
+        _ => (qos::reliable(1000), 1, 2, 1000),
     };
     let inf = "\n    sec: 2147483647\n    nsec: 4294967295";
     let yaml = format!(

@@ -183,3 +183,18 @@ pub fn exit_on_error(node: &str, result: RosResult<()>) {
         std::process::exit(1);
     }
 }
+
+/// Set on SIGINT/SIGTERM. Publishing nodes check it, stop their work, and
+/// [`linger`] so that reliable readers (a bag recorder) get the last messages
+/// re-sent if a datagram was dropped, instead of dying mid-burst.
+pub fn shutdown_flag() -> RosResult<std::sync::Arc<std::sync::atomic::AtomicBool>> {
+    let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let f = flag.clone();
+    ctrlc::set_handler(move || f.store(true, std::sync::atomic::Ordering::SeqCst)).map_err(|e| e.to_string())?;
+    Ok(flag)
+}
+
+/// Keep the participant alive for `d` so reliable writers can finish.
+pub fn linger(d: Duration) {
+    std::thread::sleep(d);
+}

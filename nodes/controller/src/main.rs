@@ -198,7 +198,7 @@ fn run() -> Result<(), String> {
         "/selector/active_policy",
         qos::reliable(10).durability(qos::Durability::TransientLocal),
     )?;
-    let out = node.publisher::<m::JointTargets>("/joint_targets", qos::reliable(10))?;
+    let out = node.publisher::<m::JointTargets>("/joint_targets", qos::reliable(100))?;
     log!(
         NODE,
         "policies: {}; active {}; {}",
@@ -232,7 +232,12 @@ fn run() -> Result<(), String> {
             step,
         });
     };
+    let stop = loco_ros::shutdown_flag()?;
     loop {
+        if stop.load(std::sync::atomic::Ordering::SeqCst) {
+            loco_ros::linger(Duration::from_millis(500));
+            return Ok(());
+        }
         let mut got = false;
         for c in take_all(&cmd_sub, &mut errors) {
             got = true;

@@ -76,7 +76,12 @@ fn run() -> Result<(), String> {
             switch_count: sel.switch_count,
         });
     };
+    let stop = loco_ros::shutdown_flag()?;
     loop {
+        if stop.load(std::sync::atomic::Ordering::SeqCst) {
+            loco_ros::linger(Duration::from_millis(500));
+            return Ok(());
+        }
         let msgs = take_all(&est, &mut errors);
         for e in &msgs {
             let Some(class) = TerrainClass::from_id(e.class_id) else {

@@ -244,11 +244,11 @@ fn run() -> Result<(), String> {
     let mut node = RosNode::new(NODE)?;
     let pubs = Pubs {
         clock: node.publisher("/clock", qos::best_effort(1))?,
-        joints: node.publisher("/joint_states", qos::reliable(10))?,
-        imu: node.publisher("/imu", qos::reliable(10))?,
-        odom: node.publisher("/odom", qos::reliable(10))?,
+        joints: node.publisher("/joint_states", qos::reliable(100))?,
+        imu: node.publisher("/imu", qos::reliable(100))?,
+        odom: node.publisher("/odom", qos::reliable(100))?,
         tf: node.publisher("/tf", qos::reliable(100))?,
-        truth: node.publisher("/terrain/ground_truth", qos::reliable(10))?,
+        truth: node.publisher("/terrain/ground_truth", qos::reliable(100))?,
     };
     let description: loco_ros::Publisher<m::StringMsg> = node.publisher("/robot_description", qos::latched())?;
     description.publish(m::StringMsg { data: model.urdf_text.clone() }).map_err(|e| format!("{e:?}"))?;
@@ -276,7 +276,13 @@ fn run() -> Result<(), String> {
     let mut holding = true;
     let mut stats_t = Instant::now();
     let mut stats_steps = 0u64;
+    let stop = loco_ros::shutdown_flag()?;
     loop {
+        if stop.load(std::sync::atomic::Ordering::SeqCst) {
+            log!(NODE, "stopping at step {step}");
+            loco_ros::linger(Duration::from_millis(500));
+            return Ok(());
+        }
         if stats_t.elapsed().as_secs_f64() >= 2.0 {
             let wall = stats_t.elapsed().as_secs_f64();
             log!(NODE, "stats: {} steps in {:.1} s: {:.0} steps/s, real-time factor {:.2}", stats_steps, wall, stats_steps as f64 / wall, stats_steps as f64 * POLICY_DT as f64 / wall);

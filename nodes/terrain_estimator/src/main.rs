@@ -74,10 +74,15 @@ fn run() -> Result<(), String> {
     let mut est = estimator(&p.mode)?;
     let mut node = RosNode::new(NODE)?;
     let truth = node.subscription::<m::TerrainEstimate>("/terrain/ground_truth", qos::reliable(10))?;
-    let out = node.publisher::<m::TerrainEstimate>("/terrain/estimate", qos::reliable(10))?;
+    let out = node.publisher::<m::TerrainEstimate>("/terrain/estimate", qos::reliable(100))?;
     log!(NODE, "mode {}, domain {}", p.mode, loco_ros::domain_id()?);
     let mut errors = 0;
+    let stop = loco_ros::shutdown_flag()?;
     loop {
+        if stop.load(std::sync::atomic::Ordering::SeqCst) {
+            loco_ros::linger(Duration::from_millis(500));
+            return Ok(());
+        }
         let msgs = take_all(&truth, &mut errors);
         for t in &msgs {
             if let Some(e) = est.on_ground_truth(t) {
