@@ -61,7 +61,12 @@ impl Scenario {
 /// `[x, y, z, w]`. The simulator's state and the controller node (which gets the
 /// quaternion from /imu) both call this, so their observations are bit-identical.
 pub fn projected_gravity(base_quat: [f32; 4]) -> [f32; 3] {
-    (Rotation::from_array(base_quat).inverse() * Vector::new(0.0, 0.0, -1.0)).to_array()
+    to_base_frame(base_quat, [0.0, 0.0, -1.0])
+}
+
+/// A world-frame vector in the base frame, `R^T v`, from the base quaternion `[x, y, z, w]`.
+pub fn to_base_frame(base_quat: [f32; 4], v: [f32; 3]) -> [f32; 3] {
+    (Rotation::from_array(base_quat).inverse() * Vector::from_array(v)).to_array()
 }
 
 /// Full per-robot state after a policy step (all vectors in SI units).

@@ -34,6 +34,22 @@ pub const NOMINAL_BASE_HEIGHT: f32 = 0.60;
 /// Standard gravity, m/s^2.
 pub const GRAVITY: f32 = 9.81;
 
+/// For a message's joint names, the index of each canonical joint in it (so
+/// `values[order[j]]` is joint j). Empty names mean "already canonical".
+pub fn canonical_order(names: &[String]) -> Result<[usize; NUM_JOINTS], String> {
+    if names.is_empty() {
+        return Ok(std::array::from_fn(|j| j));
+    }
+    if names.len() != NUM_JOINTS {
+        return Err(format!("{} names, expected {NUM_JOINTS}", names.len()));
+    }
+    let mut order = [0; NUM_JOINTS];
+    for (j, name) in JOINT_NAMES.iter().enumerate() {
+        order[j] = names.iter().position(|n| n == name).ok_or(format!("joint {name} missing from names"))?;
+    }
+    Ok(order)
+}
+
 /// Index of a joint name in canonical order.
 pub fn joint_index(name: &str) -> Option<usize> {
     JOINT_NAMES.iter().position(|n| *n == name)

@@ -120,13 +120,12 @@ impl Checkpoint {
             )));
         }
         let mut take = |name: &str, len: usize| -> Result<Vec<f32>, CheckpointError> {
-            let (n, l) = header
+            let l = header
                 .sections
                 .iter()
                 .find(|(n, _)| n == name)
                 .ok_or_else(|| bad(format!("missing section {name}")))?
-                .clone();
-            let _ = n;
+                .1;
             if len != usize::MAX && l != len {
                 return Err(bad(format!("section {name} has {l} values, expected {len}")));
             }

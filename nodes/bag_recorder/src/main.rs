@@ -209,8 +209,7 @@ impl Bag {
         let total: u64 = self.files.iter().map(|f| f.count).sum();
         y += &format!("  message_count: {total}\n  topics_with_message_count:\n");
         // Counts of the finished splits only: that is what the listed files hold.
-        for (i, t) in self.topics.iter().enumerate() {
-            let _ = i;
+        for t in &self.topics {
             let indented = t.qos_yaml.lines().map(|l| format!("          {l}")).collect::<Vec<_>>().join("\n");
             y += &format!(
                 "    - topic_metadata:\n        name: {}\n        type: {}\n        serialization_format: cdr\n        offered_qos_profiles:\n{indented}\n        type_description_hash: \"\"\n      message_count: {}\n",

@@ -111,14 +111,7 @@ fn joints_canonical(js: &m::JointState) -> Result<([f32; NUM_JOINTS], [f32; NUM_
             js.velocity.len()
         ));
     }
-    let order: Vec<usize> = if js.name.is_empty() {
-        (0..NUM_JOINTS).collect()
-    } else {
-        JOINT_NAMES
-            .iter()
-            .map(|j| js.name.iter().position(|n| n == j).ok_or(format!("joint {j} missing from names")))
-            .collect::<Result<_, _>>()?
-    };
+    let order = loco_sim::spec::canonical_order(&js.name)?;
     let q: [f32; NUM_JOINTS] = std::array::from_fn(|j| js.position[order[j]] as f32);
     let qd: [f32; NUM_JOINTS] = std::array::from_fn(|j| js.velocity[order[j]] as f32);
     if q.iter().chain(&qd).any(|v| !v.is_finite()) {

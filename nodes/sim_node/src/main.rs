@@ -103,17 +103,7 @@ fn validate(msg: &m::JointTargets, env: &SimEnv) -> Result<[f32; NUM_JOINTS], St
     if msg.position.len() != NUM_JOINTS {
         return Err(format!("{} positions, expected {NUM_JOINTS}", msg.position.len()));
     }
-    let order: Vec<usize> = if msg.name.is_empty() {
-        (0..NUM_JOINTS).collect()
-    } else {
-        if msg.name.len() != NUM_JOINTS {
-            return Err(format!("{} names, expected {NUM_JOINTS}", msg.name.len()));
-        }
-        JOINT_NAMES
-            .iter()
-            .map(|j| msg.name.iter().position(|n| n == j).ok_or(format!("joint {j} missing from names")))
-            .collect::<Result<_, _>>()?
-    };
+    let order = loco_sim::spec::canonical_order(&msg.name)?;
     let a = &env.config.actuator;
     for (what, gains, want) in [("kp", &msg.kp, a.kp), ("kd", &msg.kd, a.kd)] {
         if !gains.is_empty() && (gains.len() != NUM_JOINTS || gains.iter().any(|g| (*g as f32 - want).abs() > 1e-4)) {
@@ -140,7 +130,7 @@ fn publish_state(p: &Pubs, env: &SimEnv, step: u64, prev_vel_world: [f32; 3], li
     // Specific force in the base frame, as an accelerometer measures it: R^T (a - g).
     let a_world: [f32; 3] = std::array::from_fn(|i| (s.base_lin_vel_world[i] - prev_vel_world[i]) / POLICY_DT);
     let f_world = [a_world[0], a_world[1], a_world[2] + loco_sim::spec::GRAVITY];
-    let acc_body = rotate_to_body(s.base_quat, f_world);
+    let acc_body = loco_sim::to_base_frame(s.base_quat, f_world);
     let _ = p.clock.publish(m::Clock { clock: stamp(step) });
     let _ = p.imu.publish(m::Imu {
         header: header(step, "base"),
@@ -193,17 +183,6 @@ fn publish_state(p: &Pubs, env: &SimEnv, step: u64, prev_vel_world: [f32; 3], li
         velocity: s.joint_vel.iter().map(|&v| v as f64).collect(),
         effort: s.joint_torque.iter().map(|&v| v as f64).collect(),
     });
-}
-
-fn rotate_to_body(q: [f32; 4], v: [f32; 3]) -> [f32; 3] {
-    // v_body = R^T v, with R from the unit quaternion (x, y, z, w).
-    let [x, y, z, w] = q;
-    let r = [
-        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
-        [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
-        [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
-    ];
-    std::array::from_fn(|i| r[0][i] * v[0] + r[1][i] * v[1] + r[2][i] * v[2])
 }
 
 fn run() -> Result<(), String> {
@@ -417,7 +396,7 @@ mod tests {
         let q = [0.1f32, -0.2, 0.3, 0.927];
         let n = (q.iter().map(|v| v * v).sum::<f32>()).sqrt();
         let q = q.map(|v| v / n);
-        let a = rotate_to_body(q, [0.0, 0.0, -1.0]);
+        let a = loco_sim::to_base_frame(q, [0.0, 0.0, -1.0]);
         let b = loco_sim::projected_gravity(q);
         for i in 0..3 {
             assert!((a[i] - b[i]).abs() < 1e-5, "{a:?} vs {b:?}");
