@@ -276,6 +276,9 @@ pub struct JointTargets {
     pub kp: Vec<f64>,
     pub kd: Vec<f64>,
     pub step: u64,
+    pub command_vx: f32,
+    pub command_wz: f32,
+    pub policy_name: String,
 }
 ros_message!(JointTargets, "locomotion_msgs/msg/JointTargets", include_str!("../msg/JointTargets.msg"), ["std_msgs/msg/Header"]);
 

@@ -192,6 +192,47 @@ def test_crossing_a_segment_changes_estimate_and_selection_in_the_bag(stack, nod
     assert sel[0][0] == "flat" and any(s[0] == "waves" for s in sel), sel
 
 
+def test_bag_metrics_agree_with_the_in_process_replay(stack, node, tmp_path):
+    """One lockstep episode through the whole graph (selector included), driven like
+    the track evaluation; `loco-eval bag --replay` scores the bag and replays the
+    same episode in-process (the bag's per-step policy and command): every metric
+    agrees within 1%."""
+    bag = tmp_path / "episode"
+    stack.full(mode="lockstep", record=bag, ctl_args=("--wait-for-command",))
+    wait_until(lambda: (bag / "metadata.yaml").exists(), 30, "the recorder to start")
+    odom = OdomWatch(node)
+    pub = cmd_pub(node)
+    wait_until(lambda: odom.last is not None, 30, "/odom", node)
+    m = Twist()
+    m.linear.x = 1.0
+    t0 = time.time()
+    # Past the first oil patch (x 12-14 m), or until the robot falls.
+    while odom.x() < 16.0 and odom.upright() and time.time() - t0 < 120:
+        q = odom.last.pose.pose.orientation
+        yaw = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
+        m.angular.z = max(-1.0, min(1.0, -1.5 * yaw - 0.8 * odom.last.pose.pose.position.y))
+        pub.publish(m)
+        rclpy.spin_once(node, timeout_sec=0.02)
+    stack.stop("sim_node")
+    spin_for(node, 1.0)
+    stack.stop_all()
+    out = subprocess.run(
+        [str(BIN / "loco-eval"), "bag", str(bag), "--replay", "--manifest", str(MANIFEST), "--json"],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert out.returncode == 0, out.stderr
+    r = json.loads(out.stdout)
+    print("bag vs in-process:", json.dumps(r))
+    assert r["steps"] > 300, r
+    bagm, live = r["metrics"], r["in_process"]
+    assert bagm["success"] == live["success"]
+    assert (bagm["fail_distance_m"] is None) == (live["fail_distance_m"] is None)
+    for k in ("tracking_error", "distance_m", "fail_distance_m"):
+        if bagm[k] is not None:
+            assert abs(bagm[k] - live[k]) <= 0.01 * max(abs(live[k]), 1e-3), (k, bagm, live)
+    assert r["max_rel_diff"] <= 0.01, r
+
+
 def lockstep_run(stack_factory, node, tmp, name, steps, sim_args=()):
     bag = tmp / name
     stack = stack_factory

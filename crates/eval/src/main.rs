@@ -1,18 +1,27 @@
-//! `loco-eval`: the paper's evaluations. So far: `track` (in-process, the
-//! multi-terrain course). `sweep`, `bag` and `report` are the next steps (issue 5).
+//! `loco-eval`: the paper's two evaluations (velocity sweep per terrain, the
+//! multi-terrain track), the same track metrics from a recorded bag, and `report`,
+//! which runs the whole protocol for every shipped policy and writes
+//! docs/results.md. Progress goes to stderr; `--json` prints one summary line.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use clap::{Parser, Subcommand};
-use loco_eval::metrics::{summarize, trial_metrics, TrialMetrics};
-use loco_eval::track::{run_episode, Controller};
+use indicatif::{ProgressBar, ProgressStyle};
+use loco_eval::bag::read_bag;
+use loco_eval::metrics::{summarize, trial_metrics, SpeedSummary, TrialMetrics};
+use loco_eval::report;
+use loco_eval::sweep::{run_sweep, SweepConfig, SweepResult};
+use loco_eval::track::{replay_episode, run_episode, Controller};
+use loco_eval::plot;
 use loco_policy::{Contract, Manifest};
-use loco_sim::{ActuatorConfig, RobotModel, Track};
+use loco_sim::spec::POLICY_DT;
+use loco_sim::{ActuatorConfig, RobotModel, TerrainClass, Track};
 use rayon::prelude::*;
+use serde_json::json;
 
 #[derive(Parser)]
-#[command(name = "loco-eval", about = "The paper's evaluations: multi-terrain track (in-process)")]
+#[command(name = "loco-eval", about = "The paper's evaluations: velocity sweep, multi-terrain track, metrics from bags, full report")]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -20,8 +29,50 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
+    /// Velocity-command sweep of one policy on one terrain (paper: 41 x 41, 5 x 900 steps).
+    Sweep(SweepArgs),
     /// Constant-speed trials on a track: success rate, tracking error, distances.
     Track(TrackArgs),
+    /// Track metrics of one run recorded to a rosbag2 (MCAP) bag.
+    Bag(BagArgs),
+    /// The full protocol for every shipped policy: docs/results.md, CSV, JSON, plots.
+    Report(ReportArgs),
+}
+
+#[derive(clap::Args, Clone)]
+struct Common {
+    /// Policy library manifest.
+    #[arg(long, default_value = "policies/manifest.toml")]
+    manifest: PathBuf,
+    /// Output directory (CSV, JSON, PNG).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Reduced protocol for tests (sweep: 5 x 5 grid, 1 trial of 150 steps; track: first speed, 2 trials).
+    #[arg(long)]
+    quick: bool,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// One JSON summary line on stdout.
+    #[arg(long)]
+    json: bool,
+    /// No progress bar.
+    #[arg(long)]
+    no_progress: bool,
+}
+
+#[derive(clap::Args)]
+struct SweepArgs {
+    /// Terrain class: flat, flat_oil, waves, stepping_stones, boxes.
+    #[arg(long)]
+    terrain: String,
+    /// Policy name in the manifest.
+    #[arg(long)]
+    policy: String,
+    #[command(flatten)]
+    common: Common,
 }
 
 #[derive(clap::Args)]
@@ -31,25 +82,53 @@ struct TrackArgs {
     /// `selector` (specialists by privileged class) or a policy name.
     #[arg(long, default_value = "selector")]
     controller: String,
-    #[arg(long, default_value = "policies/manifest.toml")]
-    manifest: PathBuf,
     #[arg(long, value_delimiter = ',', default_value = "0.5,1.0,1.5,2.0,2.5")]
     speeds: Vec<f64>,
     #[arg(long, default_value_t = 25)]
     trials: usize,
-    /// 1 speed x 2 trials (tests).
+    #[command(flatten)]
+    common: Common,
+}
+
+#[derive(clap::Args)]
+struct BagArgs {
+    /// rosbag2 directory (or one .mcap file) of one run.
+    bag: PathBuf,
+    /// The track the run was recorded on (for the fall check and the finish line).
+    #[arg(long, default_value = "assets/tracks/multi_terrain.toml")]
+    track: PathBuf,
+    /// Also replay the run in-process with the bag's per-step policy and command
+    /// (/joint_targets) and report both sets of metrics and their largest relative difference.
     #[arg(long)]
-    quick: bool,
+    replay: bool,
+    /// Sim seed of the recorded run (sim_node --seed).
     #[arg(long, default_value_t = 0)]
-    seed: u64,
-    #[arg(long)]
-    json: bool,
+    sim_seed: u64,
+    #[command(flatten)]
+    common: Common,
+}
+
+#[derive(clap::Args)]
+struct ReportArgs {
+    #[arg(long, default_value = "assets/tracks/multi_terrain.toml")]
+    track: PathBuf,
+    /// Trials per speed on the track (paper: 25).
+    #[arg(long, default_value_t = 25)]
+    trials: usize,
+    /// The markdown report (the CSV, JSON and plots go to --out, default docs/results/).
+    #[arg(long, default_value = "docs/results.md")]
+    markdown: PathBuf,
+    #[command(flatten)]
+    common: Common,
 }
 
 fn main() {
     let cli = Cli::parse();
     let r = match cli.cmd {
+        Cmd::Sweep(a) => sweep(a),
         Cmd::Track(a) => track(a),
+        Cmd::Bag(a) => bag(a),
+        Cmd::Report(a) => report_cmd(a),
     };
     if let Err(e) = r {
         eprintln!("error: {e}");
@@ -57,41 +136,313 @@ fn main() {
     }
 }
 
-fn track(a: TrackArgs) -> Result<(), String> {
-    let root = loco_sim::repo_root();
-    let abs = |p: &PathBuf| if p.is_absolute() { p.clone() } else { root.join(p) };
-    let track = Track::from_file(abs(&a.track)).map_err(|e| e.to_string())?;
-    let manifest = Manifest::load(&abs(&a.manifest)).map_err(|e| e.to_string())?;
+fn abs(p: &Path) -> PathBuf {
+    if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        loco_sim::repo_root().join(p)
+    }
+}
+
+fn setup(c: &Common) -> Result<(Manifest, Arc<RobotModel>), String> {
+    if let Some(t) = c.threads {
+        rayon::ThreadPoolBuilder::new().num_threads(t).build_global().ok();
+    }
+    let manifest = Manifest::load(&abs(&c.manifest)).map_err(|e| e.to_string())?;
     let contract = Contract::current(&ActuatorConfig::default());
     for e in &manifest.policies {
         contract.check(e).map_err(|e| e.to_string())?;
     }
-    let controller = match a.controller.as_str() {
-        "selector" => Controller::Selector,
-        name if manifest.get(name).is_some() => Controller::Fixed(name.to_string()),
-        name => return Err(format!("unknown controller '{name}': 'selector' or a policy of the manifest")),
-    };
     let model = Arc::new(RobotModel::anymal_d().map_err(|e| e.to_string())?);
-    let (speeds, trials) = if a.quick { (vec![a.speeds[0]], 2) } else { (a.speeds.clone(), a.trials) };
+    Ok((manifest, model))
+}
+
+fn out_dir(c: &Common, default: &str) -> Result<PathBuf, String> {
+    let d = c.out.clone().unwrap_or_else(|| PathBuf::from(default));
+    std::fs::create_dir_all(&d).map_err(|e| format!("--out {}: {e}", d.display()))?;
+    Ok(d)
+}
+
+fn bar(c: &Common, len: u64, prefix: &str) -> ProgressBar {
+    let b = if c.no_progress { ProgressBar::hidden() } else { ProgressBar::new(len) };
+    b.set_style(
+        ProgressStyle::with_template("{prefix} [{elapsed_precise} eta {eta_precise}] {bar:30} {percent}% {msg}").unwrap(),
+    );
+    b.set_prefix(prefix.to_string());
+    b
+}
+
+fn write(path: &Path, text: &str) -> Result<(), String> {
+    std::fs::write(path, text).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+fn parse_terrain(s: &str) -> Result<TerrainClass, String> {
+    TerrainClass::from_name(s)
+        .ok_or_else(|| format!("unknown terrain '{s}': expected one of {}", TerrainClass::ALL.map(|c| c.name()).join(", ")))
+}
+
+fn load_track(p: &Path) -> Result<Track, String> {
+    Track::from_file(abs(p)).map_err(|e| e.to_string())
+}
+
+// ---------------------------------------------------------------- sweep
+
+fn run_one_sweep(model: &Arc<RobotModel>, manifest: &Manifest, policy: &str, terrain: TerrainClass, c: &Common) -> Result<SweepResult, String> {
+    let entry = manifest
+        .get(policy)
+        .ok_or_else(|| format!("unknown policy '{policy}': the manifest has {}", names(manifest)))?
+        .clone();
+    let cfg = if c.quick { SweepConfig::quick(terrain, c.seed) } else { SweepConfig::paper(terrain, c.seed) };
+    // Upper bound of the work (no falls, nothing clamped) for the bar.
+    let total = (cfg.grid_n * cfg.grid_n * cfg.trials * cfg.steps) as u64;
+    let b = bar(c, total, &format!("sweep {policy} on {}", terrain.name()));
+    let r = run_sweep(model.clone(), &entry, &manifest.file_path(&entry), &cfg, &|n| b.inc(n));
+    b.finish_and_clear();
+    r
+}
+
+fn write_sweep(r: &SweepResult, dir: &Path) -> Result<PathBuf, String> {
+    let stem = format!("sweep_{}_{}", r.config.terrain.name(), r.policy);
+    let mut csv = String::from("vx,wz,vx_given,wz_given,err_lin,err_ang,falls\n");
+    for c in &r.commands {
+        csv += &format!("{},{},{},{},{:.5},{:.5},{}\n", c.vx, c.wz, c.vx_given, c.wz_given, c.err_lin, c.err_ang, c.falls);
+    }
+    write(&dir.join(format!("{stem}.csv")), &csv)?;
+    let png = dir.join(format!("{stem}.png"));
+    if let Err(e) = plot::sweep_heatmap(r, &png) {
+        eprintln!("warning: heatmap skipped: {e}");
+    }
+    write(&dir.join(format!("{stem}.json")), &sweep_summary(r).to_string())?;
+    Ok(png)
+}
+
+fn sweep_summary(r: &SweepResult) -> serde_json::Value {
+    json!({
+        "policy": r.policy, "terrain": r.config.terrain.name(), "grid_n": r.config.grid_n, "trials": r.config.trials,
+        "steps": r.config.steps, "warmup": r.config.warmup, "seed": r.config.seed, "shares": r.shares,
+        "rollouts": r.rollouts, "policy_steps": r.policy_steps, "fall_rate": r.fall_rate, "wall_s": r.wall_s,
+    })
+}
+
+fn sweep(a: SweepArgs) -> Result<(), String> {
+    let terrain = parse_terrain(&a.terrain)?;
+    let (manifest, model) = setup(&a.common)?;
+    let r = run_one_sweep(&model, &manifest, &a.policy, terrain, &a.common)?;
+    let dir = out_dir(&a.common, "results")?;
+    write_sweep(&r, &dir)?;
+    let s = sweep_summary(&r);
+    if a.common.json {
+        println!("{s}");
+    } else {
+        for sh in &r.shares {
+            println!(
+                "{} on {}: tracked under delta {}: {:.1}% (linear {:.1}%, angular {:.1}%)",
+                r.policy, terrain.name(), sh.delta, 100.0 * sh.tracked, 100.0 * sh.tracked_lin, 100.0 * sh.tracked_ang
+            );
+        }
+        println!("{} rollouts, {} policy steps, fall rate {:.3}, {:.1} s; files in {}", r.rollouts, r.policy_steps, r.fall_rate, r.wall_s, dir.display());
+    }
+    Ok(())
+}
+
+fn names(m: &Manifest) -> String {
+    m.policies.iter().map(|p| p.name.as_str()).collect::<Vec<_>>().join(", ")
+}
+
+// ---------------------------------------------------------------- track
+
+pub struct TrackResult {
+    pub controller: String,
+    pub trials: Vec<(f64, usize, TrialMetrics, u32)>,
+    pub speeds: Vec<SpeedSummary>,
+    pub wall_s: f64,
+}
+
+fn controller_of(manifest: &Manifest, name: &str) -> Result<Controller, String> {
+    match name {
+        "selector" => Ok(Controller::Selector),
+        n if manifest.get(n).is_some() => Ok(Controller::Fixed(n.to_string())),
+        n => Err(format!("unknown controller '{n}': 'selector' or a policy of the manifest ({})", names(manifest))),
+    }
+}
+
+fn run_track(model: &Arc<RobotModel>, track: &Track, manifest: &Manifest, name: &str, speeds: &[f64], trials: usize, c: &Common) -> Result<TrackResult, String> {
+    let controller = controller_of(manifest, name)?;
+    let (speeds, trials) = if c.quick { (vec![speeds[0]], 2) } else { (speeds.to_vec(), trials) };
     let jobs: Vec<(f64, usize)> = speeds.iter().flat_map(|&v| (0..trials).map(move |k| (v, k))).collect();
-    let results: Vec<(f64, TrialMetrics)> = jobs
+    let t0 = std::time::Instant::now();
+    let b = bar(c, jobs.len() as u64, &format!("track {name}"));
+    let results: Vec<(f64, usize, TrialMetrics, u32)> = jobs
         .par_iter()
         .map(|&(v, k)| {
-            // Trial variety: a small start offset per trial (the sim is deterministic).
-            let u = |i: u64| (((a.seed * 1000 + k as u64 * 7 + i) * 2654435761 % 1000) as f32 / 1000.0) - 0.5;
-            let ep = run_episode(model.clone(), &track, &manifest, &controller, v, (0.2 * u(1), 0.2 * u(2)), a.seed + k as u64)?;
-            Ok((v, trial_metrics(&ep.trial, loco_sim::spec::POLICY_DT as f64)))
+            // Trial variety: a start offset of up to +-10 cm and +-0.1 rad per trial.
+            let u = |i: u64| ((((c.seed * 1000 + k as u64 * 7 + i) * 2654435761) % 1000) as f32 / 1000.0) - 0.5;
+            let ep = run_episode(model.clone(), track, manifest, &controller, v, (0.2 * u(1), 0.2 * u(2)), c.seed + k as u64)?;
+            b.inc(1);
+            Ok((v, k, trial_metrics(&ep.trial, POLICY_DT as f64), ep.switches))
         })
         .collect::<Result<_, String>>()?;
-    let summaries: Vec<_> = speeds
+    b.finish_and_clear();
+    let summaries = speeds
         .iter()
-        .map(|&v| summarize(v, &results.iter().filter(|(s, _)| *s == v).map(|(_, m)| *m).collect::<Vec<_>>()))
+        .map(|&v| summarize(v, &results.iter().filter(|r| r.0 == v).map(|r| r.2).collect::<Vec<_>>()))
         .collect();
-    let out = serde_json::json!({"track": a.track, "controller": a.controller, "speeds": summaries});
-    if a.json {
+    Ok(TrackResult { controller: name.to_string(), trials: results, speeds: summaries, wall_s: t0.elapsed().as_secs_f64() })
+}
+
+fn write_track(r: &TrackResult, dir: &Path) -> Result<(), String> {
+    let stem = format!("track_{}", r.controller);
+    let mut csv = String::from("vx_cmd,trial,success,tracking_error,distance_m,fail_distance_m,switches\n");
+    for (v, k, m, sw) in &r.trials {
+        let fd = m.fail_distance_m.map(|d| format!("{d:.3}")).unwrap_or_default();
+        csv += &format!("{v},{k},{},{:.5},{:.3},{fd},{sw}\n", m.success, m.tracking_error, m.distance_m);
+    }
+    write(&dir.join(format!("{stem}.csv")), &csv)?;
+    write(&dir.join(format!("{stem}.json")), &track_summary(r).to_string())?;
+    Ok(())
+}
+
+fn track_summary(r: &TrackResult) -> serde_json::Value {
+    json!({"controller": r.controller, "speeds": r.speeds, "wall_s": r.wall_s})
+}
+
+fn track_plots(curves: &[(&str, &[SpeedSummary])], dir: &Path, stem: &str) {
+    let s = plot::success_vs_speed(curves, "multi-terrain track", &dir.join(format!("{stem}_success.png")));
+    let e = plot::error_vs_speed(curves, "multi-terrain track", &dir.join(format!("{stem}_tracking_error.png")));
+    for err in [s, e].into_iter().filter_map(Result::err) {
+        eprintln!("warning: plot skipped: {err}");
+    }
+}
+
+fn track(a: TrackArgs) -> Result<(), String> {
+    let (manifest, model) = setup(&a.common)?;
+    let track = load_track(&a.track)?;
+    if a.speeds.is_empty() {
+        return Err("--speeds is empty".into());
+    }
+    let r = run_track(&model, &track, &manifest, &a.controller, &a.speeds, a.trials, &a.common)?;
+    let dir = out_dir(&a.common, "results")?;
+    write_track(&r, &dir)?;
+    track_plots(&[(r.controller.as_str(), &r.speeds)], &dir, &format!("track_{}", r.controller));
+    let s = json!({"track": a.track, "controller": a.controller, "speeds": r.speeds, "wall_s": r.wall_s});
+    if a.common.json {
+        println!("{s}");
+    } else {
+        for x in &r.speeds {
+            println!(
+                "vx {:.1}: success {:.0}%  tracking error {:.3} +- {:.3}  distance {:.1} m  fail distance {}",
+                x.vx_cmd,
+                100.0 * x.success_rate,
+                x.tracking_error_mean,
+                x.tracking_error_std,
+                x.distance_mean_m,
+                x.fail_distance_mean_m.map(|d| format!("{d:.1} m")).unwrap_or("-".into())
+            );
+        }
+        println!("{:.1} s; files in {}", r.wall_s, dir.display());
+    }
+    Ok(())
+}
+
+// ---------------------------------------------------------------- bag
+
+/// Largest relative difference between two trials' metrics (absolute below 1e-3,
+/// where a relative figure means nothing).
+fn max_rel_diff(a: &TrialMetrics, b: &TrialMetrics) -> f64 {
+    let rel = |x: f64, y: f64| {
+        let d = (x - y).abs();
+        if x.abs().max(y.abs()) < 1e-3 { d } else { d / x.abs().max(y.abs()) }
+    };
+    let mut m = rel(a.tracking_error, b.tracking_error).max(rel(a.distance_m, b.distance_m));
+    m = m.max(if a.success == b.success { 0.0 } else { 1.0 });
+    m.max(match (a.fail_distance_m, b.fail_distance_m) {
+        (None, None) => 0.0,
+        (Some(x), Some(y)) => rel(x, y),
+        _ => 1.0,
+    })
+}
+
+fn bag(a: BagArgs) -> Result<(), String> {
+    let track = load_track(&a.track)?;
+    let run = read_bag(&a.bag)?;
+    let ep = run.episode(&track)?;
+    let m = trial_metrics(&ep.trial, POLICY_DT as f64);
+    let mut out = json!({
+        "bag": a.bag, "files": run.files.len(), "messages": run.messages, "vx_cmd": ep.trial.vx_cmd,
+        "first_step": ep.first_step, "steps": ep.trial.samples.len(), "switches": ep.switches, "metrics": m,
+    });
+    if a.replay {
+        let (manifest, model) = setup(&a.common)?;
+        let last = ep.first_step + ep.trial.samples.len() as u64 - 1;
+        let inputs = run.replay_inputs(last)?;
+        let r = replay_episode(model, &track, &manifest, &inputs, ep.first_step as usize, ep.trial.vx_cmd, a.sim_seed)?;
+        let rm = trial_metrics(&r.trial, POLICY_DT as f64);
+        out["in_process"] = json!(rm);
+        out["max_rel_diff"] = json!(max_rel_diff(&m, &rm));
+    }
+    if let Some(d) = &a.common.out {
+        std::fs::create_dir_all(d).map_err(|e| format!("--out {}: {e}", d.display()))?;
+        write(&d.join("bag_metrics.json"), &out.to_string())?;
+    }
+    if a.common.json {
         println!("{out}");
     } else {
         println!("{}", serde_json::to_string_pretty(&out).unwrap());
+    }
+    Ok(())
+}
+
+// ---------------------------------------------------------------- report
+
+fn report_cmd(a: ReportArgs) -> Result<(), String> {
+    let t0 = std::time::Instant::now();
+    let (manifest, model) = setup(&a.common)?;
+    let track = load_track(&a.track)?;
+    let dir = out_dir(&a.common, "docs/results")?;
+    let plan = report::plan(&manifest);
+    let mut sweeps = Vec::new();
+    for (policy, terrain) in &plan.sweeps {
+        let r = run_one_sweep(&model, &manifest, policy, *terrain, &a.common)?;
+        write_sweep(&r, &dir)?;
+        eprintln!("sweep {policy} on {}: {:.1}% / {:.1}% ({:.0} s)", terrain.name(), 100.0 * r.shares[0].tracked, 100.0 * r.shares[1].tracked, r.wall_s);
+        sweeps.push(r);
+    }
+    let speeds = [0.5, 1.0, 1.5, 2.0, 2.5];
+    let mut tracks = Vec::new();
+    for name in &plan.track_controllers {
+        let r = run_track(&model, &track, &manifest, name, &speeds, a.trials, &a.common)?;
+        write_track(&r, &dir)?;
+        eprintln!("track {name}: {:.0} s", r.wall_s);
+        tracks.push(r);
+    }
+    let curves: Vec<(&str, &[SpeedSummary])> = tracks.iter().map(|t| (t.controller.as_str(), t.speeds.as_slice())).collect();
+    track_plots(&curves, &dir, "track");
+    let wall = t0.elapsed().as_secs_f64();
+    let cmdline = std::env::args().collect::<Vec<_>>().join(" ");
+    let tracks_view: Vec<report::TrackView> =
+        tracks.iter().map(|t| report::TrackView { controller: &t.controller, speeds: &t.speeds, wall_s: t.wall_s }).collect();
+    let md = report::markdown(&manifest, &plan, &sweeps, &tracks_view, &report::RunInfo {
+        command: &cmdline,
+        quick: a.common.quick,
+        seed: a.common.seed,
+        trials: if a.common.quick { 2 } else { a.trials },
+        threads: rayon::current_num_threads(),
+        wall_s: wall,
+        out_dir: &dir,
+        markdown: &a.markdown,
+    });
+    let md_path = abs(&a.markdown);
+    write(&md_path, &md)?;
+    let summary = json!({
+        "sweeps": sweeps.iter().map(sweep_summary).collect::<Vec<_>>(),
+        "tracks": tracks.iter().map(track_summary).collect::<Vec<_>>(),
+        "wall_s": wall, "quick": a.common.quick, "seed": a.common.seed,
+    });
+    write(&dir.join("summary.json"), &summary.to_string())?;
+    if a.common.json {
+        println!("{summary}");
+    } else {
+        println!("wrote {} and {} in {:.1} min", md_path.display(), dir.display(), wall / 60.0);
     }
     Ok(())
 }

@@ -69,33 +69,49 @@ pub struct SpeedSummary {
     pub tracking_error_mean: f64,
     pub tracking_error_std: f64,
     pub distance_mean_m: f64,
-    /// Mean over the failed trials (None: no failure).
+    pub distance_std_m: f64,
+    /// Mean and standard deviation over the failed trials (None: no failure).
     pub fail_distance_mean_m: Option<f64>,
+    pub fail_distance_std_m: Option<f64>,
+}
+
+fn mean_std(x: &[f64]) -> (f64, f64) {
+    let n = x.len().max(1) as f64;
+    let mean = x.iter().sum::<f64>() / n;
+    (mean, (x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt())
 }
 
 pub fn summarize(vx_cmd: f64, m: &[TrialMetrics]) -> SpeedSummary {
     let n = m.len().max(1) as f64;
-    let mean = m.iter().map(|t| t.tracking_error).sum::<f64>() / n;
-    let var = m.iter().map(|t| (t.tracking_error - mean).powi(2)).sum::<f64>() / n;
+    let (err, err_std) = mean_std(&m.iter().map(|t| t.tracking_error).collect::<Vec<_>>());
+    let (dist, dist_std) = mean_std(&m.iter().map(|t| t.distance_m).collect::<Vec<_>>());
     let fails: Vec<f64> = m.iter().filter_map(|t| t.fail_distance_m).collect();
+    let (fail, fail_std) = mean_std(&fails);
     SpeedSummary {
         vx_cmd,
         trials: m.len(),
         success_rate: m.iter().filter(|t| t.success).count() as f64 / n,
-        tracking_error_mean: mean,
-        tracking_error_std: var.sqrt(),
-        distance_mean_m: m.iter().map(|t| t.distance_m).sum::<f64>() / n,
-        fail_distance_mean_m: if fails.is_empty() { None } else { Some(fails.iter().sum::<f64>() / fails.len() as f64) },
+        tracking_error_mean: err,
+        tracking_error_std: err_std,
+        distance_mean_m: dist,
+        distance_std_m: dist_std,
+        fail_distance_mean_m: (!fails.is_empty()).then_some(fail),
+        fail_distance_std_m: (!fails.is_empty()).then_some(fail_std),
     }
 }
 
-/// Sweep accounting: share of commands whose tracking error (linear and angular
-/// averaged, as the paper's Table) is under `delta`.
+/// Sweep accounting, as the paper's sweep Table ("each cell reports the average
+/// success rate for tracking linear and angular velocity commands"): the mean of
+/// the share of commands whose linear error is under `delta` and the share whose
+/// angular error is.
 pub fn share_tracked(errors: &[(f64, f64)], delta: f64) -> f64 {
     if errors.is_empty() {
         return 0.0;
     }
-    errors.iter().filter(|(el, ea)| (el + ea) / 2.0 < delta).count() as f64 / errors.len() as f64
+    let n = errors.len() as f64;
+    let lin = errors.iter().filter(|(el, _)| *el < delta).count() as f64 / n;
+    let ang = errors.iter().filter(|(_, ea)| *ea < delta).count() as f64 / n;
+    0.5 * (lin + ang)
 }
 
 #[cfg(test)]
@@ -137,9 +153,12 @@ mod tests {
         let s = summarize(1.0, &[a, b]);
         assert_eq!((s.trials, s.success_rate), (2, 0.5));
         assert!((s.tracking_error_mean - 0.3).abs() < 1e-12 && (s.tracking_error_std - 0.2).abs() < 1e-12);
-        assert_eq!(s.fail_distance_mean_m, Some(4.0));
+        assert_eq!((s.fail_distance_mean_m, s.fail_distance_std_m), (Some(4.0), Some(0.0)));
+        assert!((s.distance_mean_m - 7.0).abs() < 1e-12 && (s.distance_std_m - 3.0).abs() < 1e-12);
         let e = [(0.1, 0.2), (0.3, 0.3), (0.6, 0.2), (0.2, 0.29)];
+        // delta 0.25: linear 2 of 4, angular 2 of 4; delta 0.5: linear 3, angular 4.
         assert_eq!(share_tracked(&e, 0.25), 0.5);
-        assert_eq!(share_tracked(&e, 0.50), 1.0);
+        assert_eq!(share_tracked(&e, 0.50), 0.875);
+        assert_eq!(share_tracked(&[], 0.5), 0.0);
     }
 }

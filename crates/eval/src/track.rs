@@ -9,8 +9,9 @@ use std::sync::Arc;
 use loco_policy::selector::Selector;
 use loco_policy::{ActionMapping, Command, Manifest, ObservationHistory, OnnxPolicy, ProprioFrame};
 use loco_sim::spec::{NUM_JOINTS, POLICY_DT};
-use loco_sim::{EnvConfig, RobotModel, Scenario, SimEnv, Track};
+use loco_sim::{EnvConfig, RobotModel, RobotState, Scenario, SimEnv, Track};
 
+use crate::bag::StepInput;
 use crate::metrics::{Sample, Trial};
 
 /// Heading P controller gains (the same as launch_scripts/drive_track.py).
@@ -35,7 +36,70 @@ fn yaw_of(q: [f32; 4]) -> f64 {
     (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
 }
 
-/// Run one trial. `spawn_offset` = (dy, dyaw) perturbs the start (per-trial variety).
+/// The heading P controller: yaw rate that turns the robot back onto the centre line.
+pub fn heading_command(s: &RobotState) -> f64 {
+    (-K_HEADING * yaw_of(s.base_quat) - K_LATERAL * s.base_pos[1] as f64).clamp(-MAX_WZ, MAX_WZ)
+}
+
+/// The robot on the track with every manifest policy loaded: one policy step at a
+/// time, observation and action code as in the controller node.
+struct TrackRun {
+    env: SimEnv,
+    policies: Vec<OnnxPolicy>,
+    mapping: ActionMapping,
+    history: ObservationHistory,
+    prev: [f32; NUM_JOINTS],
+}
+
+impl TrackRun {
+    fn new(model: Arc<RobotModel>, track: &Track, manifest: &Manifest, spawn_offset: (f32, f32), seed: u64) -> Result<Self, String> {
+        let mut policies = Vec::new();
+        for e in &manifest.policies {
+            policies.push(OnnxPolicy::load(&manifest.file_path(e), 1).map_err(|e| e.to_string())?);
+        }
+        let mut scenario = Scenario::track(track);
+        if let Scenario::Fixed { spawn, .. } = &mut scenario {
+            spawn[1] += spawn_offset.0;
+            spawn[2] += spawn_offset.1;
+        }
+        let env = SimEnv::new(model.clone(), scenario, EnvConfig::default(), seed).map_err(|e| e.to_string())?;
+        let mut history = ObservationHistory::default();
+        history.push(&ProprioFrame::from_state(env.state()));
+        Ok(Self { env, policies, mapping: ActionMapping::for_model(&model), history, prev: [0.0; NUM_JOINTS] })
+    }
+
+    /// One policy step with `policy` (None: hold the default pose, as the
+    /// controller does when it has no valid state or policy output).
+    fn step(&mut self, policy: Option<usize>, command: Command) -> Result<&RobotState, String> {
+        let targets = match policy {
+            Some(i) => {
+                let obs = self.history.input(command, &self.prev);
+                let a = self.policies[i].run(&obs).map_err(|e| e.to_string())?;
+                self.prev.copy_from_slice(&a);
+                self.mapping.targets(&a).map_err(|e| e.to_string())?
+            }
+            None => self.mapping.hold_pose(),
+        };
+        let s = self.env.step(&targets).map_err(|e| e.to_string())?;
+        self.history.push(&ProprioFrame::from_state(s));
+        Ok(s)
+    }
+}
+
+/// Append the state after a step to the trial; true when the trial is over (fall,
+/// or the end of the track reached).
+fn record(trial: &mut Trial, s: &RobotState, t: f64) -> bool {
+    trial.samples.push(Sample { t, x: s.base_pos[0] as f64, vx: s.base_lin_vel[0] as f64, wz: s.base_ang_vel[2] as f64 });
+    if s.pose_fallen() || !s.is_finite() {
+        trial.fell_at = Some(t);
+        return true;
+    }
+    s.base_pos[0] as f64 >= trial.end_x
+}
+
+/// Run one closed-loop trial at constant `vx_cmd`. `spawn_offset` = (dy, dyaw)
+/// perturbs the start (per-trial variety). A fall is judged from the pose alone
+/// (`loco_sim::pose_fallen`), as from a bag.
 pub fn run_episode(
     model: Arc<RobotModel>,
     track: &Track,
@@ -45,10 +109,6 @@ pub fn run_episode(
     spawn_offset: (f32, f32),
     seed: u64,
 ) -> Result<Episode, String> {
-    let mut policies: Vec<OnnxPolicy> = Vec::new();
-    for e in &manifest.policies {
-        policies.push(OnnxPolicy::load(&manifest.file_path(e), 1).map_err(|e| e.to_string())?);
-    }
     let fixed = match controller {
         Controller::Fixed(name) => {
             Some(manifest.index_of(name).ok_or_else(|| format!("policy '{name}' is not in the manifest"))?)
@@ -56,49 +116,61 @@ pub fn run_episode(
         Controller::Selector => None,
     };
     let mut selector = Selector::new(manifest.clone(), DWELL_S)?;
-    let mut scenario = Scenario::track(track);
-    if let Scenario::Fixed { spawn, .. } = &mut scenario {
-        spawn[1] += spawn_offset.0;
-        spawn[2] += spawn_offset.1;
-    }
-    let mut env = SimEnv::new(model.clone(), scenario, EnvConfig::default(), seed).map_err(|e| e.to_string())?;
-    let mapping = ActionMapping::for_model(&model);
-    let mut history = ObservationHistory::default();
-    history.push(&ProprioFrame::from_state(env.state()));
-    let mut prev = [0.0f32; NUM_JOINTS];
+    let mut run = TrackRun::new(model, track, manifest, spawn_offset, seed)?;
     let end_x = track.end_x() as f64;
-    let x0 = env.state().base_pos[0] as f64;
+    let x0 = run.env.state().base_pos[0] as f64;
     let limit_s = (end_x - x0) / vx_cmd.abs().max(0.1) * 2.0 + 10.0;
     let steps = (limit_s / POLICY_DT as f64) as usize;
     let mut trial = Trial { vx_cmd, samples: vec![], fell_at: None, end_x };
     for k in 0..steps {
-        let s = env.state();
+        let s = run.env.state();
         let active = match fixed {
             Some(i) => i,
             None => {
-                let t = k as f64 * POLICY_DT as f64;
-                selector.update(s.terrain_class, t);
+                selector.update(s.terrain_class, k as f64 * POLICY_DT as f64);
                 selector.current().map(|c| c.policy_index).unwrap_or(0)
             }
         };
-        let wz = (-K_HEADING * yaw_of(s.base_quat) - K_LATERAL * s.base_pos[1] as f64).clamp(-MAX_WZ, MAX_WZ);
-        let entry = &manifest.policies[active];
-        let (cvx, cwz) = entry.clamp_command(vx_cmd as f32, wz as f32);
-        let obs = history.input(Command { vx: cvx, wz: cwz }, &prev);
-        let a = policies[active].run(&obs).map_err(|e| e.to_string())?;
-        let targets = mapping.targets(&a).map_err(|e| e.to_string())?;
-        prev.copy_from_slice(&a);
-        let s = env.step(&targets).map_err(|e| e.to_string())?;
-        history.push(&ProprioFrame::from_state(s));
-        let t = (k + 1) as f64 * POLICY_DT as f64;
-        trial.samples.push(Sample { t, x: s.base_pos[0] as f64, vx: s.base_lin_vel[0] as f64, wz: s.base_ang_vel[2] as f64 });
-        if s.fallen() || !s.is_finite() {
-            trial.fell_at = Some(t);
-            break;
-        }
-        if s.base_pos[0] as f64 >= end_x {
+        let wz = heading_command(s);
+        let (vx, wz) = manifest.policies[active].clamp_command(vx_cmd as f32, wz as f32);
+        let s = run.step(Some(active), Command { vx, wz })?;
+        if record(&mut trial, s, (k + 1) as f64 * POLICY_DT as f64) {
             break;
         }
     }
     Ok(Episode { trial, switches: selector.current().map(|c| c.switch_count).unwrap_or(0) })
+}
+
+/// Replay a recorded run in-process: at step k the policy and command the
+/// controller used (`inputs[k]`, from the bag's /joint_targets); the trial is
+/// measured from `first_step` on, exactly as [`crate::bag::BagRun::episode`] does.
+pub fn replay_episode(
+    model: Arc<RobotModel>,
+    track: &Track,
+    manifest: &Manifest,
+    inputs: &[StepInput],
+    first_step: usize,
+    vx_cmd: f64,
+    seed: u64,
+) -> Result<Episode, String> {
+    let mut run = TrackRun::new(model, track, manifest, (0.0, 0.0), seed)?;
+    let mut trial = Trial { vx_cmd, samples: vec![], fell_at: None, end_x: track.end_x() as f64 };
+    let mut switches = 0;
+    for (k, input) in inputs.iter().enumerate() {
+        let policy = if input.policy.is_empty() {
+            None
+        } else {
+            Some(manifest.index_of(&input.policy).ok_or_else(|| {
+                format!("the bag ran policy '{}' at step {k}, which this manifest does not have", input.policy)
+            })?)
+        };
+        if k > 0 && inputs[k - 1].policy != input.policy && !input.policy.is_empty() {
+            switches += 1;
+        }
+        let s = run.step(policy, Command { vx: input.vx, wz: input.wz })?;
+        if k >= first_step && record(&mut trial, s, (k + 1 - first_step) as f64 * POLICY_DT as f64) {
+            break;
+        }
+    }
+    Ok(Episode { trial, switches })
 }

@@ -57,6 +57,14 @@ impl Scenario {
     }
 }
 
+/// A fall judged from the base pose alone: tilted past 60 degrees, or the base
+/// within 0.2 m of the ground under it. Evaluation uses this (not the base-contact
+/// flag) so that a recorded bag (/odom + the track) and an in-process run judge a
+/// fall at the same step.
+pub fn pose_fallen(base_quat: [f32; 4], base_z: f32, ground_z: f32) -> bool {
+    projected_gravity(base_quat)[2] > -0.5 || base_z - ground_z < 0.2
+}
+
 /// Gravity direction in the base frame from the base orientation quaternion
 /// `[x, y, z, w]`. The simulator's state and the controller node (which gets the
 /// quaternion from /imu) both call this, so their observations are bit-identical.
@@ -119,7 +127,12 @@ pub struct RobotState {
 impl RobotState {
     /// Base on the ground, or tilted past 60 degrees, or below the ground.
     pub fn fallen(&self) -> bool {
-        self.base_contact || self.projected_gravity[2] > -0.5 || self.base_pos[2] - self.ground_height < 0.2
+        self.base_contact || self.pose_fallen()
+    }
+    /// The part of [`fallen`](Self::fallen) a pose alone decides (what a bag's /odom
+    /// and the track tell): see [`pose_fallen`].
+    pub fn pose_fallen(&self) -> bool {
+        pose_fallen(self.base_quat, self.base_pos[2], self.ground_height)
     }
     pub fn is_finite(&self) -> bool {
         self.joint_pos.iter().chain(&self.joint_vel).chain(&self.base_pos).chain(&self.base_lin_vel).chain(&self.base_ang_vel).all(|v| v.is_finite())

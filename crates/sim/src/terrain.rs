@@ -448,11 +448,25 @@ pub struct Terrain {
 impl Terrain {
     /// A square training patch of one class with a level spawn pad at the origin.
     pub fn patch(params: &TerrainParams, size: f32, rng: &mut impl Rng) -> SimResult<Self> {
+        Self::patch_around(params, size, [0.0, 0.0], rng)
+    }
+
+    /// A square patch centred at `center`, with the level spawn pad still at the
+    /// origin: the velocity sweep centres the patch on the path a command will walk,
+    /// so a 60 m patch holds every 18 s trial.
+    pub fn patch_around(params: &TerrainParams, size: f32, center: [f32; 2], rng: &mut impl Rng) -> SimResult<Self> {
         params.validate()?;
         if !(size.is_finite() && size >= 2.0) {
             return Err(SimError::TerrainParams(format!("patch size must be >= 2 m, got {size}")));
         }
-        let rect = Rect::centered(size, size);
+        if !(center[0].abs() < 0.5 * size - 0.8 && center[1].abs() < 0.5 * size - 0.6) {
+            return Err(SimError::TerrainParams(format!("patch centre {center:?} leaves the spawn pad off a {size} m patch")));
+        }
+        let mut rect = Rect::centered(size, size);
+        rect.x0 += center[0];
+        rect.x1 += center[0];
+        rect.y0 += center[1];
+        rect.y1 += center[1];
         // Level spawn pad under the standing robot's footprint (1.0 m x 0.62 m), part
         // of the same class (same friction) so the class map stays uniform.
         let pad = Rect::centered(1.6, 1.2);
@@ -460,7 +474,12 @@ impl Terrain {
         if matches!(regions[0].surface, Surface::Pillars { .. }) {
             regions.push(Region { rect: pad, class: params.class(), friction: params.friction(), surface: Surface::Flat { z: 0.0 } });
         }
-        Ok(Terrain { regions, apron: Rect::centered(size + 20.0, size + 20.0), apron_friction: params.friction() })
+        let mut apron = Rect::centered(size + 20.0, size + 20.0);
+        apron.x0 += center[0];
+        apron.x1 += center[0];
+        apron.y0 += center[1];
+        apron.y1 += center[1];
+        Ok(Terrain { regions, apron, apron_friction: params.friction() })
     }
 
     /// The region that owns (x, y): the last one listed that contains it.

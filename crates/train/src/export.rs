@@ -109,8 +109,10 @@ pub fn export(checkpoint: &Path, policies_dir: &Path, name: &str, terrain: Optio
     entry.training_command = h.config.command_line.clone();
     entry.git_revision = h.config.git_revision.clone();
     entry.iterations = h.iteration;
-    entry.samples = h.samples;
-    entry.wall_clock_s = (h.wall_clock_s * 10.0).round() / 10.0;
+    // A fine-tuned policy counts its base run's compute too: what it cost to get here.
+    let (base_samples, base_wall) = h.config.init_from.as_ref().map_or((0, 0.0), |b| (b.samples, b.wall_clock_s));
+    entry.samples = h.samples + base_samples;
+    entry.wall_clock_s = ((h.wall_clock_s + base_wall) * 10.0).round() / 10.0;
     manifest.upsert(entry);
     if terrain == loco_policy::manifest::GENERALIST_TERRAIN {
         manifest.default_policy = Some(name.to_string());

@@ -75,6 +75,10 @@ struct TrainArgs {
     /// Continue from <out>/checkpoint.bin.
     #[arg(long)]
     resume: bool,
+    /// Start from another run's checkpoint (network, normaliser, learning rate) with a
+    /// fresh curriculum on this terrain: fine-tune a specialist from a walking policy.
+    #[arg(long, conflicts_with = "resume")]
+    init_from: Option<PathBuf>,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -216,8 +220,15 @@ fn train(a: TrainArgs) -> Result<(), String> {
             seed: a.seed,
             command_line: std::env::args().collect::<Vec<_>>().join(" "),
             git_revision: loco_train::git_revision(),
+            init_from: None,
         };
-        Trainer::new(model, cfg).map_err(|e| e.to_string())?
+        match &a.init_from {
+            Some(p) => {
+                let base = Checkpoint::load(p).map_err(|e| format!("--init-from: {e}"))?;
+                Trainer::from_base(model, cfg, &base, p).map_err(|e| e.to_string())?
+            }
+            None => Trainer::new(model, cfg).map_err(|e| e.to_string())?,
+        }
     };
     std::fs::create_dir_all(&out).map_err(|e| format!("{}: {e}", out.display()))?;
     let mut log = CsvLog::open(&files.log(), &trainer.term_names, a.resume.then_some(trainer.iteration))
@@ -334,6 +345,7 @@ fn bench(a: BenchArgs) -> Result<(), String> {
         seed: 7,
         command_line: String::new(),
         git_revision: String::new(),
+        init_from: None,
     };
     let mut t = Trainer::new(load_model()?, cfg).map_err(|e| e.to_string())?;
     // One warm-up iteration (allocations, page faults), then measure.

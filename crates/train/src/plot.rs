@@ -17,7 +17,8 @@ const FONT_PATHS: &[&str] = &[
 
 static FONT: OnceLock<bool> = OnceLock::new();
 
-fn ensure_font() -> Result<(), String> {
+/// Register the plot font once per process (loco-eval draws with it too).
+pub fn ensure_font() -> Result<(), String> {
     let ok = *FONT.get_or_init(|| {
         FONT_PATHS.iter().any(|p| match std::fs::read(p) {
             // register_font wants 'static bytes: the font is loaded once per process.

@@ -30,6 +30,21 @@ pub struct TrainConfig {
     /// How this run was started (recorded in the manifest at export).
     pub command_line: String,
     pub git_revision: String,
+    /// The run whose network and normaliser this run started from (`--init-from`);
+    /// None for a run from scratch.
+    #[serde(default)]
+    pub init_from: Option<BaseRun>,
+}
+
+/// Where a fine-tuned run started: recorded so the manifest can count the whole
+/// compute that produced a policy, not only the fine-tuning.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct BaseRun {
+    pub checkpoint: String,
+    pub name: String,
+    pub iteration: u64,
+    pub samples: u64,
+    pub wall_clock_s: f64,
 }
 
 /// Raw observations kept in the checkpoint for the export equality check.
@@ -104,6 +119,26 @@ impl Trainer {
         let task = LocomotionTask::new(model, cfg.task.clone(), h.curriculum.clone(), seed)?;
         let rng = ChaCha8Rng::seed_from_u64(seed);
         Ok(Self::assemble(cfg, task, ck.ppo, h.normalizer, h.iteration, h.samples, h.wall_clock_s, ck.obs_sample, rng))
+    }
+
+    /// Start a new run (new terrain, fresh curriculum and optimiser moments) from the
+    /// network, action noise, normaliser and learning rate of another run. A
+    /// specialist fine-tuned from a walking policy learns its terrain in a fraction
+    /// of the samples of a run from scratch (docs/training.md).
+    pub fn from_base(model: Arc<RobotModel>, mut cfg: TrainConfig, base: &Checkpoint, base_path: &Path) -> loco_sim::SimResult<Self> {
+        let b = &base.header;
+        cfg.init_from = Some(BaseRun {
+            checkpoint: base_path.display().to_string(),
+            name: b.config.name.clone(),
+            iteration: b.iteration,
+            samples: b.samples + b.config.init_from.as_ref().map_or(0, |r| r.samples),
+            wall_clock_s: b.wall_clock_s + b.config.init_from.as_ref().map_or(0.0, |r| r.wall_clock_s),
+        });
+        let mut t = Self::new(model, cfg)?;
+        t.ppo.ac = base.ppo.ac.clone();
+        t.ppo.learning_rate = base.ppo.learning_rate;
+        t.normalizer = b.normalizer.clone();
+        Ok(t)
     }
 
     #[allow(clippy::too_many_arguments)]

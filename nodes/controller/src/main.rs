@@ -215,7 +215,7 @@ fn run() -> Result<(), String> {
     let mut last_stats = Instant::now();
     let timeout = Duration::from_secs_f64(p.state_timeout_s);
     let names: Vec<String> = JOINT_NAMES.iter().map(|s| s.to_string()).collect();
-    let publish = |step: u64, stamp: m::Time, targets: &[f32; NUM_JOINTS]| {
+    let publish = |step: u64, stamp: m::Time, targets: &[f32; NUM_JOINTS], given: Command, policy_name: &str| {
         let _ = out.publish(m::JointTargets {
             header: m::Header { stamp, frame_id: "base".into() },
             name: names.clone(),
@@ -223,6 +223,9 @@ fn run() -> Result<(), String> {
             kp: vec![actuator.kp as f64; NUM_JOINTS],
             kd: vec![actuator.kd as f64; NUM_JOINTS],
             step,
+            command_vx: given.vx,
+            command_wz: given.wz,
+            policy_name: policy_name.to_string(),
         });
     };
     let stop = loco_ros::shutdown_flag()?;
@@ -248,7 +251,9 @@ fn run() -> Result<(), String> {
             if (cvx as f64 - vx).abs() > 1e-6 || (cwz as f64 - wz).abs() > 1e-6 {
                 log!(NODE, "/cmd_vel (vx {vx:.2}, wz {wz:.2}) clamped to policy '{}' range: (vx {cvx:.2}, wz {cwz:.2})", e.name);
             }
-            command = Command { vx: cvx, wz: cwz };
+            // The raw command is kept; it is clamped at each step to the range of the
+            // policy active then, so a switch never runs a policy out of its range.
+            command = Command { vx: vx as f32, wz: wz as f32 };
             last_cmd = Some(Instant::now());
             if watchdog_tripped {
                 log!(NODE, "/cmd_vel back: command (vx {cvx:.2}, wz {cwz:.2})");
@@ -317,11 +322,14 @@ fn run() -> Result<(), String> {
             let stamp = js.header.stamp;
             let t_ready = Instant::now();
             let mut t_inf = 0.0;
+            let (cvx, cwz) = policies[active].entry.clamp_command(command.vx, command.wz);
+            let mut given = Command { vx: cvx, wz: cwz };
+            let mut used = policies[active].entry.name.clone();
             let targets = match (&v.imu, &v.odom) {
                 (Some(imu), Some(odom)) => match frame(&js, imu, odom) {
                     Ok(f) => {
                         history.push(&f);
-                        let obs = history.input(command, &prev_action);
+                        let obs = history.input(given, &prev_action);
                         let t0 = Instant::now();
                         let ran = policies[active].runtime.run(&obs);
                         t_inf = t0.elapsed().as_secs_f64() * 1e6;
@@ -335,21 +343,24 @@ fn run() -> Result<(), String> {
                             }
                             Err(e) => {
                                 log!(NODE, "policy step failed ({e}): hold pose");
+                                (given, used) = (Command::default(), String::new());
                                 mapping.hold_pose()
                             }
                         }
                     }
                     Err(e) => {
                         log!(NODE, "invalid state at step {step} ({e}): hold pose");
+                        (given, used) = (Command::default(), String::new());
                         mapping.hold_pose()
                     }
                 },
                 _ => {
                     log!(NODE, "stale state at step {step} (/imu or /odom missing after {} s): hold pose", p.state_timeout_s);
+                    (given, used) = (Command::default(), String::new());
                     mapping.hold_pose()
                 }
             };
-            publish(step, stamp, &targets);
+            publish(step, stamp, &targets, given, &used);
             lat_us.push(t_ready.elapsed().as_secs_f64() * 1e6);
             inf_us.push(t_inf);
             answered = Some(step);

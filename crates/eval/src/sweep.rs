@@ -1,0 +1,400 @@
+//! The paper's first evaluation: a dense sweep of velocity commands on one terrain.
+//!
+//! vx, wz in [-5, 5] on a 41 x 41 grid; per command 5 trials of 900 policy steps
+//! (18 s), the first 50 discarded as warm-up; the tracking error of a trial is the
+//! mean |command - measured| (base-frame vx, yaw rate) over the remaining steps, a
+//! fall counting full command error for every step after it (as on the track).
+//!
+//! The policy gets the command the deployed controller would give it: clamped to
+//! the range it was trained on (the manifest's vx_range / wz_range). The error is
+//! measured against the command as asked. Commands beyond the range therefore
+//! share the policy input of their clamped command, and the simulator is
+//! deterministic, so each distinct clamped command is simulated once per trial
+//! and scored against every command that maps to it: exactly the numbers the full
+//! grid gives, for 529 rollouts per trial instead of 1681 with the flat policy.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+
+use loco_policy::{ActionMapping, Command, ObservationHistory, OnnxPolicy, PolicyEntry, ProprioFrame, OBS_DIM};
+use loco_sim::spec::{NUM_JOINTS, POLICY_DT};
+use loco_sim::{EnvConfig, RobotModel, Scenario, SimEnv, Terrain, TerrainClass, TerrainParams};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::Serialize;
+
+/// Side of the square patch a trial walks on, m. The patch is centred on the path
+/// the command would trace (`path_center`), so 60 m holds 18 s at 2.75 m/s.
+pub const PATCH_SIZE_M: f32 = 60.0;
+/// Thresholds of the paper's sweep table.
+pub const DELTAS: [f64; 2] = [0.25, 0.50];
+
+#[derive(Clone, Debug, Serialize)]
+pub struct SweepConfig {
+    pub terrain: TerrainClass,
+    /// Grid points per axis (paper: 41).
+    pub grid_n: usize,
+    /// The grid spans [-limit, limit] on both axes (paper: 5).
+    pub limit: f64,
+    pub trials: usize,
+    pub steps: usize,
+    pub warmup: usize,
+    pub seed: u64,
+}
+
+impl SweepConfig {
+    /// The paper's protocol.
+    pub fn paper(terrain: TerrainClass, seed: u64) -> Self {
+        Self { terrain, grid_n: 41, limit: 5.0, trials: 5, steps: 900, warmup: 50, seed }
+    }
+    /// A 5 x 5 grid, one trial of 150 steps (tests, CI).
+    pub fn quick(terrain: TerrainClass, seed: u64) -> Self {
+        Self { terrain, grid_n: 5, limit: 5.0, trials: 1, steps: 150, warmup: 50, seed }
+    }
+    pub fn grid(&self) -> Vec<f64> {
+        grid_values(self.grid_n, self.limit)
+    }
+}
+
+/// `n` evenly spaced values over [-limit, limit] (n = 41, limit 5: steps of 0.25).
+pub fn grid_values(n: usize, limit: f64) -> Vec<f64> {
+    if n < 2 {
+        return vec![0.0; n];
+    }
+    (0..n).map(|i| -limit + 2.0 * limit * i as f64 / (n - 1) as f64).collect()
+}
+
+/// The distinct policy inputs a grid needs: `pairs[i]` is a clamped command and
+/// `of_command[c]` the pair that command `c` (row-major over (vx, wz)) maps to.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Plan {
+    pub commands: Vec<(f64, f64)>,
+    pub pairs: Vec<(f32, f32)>,
+    pub of_command: Vec<usize>,
+}
+
+pub fn plan(grid: &[f64], clamp: impl Fn(f32, f32) -> (f32, f32)) -> Plan {
+    let mut commands = Vec::with_capacity(grid.len() * grid.len());
+    let mut pairs: Vec<(f32, f32)> = Vec::new();
+    let mut of_command = Vec::with_capacity(grid.len() * grid.len());
+    for &vx in grid {
+        for &wz in grid {
+            commands.push((vx, wz));
+            let p = clamp(vx as f32, wz as f32);
+            let i = match pairs.iter().position(|q| q.0.to_bits() == p.0.to_bits() && q.1.to_bits() == p.1.to_bits()) {
+                Some(i) => i,
+                None => {
+                    pairs.push(p);
+                    pairs.len() - 1
+                }
+            };
+            of_command.push(i);
+        }
+    }
+    Plan { commands, pairs, of_command }
+}
+
+/// What one trial measured: base-frame vx and yaw rate after each policy step, up
+/// to the fall (`fell_at` = the step index at which the fall was seen).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Rollout {
+    pub vx: Vec<f32>,
+    pub wz: Vec<f32>,
+    pub fell_at: Option<usize>,
+}
+
+/// Linear and angular tracking error of one trial against command `(vx, wz)`:
+/// mean over steps `warmup..steps`; steps not walked (after a fall) count the
+/// full command, |vx| and |wz|.
+pub fn trial_errors(r: &Rollout, cmd: (f64, f64), warmup: usize, steps: usize) -> (f64, f64) {
+    let n = steps.saturating_sub(warmup).max(1) as f64;
+    let (mut el, mut ea) = (0.0, 0.0);
+    for k in warmup..steps {
+        match (r.vx.get(k), r.wz.get(k)) {
+            (Some(&v), Some(&w)) if r.fell_at.is_none_or(|f| k < f) => {
+                el += (cmd.0 - v as f64).abs();
+                ea += (cmd.1 - w as f64).abs();
+            }
+            _ => {
+                el += cmd.0.abs();
+                ea += cmd.1.abs();
+            }
+        }
+    }
+    (el / n, ea / n)
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct CommandResult {
+    pub vx: f64,
+    pub wz: f64,
+    /// The command the policy was given (clamped to its range).
+    pub vx_given: f32,
+    pub wz_given: f32,
+    /// Mean over trials.
+    pub err_lin: f64,
+    pub err_ang: f64,
+    pub falls: usize,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Share {
+    pub delta: f64,
+    /// (tracked_lin + tracked_ang) / 2: the paper's Table.
+    pub tracked: f64,
+    pub tracked_lin: f64,
+    pub tracked_ang: f64,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct SweepResult {
+    pub policy: String,
+    pub config: SweepConfig,
+    pub commands: Vec<CommandResult>,
+    pub shares: Vec<Share>,
+    /// Rollouts simulated (distinct clamped commands x trials).
+    pub rollouts: usize,
+    pub policy_steps: u64,
+    pub fall_rate: f64,
+    pub wall_s: f64,
+}
+
+/// Score every command of the plan from the rollouts (`rollouts[pair][trial]`).
+pub fn score(plan: &Plan, rollouts: &[Vec<Rollout>], warmup: usize, steps: usize) -> Vec<CommandResult> {
+    plan.commands
+        .iter()
+        .zip(&plan.of_command)
+        .map(|(&cmd, &pi)| {
+            let trials = &rollouts[pi];
+            let errs: Vec<(f64, f64)> = trials.iter().map(|r| trial_errors(r, cmd, warmup, steps)).collect();
+            let n = errs.len().max(1) as f64;
+            CommandResult {
+                vx: cmd.0,
+                wz: cmd.1,
+                vx_given: plan.pairs[pi].0,
+                wz_given: plan.pairs[pi].1,
+                err_lin: errs.iter().map(|e| e.0).sum::<f64>() / n,
+                err_ang: errs.iter().map(|e| e.1).sum::<f64>() / n,
+                falls: trials.iter().filter(|r| r.fell_at.is_some()).count(),
+            }
+        })
+        .collect()
+}
+
+pub fn shares(commands: &[CommandResult]) -> Vec<Share> {
+    let errs: Vec<(f64, f64)> = commands.iter().map(|c| (c.err_lin, c.err_ang)).collect();
+    let n = commands.len().max(1) as f64;
+    DELTAS
+        .iter()
+        .map(|&delta| Share {
+            delta,
+            tracked: crate::metrics::share_tracked(&errs, delta),
+            tracked_lin: commands.iter().filter(|c| c.err_lin < delta).count() as f64 / n,
+            tracked_ang: commands.iter().filter(|c| c.err_ang < delta).count() as f64 / n,
+        })
+        .collect()
+}
+
+/// Bounding-box centre of the path an ideal unicycle traces at `(vx, wz)` for `t` s
+/// from the origin heading +x: where to centre the patch.
+pub fn path_center(vx: f32, wz: f32, t: f32) -> [f32; 2] {
+    let (mut x0, mut x1, mut y0, mut y1) = (0.0f32, 0.0f32, 0.0f32, 0.0f32);
+    let (mut x, mut y, mut yaw) = (0.0f32, 0.0f32, 0.0f32);
+    let n = 400;
+    let dt = t / n as f32;
+    for _ in 0..n {
+        x += vx * yaw.cos() * dt;
+        y += vx * yaw.sin() * dt;
+        yaw += wz * dt;
+        (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+    }
+    [0.5 * (x0 + x1), 0.5 * (y0 + y1)]
+}
+
+fn trial_seed(seed: u64, pair: usize, trial: usize) -> u64 {
+    seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ ((pair as u64) << 20) ^ trial as u64
+}
+
+/// Run the sweep of one policy on one terrain (nominal parameters), on all cores.
+/// `progress(n)` is called with the number of policy steps just simulated.
+pub fn run_sweep(
+    model: Arc<RobotModel>,
+    entry: &PolicyEntry,
+    policy_file: &std::path::Path,
+    cfg: &SweepConfig,
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<SweepResult, String> {
+    let t0 = std::time::Instant::now();
+    let plan = plan(&cfg.grid(), |vx, wz| entry.clamp_command(vx, wz));
+    let params = TerrainParams::nominal(cfg.terrain);
+    let jobs: Vec<(usize, usize)> = (0..plan.pairs.len()).flat_map(|p| (0..cfg.trials).map(move |k| (p, k))).collect();
+    // Chunks of envs stepped together with one batched inference per step; several
+    // chunks per thread keep both cores busy to the end.
+    let threads = rayon::current_num_threads().max(1);
+    let chunk = jobs.len().div_ceil(threads * 6).clamp(1, 48);
+    let steps_done = AtomicU64::new(0);
+    let results: Vec<Vec<((usize, usize), Rollout)>> = jobs
+        .par_chunks(chunk)
+        .map(|batch| {
+            let out = run_batch(&model, policy_file, &params, &plan, batch, cfg, &|n| {
+                steps_done.fetch_add(n, Ordering::Relaxed);
+                progress(n)
+            })?;
+            Ok(batch.iter().copied().zip(out).collect())
+        })
+        .collect::<Result<_, String>>()?;
+    let mut rollouts: Vec<Vec<Rollout>> = vec![vec![Rollout::default(); cfg.trials]; plan.pairs.len()];
+    for ((p, k), r) in results.into_iter().flatten() {
+        rollouts[p][k] = r;
+    }
+    let commands = score(&plan, &rollouts, cfg.warmup, cfg.steps);
+    let fell = rollouts.iter().flatten().filter(|r| r.fell_at.is_some()).count();
+    Ok(SweepResult {
+        policy: entry.name.clone(),
+        config: cfg.clone(),
+        shares: shares(&commands),
+        commands,
+        rollouts: jobs.len(),
+        policy_steps: steps_done.load(Ordering::Relaxed),
+        fall_rate: fell as f64 / jobs.len().max(1) as f64,
+        wall_s: t0.elapsed().as_secs_f64(),
+    })
+}
+
+fn run_batch(
+    model: &Arc<RobotModel>,
+    policy_file: &std::path::Path,
+    params: &TerrainParams,
+    plan: &Plan,
+    batch: &[(usize, usize)],
+    cfg: &SweepConfig,
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<Vec<Rollout>, String> {
+    let mut policy = OnnxPolicy::load(policy_file, 1).map_err(|e| e.to_string())?;
+    let mapping = ActionMapping::for_model(model);
+    let horizon = cfg.steps as f32 * POLICY_DT;
+    let mut envs = Vec::with_capacity(batch.len());
+    for &(p, k) in batch {
+        let (vx, wz) = plan.pairs[p];
+        let seed = trial_seed(cfg.seed, p, k);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let c = path_center(vx, wz, horizon);
+        let lim = 0.5 * PATCH_SIZE_M - 1.0;
+        let center = [c[0].clamp(-lim, lim), c[1].clamp(-lim, lim)];
+        let terrain = Terrain::patch_around(params, PATCH_SIZE_M, center, &mut rng).map_err(|e| e.to_string())?;
+        let scenario = Scenario::Fixed { terrain: Arc::new(terrain), spawn: [0.0, 0.0, 0.0] };
+        envs.push(SimEnv::new(model.clone(), scenario, EnvConfig::default(), seed).map_err(|e| e.to_string())?);
+    }
+    let mut histories: Vec<ObservationHistory> = envs
+        .iter()
+        .map(|e| {
+            let mut h = ObservationHistory::default();
+            h.push(&ProprioFrame::from_state(e.state()));
+            h
+        })
+        .collect();
+    let mut prev = vec![[0.0f32; NUM_JOINTS]; envs.len()];
+    let mut out: Vec<Rollout> = (0..envs.len()).map(|_| Rollout::default()).collect();
+    let mut obs = Vec::with_capacity(envs.len() * OBS_DIM);
+    for step in 0..cfg.steps {
+        let alive: Vec<usize> = (0..envs.len()).filter(|&i| out[i].fell_at.is_none()).collect();
+        if alive.is_empty() {
+            break;
+        }
+        obs.clear();
+        obs.resize(alive.len() * OBS_DIM, 0.0);
+        for (row, &i) in alive.iter().enumerate() {
+            let (vx, wz) = plan.pairs[batch[i].0];
+            histories[i].write_input(Command { vx, wz }, &prev[i], &mut obs[row * OBS_DIM..(row + 1) * OBS_DIM]);
+        }
+        let actions = policy.run(&obs).map_err(|e| e.to_string())?;
+        for (row, &i) in alive.iter().enumerate() {
+            let a = &actions[row * NUM_JOINTS..(row + 1) * NUM_JOINTS];
+            let targets = mapping.targets(a).map_err(|e| e.to_string())?;
+            prev[i].copy_from_slice(a);
+            let s = envs[i].step(&targets).map_err(|e| e.to_string())?;
+            histories[i].push(&ProprioFrame::from_state(s));
+            out[i].vx.push(s.base_lin_vel[0]);
+            out[i].wz.push(s.base_ang_vel[2]);
+            if s.pose_fallen() || !s.is_finite() {
+                out[i].fell_at = Some(step);
+            }
+        }
+        progress(alive.len() as u64);
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_grid_is_41_values_in_steps_of_a_quarter() {
+        let g = grid_values(41, 5.0);
+        assert_eq!(g.len(), 41);
+        assert_eq!((g[0], g[20], g[40]), (-5.0, 0.0, 5.0));
+        assert!(g.windows(2).all(|w| (w[1] - w[0] - 0.25).abs() < 1e-12));
+    }
+
+    #[test]
+    fn plan_simulates_each_clamped_command_once() {
+        let g = grid_values(41, 5.0);
+        // The shipped flat policy's range.
+        let p = plan(&g, |vx, wz| (vx.clamp(-2.75, 2.75), wz.clamp(-3.0, 2.5)));
+        assert_eq!(p.commands.len(), 1681);
+        assert_eq!(p.pairs.len(), 23 * 23);
+        for (c, &i) in p.commands.iter().zip(&p.of_command) {
+            assert_eq!(p.pairs[i], ((c.0 as f32).clamp(-2.75, 2.75), (c.1 as f32).clamp(-3.0, 2.5)));
+        }
+        // No clamp: every command is its own rollout.
+        assert_eq!(plan(&g, |a, b| (a, b)).pairs.len(), 1681);
+    }
+
+    #[test]
+    fn warmup_is_discarded_and_a_fall_counts_full_command_error() {
+        // 10 steps, warm-up 2: steps 2..10 count. Perfect tracking at (1, 0.5).
+        let r = Rollout { vx: vec![0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0], wz: vec![0.5; 10], fell_at: None };
+        assert_eq!(trial_errors(&r, (1.0, 0.5), 2, 10), (0.0, 0.0));
+        // Scored against a command of 2 the policy was clamped from: error 1 everywhere.
+        assert_eq!(trial_errors(&r, (2.0, 0.5), 2, 10), (1.0, 0.0));
+        // A fall seen at step 6 of a run tracking perfectly: steps 6..10 (4 of 8)
+        // count |cmd|: lin (0*4 + 1*4)/8, ang (0*4 + 0.5*4)/8.
+        let f = Rollout { vx: r.vx[..7].to_vec(), wz: r.wz[..7].to_vec(), fell_at: Some(6) };
+        let (el, ea) = trial_errors(&f, (1.0, 0.5), 2, 10);
+        assert!((el - 0.5).abs() < 1e-12 && (ea - 0.25).abs() < 1e-12, "{el} {ea}");
+    }
+
+    #[test]
+    fn scores_average_trials_and_count_thresholds() {
+        let g = vec![0.0, 1.0];
+        let p = plan(&g, |a, b| (a.min(0.5), b));
+        assert_eq!(p.pairs.len(), 4);
+        // Every rollout walks exactly its clamped command for 4 steps.
+        let rollouts: Vec<Vec<Rollout>> = p
+            .pairs
+            .iter()
+            .map(|&(vx, wz)| vec![Rollout { vx: vec![vx; 4], wz: vec![wz; 4], fell_at: None }; 2])
+            .collect();
+        let c = score(&p, &rollouts, 0, 4);
+        // Commands (0,0),(0,1) tracked exactly; (1,0),(1,1) clamped to 0.5: err_lin 0.5.
+        assert_eq!(c.iter().map(|c| c.err_lin).collect::<Vec<_>>(), vec![0.0, 0.0, 0.5, 0.5]);
+        assert!(c.iter().all(|c| c.err_ang == 0.0 && c.falls == 0));
+        let s = shares(&c);
+        // Linear: 2 of 4 under 0.25 and under 0.5 (0.5 is not < 0.5); angular: all.
+        assert_eq!((s[0].tracked_lin, s[0].tracked_ang, s[1].tracked_lin), (0.5, 1.0, 0.5));
+        assert_eq!((s[0].tracked, s[1].tracked), (0.75, 0.75));
+    }
+
+    #[test]
+    fn patch_follows_the_path() {
+        let c = path_center(2.0, 0.0, 18.0);
+        assert!((c[0] - 18.0).abs() < 0.1 && c[1].abs() < 1e-6);
+        let c = path_center(-2.0, 0.0, 18.0);
+        assert!((c[0] + 18.0).abs() < 0.1);
+        // A full circle of radius 1 (vx 1, wz 1 for 2 pi s): centred at (0, 1).
+        let c = path_center(1.0, 1.0, std::f32::consts::TAU);
+        assert!(c[0].abs() < 0.05 && (c[1] - 1.0).abs() < 0.05, "{c:?}");
+    }
+}
