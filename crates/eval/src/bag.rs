@@ -93,6 +93,12 @@ pub fn read_bag(path: &Path) -> Result<BagRun, String> {
     let mut run = BagRun { files: bag_files(path)?, ..Default::default() };
     for f in run.files.clone() {
         let bytes = std::fs::read(&f).map_err(|e| format!("bag file {}: {e}", f.display()))?;
+        if !bytes.starts_with(b"\x89MCAP") {
+            return Err(format!(
+                "bag file {}: not a readable MCAP file (wrong magic bytes; bags in rosbag2's sqlite3 storage must be converted to MCAP)",
+                f.display()
+            ));
+        }
         let stream = mcap::MessageStream::new(&bytes).map_err(|e| format!("bag file {}: not a readable MCAP file ({e})", f.display()))?;
         for msg in stream {
             let msg = msg.map_err(|e| format!("bag file {}: corrupt MCAP data ({e})", f.display()))?;
