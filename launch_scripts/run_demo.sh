@@ -7,7 +7,7 @@ root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
 speed="${1:-1.0}"
 launch_scripts/setup_venv.sh
-cargo build --release -q -p sim_node -p terrain_estimator -p selector -p controller -p bag_recorder
+cargo build --release -q -p sim_node -p terrain_estimator -p selector -p controller -p bag_recorder -p loco-eval
 mkdir -p runs
 bag="runs/demo_$(date +%Y%m%d_%H%M%S)"
 LOCO_NO_BUILD=1 launch_scripts/run_stack.sh --record "$bag" &
@@ -18,3 +18,5 @@ kill -TERM "$stack" 2>/dev/null || true
 wait "$stack" 2>/dev/null || true
 trap - EXIT
 .venv/bin/python launch_scripts/bag_summary.py "$bag"
+# The paper's track metrics of this run, computed from the bag.
+target/release/loco-eval bag "$bag"

@@ -26,6 +26,8 @@ pub struct OdomStep {
     /// Base-frame forward velocity and yaw rate.
     pub vx: f32,
     pub wz: f32,
+    /// When the recorder got it (ns).
+    pub log_time: u64,
 }
 
 /// What the controller gave the policy at one step (from /joint_targets).
@@ -47,6 +49,20 @@ pub struct BagRun {
     pub cmd_vel: Vec<(u64, f64, f64)>,
     /// The selector's last switch count (0 when /selector/active_policy is absent).
     pub switches: u32,
+    /// /joint_targets in the layout before `command_vx`, `command_wz`, `policy_name`.
+    pub legacy_targets: bool,
+}
+
+/// `JointTargets` as recorded before it carried the command and policy.
+#[derive(serde::Deserialize)]
+#[allow(dead_code)]
+struct LegacyJointTargets {
+    header: m::Header,
+    name: Vec<String>,
+    position: Vec<f64>,
+    kp: Vec<f64>,
+    kd: Vec<f64>,
+    step: u64,
 }
 
 fn step_of(t: &m::Time) -> u64 {
@@ -115,6 +131,7 @@ pub fn read_bag(path: &Path) -> Result<BagRun, String> {
                             quat: [q.x as f32, q.y as f32, q.z as f32, q.w as f32],
                             vx: t.linear.x as f32,
                             wz: t.angular.z as f32,
+                            log_time: msg.log_time,
                         },
                     );
                 }
@@ -122,10 +139,17 @@ pub fn read_bag(path: &Path) -> Result<BagRun, String> {
                     let c: m::Twist = decode(topic, &msg.data)?;
                     run.cmd_vel.push((msg.log_time, c.linear.x, c.angular.z));
                 }
-                "/joint_targets" => {
-                    let j: m::JointTargets = decode(topic, &msg.data)?;
-                    run.inputs.insert(j.step, StepInput { vx: j.command_vx, wz: j.command_wz, policy: j.policy_name });
-                }
+                "/joint_targets" => match decode::<m::JointTargets>(topic, &msg.data) {
+                    Ok(j) => {
+                        run.inputs.insert(j.step, StepInput { vx: j.command_vx, wz: j.command_wz, policy: j.policy_name });
+                    }
+                    // Bags recorded before JointTargets said what the policy was given:
+                    // scored from /odom and /cmd_vel alone (no replay).
+                    Err(e) => {
+                        decode::<LegacyJointTargets>(topic, &msg.data).map_err(|_| e)?;
+                        run.legacy_targets = true;
+                    }
+                },
                 "/selector/active_policy" => {
                     let s: m::PolicySelection = decode(topic, &msg.data)?;
                     run.switches = run.switches.max(s.switch_count);
@@ -177,7 +201,12 @@ impl BagRun {
                 .map(|(k, _)| *k)
                 .ok_or("no /joint_targets step was driven with a non-zero command".into());
         }
-        Ok(*self.odom.keys().next().unwrap())
+        let t_cmd = self.cmd_vel.iter().find(|c| c.1 != 0.0 || c.2 != 0.0).map(|c| c.0).unwrap_or(0);
+        self.odom
+            .iter()
+            .find(|(_, o)| o.log_time >= t_cmd)
+            .map(|(k, _)| *k)
+            .ok_or("no /odom was recorded after the first non-zero /cmd_vel".into())
     }
 
     /// The run as a track trial: samples from the step after the first driven one
@@ -219,7 +248,11 @@ impl BagRun {
     /// The controller's inputs for steps 0..=last, in order, for an in-process replay.
     pub fn replay_inputs(&self, last: u64) -> Result<Vec<StepInput>, String> {
         if self.inputs.is_empty() {
-            return Err("the bag has no /joint_targets: record it to replay the run in-process".into());
+            return Err(if self.legacy_targets {
+                "the bag's /joint_targets predate the command and policy fields: it cannot be replayed (its metrics can be scored without --replay)".into()
+            } else {
+                "the bag has no /joint_targets: record it to replay the run in-process".into()
+            });
         }
         (0..=last)
             .map(|k| self.inputs.get(&k).cloned().ok_or(format!("/joint_targets has no message for step {k}")))
