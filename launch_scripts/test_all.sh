@@ -9,5 +9,5 @@ root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
 launch_scripts/setup_venv.sh
 cargo test --workspace --all-targets
-cargo build --release -p sim_node -p terrain_estimator -p selector -p controller -p bag_recorder -p loco-ros -p loco-train
+cargo build --release -p sim_node -p terrain_estimator -p selector -p controller -p bag_recorder -p loco-ros -p loco-train -p loco-eval
 tests/ros/run.sh
