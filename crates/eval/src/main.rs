@@ -203,9 +203,12 @@ fn run_one_sweep(model: &Arc<RobotModel>, manifest: &Manifest, policy: &str, ter
 
 fn write_sweep(r: &SweepResult, dir: &Path) -> Result<PathBuf, String> {
     let stem = format!("sweep_{}_{}", r.config.terrain.name(), r.policy);
-    let mut csv = String::from("vx,wz,vx_given,wz_given,err_lin,err_ang,falls\n");
+    let mut csv = String::from("vx,wz,vx_given,wz_given,err_lin,err_ang,err_lin_of_mean,err_ang_of_mean,falls\n");
     for c in &r.commands {
-        csv += &format!("{},{},{},{},{:.5},{:.5},{}\n", c.vx, c.wz, c.vx_given, c.wz_given, c.err_lin, c.err_ang, c.falls);
+        csv += &format!(
+            "{},{},{},{},{:.5},{:.5},{:.5},{:.5},{}\n",
+            c.vx, c.wz, c.vx_given, c.wz_given, c.err_lin, c.err_ang, c.err_lin_of_mean, c.err_ang_of_mean, c.falls
+        );
     }
     write(&dir.join(format!("{stem}.csv")), &csv)?;
     let png = dir.join(format!("{stem}.png"));
@@ -236,8 +239,8 @@ fn sweep(a: SweepArgs) -> Result<(), String> {
     } else {
         for sh in &r.shares {
             println!(
-                "{} on {}: tracked under delta {}: {:.1}% (linear {:.1}%, angular {:.1}%)",
-                r.policy, terrain.name(), sh.delta, 100.0 * sh.tracked, 100.0 * sh.tracked_lin, 100.0 * sh.tracked_ang
+                "{} on {}: tracked under delta {}: {:.1}% (linear {:.1}%, angular {:.1}%; error of the mean velocity: {:.1}%)",
+                r.policy, terrain.name(), sh.delta, 100.0 * sh.tracked, 100.0 * sh.tracked_lin, 100.0 * sh.tracked_ang, 100.0 * sh.tracked_of_mean
             );
         }
         println!("{} rollouts, {} policy steps, fall rate {:.3}, {:.1} s; files in {}", r.rollouts, r.policy_steps, r.fall_rate, r.wall_s, dir.display());
@@ -418,7 +421,8 @@ fn report_cmd(a: ReportArgs) -> Result<(), String> {
     let curves: Vec<(&str, &[SpeedSummary])> = tracks.iter().map(|t| (t.controller.as_str(), t.speeds.as_slice())).collect();
     track_plots(&curves, &dir, "track");
     let wall = t0.elapsed().as_secs_f64();
-    let cmdline = std::env::args().collect::<Vec<_>>().join(" ");
+    // As a user types it (the binary's name, not the path it was started from).
+    let cmdline = std::iter::once("loco-eval".to_string()).chain(std::env::args().skip(1)).collect::<Vec<_>>().join(" ");
     let tracks_view: Vec<report::TrackView> =
         tracks.iter().map(|t| report::TrackView { controller: &t.controller, speeds: &t.speeds, wall_s: t.wall_s }).collect();
     let md = report::markdown(&manifest, &plan, &sweeps, &tracks_view, &report::RunInfo {

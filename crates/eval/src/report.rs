@@ -124,7 +124,7 @@ pub fn markdown(manifest: &Manifest, plan: &ReportPlan, sweeps: &[SweepResult], 
     s += "Written by `loco-eval report` (do not edit by hand; rerun it). Command:\n\n";
     s += &format!("```\n{}\n```\n\n", info.command);
     s += &format!(
-        "{} on {} threads, seed {}, {:.1} min wall-clock{}. Protocol: `../shared/DESIGN.md` (Evaluation); the CSV, JSON and PNG files are in `{}`.\n\n",
+        "{} on {} threads, seed {}, {:.1} min wall-clock{}. Protocol and choices: `docs/evaluation.md`; the CSV, JSON and PNG files are in `{}`.\n\n",
         if info.quick { "**Quick protocol (reduced grid and trials: not comparable with the paper)**" } else { "Full protocol" },
         info.threads,
         info.seed,
@@ -146,16 +146,16 @@ pub fn markdown(manifest: &Manifest, plan: &ReportPlan, sweeps: &[SweepResult], 
     s += "\n## 1. Velocity sweep per terrain (paper: Tracking Performance of Locomotion Policies)\n\n";
     let (g, t, w, sv) = sweeps.first().map(|r| (r.config.grid_n, r.config.trials, r.config.warmup, r.config.steps)).unwrap_or((41, 5, 50, 900));
     s += &format!(
-        "vx, wz in [-5, 5] on a {g} x {g} grid, {t} trials x {sv} steps per command, first {w} discarded. A command counts as tracked on an axis when its mean |error| is under delta; a cell is the mean of the linear and the angular share (the paper's Table note). The policy is given the command clamped to its trained range, as the controller node does; the error is against the command asked.\n\n"
+        "vx, wz in [-5, 5] on a {g} x {g} grid, {t} trials x {sv} steps per command, first {w} discarded. A command counts as tracked on an axis when its mean per-step |error| is under delta; a cell is the mean of the linear and the angular share (the paper's Table note). The paper does not say whether its error is per step or of the mean velocity; the second (what our curriculum thresholds) ignores the within-stride swing of the base velocity and is given beside. The policy is given the command clamped to its trained range, as the controller node does; the error is against the command asked.\n\n"
     );
-    s += "| terrain | model | delta 0.25 | delta 0.50 | linear / angular at 0.25 | paper 0.25 | paper 0.50 | falls | heatmap |\n|---|---|---|---|---|---|---|---|---|\n";
+    s += "| terrain | model | delta 0.25 | delta 0.50 | linear / angular at 0.25 | error of the mean velocity: 0.25 / 0.50 | paper 0.25 | paper 0.50 | falls | heatmap |\n|---|---|---|---|---|---|---|---|---|---|\n";
     for r in sweeps {
         let is_gen = plan.generalist.as_deref() == Some(r.policy.as_str());
         let paper = PAPER_SWEEP.iter().find(|p| p.0 == r.config.terrain).map(|p| if is_gen { p.1 } else { p.2 });
         let (p25, p50) = paper.map(|p| (format!("{}%", p[0]), format!("{}%", p[1]))).unwrap_or(("-".into(), "-".into()));
         let stem = format!("sweep_{}_{}", r.config.terrain.name(), r.policy);
         s += &format!(
-            "| {} | {} ({}) | {} | {} | {} / {} | {} | {} | {:.1}% of rollouts | [png]({}) |\n",
+            "| {} | {} ({}) | {} | {} | {} / {} | {} / {} | {} | {} | {:.1}% of rollouts | [png]({}) |\n",
             r.config.terrain.name(),
             if is_gen { "generalist" } else { "specialist" },
             r.policy,
@@ -163,6 +163,8 @@ pub fn markdown(manifest: &Manifest, plan: &ReportPlan, sweeps: &[SweepResult], 
             pct(r.shares[1].tracked),
             pct(r.shares[0].tracked_lin),
             pct(r.shares[0].tracked_ang),
+            pct(r.shares[0].tracked_of_mean),
+            pct(r.shares[1].tracked_of_mean),
             p25,
             p50,
             100.0 * r.fall_rate,

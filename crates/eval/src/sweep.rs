@@ -104,25 +104,35 @@ pub struct Rollout {
     pub fell_at: Option<usize>,
 }
 
-/// Linear and angular tracking error of one trial against command `(vx, wz)`:
-/// mean over steps `warmup..steps`; steps not walked (after a fall) count the
-/// full command, |vx| and |wz|.
-pub fn trial_errors(r: &Rollout, cmd: (f64, f64), warmup: usize, steps: usize) -> (f64, f64) {
+/// Tracking errors of one trial against a command.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct TrialError {
+    /// Mean per-step |command - measured| (the primary measure).
+    pub lin: f64,
+    pub ang: f64,
+    /// |command - mean measured velocity|: the error the training curriculum
+    /// thresholds (it ignores the within-stride swing of the base velocity).
+    pub lin_of_mean: f64,
+    pub ang_of_mean: f64,
+}
+
+/// Errors of one trial against command `(vx, wz)` over steps `warmup..steps`.
+/// Steps not walked (after a fall) count as zero velocity: the full command |vx|,
+/// |wz| per step.
+pub fn trial_errors(r: &Rollout, cmd: (f64, f64), warmup: usize, steps: usize) -> TrialError {
     let n = steps.saturating_sub(warmup).max(1) as f64;
-    let (mut el, mut ea) = (0.0, 0.0);
+    let (mut el, mut ea, mut mv, mut mw) = (0.0, 0.0, 0.0, 0.0);
     for k in warmup..steps {
-        match (r.vx.get(k), r.wz.get(k)) {
-            (Some(&v), Some(&w)) if r.fell_at.is_none_or(|f| k < f) => {
-                el += (cmd.0 - v as f64).abs();
-                ea += (cmd.1 - w as f64).abs();
-            }
-            _ => {
-                el += cmd.0.abs();
-                ea += cmd.1.abs();
-            }
-        }
+        let (v, w) = match (r.vx.get(k), r.wz.get(k)) {
+            (Some(&v), Some(&w)) if r.fell_at.is_none_or(|f| k < f) => (v as f64, w as f64),
+            _ => (0.0, 0.0),
+        };
+        el += (cmd.0 - v).abs();
+        ea += (cmd.1 - w).abs();
+        mv += v;
+        mw += w;
     }
-    (el / n, ea / n)
+    TrialError { lin: el / n, ang: ea / n, lin_of_mean: (cmd.0 - mv / n).abs(), ang_of_mean: (cmd.1 - mw / n).abs() }
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -132,9 +142,12 @@ pub struct CommandResult {
     /// The command the policy was given (clamped to its range).
     pub vx_given: f32,
     pub wz_given: f32,
-    /// Mean over trials.
+    /// Mean over trials of the per-step errors.
     pub err_lin: f64,
     pub err_ang: f64,
+    /// Mean over trials of the error of the mean velocity.
+    pub err_lin_of_mean: f64,
+    pub err_ang_of_mean: f64,
     pub falls: usize,
 }
 
@@ -145,6 +158,8 @@ pub struct Share {
     pub tracked: f64,
     pub tracked_lin: f64,
     pub tracked_ang: f64,
+    /// The same (lin + ang) / 2 share with the error of the mean velocity.
+    pub tracked_of_mean: f64,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -167,15 +182,18 @@ pub fn score(plan: &Plan, rollouts: &[Vec<Rollout>], warmup: usize, steps: usize
         .zip(&plan.of_command)
         .map(|(&cmd, &pi)| {
             let trials = &rollouts[pi];
-            let errs: Vec<(f64, f64)> = trials.iter().map(|r| trial_errors(r, cmd, warmup, steps)).collect();
+            let errs: Vec<TrialError> = trials.iter().map(|r| trial_errors(r, cmd, warmup, steps)).collect();
             let n = errs.len().max(1) as f64;
+            let mean = |f: fn(&TrialError) -> f64| errs.iter().map(f).sum::<f64>() / n;
             CommandResult {
                 vx: cmd.0,
                 wz: cmd.1,
                 vx_given: plan.pairs[pi].0,
                 wz_given: plan.pairs[pi].1,
-                err_lin: errs.iter().map(|e| e.0).sum::<f64>() / n,
-                err_ang: errs.iter().map(|e| e.1).sum::<f64>() / n,
+                err_lin: mean(|e| e.lin),
+                err_ang: mean(|e| e.ang),
+                err_lin_of_mean: mean(|e| e.lin_of_mean),
+                err_ang_of_mean: mean(|e| e.ang_of_mean),
                 falls: trials.iter().filter(|r| r.fell_at.is_some()).count(),
             }
         })
@@ -184,6 +202,7 @@ pub fn score(plan: &Plan, rollouts: &[Vec<Rollout>], warmup: usize, steps: usize
 
 pub fn shares(commands: &[CommandResult]) -> Vec<Share> {
     let errs: Vec<(f64, f64)> = commands.iter().map(|c| (c.err_lin, c.err_ang)).collect();
+    let of_mean: Vec<(f64, f64)> = commands.iter().map(|c| (c.err_lin_of_mean, c.err_ang_of_mean)).collect();
     let n = commands.len().max(1) as f64;
     DELTAS
         .iter()
@@ -192,6 +211,7 @@ pub fn shares(commands: &[CommandResult]) -> Vec<Share> {
             tracked: crate::metrics::share_tracked(&errs, delta),
             tracked_lin: commands.iter().filter(|c| c.err_lin < delta).count() as f64 / n,
             tracked_ang: commands.iter().filter(|c| c.err_ang < delta).count() as f64 / n,
+            tracked_of_mean: crate::metrics::share_tracked(&of_mean, delta),
         })
         .collect()
 }
@@ -356,14 +376,21 @@ mod tests {
     fn warmup_is_discarded_and_a_fall_counts_full_command_error() {
         // 10 steps, warm-up 2: steps 2..10 count. Perfect tracking at (1, 0.5).
         let r = Rollout { vx: vec![0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0], wz: vec![0.5; 10], fell_at: None };
-        assert_eq!(trial_errors(&r, (1.0, 0.5), 2, 10), (0.0, 0.0));
+        assert_eq!(trial_errors(&r, (1.0, 0.5), 2, 10), TrialError::default());
         // Scored against a command of 2 the policy was clamped from: error 1 everywhere.
-        assert_eq!(trial_errors(&r, (2.0, 0.5), 2, 10), (1.0, 0.0));
+        let e = trial_errors(&r, (2.0, 0.5), 2, 10);
+        assert_eq!((e.lin, e.ang, e.lin_of_mean), (1.0, 0.0, 1.0));
         // A fall seen at step 6 of a run tracking perfectly: steps 6..10 (4 of 8)
-        // count |cmd|: lin (0*4 + 1*4)/8, ang (0*4 + 0.5*4)/8.
+        // count |cmd|: lin (0*4 + 1*4)/8, ang (0*4 + 0.5*4)/8; the mean velocity
+        // is half the command.
         let f = Rollout { vx: r.vx[..7].to_vec(), wz: r.wz[..7].to_vec(), fell_at: Some(6) };
-        let (el, ea) = trial_errors(&f, (1.0, 0.5), 2, 10);
-        assert!((el - 0.5).abs() < 1e-12 && (ea - 0.25).abs() < 1e-12, "{el} {ea}");
+        let e = trial_errors(&f, (1.0, 0.5), 2, 10);
+        assert!((e.lin - 0.5).abs() < 1e-12 && (e.ang - 0.25).abs() < 1e-12, "{e:?}");
+        assert!((e.lin_of_mean - 0.5).abs() < 1e-12 && (e.ang_of_mean - 0.25).abs() < 1e-12, "{e:?}");
+        // A velocity swinging +-0.2 around the command: per-step error 0.2, error of the mean 0.
+        let swing = Rollout { vx: (0..10).map(|k| if k % 2 == 0 { 1.2 } else { 0.8 }).collect(), wz: vec![0.0; 10], fell_at: None };
+        let e = trial_errors(&swing, (1.0, 0.0), 2, 10);
+        assert!((e.lin - 0.2).abs() < 1e-6 && e.lin_of_mean < 1e-6, "{e:?}");
     }
 
     #[test]
