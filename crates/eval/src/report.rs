@@ -152,7 +152,7 @@ pub fn markdown(manifest: &Manifest, plan: &ReportPlan, sweeps: &[SweepResult], 
     for r in sweeps {
         let is_gen = plan.generalist.as_deref() == Some(r.policy.as_str());
         let paper = PAPER_SWEEP.iter().find(|p| p.0 == r.config.terrain).map(|p| if is_gen { p.1 } else { p.2 });
-        let (p25, p50) = paper.map(|p| (format!("{}%", p[0]), format!("{}%", p[1]))).unwrap_or(("-".into(), "-".into()));
+        let (p25, p50) = paper.map(|p| (format!("{:.1}%", p[0]), format!("{:.1}%", p[1]))).unwrap_or(("-".into(), "-".into()));
         let stem = format!("sweep_{}_{}", r.config.terrain.name(), r.policy);
         s += &format!(
             "| {} | {} ({}) | {} | {} | {} / {} | {} / {} | {} | {} | {:.1}% of rollouts | [png]({}) |\n",
