@@ -193,8 +193,9 @@ fn run_one_sweep(model: &Arc<RobotModel>, manifest: &Manifest, policy: &str, ter
         .ok_or_else(|| format!("unknown policy '{policy}': the manifest has {}", names(manifest)))?
         .clone();
     let cfg = if c.quick { SweepConfig::quick(terrain, c.seed) } else { SweepConfig::paper(terrain, c.seed) };
-    // Upper bound of the work (no falls, nothing clamped) for the bar.
-    let total = (cfg.grid_n * cfg.grid_n * cfg.trials * cfg.steps) as u64;
+    // The work if nothing falls: distinct clamped commands x trials x steps.
+    let rollouts = loco_eval::sweep::plan(&cfg.grid(), |vx, wz| entry.clamp_command(vx, wz)).pairs.len() * cfg.trials;
+    let total = (rollouts * cfg.steps) as u64;
     let b = bar(c, total, &format!("sweep {policy} on {}", terrain.name()));
     let r = run_sweep(model.clone(), &entry, &manifest.file_path(&entry), &cfg, &|n| b.inc(n));
     b.finish_and_clear();
