@@ -124,12 +124,11 @@ pub fn markdown(manifest: &Manifest, plan: &ReportPlan, sweeps: &[SweepResult], 
     s += "Written by `loco-eval report` (do not edit by hand; rerun it). Command:\n\n";
     s += &format!("```\n{}\n```\n\n", info.command);
     s += &format!(
-        "{} on {} threads, seed {}, {:.1} min wall-clock{}. Protocol and choices: `docs/evaluation.md`; the CSV, JSON and PNG files are in `{}`.\n\n",
+        "{} on {} threads, seed {}, {:.1} min wall-clock. Protocol and choices: `docs/evaluation.md`; the CSV, JSON and PNG files are in `{}`.\n\n",
         if info.quick { "**Quick protocol (reduced grid and trials: not comparable with the paper)**" } else { "Full protocol" },
         info.threads,
         info.seed,
         info.wall_s / 60.0,
-        if info.quick { "" } else { "" },
         info.out_dir.display()
     );
     s += "## Policies\n\n| policy | serves | iterations | samples | vx range | wz range |\n|---|---|---|---|---|---|\n";
