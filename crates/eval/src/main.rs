@@ -11,7 +11,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use loco_eval::bag::read_bag;
 use loco_eval::metrics::{summarize, trial_metrics, SpeedSummary, TrialMetrics};
 use loco_eval::report;
-use loco_eval::sweep::{run_sweep, SweepConfig, SweepResult};
+use loco_eval::sweep::{plan_for, run_sweep, SweepConfig, SweepResult};
 use loco_eval::track::{replay_episode, run_episode, Controller};
 use loco_eval::plot;
 use loco_policy::{Contract, Manifest};
@@ -193,11 +193,11 @@ fn run_one_sweep(model: &Arc<RobotModel>, manifest: &Manifest, policy: &str, ter
         .ok_or_else(|| format!("unknown policy '{policy}': the manifest has {}", names(manifest)))?
         .clone();
     let cfg = if c.quick { SweepConfig::quick(terrain, c.seed) } else { SweepConfig::paper(terrain, c.seed) };
+    let plan = plan_for(&entry, &cfg);
     // The work if nothing falls: distinct clamped commands x trials x steps.
-    let rollouts = loco_eval::sweep::plan(&cfg.grid(), |vx, wz| entry.clamp_command(vx, wz)).pairs.len() * cfg.trials;
-    let total = (rollouts * cfg.steps) as u64;
+    let total = (plan.pairs.len() * cfg.trials * cfg.steps) as u64;
     let b = bar(c, total, &format!("sweep {policy} on {}", terrain.name()));
-    let r = run_sweep(model.clone(), &entry, &manifest.file_path(&entry), &cfg, &|n| b.inc(n));
+    let r = run_sweep(model.clone(), &entry, &manifest.file_path(&entry), &cfg, &plan, &|n| b.inc(n));
     b.finish_and_clear();
     r
 }

@@ -236,17 +236,23 @@ fn trial_seed(seed: u64, pair: usize, trial: usize) -> u64 {
     seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ ((pair as u64) << 20) ^ trial as u64
 }
 
+/// The grid of `cfg` with the policy's clamp: what `run_sweep` simulates.
+pub fn plan_for(entry: &PolicyEntry, cfg: &SweepConfig) -> Plan {
+    plan(&cfg.grid(), |vx, wz| entry.clamp_command(vx, wz))
+}
+
 /// Run the sweep of one policy on one terrain (nominal parameters), on all cores.
+/// `plan` is `plan_for(entry, cfg)` (the caller sizes its progress bar from it);
 /// `progress(n)` is called with the number of policy steps just simulated.
 pub fn run_sweep(
     model: Arc<RobotModel>,
     entry: &PolicyEntry,
     policy_file: &std::path::Path,
     cfg: &SweepConfig,
+    plan: &Plan,
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<SweepResult, String> {
     let t0 = std::time::Instant::now();
-    let plan = plan(&cfg.grid(), |vx, wz| entry.clamp_command(vx, wz));
     let params = TerrainParams::nominal(cfg.terrain);
     let jobs: Vec<(usize, usize)> = (0..plan.pairs.len()).flat_map(|p| (0..cfg.trials).map(move |k| (p, k))).collect();
     // Chunks of envs stepped together with one batched inference per step; several
@@ -257,7 +263,7 @@ pub fn run_sweep(
     let results: Vec<Vec<((usize, usize), Rollout)>> = jobs
         .par_chunks(chunk)
         .map(|batch| {
-            let out = run_batch(&model, policy_file, &params, &plan, batch, cfg, &|n| {
+            let out = run_batch(&model, policy_file, &params, plan, batch, cfg, &|n| {
                 steps_done.fetch_add(n, Ordering::Relaxed);
                 progress(n)
             })?;
@@ -268,7 +274,7 @@ pub fn run_sweep(
     for ((p, k), r) in results.into_iter().flatten() {
         rollouts[p][k] = r;
     }
-    let commands = score(&plan, &rollouts, cfg.warmup, cfg.steps);
+    let commands = score(plan, &rollouts, cfg.warmup, cfg.steps);
     let fell = rollouts.iter().flatten().filter(|r| r.fell_at.is_some()).count();
     Ok(SweepResult {
         policy: entry.name.clone(),

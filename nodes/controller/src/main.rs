@@ -324,7 +324,8 @@ fn run() -> Result<(), String> {
             let mut t_inf = 0.0;
             let (cvx, cwz) = policies[active].entry.clamp_command(command.vx, command.wz);
             let mut given = Command { vx: cvx, wz: cwz };
-            let mut used = policies[active].entry.name.clone();
+            // The policy that produced the targets (None: hold pose), named at publish time.
+            let mut used = Some(active);
             let targets = match (&v.imu, &v.odom) {
                 (Some(imu), Some(odom)) => match frame(&js, imu, odom) {
                     Ok(f) => {
@@ -343,24 +344,24 @@ fn run() -> Result<(), String> {
                             }
                             Err(e) => {
                                 log!(NODE, "policy step failed ({e}): hold pose");
-                                (given, used) = (Command::default(), String::new());
+                                (given, used) = (Command::default(), None);
                                 mapping.hold_pose()
                             }
                         }
                     }
                     Err(e) => {
                         log!(NODE, "invalid state at step {step} ({e}): hold pose");
-                        (given, used) = (Command::default(), String::new());
+                        (given, used) = (Command::default(), None);
                         mapping.hold_pose()
                     }
                 },
                 _ => {
                     log!(NODE, "stale state at step {step} (/imu or /odom missing after {} s): hold pose", p.state_timeout_s);
-                    (given, used) = (Command::default(), String::new());
+                    (given, used) = (Command::default(), None);
                     mapping.hold_pose()
                 }
             };
-            publish(step, stamp, &targets, given, &used);
+            publish(step, stamp, &targets, given, used.map_or("", |i| policies[i].entry.name.as_str()));
             lat_us.push(t_ready.elapsed().as_secs_f64() * 1e6);
             inf_us.push(t_inf);
             answered = Some(step);
