@@ -45,6 +45,9 @@ struct Args {
     /// Terrain patch size, m.
     #[arg(long, default_value_t = 12.0)]
     patch: f32,
+    /// Robot URDF (default: assets/anymal_d/anymal_d.urdf).
+    #[arg(long)]
+    urdf: Option<std::path::PathBuf>,
 }
 
 fn main() {
@@ -73,7 +76,10 @@ fn run(args: Args) -> Result<(), Box<dyn std::error::Error>> {
         solver.coulomb_friction = false;
     }
     let config = EnvConfig { solver, ..EnvConfig::default() };
-    let model = Arc::new(RobotModel::anymal_d()?);
+    let model = Arc::new(match &args.urdf {
+        Some(path) => RobotModel::from_file(path)?,
+        None => RobotModel::anymal_d()?,
+    });
     let scenario = Scenario::patch(params, args.patch, 0)?;
     let seeds: Vec<u64> = (0..args.robots as u64).collect();
     let (mut envs, build_s) = pool.install(|| {
