@@ -26,6 +26,16 @@ pub struct SolverSettings {
     pub contact_clustering: bool,
     /// Distance at which predictive contacts are created, m.
     pub prediction_distance: f32,
+    /// rapier's continuous collision detection: since 0.36 every body that moves more than
+    /// half its thinnest extent in a step is swept against the ground (a swinging shank
+    /// qualifies). Off in `fast`, as in MuJoCo and Isaac Lab's PhysX defaults: at dt 5 ms
+    /// a foot moves < 2.5 cm per step and the ground is never thinner than that.
+    #[serde(default = "ccd_default")]
+    pub ccd: bool,
+}
+
+fn ccd_default() -> bool {
+    true
 }
 
 impl SolverSettings {
@@ -42,6 +52,7 @@ impl SolverSettings {
             coulomb_friction: false,
             contact_clustering: true,
             prediction_distance: 0.002,
+            ccd: false,
         }
     }
 
@@ -55,6 +66,7 @@ impl SolverSettings {
             coulomb_friction: matches!(d.friction_model, FrictionModel::Coulomb),
             contact_clustering: d.contact_clustering,
             prediction_distance: d.normalized_prediction_distance,
+            ccd: d.max_ccd_substeps > 0,
         }
     }
 
@@ -75,6 +87,8 @@ impl SolverSettings {
         p.friction_model = if self.coulomb_friction { FrictionModel::Coulomb } else { FrictionModel::Simplified };
         p.contact_clustering = self.contact_clustering;
         p.normalized_prediction_distance = self.prediction_distance;
+        // 0 substeps is rapier's global CCD switch.
+        p.max_ccd_substeps = if self.ccd { p.max_ccd_substeps.max(1) } else { 0 };
         p
     }
 }

@@ -45,6 +45,9 @@ struct Args {
     /// Terrain patch size, m.
     #[arg(long, default_value_t = 12.0)]
     patch: f32,
+    /// Turn rapier's continuous collision detection on (off in the fast settings).
+    #[arg(long)]
+    ccd: bool,
     /// Robot URDF (default: assets/anymal_d/anymal_d.urdf).
     #[arg(long)]
     urdf: Option<std::path::PathBuf>,
@@ -71,6 +74,9 @@ fn run(args: Args) -> Result<(), Box<dyn std::error::Error>> {
     }
     if let Some(p) = args.pgs {
         solver.internal_pgs_iterations = p;
+    }
+    if args.ccd {
+        solver.ccd = true;
     }
     if args.simplified_friction {
         solver.coulomb_friction = false;

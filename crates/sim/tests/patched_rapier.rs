@@ -1,0 +1,68 @@
+//! The vendored rapier (crates/vendor/rapier3d/PATCHES.md) computes the multibody's body
+//! Jacobians and mass matrices over each link's chain of DoFs only, factorises them with its
+//! own LU, and skips the solves of joint limits that are not violated. These tests hold the
+//! patched computation to upstream's dense one on the robot in motion, and check that a
+//! violated limit still stops the joint.
+mod common;
+
+use common::*;
+use loco_sim::patterns::trot_targets;
+use loco_sim::physics::robot_groups;
+use loco_sim::spec::{GRAVITY, PHYSICS_DT, POLICY_DT};
+use loco_sim::*;
+use rapier3d::math::Vector;
+use rapier3d::prelude::*;
+
+#[test]
+fn sparse_mass_matrices_equal_upstream_dense_ones_on_a_trotting_robot() {
+    let mut env = patch_env(TerrainParams::nominal(TerrainClass::Flat), SolverSettings::fast(), 3);
+    let mut worst = (0.0f32, 0.0f32, 0.0f32);
+    for k in 0..120 {
+        env.step(&trot_targets(k as f32 * POLICY_DT)).unwrap();
+        if k % 10 == 9 {
+            let base = env.robot().body_handles[0];
+            let world = env.world_mut();
+            let index = world.multibody_joints.rigid_body_link(base).unwrap().multibody;
+            let mb = world.multibody_joints.get_multibody_mut(index).unwrap();
+            let e = mb.patched_dynamics_error(PHYSICS_DT, &world.bodies);
+            worst = (worst.0.max(e.body_jacobians), worst.1.max(e.mass_matrix), worst.2.max(e.acc_mass_matrix));
+        }
+    }
+    eprintln!("worst relative errors {worst:?}");
+    // f32 round-off of a different summation order: ~1e-7 relative; anything structural
+    // (a dropped column, a missing Coriolis term) is O(1).
+    assert!(worst.0 < 1e-5, "body Jacobians differ from upstream by {:.2e} (relative)", worst.0);
+    assert!(worst.1 < 1e-5, "mass matrix differs from upstream by {:.2e} (relative)", worst.1);
+    assert!(worst.2 < 1e-5, "augmented mass matrix differs from upstream by {:.2e} (relative)", worst.2);
+}
+
+#[test]
+fn a_violated_joint_limit_still_stops_the_joint() {
+    // A 1 kg pendulum on a fixed root, released horizontally, with a +-0.3 rad limit on its
+    // hinge: gravity swings it into the limit at ~3 rad/s. Only a violated limit emits an
+    // impulse, so this exercises the path the patch keeps.
+    let mut world = PhysicsWorld::new();
+    world.gravity = Vector::new(0.0, 0.0, -GRAVITY);
+    world.integration_parameters = SolverSettings::fast().integration_parameters();
+    let root = world.insert_body(RigidBodyBuilder::fixed());
+    let bob = world.insert_body(RigidBodyBuilder::dynamic().translation(Vector::new(0.5, 0.0, 0.0)).can_sleep(false));
+    world.insert_collider(ColliderBuilder::ball(0.05).mass(1.0).collision_groups(robot_groups()), Some(bob));
+    let hinge = GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
+        .local_frame1(Pose::from_rotation(Rotation::from_axis_angle(Vector::Z, std::f32::consts::FRAC_PI_2)))
+        .local_frame2(Pose::from_parts(Vector::new(-0.5, 0.0, 0.0), Rotation::from_axis_angle(Vector::Z, std::f32::consts::FRAC_PI_2)))
+        .limits(JointAxis::AngX, [-0.3, 0.3])
+        .build();
+    world.multibody_joints.insert(root, bob, hinge, true).unwrap();
+    let mut extreme = 0.0f32;
+    for _ in 0..400 {
+        world.step();
+        let z = world.bodies[bob].translation().z;
+        extreme = extreme.max(-z);
+    }
+    // At the limit the bob sits 0.5 sin(0.3) = 0.148 m below the hinge; unconstrained it
+    // would swing down to 0.5 m.
+    let at_limit = 0.5 * 0.3f32.sin();
+    eprintln!("pendulum dropped {extreme:.4} m, limit at {at_limit:.4} m");
+    assert!(extreme > at_limit - 0.02, "the pendulum never reached its limit (dropped {extreme:.3} m)");
+    assert!(extreme < at_limit + 0.02, "the limit did not hold: dropped {extreme:.3} m, limit at {at_limit:.3} m");
+}
