@@ -196,7 +196,7 @@ impl SimEnv {
         };
         let mut world = PhysicsWorld::new();
         world.gravity = Vector::new(0.0, 0.0, -GRAVITY);
-        world.integration_parameters = config.solver.integration_parameters();
+        config.solver.apply_to(&mut world);
         build_ground(&mut world, &terrain);
         let ground_z = terrain.height_at(spawn[0], spawn[1]);
         let base_pose = Pose::from_parts(

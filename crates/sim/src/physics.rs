@@ -32,7 +32,20 @@ pub struct SolverSettings {
     /// a foot moves < 2.5 cm per step and the ground is never thinner than that.
     #[serde(default = "ccd_default")]
     pub ccd: bool,
+    /// Broad-phase change-detection margin, m: candidate pairs are tracked from up to twice
+    /// this distance, each costing a narrow-phase query per step. rapier's 4 cm kept the
+    /// swinging shanks in GJK against the ground for most of a trot (~8% of a step);
+    /// 1 cm finds the same contacts (docs/sim.md, "Solver settings").
+    #[serde(default = "broad_phase_margin_default")]
+    pub broad_phase_margin: f32,
 }
+
+fn broad_phase_margin_default() -> f32 {
+    RAPIER_BROAD_PHASE_MARGIN
+}
+
+/// rapier's change-detection margin: `0.04 * length_unit`, with `length_unit` 1 m.
+const RAPIER_BROAD_PHASE_MARGIN: f32 = 0.04;
 
 fn ccd_default() -> bool {
     true
@@ -53,6 +66,7 @@ impl SolverSettings {
             contact_clustering: true,
             prediction_distance: 0.002,
             ccd: false,
+            broad_phase_margin: 0.01,
         }
     }
 
@@ -67,6 +81,7 @@ impl SolverSettings {
             contact_clustering: d.contact_clustering,
             prediction_distance: d.normalized_prediction_distance,
             ccd: d.max_ccd_substeps > 0,
+            broad_phase_margin: RAPIER_BROAD_PHASE_MARGIN,
         }
     }
 
@@ -76,6 +91,12 @@ impl SolverSettings {
             "rapier_default" | "default" => Some(Self::rapier_default()),
             _ => None,
         }
+    }
+
+    /// Applies these settings to a world: its integration parameters and broad phase.
+    pub fn apply_to(&self, world: &mut PhysicsWorld) {
+        world.integration_parameters = self.integration_parameters();
+        world.broad_phase.change_detection_margin = Some(self.broad_phase_margin);
     }
 
     pub fn integration_parameters(&self) -> IntegrationParameters {

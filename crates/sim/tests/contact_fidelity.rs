@@ -17,7 +17,7 @@ const SETTINGS: [(&str, fn() -> SolverSettings); 2] = [("fast", SolverSettings::
 fn world_with_body(mu: f32, solver: &SolverSettings, shape: ColliderBuilder, mass: f32, z: f32) -> (PhysicsWorld, RigidBodyHandle) {
     let mut world = PhysicsWorld::new();
     world.gravity = Vector::new(0.0, 0.0, -GRAVITY);
-    world.integration_parameters = solver.integration_parameters();
+    solver.apply_to(&mut world);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     let terrain = Terrain::patch(&TerrainParams::Flat { friction: mu }, 20.0, &mut rng).unwrap();
     build_ground(&mut world, &terrain);

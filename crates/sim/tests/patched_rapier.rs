@@ -43,7 +43,7 @@ fn a_violated_joint_limit_still_stops_the_joint() {
     // impulse, so this exercises the path the patch keeps.
     let mut world = PhysicsWorld::new();
     world.gravity = Vector::new(0.0, 0.0, -GRAVITY);
-    world.integration_parameters = SolverSettings::fast().integration_parameters();
+    SolverSettings::fast().apply_to(&mut world);
     let root = world.insert_body(RigidBodyBuilder::fixed());
     let bob = world.insert_body(RigidBodyBuilder::dynamic().translation(Vector::new(0.5, 0.0, 0.0)).can_sleep(false));
     world.insert_collider(ColliderBuilder::ball(0.05).mass(1.0).collision_groups(robot_groups()), Some(bob));
@@ -65,4 +65,34 @@ fn a_violated_joint_limit_still_stops_the_joint() {
     eprintln!("pendulum dropped {extreme:.4} m, limit at {at_limit:.4} m");
     assert!(extreme > at_limit - 0.02, "the pendulum never reached its limit (dropped {extreme:.3} m)");
     assert!(extreme < at_limit + 0.02, "the limit did not hold: dropped {extreme:.3} m, limit at {at_limit:.3} m");
+}
+
+#[test]
+fn the_broad_phase_margin_changes_cost_not_contacts() {
+    // The fast settings track candidate pairs from 2 cm instead of rapier's 8 cm. Contacts are
+    // only created within the 2 mm prediction distance, so a foot-sized ball descending onto
+    // the ground, slowly or at a swing-foot 2 m/s, must touch at the same step either way.
+    let first_contact_step = |margin: f32, speed: f32| {
+        let solver = SolverSettings { broad_phase_margin: margin, ..SolverSettings::fast() };
+        let mut world = PhysicsWorld::new();
+        solver.apply_to(&mut world);
+        world.insert_collider(ColliderBuilder::cuboid(1.0, 1.0, 0.5).translation(Vector::new(0.0, 0.0, -0.5)), None);
+        let ball = world.insert_body(RigidBodyBuilder::dynamic().gravity_scale(0.0).translation(Vector::new(0.0, 0.0, 0.2)));
+        let foot = world.insert_collider(ColliderBuilder::ball(0.031).collision_groups(robot_groups()), Some(ball));
+        for k in 0..1000 {
+            world.bodies[ball].set_linvel(Vector::new(0.0, 0.0, -speed), true);
+            world.step();
+            let touching = world.narrow_phase.contact_pairs_with(foot).any(|p| p.has_any_active_contact());
+            if touching {
+                return Some(k);
+            }
+        }
+        None
+    };
+    for speed in [0.1, 2.0] {
+        let (tight, rapier) = (first_contact_step(0.01, speed), first_contact_step(0.04, speed));
+        assert!(tight.is_some(), "no contact at {speed} m/s");
+        eprintln!("{speed} m/s: first contact at step {tight:?} (1 cm margin) and {rapier:?} (4 cm)");
+        assert_eq!(tight, rapier, "at {speed} m/s the first contact differs between margins");
+    }
 }
