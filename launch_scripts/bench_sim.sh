@@ -2,15 +2,18 @@
 # rapier (loco-sim) vs MuJoCo on the same URDF, gains and machine, both engines on all
 # cores, 64 robots each. Prints one JSON line per measurement and ends with
 #   ratio=<rapier/mujoco robot-steps/s>   (flat ground, friction 1.0, trot pattern)
-# Usage: launch_scripts/bench_sim.sh [--robots N] [--seconds S]
+# The headline pair is measured in R alternating rounds (best of each engine), because
+# this VM's throughput drifts by 10-30% over minutes; the per-class rows are one run each.
+# Usage: launch_scripts/bench_sim.sh [--robots N] [--seconds S] [--rounds R]
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
-robots=64; seconds=10
+robots=64; seconds=10; rounds=3
 while [ $# -gt 0 ]; do
   case "$1" in
     --robots) robots="$2"; shift 2;;
     --seconds) seconds="$2"; shift 2;;
-    *) echo "usage: $0 [--robots N] [--seconds S]" >&2; exit 2;;
+    --rounds) rounds="$2"; shift 2;;
+    *) echo "usage: $0 [--robots N] [--seconds S] [--rounds R]" >&2; exit 2;;
   esac
 done
 threads="$(nproc)"
@@ -32,9 +35,18 @@ for terrain in flat flat_oil waves stepping_stones boxes; do
     echo "$out"
     r=$(echo "$out" | rate)
     python3 -c "print('ratio_${terrain}_${pattern}=%.3f' % ($r / ${mj[$pattern]}))"
-    [ "$terrain" = flat ] && [ "$pattern" = trot ] && headline=$(python3 -c "print('%.3f' % ($r / ${mj[$pattern]}))")
   done
 done
+# Headline: flat ground, friction 1.0, trot, alternating rounds.
+best_mj=0; best_rp=0
+for round in $(seq "$rounds"); do
+  mj_out=$("$py" "$root/launch_scripts/mujoco_anymal.py" bench --robots "$robots" --steps "$steps" --threads "$threads" --pattern trot)
+  rp_out=$("$bench" --robots "$robots" --seconds "$seconds" --threads "$threads" --terrain flat --pattern trot --friction 1.0)
+  mj_r=$(echo "$mj_out" | rate); rp_r=$(echo "$rp_out" | rate)
+  echo "# headline round $round: mujoco $mj_r, rapier $rp_r robot-steps/s"
+  best_mj=$(python3 -c "print(max($best_mj, $mj_r))"); best_rp=$(python3 -c "print(max($best_rp, $rp_r))")
+done
+echo "# headline (best of $rounds rounds): mujoco $best_mj, rapier $best_rp robot-steps/s"
 echo "# MuJoCo runs on a flat plane for every row (its script has no terrain generator); the per-class"
 echo "# ratios therefore show what each terrain costs rapier relative to MuJoCo's flat-ground speed."
-echo "ratio=$headline"
+python3 -c "print('ratio=%.3f' % ($best_rp / $best_mj))"
