@@ -65,9 +65,9 @@
       <inertia ixx="0.0189108916" ixy="-5.43253989e-05" ixz="6.22955541e-05" iyy="0.016664971" iyz="-0.00354903528" izz="0.00253120803" />
     </inertial>
     <collision name="LF_shank">
-      <origin xyz="0.00535884694 -0.1 -0.151716803" rpy="0 -0 -1.57079633" />
+      <origin xyz="0.00535884694 -0.1 -0.156216803" rpy="0 -0 -1.57079633" />
       <geometry>
-        <cylinder radius="0.0175" length="0.37072" />
+        <cylinder radius="0.0175" length="0.37972" />
       </geometry>
     </collision>
   </link>
@@ -135,9 +135,9 @@
       <inertia ixx="0.0189108916" ixy="5.43253989e-05" ixz="6.22955541e-05" iyy="0.016664971" iyz="0.00354903528" izz="0.00253120803" />
     </inertial>
     <collision name="RF_shank">
-      <origin xyz="0.00535884694 0.1 -0.151716803" rpy="0 -0 1.57079633" />
+      <origin xyz="0.00535884694 0.1 -0.156216803" rpy="0 -0 1.57079633" />
       <geometry>
-        <cylinder radius="0.0175" length="0.37072" />
+        <cylinder radius="0.0175" length="0.37972" />
       </geometry>
     </collision>
   </link>
@@ -205,9 +205,9 @@
       <inertia ixx="0.0189108916" ixy="5.43253989e-05" ixz="6.22955541e-05" iyy="0.016664971" iyz="0.00354903528" izz="0.00253120803" />
     </inertial>
     <collision name="LH_shank">
-      <origin xyz="0.00535884694 0.1 -0.151716803" rpy="0 -0 -1.57079633" />
+      <origin xyz="0.00535884694 0.1 -0.156216803" rpy="0 -0 -1.57079633" />
       <geometry>
-        <cylinder radius="0.0175" length="0.37072" />
+        <cylinder radius="0.0175" length="0.37972" />
       </geometry>
     </collision>
   </link>
@@ -275,9 +275,9 @@
       <inertia ixx="0.0189108916" ixy="-5.43253989e-05" ixz="6.22955541e-05" iyy="0.016664971" iyz="-0.00354903528" izz="0.00253120803" />
     </inertial>
     <collision name="RH_shank">
-      <origin xyz="0.00535884694 -0.1 -0.151716803" rpy="0 -0 1.57079633" />
+      <origin xyz="0.00535884694 -0.1 -0.156216803" rpy="0 -0 1.57079633" />
       <geometry>
-        <cylinder radius="0.0175" length="0.37072" />
+        <cylinder radius="0.0175" length="0.37972" />
       </geometry>
     </collision>
   </link>

@@ -11,7 +11,11 @@ What it does (and why):
     cylinders, foot spheres): the notes measured the full 44-collider set ~10% slower
     for no locomotion-relevant difference;
   * writes one fixed `<LEG>_FOOT` link per leg, placed at the foot sphere's centre,
-    which the simulator uses as foot frame and foot collider.
+    which the simulator uses as foot frame and foot collider;
+  * shortens each shank cylinder at the foot end by the part that lies inside the foot
+    sphere (to 1 mm inside its rim): the union of the two shapes is unchanged, but the
+    cylinder's end no longer reaches the ground, so a standing or swinging shank is not
+    a narrow-phase query against it every step (docs/benchmarks.md).
 
 Run:  python3 assets/anymal_d/tools/simplify_urdf.py REFERENCE.urdf assets/anymal_d/anymal_d.urdf
 Needs numpy only.  The output is committed; rerun only when the reference changes.
@@ -60,6 +64,34 @@ def origin_of(elem):
 
 def fmt(v):
     return " ".join(f"{x:.9g}" for x in v)
+
+
+def trim_inside_sphere(t_cyl, r_cyl, length, sphere_center, r_sphere):
+    """Shorten a cylinder whose end lies in a sphere by the part that is inside the sphere.
+
+    With the end face's centre offset from the sphere centre by rho radially (and ~0
+    along the axis), the end face's farthest rim point is rho + r_cyl from the axis
+    through the sphere centre, so a slice at height h stays inside the sphere while
+    h^2 + (rho + r_cyl)^2 <= r_sphere^2. Cutting that height less 1 mm (rounded down to
+    1 mm) keeps the union of the two shapes as it was. Returns the new pose and length;
+    any other arrangement is returned unchanged.
+    """
+    axis = t_cyl[:3, 2]
+    center = t_cyl[:3, 3]
+    for sign in (1.0, -1.0):
+        end = center + sign * 0.5 * length * axis
+        offset = end - sphere_center
+        axial = abs(offset @ axis)
+        rho = np.linalg.norm(offset - (offset @ axis) * axis)
+        if axial < 1e-3 and rho + r_cyl < r_sphere:
+            inside = np.sqrt(r_sphere**2 - (rho + r_cyl) ** 2) - axial
+            cut = np.floor((inside - 1e-3) * 1e3) / 1e3
+            if cut <= 0.0:
+                break
+            out = t_cyl.copy()
+            out[:3, 3] = center - sign * 0.5 * cut * axis
+            return out, length - cut
+    return t_cyl, length
 
 
 def main(ref_path, out_path):
@@ -182,8 +214,11 @@ def main(ref_path, out_path):
             if kind == "KFE":
                 foot, t_foot = find_in_subtree(child, "_FOOT")
                 ct, g = collision_pose(foot, t_foot, "cylinder")
+                sphere_t, sphere = collision_pose(foot, t_foot, "sphere")
+                ct, length = trim_inside_sphere(ct, float(g.get("radius")), float(g.get("length")),
+                                                sphere_t[:3, 3], float(sphere.get("radius")))
                 collisions.append((f"{leg}_shank", ct, "cylinder",
-                                   {"radius": g.get("radius"), "length": g.get("length")}))
+                                   {"radius": g.get("radius"), "length": f"{length:.9g}"}))
             add_link(child, lumped_inertial(child), collisions)
             if kind == "KFE":
                 ct, g = collision_pose(foot, t_foot, "sphere")
