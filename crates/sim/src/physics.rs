@@ -99,7 +99,7 @@ impl SolverSettings {
         world.broad_phase.change_detection_margin = Some(self.broad_phase_margin);
     }
 
-    pub fn integration_parameters(&self) -> IntegrationParameters {
+    fn integration_parameters(&self) -> IntegrationParameters {
         let mut p = IntegrationParameters::default();
         p.dt = PHYSICS_DT;
         p.num_solver_iterations = self.solver_iterations.max(1);

@@ -1,8 +1,9 @@
 //! The vendored rapier (crates/vendor/rapier3d/PATCHES.md) computes the multibody's body
 //! Jacobians and mass matrices over each link's chain of DoFs only, factorises them with its
 //! own LU, and skips the solves of joint limits that are not violated. These tests hold the
-//! patched computation to upstream's dense one on the robot in motion, and check that a
-//! violated limit still stops the joint.
+//! patched computation to upstream's dense one on the robot in motion, check its LU against
+//! nalgebra's, check that a violated limit still stops the joint, and that the tighter
+//! broad-phase margin of the fast settings finds contacts at the same step.
 mod common;
 
 use common::*;
@@ -95,4 +96,25 @@ fn the_broad_phase_margin_changes_cost_not_contacts() {
         eprintln!("{speed} m/s: first contact at step {tight:?} (1 cm margin) and {rapier:?} (4 cm)");
         assert_eq!(tight, rapier, "at {speed} m/s the first contact differs between margins");
     }
+}
+
+#[test]
+fn dense_lu_solves_like_nalgebra_lu_with_pivoting() {
+    use rapier3d::dynamics::DenseLu;
+    use rapier3d::na::{DMatrix, DVector};
+    // A[0][0] = -4.5 is not the largest entry of its column, so the factorisation pivots.
+    let n = 7;
+    let a = DMatrix::<f32>::from_fn(n, n, |r, c| ((r * 7 + c * 3) % 11) as f32 - 5.0 + if r == c { 0.5 } else { 0.0 });
+    let b = DVector::<f32>::from_fn(n, |r, _| r as f32 - 2.0);
+    let mut lu = DenseLu::new();
+    lu.factor(&a, n);
+    let mut x = b.clone();
+    assert!(lu.solve_mut(&mut x));
+    let reference = a.clone().lu().solve(&b).unwrap();
+    assert!((x - reference).amax() < 1e-4);
+    // A singular matrix is reported, not solved.
+    let mut singular = DenseLu::new();
+    singular.factor(&DMatrix::<f32>::zeros(3, 3), 3);
+    assert!(!singular.is_invertible());
+    assert!(!singular.solve_mut(&mut DVector::<f32>::zeros(3)));
 }
