@@ -53,7 +53,9 @@ impl<'de, const N: usize> Deserialize<'de> for F64Array<N> {
             fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
                 let mut a = [0.0; N];
                 for (i, v) in a.iter_mut().enumerate() {
-                    *v = seq.next_element()?.ok_or_else(|| serde::de::Error::invalid_length(i, &self))?;
+                    *v = seq
+                        .next_element()?
+                        .ok_or_else(|| serde::de::Error::invalid_length(i, &self))?;
                 }
                 Ok(F64Array(a))
             }
@@ -77,12 +79,20 @@ pub struct Time {
     pub sec: i32,
     pub nanosec: u32,
 }
-ros_message!(Time, "builtin_interfaces/msg/Time", "int32 sec\nuint32 nanosec\n", []);
+ros_message!(
+    Time,
+    "builtin_interfaces/msg/Time",
+    "int32 sec\nuint32 nanosec\n",
+    []
+);
 
 impl Time {
     pub fn from_secs(t: f64) -> Self {
         let sec = t.floor();
-        Self { sec: sec as i32, nanosec: (((t - sec) * 1e9).round() as u32).min(999_999_999) }
+        Self {
+            sec: sec as i32,
+            nanosec: (((t - sec) * 1e9).round() as u32).min(999_999_999),
+        }
     }
     pub fn as_secs(&self) -> f64 {
         self.sec as f64 + self.nanosec as f64 * 1e-9
@@ -97,7 +107,12 @@ pub struct Header {
     pub stamp: Time,
     pub frame_id: String,
 }
-ros_message!(Header, "std_msgs/msg/Header", "builtin_interfaces/Time stamp\nstring frame_id\n", ["builtin_interfaces/msg/Time"]);
+ros_message!(
+    Header,
+    "std_msgs/msg/Header",
+    "builtin_interfaces/Time stamp\nstring frame_id\n",
+    ["builtin_interfaces/msg/Time"]
+);
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct StringMsg {
@@ -111,7 +126,12 @@ pub struct Vector3 {
     pub y: f64,
     pub z: f64,
 }
-ros_message!(Vector3, "geometry_msgs/msg/Vector3", "float64 x\nfloat64 y\nfloat64 z\n", []);
+ros_message!(
+    Vector3,
+    "geometry_msgs/msg/Vector3",
+    "float64 x\nfloat64 y\nfloat64 z\n",
+    []
+);
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Point {
@@ -119,7 +139,12 @@ pub struct Point {
     pub y: f64,
     pub z: f64,
 }
-ros_message!(Point, "geometry_msgs/msg/Point", "float64 x\nfloat64 y\nfloat64 z\n", []);
+ros_message!(
+    Point,
+    "geometry_msgs/msg/Point",
+    "float64 x\nfloat64 y\nfloat64 z\n",
+    []
+);
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Quaternion {
@@ -130,57 +155,80 @@ pub struct Quaternion {
 }
 impl Default for Quaternion {
     fn default() -> Self {
-        Self { x: 0.0, y: 0.0, z: 0.0, w: 1.0 }
+        Self {
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            w: 1.0,
+        }
     }
 }
-ros_message!(Quaternion, "geometry_msgs/msg/Quaternion", "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n", []);
+ros_message!(
+    Quaternion,
+    "geometry_msgs/msg/Quaternion",
+    "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n",
+    []
+);
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Pose {
     pub position: Point,
     pub orientation: Quaternion,
 }
-ros_message!(Pose, "geometry_msgs/msg/Pose", "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n", [
-    "geometry_msgs/msg/Point",
-    "geometry_msgs/msg/Quaternion"
-]);
+ros_message!(
+    Pose,
+    "geometry_msgs/msg/Pose",
+    "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n",
+    ["geometry_msgs/msg/Point", "geometry_msgs/msg/Quaternion"]
+);
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct PoseWithCovariance {
     pub pose: Pose,
     pub covariance: F64Array<36>,
 }
-ros_message!(PoseWithCovariance, "geometry_msgs/msg/PoseWithCovariance", "geometry_msgs/Pose pose\nfloat64[36] covariance\n", [
-    "geometry_msgs/msg/Pose"
-]);
+ros_message!(
+    PoseWithCovariance,
+    "geometry_msgs/msg/PoseWithCovariance",
+    "geometry_msgs/Pose pose\nfloat64[36] covariance\n",
+    ["geometry_msgs/msg/Pose"]
+);
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Twist {
     pub linear: Vector3,
     pub angular: Vector3,
 }
-ros_message!(Twist, "geometry_msgs/msg/Twist", "geometry_msgs/Vector3 linear\ngeometry_msgs/Vector3 angular\n", [
-    "geometry_msgs/msg/Vector3"
-]);
+ros_message!(
+    Twist,
+    "geometry_msgs/msg/Twist",
+    "geometry_msgs/Vector3 linear\ngeometry_msgs/Vector3 angular\n",
+    ["geometry_msgs/msg/Vector3"]
+);
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct TwistWithCovariance {
     pub twist: Twist,
     pub covariance: F64Array<36>,
 }
-ros_message!(TwistWithCovariance, "geometry_msgs/msg/TwistWithCovariance", "geometry_msgs/Twist twist\nfloat64[36] covariance\n", [
-    "geometry_msgs/msg/Twist"
-]);
+ros_message!(
+    TwistWithCovariance,
+    "geometry_msgs/msg/TwistWithCovariance",
+    "geometry_msgs/Twist twist\nfloat64[36] covariance\n",
+    ["geometry_msgs/msg/Twist"]
+);
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Transform {
     pub translation: Vector3,
     pub rotation: Quaternion,
 }
-ros_message!(Transform, "geometry_msgs/msg/Transform", "geometry_msgs/Vector3 translation\ngeometry_msgs/Quaternion rotation\n", [
-    "geometry_msgs/msg/Vector3",
-    "geometry_msgs/msg/Quaternion"
-]);
+ros_message!(
+    Transform,
+    "geometry_msgs/msg/Transform",
+    "geometry_msgs/Vector3 translation\ngeometry_msgs/Quaternion rotation\n",
+    ["geometry_msgs/msg/Vector3", "geometry_msgs/msg/Quaternion"]
+);
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct TransformStamped {
@@ -188,16 +236,23 @@ pub struct TransformStamped {
     pub child_frame_id: String,
     pub transform: Transform,
 }
-ros_message!(TransformStamped, "geometry_msgs/msg/TransformStamped", "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/Transform transform\n", [
-    "std_msgs/msg/Header",
-    "geometry_msgs/msg/Transform"
-]);
+ros_message!(
+    TransformStamped,
+    "geometry_msgs/msg/TransformStamped",
+    "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/Transform transform\n",
+    ["std_msgs/msg/Header", "geometry_msgs/msg/Transform"]
+);
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct TFMessage {
     pub transforms: Vec<TransformStamped>,
 }
-ros_message!(TFMessage, "tf2_msgs/msg/TFMessage", "geometry_msgs/TransformStamped[] transforms\n", ["geometry_msgs/msg/TransformStamped"]);
+ros_message!(
+    TFMessage,
+    "tf2_msgs/msg/TFMessage",
+    "geometry_msgs/TransformStamped[] transforms\n",
+    ["geometry_msgs/msg/TransformStamped"]
+);
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct JointState {
@@ -244,7 +299,12 @@ ros_message!(Odometry, "nav_msgs/msg/Odometry", "std_msgs/Header header\nstring 
 pub struct Clock {
     pub clock: Time,
 }
-ros_message!(Clock, "rosgraph_msgs/msg/Clock", "builtin_interfaces/Time clock\n", ["builtin_interfaces/msg/Time"]);
+ros_message!(
+    Clock,
+    "rosgraph_msgs/msg/Clock",
+    "builtin_interfaces/Time clock\n",
+    ["builtin_interfaces/msg/Time"]
+);
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct TerrainEstimate {
@@ -255,7 +315,12 @@ pub struct TerrainEstimate {
     pub probabilities: Vec<f32>,
     pub source: String,
 }
-ros_message!(TerrainEstimate, "locomotion_msgs/msg/TerrainEstimate", include_str!("../msg/TerrainEstimate.msg"), ["std_msgs/msg/Header"]);
+ros_message!(
+    TerrainEstimate,
+    "locomotion_msgs/msg/TerrainEstimate",
+    include_str!("../msg/TerrainEstimate.msg"),
+    ["std_msgs/msg/Header"]
+);
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct PolicySelection {
@@ -266,7 +331,12 @@ pub struct PolicySelection {
     pub fallback: bool,
     pub switch_count: u32,
 }
-ros_message!(PolicySelection, "locomotion_msgs/msg/PolicySelection", include_str!("../msg/PolicySelection.msg"), ["std_msgs/msg/Header"]);
+ros_message!(
+    PolicySelection,
+    "locomotion_msgs/msg/PolicySelection",
+    include_str!("../msg/PolicySelection.msg"),
+    ["std_msgs/msg/Header"]
+);
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct JointTargets {
@@ -280,7 +350,12 @@ pub struct JointTargets {
     pub command_wz: f32,
     pub policy_name: String,
 }
-ros_message!(JointTargets, "locomotion_msgs/msg/JointTargets", include_str!("../msg/JointTargets.msg"), ["std_msgs/msg/Header"]);
+ros_message!(
+    JointTargets,
+    "locomotion_msgs/msg/JointTargets",
+    include_str!("../msg/JointTargets.msg"),
+    ["std_msgs/msg/Header"]
+);
 
 /// (type name, definition, dependencies) of every message this crate knows.
 pub fn registry() -> Vec<(&'static str, &'static str, &'static [&'static str])> {
@@ -288,8 +363,25 @@ pub fn registry() -> Vec<(&'static str, &'static str, &'static [&'static str])> 
         ($($t:ty),*) => { vec![$((<$t>::TYPE_NAME, <$t>::DEFINITION, <$t>::DEPENDENCIES)),*] };
     }
     e!(
-        Time, Header, StringMsg, Vector3, Point, Quaternion, Pose, PoseWithCovariance, Twist, TwistWithCovariance,
-        Transform, TransformStamped, TFMessage, JointState, Imu, Odometry, Clock, TerrainEstimate, PolicySelection,
+        Time,
+        Header,
+        StringMsg,
+        Vector3,
+        Point,
+        Quaternion,
+        Pose,
+        PoseWithCovariance,
+        Twist,
+        TwistWithCovariance,
+        Transform,
+        TransformStamped,
+        TFMessage,
+        JointState,
+        Imu,
+        Odometry,
+        Clock,
+        TerrainEstimate,
+        PolicySelection,
         JointTargets
     )
 }
@@ -325,10 +417,19 @@ mod tests {
     #[test]
     fn schema_includes_transitive_dependencies_once() {
         let s = schema_text("nav_msgs/msg/Odometry").unwrap();
-        for d in ["std_msgs/Header", "builtin_interfaces/Time", "geometry_msgs/Pose", "geometry_msgs/Point", "geometry_msgs/Twist", "geometry_msgs/Vector3"] {
+        for d in [
+            "std_msgs/Header",
+            "builtin_interfaces/Time",
+            "geometry_msgs/Pose",
+            "geometry_msgs/Point",
+            "geometry_msgs/Twist",
+            "geometry_msgs/Vector3",
+        ] {
             assert_eq!(s.matches(&format!("MSG: {d}\n")).count(), 1, "{d} in\n{s}");
         }
-        assert!(schema_text("locomotion_msgs/msg/JointTargets").unwrap().contains("uint64 step"));
+        assert!(schema_text("locomotion_msgs/msg/JointTargets")
+            .unwrap()
+            .contains("uint64 step"));
         assert!(schema_text("nope/msg/X").is_none());
     }
 

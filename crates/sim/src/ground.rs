@@ -4,21 +4,30 @@ use rapier3d::math::{Pose, Rotation, Vector};
 use rapier3d::prelude::*;
 
 use crate::physics::ground_groups;
-use crate::terrain::{pillar_origin, waves_height, Rect, Region, Surface, Terrain};
+use crate::terrain::{pillar_rect, Rect, Region, Surface, Terrain};
 
-/// Heightfield resolution of wave regions, m.
+/// Coarsest heightfield resolution of wave regions, m.
 pub const WAVES_CELL: f32 = 0.1;
+/// Largest gap allowed between the heightfield's flat triangles and the analytic waves, m.
+pub const WAVES_MAX_INTERPOLATION_ERROR: f32 = 0.0015;
 /// Thickness of slabs below flat surfaces, m (thick enough that nothing tunnels).
 const SLAB: f32 = 0.5;
 
-/// Colliders are tagged with their region index + 1 in `user_data` (0 = apron), so a
-/// contact can be traced back to a region.
+/// Tag (`user_data`) of the apron's colliders; a region's colliders carry its index + 1.
+pub const APRON_TAG: u128 = 0;
+
+/// Colliders are tagged with their region index + 1 in `user_data` ([`APRON_TAG`] for
+/// the apron), so a contact can be traced back to a region ([`ground_collider_name`]).
+///
+/// The colliders are the analytic terrain ([`Terrain::height_at`]) everywhere, which
+/// `crates/sim/tests/terrain_truth.rs` checks by ray casts: the apron (level at 0) lies
+/// only outside the regions, so it never fills a pit, a low box or a wave trough.
 pub fn build_ground(world: &mut PhysicsWorld, terrain: &Terrain) -> usize {
     let mut count = 0;
-    // The apron: flat ground under and around everything, 1 cm below the regions'
-    // zero level so that region surfaces at 0 are the ones touched.
-    let a = terrain.apron;
-    count += insert_box(world, slab(&a, -0.01), terrain.apron_friction, 0);
+    let holes: Vec<Rect> = terrain.regions.iter().map(|r| r.rect).collect();
+    for piece in terrain.apron.minus(&holes) {
+        count += insert_box(world, slab(&piece, 0.0), terrain.apron_friction, APRON_TAG);
+    }
     for (ri, r) in terrain.regions.iter().enumerate() {
         count += build_region(world, r, ri as u128 + 1);
     }
@@ -32,7 +41,12 @@ fn slab(r: &Rect, top: f32) -> (Vector, Vector) {
     )
 }
 
-fn insert_box(world: &mut PhysicsWorld, (center, half): (Vector, Vector), friction: f32, tag: u128) -> usize {
+fn insert_box(
+    world: &mut PhysicsWorld,
+    (center, half): (Vector, Vector),
+    friction: f32,
+    tag: u128,
+) -> usize {
     let c = ColliderBuilder::cuboid(half.x, half.y, half.z)
         .translation(center)
         .friction(friction)
@@ -47,9 +61,15 @@ fn build_region(world: &mut PhysicsWorld, r: &Region, tag: u128) -> usize {
     let rect = r.rect;
     match &r.surface {
         Surface::Flat { z } => insert_box(world, slab(&rect, *z), r.friction, tag),
-        Surface::Waves { amplitude, wavelength, phase_x, phase_y, taper } => {
-            let nx = ((rect.width() / WAVES_CELL).round() as usize).max(1) + 1;
-            let ny = ((rect.depth() / WAVES_CELL).round() as usize).max(1) + 1;
+        Surface::Waves {
+            amplitude,
+            wavelength,
+            taper,
+            ..
+        } => {
+            let cell = waves_cell(*amplitude, *wavelength, *taper);
+            let nx = ((rect.width() / cell).ceil() as usize).max(1) + 1;
+            let ny = ((rect.depth() / cell).ceil() as usize).max(1) + 1;
             // parry heightfields are Y-up: local (x, y=height, z). Rotating +90 deg about X
             // maps local y -> world z and local z -> world -y. Rows advance along local z.
             let mut heights = Array2::zeros(ny, nx);
@@ -58,40 +78,90 @@ fn build_region(world: &mut PhysicsWorld, r: &Region, tag: u128) -> usize {
                 let y = 0.5 * (rect.y0 + rect.y1) - local_z;
                 for j in 0..nx {
                     let x = rect.x0 + j as f32 * rect.width() / (nx - 1) as f32;
-                    heights[(i, j)] = waves_height(&rect, *amplitude, *wavelength, *phase_x, *phase_y, *taper, x, y);
+                    heights[(i, j)] = r.height_at(x, y);
                 }
             }
             let pose = Pose::from_parts(
                 Vector::new(0.5 * (rect.x0 + rect.x1), 0.5 * (rect.y0 + rect.y1), 0.0),
                 Rotation::from_axis_angle(Vector::X, std::f32::consts::FRAC_PI_2),
             );
-            let c = ColliderBuilder::heightfield(heights, Vector::new(rect.width(), 1.0, rect.depth()))
-                .position(pose)
-                .friction(r.friction)
-                .friction_combine_rule(CoefficientCombineRule::Multiply)
-                .collision_groups(ground_groups())
-                .user_data(tag);
+            let c =
+                ColliderBuilder::heightfield(heights, Vector::new(rect.width(), 1.0, rect.depth()))
+                    .position(pose)
+                    .friction(r.friction)
+                    .friction_combine_rule(CoefficientCombineRule::Multiply)
+                    .collision_groups(ground_groups())
+                    .user_data(tag);
             world.insert_collider(c, None);
             // A slab under the waves' lowest point catches anything that slips through.
             1 + insert_box(world, slab(&rect, -amplitude - 0.05), r.friction, tag)
         }
-        Surface::Pillars { cell, pitch, nx, ny, tops, floor_z } => {
+        Surface::Pillars {
+            cell,
+            pitch,
+            nx,
+            ny,
+            tops,
+            floor_z,
+        } => {
             let mut n = insert_box(world, slab(&rect, *floor_z), r.friction, tag);
-            let (ox, oy) = pillar_origin(&rect, *pitch, *nx, *ny);
-            let margin = 0.5 * (pitch - cell);
             for j in 0..*ny {
                 for i in 0..*nx {
-                    if let Some(top) = tops[j * nx + i] {
-                        let x0 = ox + i as f32 * pitch + margin;
-                        let y0 = oy + j as f32 * pitch + margin;
-                        let height = top - floor_z;
-                        let half = Vector::new(0.5 * cell, 0.5 * cell, 0.5 * height);
-                        let center = Vector::new(x0 + 0.5 * cell, y0 + 0.5 * cell, floor_z + 0.5 * height);
-                        n += insert_box(world, (center, half), r.friction, tag);
+                    let Some(top) = tops[j * nx + i] else {
+                        continue;
+                    };
+                    let face = pillar_rect(&rect, *cell, *pitch, *nx, *ny, i, j);
+                    if face.is_empty() || top <= *floor_z {
+                        continue;
                     }
+                    n += insert_box(world, slab_between(&face, *floor_z, top), r.friction, tag);
                 }
             }
             n
         }
+    }
+}
+
+/// Heightfield cell for waves of amplitude `a`, wavelength `l` and edge taper `taper`:
+/// fine enough that the flat triangles stay within [`WAVES_MAX_INTERPOLATION_ERROR`] of
+/// the analytic surface. Linear interpolation over a cell of side h (its diagonal
+/// included) departs from a surface of curvature at most C by C h^2 / 8; for
+/// s(x) (a/2)(sin kx + sin ky), with s the smoothstep taper (|s'| <= 1.5/taper,
+/// |s''| <= 6/taper^2), C <= a (k^2 + 3 k / taper + 6 / taper^2).
+pub fn waves_cell(a: f32, l: f32, taper: f32) -> f32 {
+    let k = std::f32::consts::TAU / l;
+    let taper_terms = if taper > 0.0 {
+        3.0 * k / taper + 6.0 / (taper * taper)
+    } else {
+        0.0
+    };
+    let curvature = a * (k * k + taper_terms);
+    if curvature <= 0.0 {
+        return WAVES_CELL;
+    }
+    (8.0 * WAVES_MAX_INTERPOLATION_ERROR / curvature)
+        .sqrt()
+        .min(WAVES_CELL)
+}
+
+fn slab_between(r: &Rect, bottom: f32, top: f32) -> (Vector, Vector) {
+    (
+        Vector::new(
+            0.5 * (r.x0 + r.x1),
+            0.5 * (r.y0 + r.y1),
+            0.5 * (bottom + top),
+        ),
+        Vector::new(0.5 * r.width(), 0.5 * r.depth(), 0.5 * (top - bottom)),
+    )
+}
+
+/// What a ground collider's tag names: "apron" or "region N (class)".
+pub fn ground_collider_name(terrain: &Terrain, tag: u128) -> String {
+    match tag {
+        APRON_TAG => "apron".into(),
+        t => match terrain.regions.get(t as usize - 1) {
+            Some(r) => format!("region {} ({})", t - 1, r.class),
+            None => format!("unknown collider tag {t}"),
+        },
     }
 }

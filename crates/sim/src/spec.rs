@@ -6,8 +6,8 @@
 
 /// Canonical joint order (DESIGN.md): legs LF, RF, LH, RH; per leg HAA, HFE, KFE.
 pub const JOINT_NAMES: [&str; NUM_JOINTS] = [
-    "LF_HAA", "LF_HFE", "LF_KFE", "RF_HAA", "RF_HFE", "RF_KFE", "LH_HAA", "LH_HFE", "LH_KFE", "RH_HAA",
-    "RH_HFE", "RH_KFE",
+    "LF_HAA", "LF_HFE", "LF_KFE", "RF_HAA", "RF_HFE", "RF_KFE", "LH_HAA", "LH_HFE", "LH_KFE",
+    "RH_HAA", "RH_HFE", "RH_KFE",
 ];
 /// Leg order used for per-foot quantities (contacts, air time, gait metrics).
 pub const LEG_NAMES: [&str; NUM_LEGS] = ["LF", "RF", "LH", "RH"];
@@ -45,7 +45,10 @@ pub fn canonical_order(names: &[String]) -> Result<[usize; NUM_JOINTS], String> 
     }
     let mut order = [0; NUM_JOINTS];
     for (j, name) in JOINT_NAMES.iter().enumerate() {
-        order[j] = names.iter().position(|n| n == name).ok_or(format!("joint {name} missing from names"))?;
+        order[j] = names
+            .iter()
+            .position(|n| n == name)
+            .ok_or(format!("joint {name} missing from names"))?;
     }
     Ok(order)
 }

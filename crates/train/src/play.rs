@@ -5,7 +5,10 @@
 use std::path::Path;
 use std::sync::Arc;
 
-use loco_policy::{ActionMapping, Command, Contract, Manifest, ObservationHistory, OnnxPolicy, PolicyEntry, ProprioFrame};
+use loco_policy::{
+    ActionMapping, Command, Contract, Manifest, ObservationHistory, OnnxPolicy, PolicyEntry,
+    ProprioFrame,
+};
 use loco_sim::spec::{NUM_JOINTS, NUM_LEGS, POLICY_DT};
 use loco_sim::{EnvConfig, RobotModel, Scenario, SimEnv, TerrainClass, TerrainParams};
 use serde::Serialize;
@@ -36,6 +39,23 @@ pub struct PlayReport {
     /// Share of steps with any non-foot body (knee, shank, thigh, base) in contact.
     pub non_foot_contact_frac: f64,
     pub mean_base_height_m: f64,
+    /// Every non-foot contact seen (last physics step of each policy step, after
+    /// warm-up), by robot collider and ground collider: what touched what.
+    pub non_foot_contact_log: Vec<ContactTally>,
+}
+
+/// How often one robot collider touched one ground collider, and where.
+#[derive(Clone, Debug, Serialize)]
+pub struct ContactTally {
+    pub robot_collider: String,
+    pub ground: String,
+    pub ground_shape: String,
+    pub steps: usize,
+    pub max_force_n: f32,
+    /// Contact point height above the analytic ground (Terrain::height_at) under it,
+    /// mean over the steps, m: ~0 on the real surface, > 0 above it.
+    pub mean_height_above_terrain_m: f64,
+    pub mean_depth_m: f64,
 }
 
 /// Find the manifest entry for a policy file (the manifest next to it).
@@ -43,10 +63,20 @@ pub fn entry_for_file(policy: &Path) -> Result<PolicyEntry, String> {
     let dir = policy.parent().unwrap_or(Path::new("."));
     let manifest_path = dir.join("manifest.toml");
     let m = Manifest::load(&manifest_path).map_err(|e| e.to_string())?;
-    let file = policy.file_name().map(|f| f.to_string_lossy().to_string()).unwrap_or_default();
-    m.policies.iter().find(|p| p.file == file).cloned().ok_or_else(|| {
-        format!("{} lists no policy with file '{file}'; export the policy with `loco-train export`", manifest_path.display())
-    })
+    let file = policy
+        .file_name()
+        .map(|f| f.to_string_lossy().to_string())
+        .unwrap_or_default();
+    m.policies
+        .iter()
+        .find(|p| p.file == file)
+        .cloned()
+        .ok_or_else(|| {
+            format!(
+                "{} lists no policy with file '{file}'; export the policy with `loco-train export`",
+                manifest_path.display()
+            )
+        })
 }
 
 pub struct PlayArgs<'a> {
@@ -61,9 +91,15 @@ pub struct PlayArgs<'a> {
     pub trajectory: Option<&'a Path>,
 }
 
-pub fn play(model: Arc<RobotModel>, env_cfg: EnvConfig, a: &PlayArgs) -> Result<PlayReport, String> {
+pub fn play(
+    model: Arc<RobotModel>,
+    env_cfg: EnvConfig,
+    a: &PlayArgs,
+) -> Result<PlayReport, String> {
     let entry = entry_for_file(a.policy)?;
-    Contract::current(&env_cfg.actuator).check(&entry).map_err(|e| e.to_string())?;
+    Contract::current(&env_cfg.actuator)
+        .check(&entry)
+        .map_err(|e| e.to_string())?;
     let mut policy = OnnxPolicy::load(a.policy, 1).map_err(|e| e.to_string())?;
     let mut params = TerrainParams::nominal(a.terrain);
     if let Some(mu) = a.friction {
@@ -71,7 +107,8 @@ pub fn play(model: Arc<RobotModel>, env_cfg: EnvConfig, a: &PlayArgs) -> Result<
     }
     let friction = params.friction();
     let scenario = Scenario::patch(params, 40.0, a.seed).map_err(|e| e.to_string())?;
-    let mut env = SimEnv::new(model.clone(), scenario, env_cfg, a.seed).map_err(|e| e.to_string())?;
+    let mut env =
+        SimEnv::new(model.clone(), scenario, env_cfg, a.seed).map_err(|e| e.to_string())?;
     let mapping = ActionMapping::for_model(&model);
     let mut history = ObservationHistory::default();
     history.push(&ProprioFrame::from_state(env.state()));
@@ -79,15 +116,27 @@ pub fn play(model: Arc<RobotModel>, env_cfg: EnvConfig, a: &PlayArgs) -> Result<
     let steps = (a.seconds / POLICY_DT).round() as usize;
     let warm = (a.warmup_s / POLICY_DT).round() as usize;
     let (mut ev, mut ew, mut svx, mut swz, mut n) = (0.0, 0.0, 0.0, 0.0, 0usize);
-    let (mut contact, mut touch, mut slip_sum, mut slip_n) = ([0usize; NUM_LEGS], [0usize; NUM_LEGS], [0.0f64; NUM_LEGS], [0usize; NUM_LEGS]);
+    let (mut contact, mut touch, mut slip_sum, mut slip_n) = (
+        [0usize; NUM_LEGS],
+        [0usize; NUM_LEGS],
+        [0.0f64; NUM_LEGS],
+        [0usize; NUM_LEGS],
+    );
     let (mut non_foot, mut height) = (0usize, 0.0f64);
     let mut distance = 0.0f64;
     let mut last_xy = [env.state().base_pos[0], env.state().base_pos[1]];
     let mut fell_at = None;
+    let mut tallies: Vec<ContactTally> = Vec::new();
     let mut traj = String::new();
     let mut record = |step: usize, q: &[f32; NUM_JOINTS]| {
         if a.trajectory.is_some() {
-            traj += &format!("{step},{}\n", q.iter().map(|v| format!("{v:.9}")).collect::<Vec<_>>().join(","));
+            traj += &format!(
+                "{step},{}\n",
+                q.iter()
+                    .map(|v| format!("{v:.9}"))
+                    .collect::<Vec<_>>()
+                    .join(",")
+            );
         }
     };
     record(0, &env.state().joint_pos);
@@ -114,6 +163,32 @@ pub fn play(model: Arc<RobotModel>, env_cfg: EnvConfig, a: &PlayArgs) -> Result<
             height += (s.base_pos[2] - s.ground_height) as f64;
             if s.non_foot_contacts > 0 {
                 non_foot += 1;
+            }
+            for c in env.ground_contacts().into_iter().filter(|c| !c.is_foot) {
+                let above = (c.point[2] - env.terrain().height_at(c.point[0], c.point[1])) as f64;
+                let k = match tallies
+                    .iter()
+                    .position(|t| t.robot_collider == c.robot_collider && t.ground == c.ground)
+                {
+                    Some(k) => k,
+                    None => {
+                        tallies.push(ContactTally {
+                            robot_collider: c.robot_collider.clone(),
+                            ground: c.ground.clone(),
+                            ground_shape: c.ground_shape.clone(),
+                            steps: 0,
+                            max_force_n: 0.0,
+                            mean_height_above_terrain_m: 0.0,
+                            mean_depth_m: 0.0,
+                        });
+                        tallies.len() - 1
+                    }
+                };
+                let t = &mut tallies[k];
+                t.steps += 1;
+                t.max_force_n = t.max_force_n.max(c.force);
+                t.mean_height_above_terrain_m += above;
+                t.mean_depth_m += c.depth as f64;
             }
             for l in 0..NUM_LEGS {
                 if s.foot_contact[l] {
@@ -149,10 +224,24 @@ pub fn play(model: Arc<RobotModel>, env_cfg: EnvConfig, a: &PlayArgs) -> Result<
         fell: fell_at.is_some(),
         time_to_fall_s: fell_at,
         contact_frac: std::array::from_fn(|l| contact[l] as f64 / nf),
-        touchdowns_per_s: std::array::from_fn(|l| if dur > 0.0 { touch[l] as f64 / dur } else { 0.0 }),
+        touchdowns_per_s: std::array::from_fn(|l| {
+            if dur > 0.0 {
+                touch[l] as f64 / dur
+            } else {
+                0.0
+            }
+        }),
         foot_slip_mps: slip_sum.iter().sum::<f64>() / slip_n.iter().sum::<usize>().max(1) as f64,
         foot_slip_per_foot_mps: std::array::from_fn(|l| slip_sum[l] / slip_n[l].max(1) as f64),
         non_foot_contact_frac: non_foot as f64 / nf,
         mean_base_height_m: height / nf,
+        non_foot_contact_log: tallies
+            .into_iter()
+            .map(|mut t| {
+                t.mean_height_above_terrain_m /= t.steps as f64;
+                t.mean_depth_m /= t.steps as f64;
+                t
+            })
+            .collect(),
     })
 }

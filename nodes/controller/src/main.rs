@@ -18,7 +18,10 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use clap::Parser;
-use loco_policy::{ActionMapping, Command, Contract, Manifest, ObservationHistory, OnnxPolicy, PolicyEntry, ProprioFrame};
+use loco_policy::{
+    ActionMapping, Command, Contract, Manifest, ObservationHistory, OnnxPolicy, PolicyEntry,
+    ProprioFrame,
+};
 use loco_ros::{log, qos, take_all, RosNode};
 use loco_sim::spec::{JOINT_NAMES, NUM_JOINTS, POLICY_DT};
 use loco_sim::{ActuatorConfig, RobotModel};
@@ -28,7 +31,10 @@ use serde::Deserialize;
 const NODE: &str = "controller";
 
 #[derive(Parser)]
-#[command(name = "controller", about = "Runs the ONNX locomotion policy on the robot state and publishes PD joint targets")]
+#[command(
+    name = "controller",
+    about = "Runs the ONNX locomotion policy on the robot state and publishes PD joint targets"
+)]
 struct Cli {
     #[arg(long)]
     params: Option<PathBuf>,
@@ -149,7 +155,11 @@ fn run() -> Result<(), String> {
     p.wait_for_command |= cli.wait_for_command;
     let path = {
         let m = PathBuf::from(&p.manifest);
-        if m.is_absolute() { m } else { loco_sim::repo_root().join(m) }
+        if m.is_absolute() {
+            m
+        } else {
+            loco_sim::repo_root().join(m)
+        }
     };
     let manifest = Manifest::load(&path).map_err(|e| e.to_string())?;
     let actuator = ActuatorConfig::default();
@@ -162,22 +172,35 @@ fn run() -> Result<(), String> {
                 "policy '{}' is not in {} (it lists: {})",
                 p.policy,
                 path.display(),
-                manifest.policies.iter().map(|e| e.name.as_str()).collect::<Vec<_>>().join(", ")
+                manifest
+                    .policies
+                    .iter()
+                    .map(|e| e.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
             )
         })?]
     };
     let mut policies = Vec::new();
     for e in &wanted {
         contract.check(e).map_err(|err| err.to_string())?;
-        let runtime = OnnxPolicy::load(&manifest.file_path(e), p.inference_threads).map_err(|err| err.to_string())?;
-        policies.push(Loaded { entry: (*e).clone(), runtime });
+        let runtime = OnnxPolicy::load(&manifest.file_path(e), p.inference_threads)
+            .map_err(|err| err.to_string())?;
+        policies.push(Loaded {
+            entry: (*e).clone(),
+            runtime,
+        });
     }
     if policies.is_empty() {
         return Err(format!("{} lists no policies", path.display()));
     }
     let policy_names: Vec<String> = policies.iter().map(|l| l.entry.name.clone()).collect();
     let index_of = |name: &str| policy_names.iter().position(|n| n == name);
-    let mut active = manifest.default_policy.as_deref().and_then(index_of).unwrap_or(0);
+    let mut active = manifest
+        .default_policy
+        .as_deref()
+        .and_then(index_of)
+        .unwrap_or(0);
     let model = RobotModel::anymal_d().map_err(|e| e.to_string())?;
     let mapping = ActionMapping::for_model(&model);
 
@@ -195,9 +218,17 @@ fn run() -> Result<(), String> {
     log!(
         NODE,
         "policies: {}; active {}; {}",
-        policies.iter().map(|l| l.entry.name.as_str()).collect::<Vec<_>>().join(", "),
+        policies
+            .iter()
+            .map(|l| l.entry.name.as_str())
+            .collect::<Vec<_>>()
+            .join(", "),
         policies[active].entry.name,
-        if p.policy.is_empty() { "following /selector/active_policy" } else { "fixed policy" }
+        if p.policy.is_empty() {
+            "following /selector/active_policy"
+        } else {
+            "fixed policy"
+        }
     );
 
     let mut history = ObservationHistory::default();
@@ -215,9 +246,16 @@ fn run() -> Result<(), String> {
     let mut last_stats = Instant::now();
     let timeout = Duration::from_secs_f64(p.state_timeout_s);
     let names: Vec<String> = JOINT_NAMES.iter().map(|s| s.to_string()).collect();
-    let publish = |step: u64, stamp: m::Time, targets: &[f32; NUM_JOINTS], given: Command, policy_name: &str| {
+    let publish = |step: u64,
+                   stamp: m::Time,
+                   targets: &[f32; NUM_JOINTS],
+                   given: Command,
+                   policy_name: &str| {
         let _ = out.publish(m::JointTargets {
-            header: m::Header { stamp, frame_id: "base".into() },
+            header: m::Header {
+                stamp,
+                frame_id: "base".into(),
+            },
             name: names.clone(),
             position: targets.iter().map(|&t| t as f64).collect(),
             kp: vec![actuator.kp as f64; NUM_JOINTS],
@@ -253,7 +291,10 @@ fn run() -> Result<(), String> {
             }
             // The raw command is kept; it is clamped at each step to the range of the
             // policy active then, so a switch never runs a policy out of its range.
-            command = Command { vx: vx as f32, wz: wz as f32 };
+            command = Command {
+                vx: vx as f32,
+                wz: wz as f32,
+            };
             last_cmd = Some(Instant::now());
             if watchdog_tripped {
                 log!(NODE, "/cmd_vel back: command (vx {cvx:.2}, wz {cwz:.2})");
@@ -274,11 +315,21 @@ fn run() -> Result<(), String> {
             }
             match index_of(&s.policy_name) {
                 Some(i) if i != active => {
-                    log!(NODE, "switching to policy '{}' for terrain {}", s.policy_name, s.terrain);
+                    log!(
+                        NODE,
+                        "switching to policy '{}' for terrain {}",
+                        s.policy_name,
+                        s.terrain
+                    );
                     active = i;
                 }
                 Some(_) => {}
-                None => log!(NODE, "selector chose '{}', which is not loaded; keeping '{}'", s.policy_name, policies[active].entry.name),
+                None => log!(
+                    NODE,
+                    "selector chose '{}', which is not loaded; keeping '{}'",
+                    s.policy_name,
+                    policies[active].entry.name
+                ),
             }
         }
         for js in take_all(&js_sub, &mut errors) {
@@ -307,7 +358,11 @@ fn run() -> Result<(), String> {
         let ready = pending
             .iter()
             .rev()
-            .find(|(_, v)| v.joints.is_some() && ((v.imu.is_some() && v.odom.is_some()) || v.since.is_some_and(|t| t.elapsed() > timeout)))
+            .find(|(_, v)| {
+                v.joints.is_some()
+                    && ((v.imu.is_some() && v.odom.is_some())
+                        || v.since.is_some_and(|t| t.elapsed() > timeout))
+            })
             .map(|(k, _)| *k);
         if let Some(step) = ready {
             let v = pending.remove(&step).unwrap();
@@ -356,12 +411,22 @@ fn run() -> Result<(), String> {
                     }
                 },
                 _ => {
-                    log!(NODE, "stale state at step {step} (/imu or /odom missing after {} s): hold pose", p.state_timeout_s);
+                    log!(
+                        NODE,
+                        "stale state at step {step} (/imu or /odom missing after {} s): hold pose",
+                        p.state_timeout_s
+                    );
                     (given, used) = (Command::default(), None);
                     mapping.hold_pose()
                 }
             };
-            publish(step, stamp, &targets, given, used.map_or("", |i| policies[i].entry.name.as_str()));
+            publish(
+                step,
+                stamp,
+                &targets,
+                given,
+                used.map_or("", |i| policies[i].entry.name.as_str()),
+            );
             lat_us.push(t_ready.elapsed().as_secs_f64() * 1e6);
             inf_us.push(t_inf);
             answered = Some(step);
@@ -375,7 +440,10 @@ fn run() -> Result<(), String> {
             continue;
         }
         if errors > 0 {
-            log!(NODE, "{errors} messages could not be decoded and were dropped");
+            log!(
+                NODE,
+                "{errors} messages could not be decoded and were dropped"
+            );
             errors = 0;
         }
         if !got {
@@ -391,8 +459,17 @@ mod tests {
 
     /// Messages built the way sim_node builds them.
     fn messages(s: &loco_sim::RobotState) -> (m::JointState, m::Imu, m::Odometry) {
-        let v3 = |a: [f32; 3]| m::Vector3 { x: a[0] as f64, y: a[1] as f64, z: a[2] as f64 };
-        let q = m::Quaternion { x: s.base_quat[0] as f64, y: s.base_quat[1] as f64, z: s.base_quat[2] as f64, w: s.base_quat[3] as f64 };
+        let v3 = |a: [f32; 3]| m::Vector3 {
+            x: a[0] as f64,
+            y: a[1] as f64,
+            z: a[2] as f64,
+        };
+        let q = m::Quaternion {
+            x: s.base_quat[0] as f64,
+            y: s.base_quat[1] as f64,
+            z: s.base_quat[2] as f64,
+            w: s.base_quat[3] as f64,
+        };
         (
             m::JointState {
                 name: JOINT_NAMES.iter().map(|s| s.to_string()).collect(),
@@ -400,9 +477,19 @@ mod tests {
                 velocity: s.joint_vel.iter().map(|&v| v as f64).collect(),
                 ..Default::default()
             },
-            m::Imu { orientation: q, angular_velocity: v3(s.base_ang_vel), ..Default::default() },
+            m::Imu {
+                orientation: q,
+                angular_velocity: v3(s.base_ang_vel),
+                ..Default::default()
+            },
             m::Odometry {
-                twist: m::TwistWithCovariance { twist: m::Twist { linear: v3(s.base_lin_vel), angular: v3(s.base_ang_vel) }, ..Default::default() },
+                twist: m::TwistWithCovariance {
+                    twist: m::Twist {
+                        linear: v3(s.base_lin_vel),
+                        angular: v3(s.base_ang_vel),
+                    },
+                    ..Default::default()
+                },
                 ..Default::default()
             },
         )
@@ -419,12 +506,18 @@ mod tests {
         }
         let s = env.state().clone();
         let (js, imu, odom) = messages(&s);
-        assert_eq!(frame(&js, &imu, &odom).unwrap(), ProprioFrame::from_state(&s));
+        assert_eq!(
+            frame(&js, &imu, &odom).unwrap(),
+            ProprioFrame::from_state(&s)
+        );
     }
 
     #[test]
     fn joint_states_are_checked_and_reordered() {
-        let s = loco_sim::RobotState { joint_pos: std::array::from_fn(|j| j as f32 * 0.1), ..Default::default() };
+        let s = loco_sim::RobotState {
+            joint_pos: std::array::from_fn(|j| j as f32 * 0.1),
+            ..Default::default()
+        };
         let (mut js, _, _) = messages(&s);
         js.name.swap(2, 7);
         js.position.swap(2, 7);

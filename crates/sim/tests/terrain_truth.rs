@@ -1,0 +1,335 @@
+//! The colliders are the terrain the docs, the class map and fall detection describe.
+//!
+//! Every class (nominal parameters and 20 random draws each) and the shipped track are
+//! built into a world of ground colliders only; a ray is cast straight down on a dense,
+//! jittered grid and the first hit is compared with `Terrain::height_at`:
+//! - on smooth ground (flat, waves, the apron) within 2 mm everywhere;
+//! - near a vertical edge (stones, boxes, pits) within 2 mm of one of the heights met
+//!   within 1 cm of the point: a ray grazing a wall may hit either side of it.
+//!
+//! Plus two drops: a ball falls into a stone gap and must rest on the pit floor, and one
+//! falls onto a low box cell and must rest on that cell's top.
+use loco_sim::ground::build_ground;
+use loco_sim::terrain::{Rect, Surface};
+use loco_sim::*;
+use rand::{Rng, SeedableRng};
+use rapier3d::math::Vector;
+use rapier3d::prelude::*;
+
+const TOLERANCE: f32 = 0.002;
+/// Radius of the neighbourhood that decides "near a vertical edge", m.
+const EDGE_RADIUS: f32 = 0.01;
+const RAY_TOP: f32 = 5.0;
+
+fn ground_world(terrain: &Terrain) -> PhysicsWorld {
+    let mut world = PhysicsWorld::new();
+    build_ground(&mut world, terrain);
+    // One collision pass builds the broad phase that ray casts query.
+    world.detect_collisions(&(), &());
+    world
+}
+
+fn collider_height(world: &PhysicsWorld, x: f32, y: f32) -> Option<(f32, u128)> {
+    let ray = Ray::new(Vector::new(x, y, RAY_TOP), Vector::new(0.0, 0.0, -1.0));
+    world
+        .cast_ray(&ray, 2.0 * RAY_TOP, true, QueryFilter::default())
+        .map(|(handle, toi)| (RAY_TOP - toi, world.colliders[handle].user_data))
+}
+
+fn piecewise_constant(terrain: &Terrain, x: f32, y: f32) -> bool {
+    terrain
+        .region_at(x, y)
+        .is_some_and(|r| matches!(r.surface, Surface::Pillars { .. }))
+}
+
+#[derive(Default, Debug)]
+struct Report {
+    rays: usize,
+    edge_rays: usize,
+    failures: usize,
+    worst: f32,
+    /// The worst failure: (x, y, collider height, height_at, collider tag).
+    example: Option<(f32, f32, f32, f32, u128)>,
+}
+
+/// Ray-cast `area` on a grid of `step` (jittered by `seed`) and compare with `height_at`.
+fn compare(terrain: &Terrain, area: Rect, step: f32, seed: u64) -> Report {
+    let world = ground_world(terrain);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let (jx, jy) = (rng.random_range(0.0..step), rng.random_range(0.0..step));
+    let (nx, ny) = (
+        (area.width() / step) as usize,
+        (area.depth() / step) as usize,
+    );
+    let mut report = Report::default();
+    let d = EDGE_RADIUS;
+    let ring = [
+        (d, 0.0),
+        (-d, 0.0),
+        (0.0, d),
+        (0.0, -d),
+        (d, d),
+        (d, -d),
+        (-d, d),
+        (-d, -d),
+    ];
+    for j in 0..ny {
+        for i in 0..nx {
+            let (x, y) = (
+                area.x0 + jx + i as f32 * step,
+                area.y0 + jy + j as f32 * step,
+            );
+            let truth = terrain.height_at(x, y);
+            let (hit, tag) =
+                collider_height(&world, x, y).unwrap_or((f32::NEG_INFINITY, u128::MAX));
+            report.rays += 1;
+            let stepped = std::iter::once((0.0, 0.0))
+                .chain(ring)
+                .any(|(dx, dy)| piecewise_constant(terrain, x + dx, y + dy));
+            let error = if stepped {
+                // Near a wall the ray may hit either side: the error is the distance to
+                // the nearest height found within EDGE_RADIUS.
+                let near = std::iter::once(truth).chain(
+                    ring.iter()
+                        .map(|(dx, dy)| terrain.height_at(x + dx, y + dy)),
+                );
+                let mut heights: Vec<f32> = near.collect();
+                heights.sort_by(f32::total_cmp);
+                if heights[0] != heights[8] {
+                    report.edge_rays += 1;
+                }
+                heights
+                    .iter()
+                    .map(|h| (hit - h).abs())
+                    .fold(f32::INFINITY, f32::min)
+            } else {
+                (hit - truth).abs()
+            };
+            if error > TOLERANCE {
+                report.failures += 1;
+            }
+            if error > report.worst {
+                report.worst = error;
+                report.example = Some((x, y, hit, truth, tag));
+            }
+        }
+    }
+    report
+}
+
+/// The patch with a 0.6 m border of apron around it.
+fn patch_area(terrain: &Terrain) -> Rect {
+    let r = terrain.regions[0].rect;
+    Rect {
+        x0: r.x0 - 0.6,
+        x1: r.x1 + 0.6,
+        y0: r.y0 - 0.6,
+        y1: r.y1 + 0.6,
+    }
+}
+
+/// The failures of one terrain, or None where it is truthful.
+fn check(what: &str, terrain: &Terrain, area: Rect, step: f32, seed: u64) -> Option<String> {
+    let r = compare(terrain, area, step, seed);
+    (r.failures > 0).then(|| {
+        format!(
+            "{what}: {} of {} rays off height_at by more than {TOLERANCE} m (worst {:.4} m at (x, y, collider, height_at, tag) = {:?}; {} rays near edges)",
+            r.failures, r.rays, r.worst, r.example, r.edge_rays
+        )
+    })
+}
+
+fn assert_all_truthful(failures: Vec<String>, checked: usize) {
+    assert!(
+        failures.is_empty(),
+        "{} of {checked} terrains disagree with height_at:\n{}",
+        failures.len(),
+        failures.join("\n")
+    );
+}
+
+const PATCH_SIZE: f32 = 6.0;
+
+#[test]
+fn every_class_at_nominal_parameters_matches_height_at() {
+    let mut failures = Vec::new();
+    for class in TerrainClass::ALL {
+        let params = TerrainParams::nominal(class);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let terrain = Terrain::patch(&params, PATCH_SIZE, &mut rng).unwrap();
+        failures.extend(check(
+            &format!("{class} nominal {params:?}"),
+            &terrain,
+            patch_area(&terrain),
+            0.02,
+            1,
+        ));
+    }
+    assert_all_truthful(failures, TerrainClass::COUNT);
+}
+
+#[test]
+fn every_class_at_twenty_random_draws_matches_height_at() {
+    let ranges = TerrainRanges::default();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);
+    let mut failures = Vec::new();
+    for class in TerrainClass::ALL {
+        for draw in 0..20 {
+            let params = ranges.sample_params(class, &mut rng);
+            let terrain = Terrain::patch(&params, PATCH_SIZE, &mut rng).unwrap();
+            failures.extend(check(
+                &format!("{class} draw {draw} {params:?}"),
+                &terrain,
+                patch_area(&terrain),
+                0.035,
+                draw,
+            ));
+        }
+    }
+    assert_all_truthful(failures, 20 * TerrainClass::COUNT);
+}
+
+#[test]
+fn the_shipped_track_matches_height_at() {
+    let track = Track::multi_terrain().unwrap();
+    let terrain = track.terrain();
+    let area = Rect {
+        x0: track.start_x() - 4.0,
+        x1: track.end_x() + 4.0,
+        y0: -0.5 * track.width - 1.0,
+        y1: 0.5 * track.width + 1.0,
+    };
+    assert_all_truthful(
+        check("multi_terrain track", &terrain, area, 0.02, 3)
+            .into_iter()
+            .collect(),
+        1,
+    );
+}
+
+/// Drop a ball of radius `r` at (x, y) onto `terrain`; its resting height after 1.5 s.
+fn drop_ball(terrain: &Terrain, x: f32, y: f32, r: f32) -> f32 {
+    let mut world = PhysicsWorld::new();
+    world.gravity = Vector::new(0.0, 0.0, -loco_sim::spec::GRAVITY);
+    SolverSettings::fast().apply_to(&mut world);
+    build_ground(&mut world, terrain);
+    let body = world.insert_body(RigidBodyBuilder::dynamic().translation(Vector::new(x, y, 0.3)));
+    world.insert_collider(
+        ColliderBuilder::ball(r)
+            .collision_groups(loco_sim::physics::robot_groups())
+            .friction(1.0),
+        Some(body),
+    );
+    for _ in 0..(1.5 / loco_sim::spec::PHYSICS_DT) as usize {
+        world.step();
+    }
+    world.bodies[body].translation().z
+}
+
+#[test]
+fn a_ball_dropped_into_a_stone_gap_rests_on_the_pit_floor() {
+    let params = TerrainParams::nominal(TerrainClass::SteppingStones);
+    let TerrainParams::SteppingStones { gap, pit_depth, .. } = params else {
+        unreachable!()
+    };
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    let terrain = Terrain::patch(&params, PATCH_SIZE, &mut rng).unwrap();
+    // A point of pit with no stone within r + 1 cm of it, away from the spawn pad.
+    let r = 0.3 * gap;
+    let clear = r + 0.01;
+    let in_pit = |x: f32, y: f32| terrain.height_at(x, y) < -0.5 * pit_depth;
+    let around = [
+        (clear, 0.0),
+        (-clear, 0.0),
+        (0.0, clear),
+        (0.0, -clear),
+        (clear, clear),
+        (clear, -clear),
+        (-clear, clear),
+        (-clear, -clear),
+    ];
+    let (x, y) = (0..400 * 400)
+        .map(|k| {
+            (
+                1.0 + (k % 400) as f32 * 0.005,
+                1.0 + (k / 400) as f32 * 0.005,
+            )
+        })
+        .find(|&(x, y)| in_pit(x, y) && around.iter().all(|(dx, dy)| in_pit(x + dx, y + dy)))
+        .expect("the nominal stone field has gaps wider than the ball");
+    let rest = drop_ball(&terrain, x, y, r);
+    let floor = terrain.height_at(x, y);
+    assert!(
+        (rest - (floor + r)).abs() < 0.01,
+        "ball of radius {r} in the gap at ({x:.3}, {y}) rests at z = {rest:.3}; the pit floor is at {floor:.3} (expected {:.3})",
+        floor + r
+    );
+}
+
+#[test]
+fn a_ball_dropped_onto_a_low_box_rests_on_its_top() {
+    let params = TerrainParams::nominal(TerrainClass::Boxes);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
+    let terrain = Terrain::patch(&params, PATCH_SIZE, &mut rng).unwrap();
+    // The lowest box top on a coarse scan away from the spawn pad.
+    let mut lowest = (0.0, 0.0, f32::INFINITY);
+    for j in 0..40 {
+        for i in 0..40 {
+            let (x, y) = (1.0 + i as f32 * 0.05, 1.0 + j as f32 * 0.05);
+            let h = terrain.height_at(x, y);
+            let flat_around = [(0.06, 0.0), (-0.06, 0.0), (0.0, 0.06), (0.0, -0.06)]
+                .iter()
+                .all(|(dx, dy)| terrain.height_at(x + dx, y + dy) == h);
+            if flat_around && h < lowest.2 {
+                lowest = (x, y, h);
+            }
+        }
+    }
+    let (x, y, top) = lowest;
+    assert!(
+        top < -0.02,
+        "the nominal box field has cells well below 0 (lowest found {top})"
+    );
+    let r = 0.04;
+    let rest = drop_ball(&terrain, x, y, r);
+    assert!((rest - (top + r)).abs() < 0.005, "ball on the box at ({x:.2}, {y:.2}) rests at z = {rest:.4}; the box top is {top:.4} (expected {:.4})", top + r);
+}
+
+/// The waves cause (docs/sim.md, "Terrain truth"): a robot spawned on waves had its
+/// hind feet up to 6 cm inside the heightfield (spawn height taken at the base, no level
+/// pad), where the feet stayed trapped and the shanks dragged on the surface. Every
+/// class now spawns on a level pad: after 1 s of standing the foot spheres rest on the
+/// surface (within 5 mm) and nothing but the feet touches the ground.
+#[test]
+fn a_spawned_robot_stands_on_the_surface_of_every_class() {
+    let model = std::sync::Arc::new(RobotModel::anymal_d().unwrap());
+    for class in TerrainClass::ALL {
+        for seed in 0..3 {
+            // Friction 1 on every class: the default pose splays on oil, by design (standing.rs).
+            let scenario =
+                Scenario::patch(TerrainParams::nominal(class).with_friction(1.0), 10.0, seed)
+                    .unwrap();
+            let mut env = SimEnv::new(model.clone(), scenario, EnvConfig::default(), seed).unwrap();
+            for _ in 0..(1.0 / loco_sim::spec::POLICY_DT) as usize {
+                let touching = env
+                    .step(&loco_sim::spec::DEFAULT_JOINT_POS)
+                    .unwrap()
+                    .non_foot_contacts;
+                assert_eq!(
+                    touching,
+                    0,
+                    "{class} seed {seed}: {:?}",
+                    env.ground_contacts()
+                );
+            }
+            for (leg, f) in env.state().foot_pos.iter().enumerate() {
+                let radius = model.feet[leg].radius;
+                let gap = f[2] - radius - env.terrain().height_at(f[0], f[1]);
+                assert!(
+                    gap.abs() < 0.005,
+                    "{class} seed {seed}: foot {leg} is {gap:.4} m off the surface"
+                );
+            }
+        }
+    }
+}
