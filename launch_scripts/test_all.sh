@@ -1,13 +1,26 @@
 #!/usr/bin/env bash
 # Every test of the project:
 #   1. the Python venv (.venv: onnxruntime, rclpy + Fast DDS, rosbags, pytest),
-#   2. the Rust tests (cargo test; dependencies optimised even in test builds),
+#   2. formatting and lints (cargo fmt --check, clippy -D warnings), the Rust tests
+#      (cargo test; dependencies optimised even in test builds), the vendored rapier's check (published crate + patches/ == the tree) and its
+#      own multibody and joint tests on the patched source,
 #   3. the rclpy harness (tests/ros) against the release binaries, inside a
 #      loopback-only network namespace with its own ROS_DOMAIN_ID.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
 launch_scripts/setup_venv.sh
+cargo fmt --all --check
+cargo clippy --workspace --all-targets -- -D warnings
 cargo test --workspace --all-targets
+crates/vendor/rapier3d/check_patches.sh
+# The vendored crate is not a workspace member: its tests build on their own, with its
+# published Cargo.lock, into a target directory of their own, at opt-level 1 (quick to
+# build, and fast enough for its physics tests).
+rapier_tests=(--manifest-path crates/vendor/rapier3d/Cargo.toml --target-dir target/vendor-rapier3d --locked)
+CARGO_PROFILE_DEV_OPT_LEVEL=1 cargo test "${rapier_tests[@]}" --lib -- dynamics::joint
+CARGO_PROFILE_DEV_OPT_LEVEL=1 cargo test "${rapier_tests[@]}" --test 'multibody_*' --test 'joint_*' \
+  --test issue_499_angular_limits --test issue_746_prismatic_axis_frames --test issue_952_simd_joint_offset_com \
+  --test issue_954_multibody_parallel_contact --test issue_968_multibody_weld_settle --test loop_closure_com_repro
 cargo build --release -p sim_node -p terrain_estimator -p selector -p controller -p bag_recorder -p loco-ros -p loco-train -p loco-eval
 tests/ros/run.sh

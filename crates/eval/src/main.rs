@@ -275,7 +275,7 @@ fn write_sweep(r: &SweepResult, dir: &Path) -> Result<PathBuf, String> {
 fn sweep_summary(r: &SweepResult) -> serde_json::Value {
     json!({
         "policy": r.policy, "terrain": r.config.terrain.name(), "grid_n": r.config.grid_n, "trials": r.config.trials,
-        "steps": r.config.steps, "warmup": r.config.warmup, "seed": r.config.seed, "shares": r.shares,
+        "steps": r.config.steps, "warmup": r.config.warmup, "seed": r.config.seed, "shares": r.shares, "regions": r.regions,
         "rollouts": r.rollouts, "policy_steps": r.policy_steps, "fall_rate": r.fall_rate, "wall_s": r.wall_s,
     })
 }
@@ -290,11 +290,14 @@ fn sweep(a: SweepArgs) -> Result<(), String> {
     if a.common.json {
         println!("{s}");
     } else {
-        for sh in &r.shares {
-            println!(
-                "{} on {}: tracked under delta {}: {:.1}% (linear {:.1}%, angular {:.1}%; error of the mean velocity: {:.1}%)",
-                r.policy, terrain.name(), sh.delta, 100.0 * sh.tracked, 100.0 * sh.tracked_lin, 100.0 * sh.tracked_ang, 100.0 * sh.tracked_of_mean
-            );
+        for region in &r.regions {
+            for sh in &region.shares {
+                println!(
+                    "{} on {}, {} (vx {:?}, wz {:?}, {} commands): tracked under delta {}: {:.1}% (linear {:.1}%, angular {:.1}%; error of the mean velocity: {:.1}%)",
+                    r.policy, terrain.name(), region.region, region.vx, region.wz, region.commands, sh.delta,
+                    100.0 * sh.tracked, 100.0 * sh.tracked_lin, 100.0 * sh.tracked_ang, 100.0 * sh.tracked_of_mean
+                );
+            }
         }
         println!(
             "{} rollouts, {} policy steps, fall rate {:.3}, {:.1} s; files in {}",

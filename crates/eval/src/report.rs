@@ -236,6 +236,41 @@ pub fn markdown(
         );
     }
     s += "\nThe share of the [-5, 5]^2 grid a policy can track is bounded by its trained range: a policy trained on |vx| <= 2.75 cannot track vx = 5 (error >= 2.25 m/s), so the sweep measures the curriculum's reach as much as the tracking inside it.\n";
+    s += "\n### The same sweeps inside the curriculum space and the trained range\n\n";
+    let outside = sweeps
+        .first()
+        .and_then(|r| Some((r.regions.first()?.commands, r.regions.get(1)?.commands)));
+    if let Some((all, inner)) = outside {
+        s += &format!(
+            "The paper's 66-90% cannot be compared with the full [-5, 5]^2 grid: {:.1}% of its commands ({} of {}: |vx| or |wz| > 3) lie outside the [-3, 3]^2 space of the training curriculum (Algorithm 1), where no policy was ever asked to walk. Below, the same commands scored inside [-3, 3]^2 and inside each policy's own trained range (its manifest `vx_range` x `wz_range`), linear and angular shares apart (mean per-step error).\n\n",
+            100.0 * (all - inner) as f64 / all.max(1) as f64,
+            all - inner,
+            all
+        );
+    }
+    s += "| terrain | policy | region | commands | delta 0.25: both / linear / angular | delta 0.50: both / linear / angular |\n|---|---|---|---|---|---|\n";
+    for r in sweeps {
+        for region in r.regions.iter().skip(1) {
+            let (a, b) = (&region.shares[0], &region.shares[1]);
+            s += &format!(
+                "| {} | {} | {} vx [{}, {}], wz [{}, {}] | {} | {} / {} / {} | {} / {} / {} |\n",
+                r.config.terrain.name(),
+                r.policy,
+                region.region,
+                region.vx[0],
+                region.vx[1],
+                region.wz[0],
+                region.wz[1],
+                region.commands,
+                pct(a.tracked),
+                pct(a.tracked_lin),
+                pct(a.tracked_ang),
+                pct(b.tracked),
+                pct(b.tracked_lin),
+                pct(b.tracked_ang),
+            );
+        }
+    }
 
     s += "\n## 2. Multi-terrain track (paper: Performance Comparison ... on Continuous Multi-Terrain)\n\n";
     s += &format!(

@@ -194,12 +194,72 @@ pub struct Share {
     pub tracked_of_mean: f64,
 }
 
+/// The shares over one part of the command grid (commands with vx, wz inside `vx`, `wz`).
+#[derive(Clone, Debug, Serialize)]
+pub struct RegionShares {
+    /// "full grid", "curriculum space" or "trained range".
+    pub region: String,
+    pub vx: [f64; 2],
+    pub wz: [f64; 2],
+    /// Commands of the grid inside the region.
+    pub commands: usize,
+    pub shares: Vec<Share>,
+}
+
+/// The command regions a sweep is scored over: the whole grid (the paper's table), the
+/// training curriculum's space ([-3, 3]^2, the paper's Algorithm 1 grid: no policy saw
+/// a command outside it) and the policy's own trained range (its manifest entry).
+pub fn score_regions(entry: &PolicyEntry, cfg: &SweepConfig) -> Vec<(String, [f64; 2], [f64; 2])> {
+    let g = cfg.limit;
+    let c = loco_train::curriculum::GridCurriculum::paper().limit as f64;
+    let (vr, wr) = (entry.vx_range, entry.wz_range);
+    vec![
+        ("full grid".into(), [-g, g], [-g, g]),
+        ("curriculum space".into(), [-c, c], [-c, c]),
+        (
+            "trained range".into(),
+            [vr[0] as f64, vr[1] as f64],
+            [wr[0] as f64, wr[1] as f64],
+        ),
+    ]
+}
+
+/// Shares within each region of [`score_regions`].
+pub fn region_shares(
+    commands: &[CommandResult],
+    regions: &[(String, [f64; 2], [f64; 2])],
+) -> Vec<RegionShares> {
+    regions
+        .iter()
+        .map(|(name, vx, wz)| {
+            // A hair of tolerance: grid points sit exactly on the region edges.
+            let inside = |c: &&CommandResult| {
+                c.vx >= vx[0] - 1e-9
+                    && c.vx <= vx[1] + 1e-9
+                    && c.wz >= wz[0] - 1e-9
+                    && c.wz <= wz[1] + 1e-9
+            };
+            let sub: Vec<CommandResult> = commands.iter().filter(inside).cloned().collect();
+            RegionShares {
+                region: name.clone(),
+                vx: *vx,
+                wz: *wz,
+                commands: sub.len(),
+                shares: shares(&sub),
+            }
+        })
+        .collect()
+}
+
 #[derive(Clone, Debug, Serialize)]
 pub struct SweepResult {
     pub policy: String,
     pub config: SweepConfig,
     pub commands: Vec<CommandResult>,
+    /// Over the whole grid (the paper's table).
     pub shares: Vec<Share>,
+    /// Over the full grid, the curriculum space and the trained range.
+    pub regions: Vec<RegionShares>,
     /// Rollouts simulated (distinct clamped commands x trials).
     pub rollouts: usize,
     pub policy_steps: u64,
@@ -330,6 +390,7 @@ pub fn run_sweep(
         policy: entry.name.clone(),
         config: cfg.clone(),
         shares: shares(&commands),
+        regions: region_shares(&commands, &score_regions(entry, cfg)),
         commands,
         rollouts: jobs.len(),
         policy_steps: steps_done.load(Ordering::Relaxed),

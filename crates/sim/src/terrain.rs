@@ -828,8 +828,10 @@ mod tests {
 
     #[test]
     fn cat_alpha_respects_weights() {
-        let mut ranges = TerrainRanges::default();
-        ranges.alpha = [0.0, 0.0, 1.0, 0.0, 3.0];
+        let ranges = TerrainRanges {
+            alpha: [0.0, 0.0, 1.0, 0.0, 3.0],
+            ..Default::default()
+        };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let mut counts = [0usize; 5];
         for _ in 0..4000 {

@@ -321,6 +321,8 @@ impl RobotModel {
                         j.axis.xyz[1] as f32,
                         j.axis.xyz[2] as f32,
                     );
+                    // Written as a negation so that a NaN axis is rejected too.
+                    #[allow(clippy::neg_cmp_op_on_partial_ord)]
                     if !(axis.length() > 1e-6) {
                         return Err(shape_err(format!("joint '{}' has a zero axis", j.name)));
                     }
@@ -330,6 +332,7 @@ impl RobotModel {
                     } else {
                         (lim.lower as f32, lim.upper as f32)
                     };
+                    #[allow(clippy::neg_cmp_op_on_partial_ord)] // NaN limits are rejected too
                     if !(lower < upper) || lim.effort <= 0.0 {
                         return Err(shape_err(format!(
                             "joint '{}' needs limits lower < upper and effort > 0 (got {lower}, {upper}, effort {})",

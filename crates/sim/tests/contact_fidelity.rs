@@ -11,7 +11,8 @@ use rand::SeedableRng;
 use rapier3d::math::Vector;
 use rapier3d::prelude::*;
 
-const SETTINGS: [(&str, fn() -> SolverSettings); 2] = [
+type NamedSettings = (&'static str, fn() -> SolverSettings);
+const SETTINGS: [NamedSettings; 2] = [
     ("fast", SolverSettings::fast),
     ("rapier_default", SolverSettings::rapier_default),
 ];

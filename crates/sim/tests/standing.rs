@@ -60,8 +60,8 @@ fn rest_pose_matches_mujoco_within_002_rad() {
         0,
     );
     let s = stand(&mut env, 10.0);
-    for j in 0..12 {
-        let d = (s.joint_pos[j] - MUJOCO_REST[j]).abs();
+    for (j, (q, rest)) in s.joint_pos.iter().zip(MUJOCO_REST).enumerate() {
+        let d = (q - rest).abs();
         assert!(
             d < 0.02,
             "joint {j}: rapier {} vs MuJoCo {} (diff {d})",

@@ -9,6 +9,7 @@
 //! - [`onnx`], [`export`]: ONNX export checked through ONNX Runtime.
 //! - [`play`]: run an exported policy in-process and measure tracking and gait.
 //! - [`plot`]: PNG plots of a run.
+//! - [`recipe`]: `policies/<name>/train.toml`, the settings that reproduce a run.
 
 pub mod checkpoint;
 pub mod curriculum;
@@ -19,6 +20,7 @@ pub mod onnx;
 pub mod play;
 pub mod plot;
 pub mod ppo;
+pub mod recipe;
 pub mod rewards;
 pub mod task;
 pub mod trainer;

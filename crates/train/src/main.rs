@@ -11,6 +11,7 @@ use loco_sim::{EnvConfig, RobotModel, TerrainClass};
 use loco_train::checkpoint::Checkpoint;
 use loco_train::plot;
 use loco_train::ppo::PpoConfig;
+use loco_train::recipe::Recipe;
 use loco_train::rewards::RewardTable;
 use loco_train::task::TaskConfig;
 use loco_train::trainer::{CsvLog, RunFiles, TrainConfig, Trainer};
@@ -48,9 +49,13 @@ struct PlotArgs {
 
 #[derive(clap::Args)]
 struct TrainArgs {
+    /// A recipe (policies/<name>/train.toml) holding the run's settings: then only
+    /// --out, --minutes, --resume, --threads and --no-progress may be given beside it.
+    #[arg(long, conflicts_with_all = ["terrain", "name", "envs", "steps", "iterations", "checkpoint_every", "seed", "rewards", "init_from"])]
+    config: Option<PathBuf>,
     /// Terrain class (flat, flat_oil, waves, stepping_stones, boxes) or `all` (the generalist).
-    #[arg(long)]
-    terrain: String,
+    #[arg(long, required_unless_present = "config")]
+    terrain: Option<String>,
     /// Run name (default: the terrain, or `generalist` for all).
     #[arg(long)]
     name: Option<String>,
@@ -197,9 +202,34 @@ fn write_plots(files: &RunFiles, trainer: &Trainer) {
     }
 }
 
+/// The recipe's settings in place of the command line's (where it names them).
+fn apply_recipe(mut a: TrainArgs) -> Result<(TrainArgs, Option<Recipe>), String> {
+    let Some(path) = a.config.clone() else {
+        return Ok((a, None));
+    };
+    let r = Recipe::load(&path)?;
+    a.terrain = Some(r.terrain.clone());
+    a.name = r.name.clone().or(a.name);
+    a.init_from = r.init_from.as_ref().map(|p| {
+        if p.is_absolute() {
+            p.clone()
+        } else {
+            loco_sim::repo_root().join(p)
+        }
+    });
+    a.envs = r.envs.unwrap_or(a.envs);
+    a.steps = r.steps.unwrap_or(a.steps);
+    a.iterations = r.iterations.unwrap_or(a.iterations);
+    a.seed = r.seed.unwrap_or(a.seed);
+    a.rewards = r.rewards.clone().unwrap_or(a.rewards);
+    a.checkpoint_every = r.checkpoint_every.unwrap_or(a.checkpoint_every);
+    Ok((a, Some(r)))
+}
+
 fn train(a: TrainArgs) -> Result<(), String> {
     set_threads(a.threads);
-    let terrain = parse_terrain(&a.terrain)?;
+    let (a, recipe) = apply_recipe(a)?;
+    let terrain = parse_terrain(a.terrain.as_deref().unwrap_or_default())?;
     let rewards = RewardTable::by_name(&a.rewards).ok_or(format!(
         "unknown reward table '{}': paper or as_written",
         a.rewards
@@ -233,10 +263,18 @@ fn train(a: TrainArgs) -> Result<(), String> {
                 out.display()
             ));
         }
+        let (mut task, mut ppo) = (
+            TaskConfig::new(a.envs, terrain, rewards),
+            PpoConfig::default(),
+        );
+        if let Some(r) = &recipe {
+            task = r.task_config(&task)?;
+            ppo = r.ppo_config(&ppo)?;
+        }
         let cfg = TrainConfig {
             name: name.clone(),
-            task: TaskConfig::new(a.envs, terrain, rewards),
-            ppo: PpoConfig::default(),
+            task,
+            ppo,
             steps_per_env: a.steps,
             checkpoint_every: a.checkpoint_every,
             seed: a.seed,
@@ -278,7 +316,7 @@ fn train(a: TrainArgs) -> Result<(), String> {
     eprintln!(
         "training '{}' on {} with {} envs x {} steps, {} parameters; output {}",
         trainer.cfg.name,
-        a.terrain,
+        a.terrain.as_deref().unwrap_or_default(),
         trainer.task.len(),
         trainer.cfg.steps_per_env,
         trainer.ppo.ac.num_params(),

@@ -301,9 +301,9 @@ pub fn compute_gae(
     let steps = rewards.len() / envs;
     let mut adv = vec![0.0; rewards.len()];
     let mut ret = vec![0.0; rewards.len()];
-    for e in 0..envs {
+    for (e, &last_value) in last_values.iter().enumerate().take(envs) {
         let mut next_adv = 0.0;
-        let mut next_value = last_values[e];
+        let mut next_value = last_value;
         for t in (0..steps).rev() {
             let i = t * envs + e;
             let not_done = if dones[i] { 0.0 } else { 1.0 };

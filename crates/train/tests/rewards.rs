@@ -7,10 +7,12 @@ use loco_train::rewards::{
 };
 
 fn state() -> RobotState {
-    let mut s = RobotState::default();
-    s.base_lin_vel = [0.8, 0.1, -0.2];
-    s.base_ang_vel = [0.3, -0.4, 0.25];
-    s.joint_torque = [0.0; 12];
+    let mut s = RobotState {
+        base_lin_vel: [0.8, 0.1, -0.2],
+        base_ang_vel: [0.3, -0.4, 0.25],
+        joint_torque: [0.0; 12],
+        ..Default::default()
+    };
     s.joint_torque[0] = 10.0;
     s.joint_torque[5] = -20.0;
     s.joint_acc = [0.0; 12];
