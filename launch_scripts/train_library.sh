@@ -11,7 +11,8 @@
 # recipe says. Runs that reached their recipe's iteration target are skipped; the next
 # ones in the priority list below start. N runs go side by side, one core
 # each (default N = number of cores), each for at most M minutes in this invocation
-# (default 60). Export a finished run with
+# (default 60). Invocations side by side train different runs (each run holds the lock
+# policies/training/<name>/.lock while it trains). Export a finished run with
 #   target/release/loco-train export --checkpoint policies/training/<name>/checkpoint.bin
 #
 # Priority: the classes whose ground the terrain-truth fix changed (2026-12-16: stone
@@ -53,6 +54,11 @@ for name in $library; do
     echo "$name: done ($done_its of $target iterations)" >&2
     continue
   fi
+  # A run another invocation is training holds its lock: leave it to that one.
+  if ! flock -n "$dir/.lock" true; then
+    echo "$name: being trained by another invocation (lock $dir/.lock)" >&2
+    continue
+  fi
   pending+=("$name")
 done
 
@@ -71,7 +77,7 @@ for name in "${pending[@]:0:$parallel}"; do
     resume=()
     echo "$name: starting as $dir/train.toml says" >&2
   fi
-  target/release/loco-train train --config "$dir/train.toml" --out "$dir" --minutes "$minutes" \
+  flock -n "$dir/.lock" target/release/loco-train train --config "$dir/train.toml" --out "$dir" --minutes "$minutes" \
     --threads 1 --no-progress "${resume[@]}" >> "$dir/train.out" 2>&1 &
   pids+=($!)
 done

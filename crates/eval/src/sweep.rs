@@ -17,7 +17,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use loco_policy::{
-    ActionMapping, Command, ObservationHistory, OnnxPolicy, PolicyEntry, ProprioFrame, OBS_DIM,
+    ActionMapping, Command, OnnxPolicy, PolicyEntry, PolicyStep, ProprioFrame, OBS_DIM,
 };
 use loco_sim::spec::{NUM_JOINTS, POLICY_DT};
 use loco_sim::{EnvConfig, RobotModel, Scenario, SimEnv, Terrain, TerrainClass, TerrainParams};
@@ -430,15 +430,10 @@ fn run_batch(
                 .map_err(|e| e.to_string())?,
         );
     }
-    let mut histories: Vec<ObservationHistory> = envs
+    let mut policy_steps: Vec<PolicyStep> = envs
         .iter()
-        .map(|e| {
-            let mut h = ObservationHistory::default();
-            h.push(&ProprioFrame::from_state(e.state()));
-            h
-        })
+        .map(|e| PolicyStep::new(&ProprioFrame::from_state(e.state())))
         .collect();
-    let mut prev = vec![[0.0f32; NUM_JOINTS]; envs.len()];
     let mut out: Vec<Rollout> = (0..envs.len()).map(|_| Rollout::default()).collect();
     let mut obs = Vec::with_capacity(envs.len() * OBS_DIM);
     for step in 0..cfg.steps {
@@ -452,19 +447,19 @@ fn run_batch(
         obs.resize(alive.len() * OBS_DIM, 0.0);
         for (row, &i) in alive.iter().enumerate() {
             let (vx, wz) = plan.pairs[batch[i].0];
-            histories[i].write_input(
+            policy_steps[i].write_input(
                 Command { vx, wz },
-                &prev[i],
                 &mut obs[row * OBS_DIM..(row + 1) * OBS_DIM],
             );
         }
         let actions = policy.run(&obs).map_err(|e| e.to_string())?;
         for (row, &i) in alive.iter().enumerate() {
             let a = &actions[row * NUM_JOINTS..(row + 1) * NUM_JOINTS];
-            let targets = mapping.targets(a).map_err(|e| e.to_string())?;
-            prev[i].copy_from_slice(a);
+            let targets = policy_steps[i]
+                .act(a, &mapping)
+                .map_err(|e| e.to_string())?;
             let s = envs[i].step(&targets).map_err(|e| e.to_string())?;
-            histories[i].push(&ProprioFrame::from_state(s));
+            policy_steps[i].observe(&ProprioFrame::from_state(s));
             out[i].vx.push(s.base_lin_vel[0]);
             out[i].wz.push(s.base_ang_vel[2]);
             if s.pose_fallen() || !s.is_finite() {

@@ -7,8 +7,8 @@
 use std::sync::Arc;
 
 use loco_policy::selector::Selector;
-use loco_policy::{ActionMapping, Command, Manifest, ObservationHistory, OnnxPolicy, ProprioFrame};
-use loco_sim::spec::{NUM_JOINTS, POLICY_DT};
+use loco_policy::{ActionMapping, Command, Manifest, OnnxPolicy, PolicyStep, ProprioFrame};
+use loco_sim::spec::POLICY_DT;
 use loco_sim::{EnvConfig, RobotModel, RobotState, Scenario, SimEnv, Track};
 
 use crate::bag::StepInput;
@@ -47,8 +47,7 @@ struct TrackRun {
     env: SimEnv,
     policies: Vec<OnnxPolicy>,
     mapping: ActionMapping,
-    history: ObservationHistory,
-    prev: [f32; NUM_JOINTS],
+    policy_step: PolicyStep,
 }
 
 impl TrackRun {
@@ -70,14 +69,12 @@ impl TrackRun {
         }
         let env = SimEnv::new(model.clone(), scenario, EnvConfig::default(), seed)
             .map_err(|e| e.to_string())?;
-        let mut history = ObservationHistory::default();
-        history.push(&ProprioFrame::from_state(env.state()));
+        let policy_step = PolicyStep::new(&ProprioFrame::from_state(env.state()));
         Ok(Self {
             env,
             policies,
             mapping: ActionMapping::for_model(&model),
-            history,
-            prev: [0.0; NUM_JOINTS],
+            policy_step,
         })
     }
 
@@ -86,15 +83,16 @@ impl TrackRun {
     fn step(&mut self, policy: Option<usize>, command: Command) -> Result<&RobotState, String> {
         let targets = match policy {
             Some(i) => {
-                let obs = self.history.input(command, &self.prev);
+                let obs = self.policy_step.input(command);
                 let a = self.policies[i].run(&obs).map_err(|e| e.to_string())?;
-                self.prev.copy_from_slice(&a);
-                self.mapping.targets(&a).map_err(|e| e.to_string())?
+                self.policy_step
+                    .act(&a, &self.mapping)
+                    .map_err(|e| e.to_string())?
             }
             None => self.mapping.hold_pose(),
         };
         let s = self.env.step(&targets).map_err(|e| e.to_string())?;
-        self.history.push(&ProprioFrame::from_state(s));
+        self.policy_step.observe(&ProprioFrame::from_state(s));
         Ok(s)
     }
 }

@@ -3,6 +3,8 @@
 //!
 //! - [`obs`]: the 33-value proprioceptive frame, the 15-frame history, the 509-value input.
 //! - [`action`]: action -> PD joint targets (scale, default pose, joint limits).
+//! - [`step`]: [`PolicyStep`], the policy step once (history, input, action -> targets,
+//!   previous action) for training, play, evaluation and the controller.
 //! - [`manifest`]: `policies/manifest.toml`, one entry per shipped policy, and the
 //!   contract check that refuses a policy whose layout, joints or gains differ.
 //! - [`runtime`]: ONNX inference through ONNX Runtime (`ort`, loaded at run time).
@@ -16,6 +18,7 @@ pub mod manifest;
 pub mod obs;
 pub mod runtime;
 pub mod selector;
+pub mod step;
 
 pub use action::ActionMapping;
 pub use error::{PolicyError, PolicyResult};
@@ -24,3 +27,4 @@ pub use obs::{
     Command, ObservationHistory, ProprioFrame, FRAME_DIM, HISTORY_LEN, OBS_DIM, OBS_LAYOUT,
 };
 pub use runtime::OnnxPolicy;
+pub use step::PolicyStep;

@@ -6,8 +6,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use loco_policy::{
-    ActionMapping, Command, Contract, Manifest, ObservationHistory, OnnxPolicy, PolicyEntry,
-    ProprioFrame,
+    ActionMapping, Command, Contract, Manifest, OnnxPolicy, PolicyEntry, PolicyStep, ProprioFrame,
 };
 use loco_sim::spec::{NUM_JOINTS, NUM_LEGS, POLICY_DT};
 use loco_sim::{EnvConfig, RobotModel, Scenario, SimEnv, TerrainClass, TerrainParams};
@@ -110,9 +109,7 @@ pub fn play(
     let mut env =
         SimEnv::new(model.clone(), scenario, env_cfg, a.seed).map_err(|e| e.to_string())?;
     let mapping = ActionMapping::for_model(&model);
-    let mut history = ObservationHistory::default();
-    history.push(&ProprioFrame::from_state(env.state()));
-    let mut prev_action = [0.0f32; NUM_JOINTS];
+    let mut policy_step = PolicyStep::new(&ProprioFrame::from_state(env.state()));
     let steps = (a.seconds / POLICY_DT).round() as usize;
     let warm = (a.warmup_s / POLICY_DT).round() as usize;
     let (mut ev, mut ew, mut svx, mut swz, mut n) = (0.0, 0.0, 0.0, 0.0, 0usize);
@@ -141,12 +138,12 @@ pub fn play(
     };
     record(0, &env.state().joint_pos);
     for k in 0..steps {
-        let obs = history.input(a.command, &prev_action);
-        let act = policy.run(&obs).map_err(|e| e.to_string())?;
-        let targets = mapping.targets(&act).map_err(|e| e.to_string())?;
+        let act = policy
+            .run(&policy_step.input(a.command))
+            .map_err(|e| e.to_string())?;
+        let targets = policy_step.act(&act, &mapping).map_err(|e| e.to_string())?;
         let s = env.step(&targets).map_err(|e| e.to_string())?.clone();
-        prev_action.copy_from_slice(&act);
-        history.push(&ProprioFrame::from_state(&s));
+        policy_step.observe(&ProprioFrame::from_state(&s));
         record(k + 1, &s.joint_pos);
         distance += ((s.base_pos[0] - last_xy[0]).hypot(s.base_pos[1] - last_xy[1])) as f64;
         last_xy = [s.base_pos[0], s.base_pos[1]];

@@ -18,7 +18,7 @@
 
 use std::sync::Arc;
 
-use loco_policy::{ActionMapping, Command, ObservationHistory, ProprioFrame, OBS_DIM};
+use loco_policy::{ActionMapping, Command, PolicyStep, ProprioFrame, OBS_DIM};
 use loco_sim::spec::{NUM_JOINTS, POLICY_DT};
 use loco_sim::{
     EnvConfig, Range, RobotModel, RobotState, Scenario, SimResult, TerrainClass, TerrainRanges,
@@ -88,8 +88,9 @@ impl TaskConfig {
 /// Per-env bookkeeping.
 #[derive(Clone, Debug, Default)]
 struct Slot {
-    history: ObservationHistory,
-    prev_action: [f32; NUM_JOINTS],
+    /// Observation history and previous action (the policy step shared with play,
+    /// evaluation and the controller).
+    policy_step: PolicyStep,
     command: Command,
     episode_step: u32,
     command_step: u32,
@@ -202,9 +203,8 @@ impl LocomotionTask {
         let frame = ProprioFrame::from_state(self.venv.env(i).state());
         let n_terms = self.cfg.rewards.terms.len();
         let s = &mut self.slots[i];
-        s.history.reset();
-        s.history.push(&frame);
-        s.prev_action = [0.0; NUM_JOINTS];
+        s.policy_step.reset();
+        s.policy_step.observe(&frame);
         s.episode_step = 0;
         s.episode_return = 0.0;
         s.term_sums = vec![0.0; n_terms];
@@ -232,7 +232,7 @@ impl LocomotionTask {
         out.resize(self.slots.len() * OBS_DIM, 0.0);
         out.par_chunks_mut(OBS_DIM)
             .zip(&self.slots)
-            .for_each(|(o, s)| s.history.write_input(s.command, &s.prev_action, o));
+            .for_each(|(o, s)| s.policy_step.write_input(s.command, o));
     }
 
     /// Apply actions ([N, 12]), step physics, compute rewards, reset finished envs.
@@ -245,10 +245,17 @@ impl LocomotionTask {
                 k / NUM_JOINTS
             )));
         }
-        let targets: Vec<f32> = actions
-            .chunks(NUM_JOINTS)
-            .flat_map(|a| self.mapping.targets_unchecked(a))
-            .collect();
+        // Each action becomes its env's targets and its new previous action; the reward
+        // still needs the one before it (action rate), kept aside here.
+        let mut prev_actions: Vec<[f32; NUM_JOINTS]> = Vec::with_capacity(n);
+        let mut targets: Vec<f32> = Vec::with_capacity(actions.len());
+        for (s, a) in self.slots.iter_mut().zip(actions.chunks(NUM_JOINTS)) {
+            prev_actions.push(*s.policy_step.prev_action());
+            targets.extend(
+                s.policy_step
+                    .act_unchecked(a.try_into().unwrap(), &self.mapping),
+            );
+        }
         self.venv.step(&targets)?;
         let episode_steps = self.cfg.episode_steps();
         let settle = self.cfg.steps(self.cfg.curriculum_settle_s);
@@ -259,7 +266,8 @@ impl LocomotionTask {
             .par_iter_mut()
             .zip(states.par_iter())
             .zip(actions.par_chunks(NUM_JOINTS))
-            .map(|((s, st), a)| {
+            .zip(prev_actions.par_iter())
+            .map(|(((s, st), a), prev_action)| {
                 let action: [f32; NUM_JOINTS] = a.try_into().unwrap();
                 s.episode_step += 1;
                 s.command_step += 1;
@@ -269,7 +277,7 @@ impl LocomotionTask {
                     state: st,
                     command: s.command,
                     action: &action,
-                    prev_action: &s.prev_action,
+                    prev_action,
                     terminated: fell,
                 };
                 let mut terms = vec![0.0; rewards_table.terms.len()];
@@ -285,9 +293,8 @@ impl LocomotionTask {
                     s.sum_wz += st.base_ang_vel[2] as f64;
                     s.err_n += 1;
                 }
-                s.prev_action = action;
                 if !fell && st.is_finite() {
-                    s.history.push(&ProprioFrame::from_state(st));
+                    s.policy_step.observe(&ProprioFrame::from_state(st));
                 }
                 (r as f32, fell, timeout)
             })

@@ -19,8 +19,7 @@ use std::time::{Duration, Instant};
 
 use clap::Parser;
 use loco_policy::{
-    ActionMapping, Command, Contract, Manifest, ObservationHistory, OnnxPolicy, PolicyEntry,
-    ProprioFrame,
+    ActionMapping, Command, Contract, Manifest, OnnxPolicy, PolicyEntry, PolicyStep, ProprioFrame,
 };
 use loco_ros::{log, qos, take_all, RosNode};
 use loco_sim::spec::{JOINT_NAMES, NUM_JOINTS, POLICY_DT};
@@ -231,8 +230,9 @@ fn run() -> Result<(), String> {
         }
     );
 
-    let mut history = ObservationHistory::default();
-    let mut prev_action = [0.0f32; NUM_JOINTS];
+    // History and previous action: the policy step that training, play and the
+    // evaluations run too.
+    let mut policy_step = PolicyStep::default();
     let mut command = Command::default();
     let mut last_cmd: Option<Instant> = None;
     let mut watchdog_tripped = false;
@@ -384,19 +384,16 @@ fn run() -> Result<(), String> {
             let targets = match (&v.imu, &v.odom) {
                 (Some(imu), Some(odom)) => match frame(&js, imu, odom) {
                     Ok(f) => {
-                        history.push(&f);
-                        let obs = history.input(given, &prev_action);
+                        policy_step.observe(&f);
+                        let obs = policy_step.input(given);
                         let t0 = Instant::now();
                         let ran = policies[active].runtime.run(&obs);
                         t_inf = t0.elapsed().as_secs_f64() * 1e6;
-                        match ran.map_err(|e| e.to_string()).and_then(|a| {
-                            let t = mapping.targets(&a).map_err(|e| e.to_string())?;
-                            Ok((a, t))
-                        }) {
-                            Ok((a, t)) => {
-                                prev_action.copy_from_slice(&a);
-                                t
-                            }
+                        match ran
+                            .map_err(|e| e.to_string())
+                            .and_then(|a| policy_step.act(&a, &mapping).map_err(|e| e.to_string()))
+                        {
+                            Ok(t) => t,
                             Err(e) => {
                                 log!(NODE, "policy step failed ({e}): hold pose");
                                 (given, used) = (Command::default(), None);
