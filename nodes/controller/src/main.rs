@@ -13,7 +13,8 @@
 //! - Every policy is checked against this build's contract at load; a mismatch
 //!   stops the node with a message listing what differs.
 
-use std::collections::BTreeMap;
+mod step_sync;
+
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -26,6 +27,7 @@ use loco_sim::spec::{JOINT_NAMES, NUM_JOINTS, POLICY_DT};
 use loco_sim::{ActuatorConfig, RobotModel};
 use locomotion_msgs as m;
 use serde::Deserialize;
+use step_sync::StepSync;
 
 const NODE: &str = "controller";
 
@@ -78,15 +80,6 @@ impl Default for Params {
 struct Loaded {
     entry: PolicyEntry,
     runtime: OnnxPolicy,
-}
-
-/// The parts of one state step, keyed by stamp.
-#[derive(Default)]
-struct Pending {
-    joints: Option<m::JointState>,
-    imu: Option<m::Imu>,
-    odom: Option<m::Odometry>,
-    since: Option<Instant>,
 }
 
 const STATS_PERIOD: Duration = Duration::from_secs(2);
@@ -236,15 +229,14 @@ fn run() -> Result<(), String> {
     let mut command = Command::default();
     let mut last_cmd: Option<Instant> = None;
     let mut watchdog_tripped = false;
-    let mut pending: BTreeMap<u64, Pending> = BTreeMap::new();
     let mut errors = 0u64;
-    let mut answered: Option<u64> = None;
     // Latency from "the step's last state message taken" to "targets published",
     // and ONNX inference time, reported every `STATS_PERIOD` (wall clock).
     let mut lat_us: Vec<f64> = Vec::new();
     let mut inf_us: Vec<f64> = Vec::new();
     let mut last_stats = Instant::now();
-    let timeout = Duration::from_secs_f64(p.state_timeout_s);
+    let mut sync: StepSync<m::JointState, m::Imu, m::Odometry> =
+        StepSync::new(Duration::from_secs_f64(p.state_timeout_s));
     let names: Vec<String> = JOINT_NAMES.iter().map(|s| s.to_string()).collect();
     let publish = |step: u64,
                    stamp: m::Time,
@@ -338,38 +330,23 @@ fn run() -> Result<(), String> {
                 log!(NODE, "rejected /joint_states: {e}");
                 continue;
             }
-            let e = pending.entry(step_of(&js.header.stamp)).or_default();
-            e.joints = Some(js);
-            e.since.get_or_insert_with(Instant::now);
+            sync.joints(step_of(&js.header.stamp), js, Instant::now());
         }
         for imu in take_all(&imu_sub, &mut errors) {
             got = true;
-            let e = pending.entry(step_of(&imu.header.stamp)).or_default();
-            e.imu = Some(imu);
-            e.since.get_or_insert_with(Instant::now);
+            sync.imu(step_of(&imu.header.stamp), imu, Instant::now());
         }
         for od in take_all(&odom_sub, &mut errors) {
             got = true;
-            let e = pending.entry(step_of(&od.header.stamp)).or_default();
-            e.odom = Some(od);
-            e.since.get_or_insert_with(Instant::now);
+            sync.odom(step_of(&od.header.stamp), od, Instant::now());
         }
-        // Answer the newest complete step; older ones are superseded.
-        let ready = pending
-            .iter()
-            .rev()
-            .find(|(_, v)| {
-                v.joints.is_some()
-                    && ((v.imu.is_some() && v.odom.is_some())
-                        || v.since.is_some_and(|t| t.elapsed() > timeout))
-            })
-            .map(|(k, _)| *k);
-        if let Some(step) = ready {
-            let v = pending.remove(&step).unwrap();
-            pending.retain(|k, _| *k > step);
-            let js = v.joints.unwrap();
-            if answered.is_some_and(|a| a >= step) {
-                continue; // a re-published state already answered
+        // Answer the newest complete step; older ones are superseded (step_sync.rs).
+        if let Some(v) = sync.next(Instant::now()) {
+            let step = v.step;
+            let js = v.joints;
+            if let Some(from) = v.restarted_from {
+                log!(NODE, "state stamps went back from step {from} to {step} (simulator restarted?): observation history and previous action reset");
+                policy_step.reset();
             }
             if p.wait_for_command && last_cmd.is_none() {
                 continue;
@@ -426,10 +403,10 @@ fn run() -> Result<(), String> {
             );
             lat_us.push(t_ready.elapsed().as_secs_f64() * 1e6);
             inf_us.push(t_inf);
-            answered = Some(step);
+            sync.answered(step);
             if last_stats.elapsed() >= STATS_PERIOD {
-                log!(NODE, "stats: {} steps, latency state->targets p50 {:.0} us p99 {:.0} us, inference p50 {:.0} us p99 {:.0} us",
-                    lat_us.len(), pct(&mut lat_us, 0.5), pct(&mut lat_us, 0.99), pct(&mut inf_us, 0.5), pct(&mut inf_us, 0.99));
+                log!(NODE, "stats: {} steps, latency state->targets p50 {:.0} us p99 {:.0} us, inference p50 {:.0} us p99 {:.0} us, {} steps pending",
+                    lat_us.len(), pct(&mut lat_us, 0.5), pct(&mut lat_us, 0.99), pct(&mut inf_us, 0.5), pct(&mut inf_us, 0.99), sync.pending_len());
                 lat_us.clear();
                 inf_us.clear();
                 last_stats = Instant::now();
