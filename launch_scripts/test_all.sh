@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Every test of the project:
 #   1. the Python venv (.venv: onnxruntime, rclpy + Fast DDS, rosbags, pytest),
-#   2. formatting and lints (cargo fmt --check, clippy -D warnings), the Rust tests
+#   2. formatting and lints (cargo fmt --check with .rustfmt.toml, clippy -D warnings), the Rust tests
 #      (cargo test; dependencies optimised even in test builds), the vendored rapier's check (published crate + patches/ == the tree) and its
 #      own multibody and joint tests on the patched source,
 #   3. the rclpy harness (tests/ros) against the release binaries, inside a

@@ -53,9 +53,7 @@ impl<'de, const N: usize> Deserialize<'de> for F64Array<N> {
             fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
                 let mut a = [0.0; N];
                 for (i, v) in a.iter_mut().enumerate() {
-                    *v = seq
-                        .next_element()?
-                        .ok_or_else(|| serde::de::Error::invalid_length(i, &self))?;
+                    *v = seq.next_element()?.ok_or_else(|| serde::de::Error::invalid_length(i, &self))?;
                 }
                 Ok(F64Array(a))
             }
@@ -79,20 +77,12 @@ pub struct Time {
     pub sec: i32,
     pub nanosec: u32,
 }
-ros_message!(
-    Time,
-    "builtin_interfaces/msg/Time",
-    "int32 sec\nuint32 nanosec\n",
-    []
-);
+ros_message!(Time, "builtin_interfaces/msg/Time", "int32 sec\nuint32 nanosec\n", []);
 
 impl Time {
     pub fn from_secs(t: f64) -> Self {
         let sec = t.floor();
-        Self {
-            sec: sec as i32,
-            nanosec: (((t - sec) * 1e9).round() as u32).min(999_999_999),
-        }
+        Self { sec: sec as i32, nanosec: (((t - sec) * 1e9).round() as u32).min(999_999_999) }
     }
     pub fn as_secs(&self) -> f64 {
         self.sec as f64 + self.nanosec as f64 * 1e-9
@@ -107,12 +97,7 @@ pub struct Header {
     pub stamp: Time,
     pub frame_id: String,
 }
-ros_message!(
-    Header,
-    "std_msgs/msg/Header",
-    "builtin_interfaces/Time stamp\nstring frame_id\n",
-    ["builtin_interfaces/msg/Time"]
-);
+ros_message!(Header, "std_msgs/msg/Header", "builtin_interfaces/Time stamp\nstring frame_id\n", ["builtin_interfaces/msg/Time"]);
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct StringMsg {
@@ -126,12 +111,7 @@ pub struct Vector3 {
     pub y: f64,
     pub z: f64,
 }
-ros_message!(
-    Vector3,
-    "geometry_msgs/msg/Vector3",
-    "float64 x\nfloat64 y\nfloat64 z\n",
-    []
-);
+ros_message!(Vector3, "geometry_msgs/msg/Vector3", "float64 x\nfloat64 y\nfloat64 z\n", []);
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Point {
@@ -139,12 +119,7 @@ pub struct Point {
     pub y: f64,
     pub z: f64,
 }
-ros_message!(
-    Point,
-    "geometry_msgs/msg/Point",
-    "float64 x\nfloat64 y\nfloat64 z\n",
-    []
-);
+ros_message!(Point, "geometry_msgs/msg/Point", "float64 x\nfloat64 y\nfloat64 z\n", []);
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Quaternion {
@@ -155,20 +130,10 @@ pub struct Quaternion {
 }
 impl Default for Quaternion {
     fn default() -> Self {
-        Self {
-            x: 0.0,
-            y: 0.0,
-            z: 0.0,
-            w: 1.0,
-        }
+        Self { x: 0.0, y: 0.0, z: 0.0, w: 1.0 }
     }
 }
-ros_message!(
-    Quaternion,
-    "geometry_msgs/msg/Quaternion",
-    "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n",
-    []
-);
+ros_message!(Quaternion, "geometry_msgs/msg/Quaternion", "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n", []);
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Pose {
@@ -247,12 +212,7 @@ ros_message!(
 pub struct TFMessage {
     pub transforms: Vec<TransformStamped>,
 }
-ros_message!(
-    TFMessage,
-    "tf2_msgs/msg/TFMessage",
-    "geometry_msgs/TransformStamped[] transforms\n",
-    ["geometry_msgs/msg/TransformStamped"]
-);
+ros_message!(TFMessage, "tf2_msgs/msg/TFMessage", "geometry_msgs/TransformStamped[] transforms\n", ["geometry_msgs/msg/TransformStamped"]);
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct JointState {
@@ -262,9 +222,12 @@ pub struct JointState {
     pub velocity: Vec<f64>,
     pub effort: Vec<f64>,
 }
-ros_message!(JointState, "sensor_msgs/msg/JointState", "std_msgs/Header header\nstring[] name\nfloat64[] position\nfloat64[] velocity\nfloat64[] effort\n", [
-    "std_msgs/msg/Header"
-]);
+ros_message!(
+    JointState,
+    "sensor_msgs/msg/JointState",
+    "std_msgs/Header header\nstring[] name\nfloat64[] position\nfloat64[] velocity\nfloat64[] effort\n",
+    ["std_msgs/msg/Header"]
+);
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Imu {
@@ -289,22 +252,18 @@ pub struct Odometry {
     pub pose: PoseWithCovariance,
     pub twist: TwistWithCovariance,
 }
-ros_message!(Odometry, "nav_msgs/msg/Odometry", "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/PoseWithCovariance pose\ngeometry_msgs/TwistWithCovariance twist\n", [
-    "std_msgs/msg/Header",
-    "geometry_msgs/msg/PoseWithCovariance",
-    "geometry_msgs/msg/TwistWithCovariance"
-]);
+ros_message!(
+    Odometry,
+    "nav_msgs/msg/Odometry",
+    "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/PoseWithCovariance pose\ngeometry_msgs/TwistWithCovariance twist\n",
+    ["std_msgs/msg/Header", "geometry_msgs/msg/PoseWithCovariance", "geometry_msgs/msg/TwistWithCovariance"]
+);
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Clock {
     pub clock: Time,
 }
-ros_message!(
-    Clock,
-    "rosgraph_msgs/msg/Clock",
-    "builtin_interfaces/Time clock\n",
-    ["builtin_interfaces/msg/Time"]
-);
+ros_message!(Clock, "rosgraph_msgs/msg/Clock", "builtin_interfaces/Time clock\n", ["builtin_interfaces/msg/Time"]);
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct TerrainEstimate {
@@ -315,12 +274,7 @@ pub struct TerrainEstimate {
     pub probabilities: Vec<f32>,
     pub source: String,
 }
-ros_message!(
-    TerrainEstimate,
-    "locomotion_msgs/msg/TerrainEstimate",
-    include_str!("../msg/TerrainEstimate.msg"),
-    ["std_msgs/msg/Header"]
-);
+ros_message!(TerrainEstimate, "locomotion_msgs/msg/TerrainEstimate", include_str!("../msg/TerrainEstimate.msg"), ["std_msgs/msg/Header"]);
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct PolicySelection {
@@ -331,12 +285,7 @@ pub struct PolicySelection {
     pub fallback: bool,
     pub switch_count: u32,
 }
-ros_message!(
-    PolicySelection,
-    "locomotion_msgs/msg/PolicySelection",
-    include_str!("../msg/PolicySelection.msg"),
-    ["std_msgs/msg/Header"]
-);
+ros_message!(PolicySelection, "locomotion_msgs/msg/PolicySelection", include_str!("../msg/PolicySelection.msg"), ["std_msgs/msg/Header"]);
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct JointTargets {
@@ -350,12 +299,7 @@ pub struct JointTargets {
     pub command_wz: f32,
     pub policy_name: String,
 }
-ros_message!(
-    JointTargets,
-    "locomotion_msgs/msg/JointTargets",
-    include_str!("../msg/JointTargets.msg"),
-    ["std_msgs/msg/Header"]
-);
+ros_message!(JointTargets, "locomotion_msgs/msg/JointTargets", include_str!("../msg/JointTargets.msg"), ["std_msgs/msg/Header"]);
 
 /// (type name, definition, dependencies) of every message this crate knows.
 pub fn registry() -> Vec<(&'static str, &'static str, &'static [&'static str])> {
@@ -427,9 +371,7 @@ mod tests {
         ] {
             assert_eq!(s.matches(&format!("MSG: {d}\n")).count(), 1, "{d} in\n{s}");
         }
-        assert!(schema_text("locomotion_msgs/msg/JointTargets")
-            .unwrap()
-            .contains("uint64 step"));
+        assert!(schema_text("locomotion_msgs/msg/JointTargets").unwrap().contains("uint64 step"));
         assert!(schema_text("nope/msg/X").is_none());
     }
 

@@ -66,9 +66,7 @@ struct LegacyJointTargets {
 }
 
 fn step_of(t: &m::Time) -> u64 {
-    ((t.sec as f64 + t.nanosec as f64 * 1e-9) / POLICY_DT as f64)
-        .round()
-        .max(0.0) as u64
+    ((t.sec as f64 + t.nanosec as f64 * 1e-9) / POLICY_DT as f64).round().max(0.0) as u64
 }
 
 /// The MCAP files of a bag: the directory's `*.mcap` in split order
@@ -78,16 +76,10 @@ pub fn bag_files(path: &Path) -> Result<Vec<PathBuf>, String> {
         return Ok(vec![path.to_path_buf()]);
     }
     let rd = std::fs::read_dir(path).map_err(|e| format!("bag {}: {e}", path.display()))?;
-    let mut files: Vec<PathBuf> = rd
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
-        .collect();
+    let mut files: Vec<PathBuf> =
+        rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "mcap")).collect();
     let split = |p: &PathBuf| -> (String, u64) {
-        let stem = p
-            .file_stem()
-            .unwrap_or_default()
-            .to_string_lossy()
-            .to_string();
+        let stem = p.file_stem().unwrap_or_default().to_string_lossy().to_string();
         match stem.rsplit_once('_') {
             Some((a, k)) if k.parse::<u64>().is_ok() => (a.to_string(), k.parse().unwrap()),
             _ => (stem, 0),
@@ -95,10 +87,7 @@ pub fn bag_files(path: &Path) -> Result<Vec<PathBuf>, String> {
     };
     files.sort_by_key(split);
     if files.is_empty() {
-        return Err(format!(
-            "bag {}: no .mcap files (is this a rosbag2 directory recorded with the MCAP storage?)",
-            path.display()
-        ));
+        return Err(format!("bag {}: no .mcap files (is this a rosbag2 directory recorded with the MCAP storage?)", path.display()));
     }
     Ok(files)
 }
@@ -106,26 +95,19 @@ pub fn bag_files(path: &Path) -> Result<Vec<PathBuf>, String> {
 fn decode<T: DeserializeOwned>(topic: &str, data: &[u8]) -> Result<T, String> {
     let bad = |msg: String| format!("{topic}: {msg}");
     if data.len() < 4 {
-        return Err(bad(format!(
-            "message of {} bytes has no CDR header",
-            data.len()
-        )));
+        return Err(bad(format!("message of {} bytes has no CDR header", data.len())));
     }
     let r = match data[1] {
         0x01 => cdr_encoding::from_bytes::<T, LittleEndian>(&data[4..]),
         0x00 => cdr_encoding::from_bytes::<T, BigEndian>(&data[4..]),
         e => return Err(bad(format!("unknown CDR encapsulation 0x{e:02x}"))),
     };
-    r.map(|(v, _)| v)
-        .map_err(|e| bad(format!("not a valid message of the expected type ({e})")))
+    r.map(|(v, _)| v).map_err(|e| bad(format!("not a valid message of the expected type ({e})")))
 }
 
 /// Read the topics the track metrics need from a bag.
 pub fn read_bag(path: &Path) -> Result<BagRun, String> {
-    let mut run = BagRun {
-        files: bag_files(path)?,
-        ..Default::default()
-    };
+    let mut run = BagRun { files: bag_files(path)?, ..Default::default() };
     for f in run.files.clone() {
         let bytes = std::fs::read(&f).map_err(|e| format!("bag file {}: {e}", f.display()))?;
         if !bytes.starts_with(b"\x89MCAP") {
@@ -134,21 +116,15 @@ pub fn read_bag(path: &Path) -> Result<BagRun, String> {
                 f.display()
             ));
         }
-        let stream = mcap::MessageStream::new(&bytes)
-            .map_err(|e| format!("bag file {}: not a readable MCAP file ({e})", f.display()))?;
+        let stream = mcap::MessageStream::new(&bytes).map_err(|e| format!("bag file {}: not a readable MCAP file ({e})", f.display()))?;
         for msg in stream {
-            let msg =
-                msg.map_err(|e| format!("bag file {}: corrupt MCAP data ({e})", f.display()))?;
+            let msg = msg.map_err(|e| format!("bag file {}: corrupt MCAP data ({e})", f.display()))?;
             run.messages += 1;
             let topic = msg.channel.topic.as_str();
             match topic {
                 "/odom" => {
                     let o: m::Odometry = decode(topic, &msg.data)?;
-                    let (p, q, t) = (
-                        &o.pose.pose.position,
-                        &o.pose.pose.orientation,
-                        &o.twist.twist,
-                    );
+                    let (p, q, t) = (&o.pose.pose.position, &o.pose.pose.orientation, &o.twist.twist);
                     run.odom.insert(
                         step_of(&o.header.stamp),
                         OdomStep {
@@ -166,14 +142,7 @@ pub fn read_bag(path: &Path) -> Result<BagRun, String> {
                 }
                 "/joint_targets" => match decode::<m::JointTargets>(topic, &msg.data) {
                     Ok(j) => {
-                        run.inputs.insert(
-                            j.step,
-                            StepInput {
-                                vx: j.command_vx,
-                                wz: j.command_wz,
-                                policy: j.policy_name,
-                            },
-                        );
+                        run.inputs.insert(j.step, StepInput { vx: j.command_vx, wz: j.command_wz, policy: j.policy_name });
                     }
                     // Bags recorded before JointTargets said what the policy was given:
                     // scored from /odom and /cmd_vel alone (no replay).
@@ -191,16 +160,10 @@ pub fn read_bag(path: &Path) -> Result<BagRun, String> {
         }
     }
     if run.odom.is_empty() {
-        return Err(format!(
-            "bag {}: no /odom messages (record /odom to score a run)",
-            path.display()
-        ));
+        return Err(format!("bag {}: no /odom messages (record /odom to score a run)", path.display()));
     }
     if run.cmd_vel.is_empty() {
-        return Err(format!(
-            "bag {}: no /cmd_vel messages (record /cmd_vel to know the commanded speed)",
-            path.display()
-        ));
+        return Err(format!("bag {}: no /cmd_vel messages (record /cmd_vel to know the commanded speed)", path.display()));
     }
     Ok(run)
 }
@@ -218,19 +181,12 @@ impl BagRun {
     /// The commanded speed: every non-zero /cmd_vel must ask the same vx (the
     /// protocol drives at constant speed; the heading controller only sets wz).
     pub fn commanded_vx(&self) -> Result<f64, String> {
-        let vs: Vec<f64> = self
-            .cmd_vel
-            .iter()
-            .map(|c| c.1)
-            .filter(|v| *v != 0.0)
-            .collect();
+        let vs: Vec<f64> = self.cmd_vel.iter().map(|c| c.1).filter(|v| *v != 0.0).collect();
         let Some(&v) = vs.first() else {
             return Err("every /cmd_vel in the bag commands vx = 0: no run to score".into());
         };
         if let Some(w) = vs.iter().find(|w| (*w - v).abs() > 1e-6) {
-            return Err(format!(
-                "/cmd_vel asks vx {v} and {w}: `loco-eval bag` scores constant-speed runs"
-            ));
+            return Err(format!("/cmd_vel asks vx {v} and {w}: `loco-eval bag` scores constant-speed runs"));
         }
         Ok(v)
     }
@@ -246,12 +202,7 @@ impl BagRun {
                 .map(|(k, _)| *k)
                 .ok_or("no /joint_targets step was driven with a non-zero command".into());
         }
-        let t_cmd = self
-            .cmd_vel
-            .iter()
-            .find(|c| c.1 != 0.0 || c.2 != 0.0)
-            .map(|c| c.0)
-            .unwrap_or(0);
+        let t_cmd = self.cmd_vel.iter().find(|c| c.1 != 0.0 || c.2 != 0.0).map(|c| c.0).unwrap_or(0);
         self.odom
             .iter()
             .find(|(_, o)| o.log_time >= t_cmd)
@@ -271,41 +222,20 @@ impl BagRun {
         let last = if self.inputs.is_empty() {
             last_odom
         } else {
-            self.inputs
-                .iter()
-                .rev()
-                .find(|(_, i)| i.vx != 0.0 || i.wz != 0.0)
-                .map(|(k, _)| *k + 1)
-                .unwrap_or(s0)
-                .min(last_odom)
+            self.inputs.iter().rev().find(|(_, i)| i.vx != 0.0 || i.wz != 0.0).map(|(k, _)| *k + 1).unwrap_or(s0).min(last_odom)
         };
         let terrain = track.terrain();
         let end_x = track.end_x() as f64;
         let dt = POLICY_DT as f64;
-        let mut trial = Trial {
-            vx_cmd,
-            samples: vec![],
-            fell_at: None,
-            end_x,
-        };
+        let mut trial = Trial { vx_cmd, samples: vec![], fell_at: None, end_x };
         for k in s0 + 1..=last {
             let Some(o) = self.odom.get(&k) else {
-                return Err(format!(
-                    "/odom has no message for step {k} (sim time {:.2} s): the bag misses messages",
-                    k as f64 * dt
-                ));
+                return Err(format!("/odom has no message for step {k} (sim time {:.2} s): the bag misses messages", k as f64 * dt));
             };
             let t = (k - s0) as f64 * dt;
-            trial.samples.push(Sample {
-                t,
-                x: o.pos[0] as f64,
-                vx: o.vx as f64,
-                wz: o.wz as f64,
-            });
+            trial.samples.push(Sample { t, x: o.pos[0] as f64, vx: o.vx as f64, wz: o.wz as f64 });
             let ground = terrain.height_at(o.pos[0], o.pos[1]);
-            if loco_sim::pose_fallen(o.quat, o.pos[2], ground)
-                || !o.pos.iter().all(|v| v.is_finite())
-            {
+            if loco_sim::pose_fallen(o.quat, o.pos[2], ground) || !o.pos.iter().all(|v| v.is_finite()) {
                 trial.fell_at = Some(t);
                 break;
             }
@@ -313,29 +243,19 @@ impl BagRun {
                 break;
             }
         }
-        Ok(BagEpisode {
-            trial,
-            first_step: s0,
-            switches: self.switches,
-        })
+        Ok(BagEpisode { trial, first_step: s0, switches: self.switches })
     }
 
     /// The controller's inputs for steps 0..=last, in order, for an in-process replay.
     pub fn replay_inputs(&self, last: u64) -> Result<Vec<StepInput>, String> {
         if self.inputs.is_empty() {
             return Err(if self.legacy_targets {
-                "the bag's /joint_targets predate the command and policy fields: it cannot be replayed (its metrics can be scored without --replay)".into()
+                "the bag's /joint_targets predate the command and policy fields: it cannot be replayed (its metrics can be scored without --replay)"
+                    .into()
             } else {
                 "the bag has no /joint_targets: record it to replay the run in-process".into()
             });
         }
-        (0..=last)
-            .map(|k| {
-                self.inputs
-                    .get(&k)
-                    .cloned()
-                    .ok_or(format!("/joint_targets has no message for step {k}"))
-            })
-            .collect()
+        (0..=last).map(|k| self.inputs.get(&k).cloned().ok_or(format!("/joint_targets has no message for step {k}"))).collect()
     }
 }

@@ -21,10 +21,7 @@ use rayon::prelude::*;
 use serde_json::json;
 
 #[derive(Parser)]
-#[command(
-    name = "loco-eval",
-    about = "The paper's evaluations: velocity sweep, multi-terrain track, metrics from bags, full report"
-)]
+#[command(name = "loco-eval", about = "The paper's evaluations: velocity sweep, multi-terrain track, metrics from bags, full report")]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -149,10 +146,7 @@ fn abs(p: &Path) -> PathBuf {
 
 fn setup(c: &Common) -> Result<(Manifest, Arc<RobotModel>), String> {
     if let Some(t) = c.threads {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(t)
-            .build_global()
-            .ok();
+        rayon::ThreadPoolBuilder::new().num_threads(t).build_global().ok();
     }
     let manifest = Manifest::load(&abs(&c.manifest)).map_err(|e| e.to_string())?;
     let contract = Contract::current(&ActuatorConfig::default());
@@ -170,17 +164,8 @@ fn out_dir(c: &Common, default: &str) -> Result<PathBuf, String> {
 }
 
 fn bar(c: &Common, len: u64, prefix: &str) -> ProgressBar {
-    let b = if c.no_progress {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(len)
-    };
-    b.set_style(
-        ProgressStyle::with_template(
-            "{prefix} [{elapsed_precise} eta {eta_precise}] {bar:30} {percent}% {msg}",
-        )
-        .unwrap(),
-    );
+    let b = if c.no_progress { ProgressBar::hidden() } else { ProgressBar::new(len) };
+    b.set_style(ProgressStyle::with_template("{prefix} [{elapsed_precise} eta {eta_precise}] {bar:30} {percent}% {msg}").unwrap());
     b.set_prefix(prefix.to_string());
     b
 }
@@ -190,12 +175,8 @@ fn write(path: &Path, text: &str) -> Result<(), String> {
 }
 
 fn parse_terrain(s: &str) -> Result<TerrainClass, String> {
-    TerrainClass::from_name(s).ok_or_else(|| {
-        format!(
-            "unknown terrain '{s}': expected one of {}",
-            TerrainClass::ALL.map(|c| c.name()).join(", ")
-        )
-    })
+    TerrainClass::from_name(s)
+        .ok_or_else(|| format!("unknown terrain '{s}': expected one of {}", TerrainClass::ALL.map(|c| c.name()).join(", ")))
 }
 
 fn load_track(p: &Path) -> Result<Track, String> {
@@ -211,53 +192,24 @@ fn run_one_sweep(
     terrain: TerrainClass,
     c: &Common,
 ) -> Result<SweepResult, String> {
-    let entry = manifest
-        .get(policy)
-        .ok_or_else(|| {
-            format!(
-                "unknown policy '{policy}': the manifest has {}",
-                names(manifest)
-            )
-        })?
-        .clone();
-    let cfg = if c.quick {
-        SweepConfig::quick(terrain, c.seed)
-    } else {
-        SweepConfig::paper(terrain, c.seed)
-    };
+    let entry = manifest.get(policy).ok_or_else(|| format!("unknown policy '{policy}': the manifest has {}", names(manifest)))?.clone();
+    let cfg = if c.quick { SweepConfig::quick(terrain, c.seed) } else { SweepConfig::paper(terrain, c.seed) };
     let plan = plan_for(&entry, &cfg);
     // The work if nothing falls: distinct clamped commands x trials x steps.
     let total = (plan.pairs.len() * cfg.trials * cfg.steps) as u64;
     let b = bar(c, total, &format!("sweep {policy} on {}", terrain.name()));
-    let r = run_sweep(
-        model.clone(),
-        &entry,
-        &manifest.file_path(&entry),
-        &cfg,
-        &plan,
-        &|n| b.inc(n),
-    );
+    let r = run_sweep(model.clone(), &entry, &manifest.file_path(&entry), &cfg, &plan, &|n| b.inc(n));
     b.finish_and_clear();
     r
 }
 
 fn write_sweep(r: &SweepResult, dir: &Path) -> Result<PathBuf, String> {
     let stem = format!("sweep_{}_{}", r.config.terrain.name(), r.policy);
-    let mut csv = String::from(
-        "vx,wz,vx_given,wz_given,err_lin,err_ang,err_lin_of_mean,err_ang_of_mean,falls\n",
-    );
+    let mut csv = String::from("vx,wz,vx_given,wz_given,err_lin,err_ang,err_lin_of_mean,err_ang_of_mean,falls\n");
     for c in &r.commands {
         csv += &format!(
             "{},{},{},{},{:.5},{:.5},{:.5},{:.5},{}\n",
-            c.vx,
-            c.wz,
-            c.vx_given,
-            c.wz_given,
-            c.err_lin,
-            c.err_ang,
-            c.err_lin_of_mean,
-            c.err_ang_of_mean,
-            c.falls
+            c.vx, c.wz, c.vx_given, c.wz_given, c.err_lin, c.err_ang, c.err_lin_of_mean, c.err_ang_of_mean, c.falls
         );
     }
     write(&dir.join(format!("{stem}.csv")), &csv)?;
@@ -265,10 +217,7 @@ fn write_sweep(r: &SweepResult, dir: &Path) -> Result<PathBuf, String> {
     if let Err(e) = plot::sweep_heatmap(r, &png) {
         eprintln!("warning: heatmap skipped: {e}");
     }
-    write(
-        &dir.join(format!("{stem}.json")),
-        &sweep_summary(r).to_string(),
-    )?;
+    write(&dir.join(format!("{stem}.json")), &sweep_summary(r).to_string())?;
     Ok(png)
 }
 
@@ -312,11 +261,7 @@ fn sweep(a: SweepArgs) -> Result<(), String> {
 }
 
 fn names(m: &Manifest) -> String {
-    m.policies
-        .iter()
-        .map(|p| p.name.as_str())
-        .collect::<Vec<_>>()
-        .join(", ")
+    m.policies.iter().map(|p| p.name.as_str()).collect::<Vec<_>>().join(", ")
 }
 
 // ---------------------------------------------------------------- track
@@ -332,10 +277,7 @@ fn controller_of(manifest: &Manifest, name: &str) -> Result<Controller, String> 
     match name {
         "selector" => Ok(Controller::Selector),
         n if manifest.get(n).is_some() => Ok(Controller::Fixed(n.to_string())),
-        n => Err(format!(
-            "unknown controller '{n}': 'selector' or a policy of the manifest ({})",
-            names(manifest)
-        )),
+        n => Err(format!("unknown controller '{n}': 'selector' or a policy of the manifest ({})", names(manifest))),
     }
 }
 
@@ -349,83 +291,34 @@ fn run_track(
     c: &Common,
 ) -> Result<TrackResult, String> {
     let controller = controller_of(manifest, name)?;
-    let (speeds, trials) = if c.quick {
-        (vec![speeds[0]], 2)
-    } else {
-        (speeds.to_vec(), trials)
-    };
-    let jobs: Vec<(f64, usize)> = speeds
-        .iter()
-        .flat_map(|&v| (0..trials).map(move |k| (v, k)))
-        .collect();
+    let (speeds, trials) = if c.quick { (vec![speeds[0]], 2) } else { (speeds.to_vec(), trials) };
+    let jobs: Vec<(f64, usize)> = speeds.iter().flat_map(|&v| (0..trials).map(move |k| (v, k))).collect();
     let t0 = std::time::Instant::now();
     let b = bar(c, jobs.len() as u64, &format!("track {name}"));
     let results: Vec<(f64, usize, TrialMetrics, u32)> = jobs
         .par_iter()
         .map(|&(v, k)| {
             // Trial variety: a start offset of up to +-10 cm and +-0.1 rad per trial.
-            let u = |i: u64| {
-                ((((c.seed * 1000 + k as u64 * 7 + i) * 2654435761) % 1000) as f32 / 1000.0) - 0.5
-            };
-            let ep = run_episode(
-                model.clone(),
-                track,
-                manifest,
-                &controller,
-                v,
-                (0.2 * u(1), 0.2 * u(2)),
-                c.seed + k as u64,
-            )?;
+            let u = |i: u64| ((((c.seed * 1000 + k as u64 * 7 + i) * 2654435761) % 1000) as f32 / 1000.0) - 0.5;
+            let ep = run_episode(model.clone(), track, manifest, &controller, v, (0.2 * u(1), 0.2 * u(2)), c.seed + k as u64)?;
             b.inc(1);
-            Ok((
-                v,
-                k,
-                trial_metrics(&ep.trial, POLICY_DT as f64),
-                ep.switches,
-            ))
+            Ok((v, k, trial_metrics(&ep.trial, POLICY_DT as f64), ep.switches))
         })
         .collect::<Result<_, String>>()?;
     b.finish_and_clear();
-    let summaries = speeds
-        .iter()
-        .map(|&v| {
-            summarize(
-                v,
-                &results
-                    .iter()
-                    .filter(|r| r.0 == v)
-                    .map(|r| r.2)
-                    .collect::<Vec<_>>(),
-            )
-        })
-        .collect();
-    Ok(TrackResult {
-        controller: name.to_string(),
-        trials: results,
-        speeds: summaries,
-        wall_s: t0.elapsed().as_secs_f64(),
-    })
+    let summaries = speeds.iter().map(|&v| summarize(v, &results.iter().filter(|r| r.0 == v).map(|r| r.2).collect::<Vec<_>>())).collect();
+    Ok(TrackResult { controller: name.to_string(), trials: results, speeds: summaries, wall_s: t0.elapsed().as_secs_f64() })
 }
 
 fn write_track(r: &TrackResult, dir: &Path) -> Result<(), String> {
     let stem = format!("track_{}", r.controller);
-    let mut csv =
-        String::from("vx_cmd,trial,success,tracking_error,distance_m,fail_distance_m,switches\n");
+    let mut csv = String::from("vx_cmd,trial,success,tracking_error,distance_m,fail_distance_m,switches\n");
     for (v, k, m, sw) in &r.trials {
-        let fd = m
-            .fail_distance_m
-            .map(|d| format!("{d:.3}"))
-            .unwrap_or_default();
-        csv += &format!(
-            "{v},{k},{},{:.5},{:.3},{fd},{sw}\n",
-            m.success, m.tracking_error, m.distance_m
-        );
+        let fd = m.fail_distance_m.map(|d| format!("{d:.3}")).unwrap_or_default();
+        csv += &format!("{v},{k},{},{:.5},{:.3},{fd},{sw}\n", m.success, m.tracking_error, m.distance_m);
     }
     write(&dir.join(format!("{stem}.csv")), &csv)?;
-    write(
-        &dir.join(format!("{stem}.json")),
-        &track_summary(r).to_string(),
-    )?;
+    write(&dir.join(format!("{stem}.json")), &track_summary(r).to_string())?;
     Ok(())
 }
 
@@ -434,16 +327,8 @@ fn track_summary(r: &TrackResult) -> serde_json::Value {
 }
 
 fn track_plots(curves: &[(&str, &[SpeedSummary])], dir: &Path, stem: &str) {
-    let s = plot::success_vs_speed(
-        curves,
-        "multi-terrain track",
-        &dir.join(format!("{stem}_success.png")),
-    );
-    let e = plot::error_vs_speed(
-        curves,
-        "multi-terrain track",
-        &dir.join(format!("{stem}_tracking_error.png")),
-    );
+    let s = plot::success_vs_speed(curves, "multi-terrain track", &dir.join(format!("{stem}_success.png")));
+    let e = plot::error_vs_speed(curves, "multi-terrain track", &dir.join(format!("{stem}_tracking_error.png")));
     for err in [s, e].into_iter().filter_map(Result::err) {
         eprintln!("warning: plot skipped: {err}");
     }
@@ -455,22 +340,10 @@ fn track(a: TrackArgs) -> Result<(), String> {
     if a.speeds.is_empty() {
         return Err("--speeds is empty".into());
     }
-    let r = run_track(
-        &model,
-        &track,
-        &manifest,
-        &a.controller,
-        &a.speeds,
-        a.trials,
-        &a.common,
-    )?;
+    let r = run_track(&model, &track, &manifest, &a.controller, &a.speeds, a.trials, &a.common)?;
     let dir = out_dir(&a.common, "results")?;
     write_track(&r, &dir)?;
-    track_plots(
-        &[(r.controller.as_str(), &r.speeds)],
-        &dir,
-        &format!("track_{}", r.controller),
-    );
+    track_plots(&[(r.controller.as_str(), &r.speeds)], &dir, &format!("track_{}", r.controller));
     let s = json!({"track": a.track, "controller": a.controller, "speeds": r.speeds, "wall_s": r.wall_s});
     if a.common.json {
         println!("{s}");
@@ -526,15 +399,7 @@ fn bag(a: BagArgs) -> Result<(), String> {
         let (manifest, model) = setup(&a.common)?;
         let last = ep.first_step + ep.trial.samples.len() as u64 - 1;
         let inputs = run.replay_inputs(last)?;
-        let r = replay_episode(
-            model,
-            &track,
-            &manifest,
-            &inputs,
-            ep.first_step as usize,
-            ep.trial.vx_cmd,
-            a.sim_seed,
-        )?;
+        let r = replay_episode(model, &track, &manifest, &inputs, ep.first_step as usize, ep.trial.vx_cmd, a.sim_seed)?;
         let rm = trial_metrics(&r.trial, POLICY_DT as f64);
         out["in_process"] = json!(rm);
         out["max_rel_diff"] = json!(max_rel_diff(&m, &rm));
@@ -575,32 +440,18 @@ fn report_cmd(a: ReportArgs) -> Result<(), String> {
     let speeds = [0.5, 1.0, 1.5, 2.0, 2.5];
     let mut tracks = Vec::new();
     for name in &plan.track_controllers {
-        let r = run_track(
-            &model, &track, &manifest, name, &speeds, a.trials, &a.common,
-        )?;
+        let r = run_track(&model, &track, &manifest, name, &speeds, a.trials, &a.common)?;
         write_track(&r, &dir)?;
         eprintln!("track {name}: {:.0} s", r.wall_s);
         tracks.push(r);
     }
-    let curves: Vec<(&str, &[SpeedSummary])> = tracks
-        .iter()
-        .map(|t| (t.controller.as_str(), t.speeds.as_slice()))
-        .collect();
+    let curves: Vec<(&str, &[SpeedSummary])> = tracks.iter().map(|t| (t.controller.as_str(), t.speeds.as_slice())).collect();
     track_plots(&curves, &dir, "track");
     let wall = t0.elapsed().as_secs_f64();
     // As a user types it (the binary's name, not the path it was started from).
-    let cmdline = std::iter::once("loco-eval".to_string())
-        .chain(std::env::args().skip(1))
-        .collect::<Vec<_>>()
-        .join(" ");
-    let tracks_view: Vec<report::TrackView> = tracks
-        .iter()
-        .map(|t| report::TrackView {
-            controller: &t.controller,
-            speeds: &t.speeds,
-            wall_s: t.wall_s,
-        })
-        .collect();
+    let cmdline = std::iter::once("loco-eval".to_string()).chain(std::env::args().skip(1)).collect::<Vec<_>>().join(" ");
+    let tracks_view: Vec<report::TrackView> =
+        tracks.iter().map(|t| report::TrackView { controller: &t.controller, speeds: &t.speeds, wall_s: t.wall_s }).collect();
     let md = report::markdown(
         &manifest,
         &plan,
@@ -628,12 +479,7 @@ fn report_cmd(a: ReportArgs) -> Result<(), String> {
     if a.common.json {
         println!("{summary}");
     } else {
-        println!(
-            "wrote {} and {} in {:.1} min",
-            md_path.display(),
-            dir.display(),
-            wall / 60.0
-        );
+        println!("wrote {} and {} in {:.1} min", md_path.display(), dir.display(), wall / 60.0);
     }
     Ok(())
 }

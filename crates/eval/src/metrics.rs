@@ -40,34 +40,21 @@ pub struct TrialMetrics {
 /// as full command errors").
 pub fn trial_metrics(tr: &Trial, dt: f64) -> TrialMetrics {
     let Some(first) = tr.samples.first() else {
-        return TrialMetrics {
-            success: false,
-            tracking_error: tr.vx_cmd.abs(),
-            distance_m: 0.0,
-            fail_distance_m: Some(0.0),
-        };
+        return TrialMetrics { success: false, tracking_error: tr.vx_cmd.abs(), distance_m: 0.0, fail_distance_m: Some(0.0) };
     };
     let last = tr.samples.last().unwrap();
     let distance = last.x - first.x;
     let reached = last.x >= tr.end_x;
     let success = tr.fell_at.is_none() && reached;
-    let nominal_steps = if tr.vx_cmd.abs() > 1e-9 {
-        ((tr.end_x - first.x) / tr.vx_cmd.abs() / dt).round() as usize
-    } else {
-        tr.samples.len()
-    };
+    let nominal_steps =
+        if tr.vx_cmd.abs() > 1e-9 { ((tr.end_x - first.x) / tr.vx_cmd.abs() / dt).round() as usize } else { tr.samples.len() };
     let mut err_sum: f64 = tr.samples.iter().map(|s| (tr.vx_cmd - s.vx).abs()).sum();
     let mut n = tr.samples.len();
     if tr.fell_at.is_some() && nominal_steps > n {
         err_sum += (nominal_steps - n) as f64 * tr.vx_cmd.abs();
         n = nominal_steps;
     }
-    TrialMetrics {
-        success,
-        tracking_error: err_sum / n.max(1) as f64,
-        distance_m: distance,
-        fail_distance_m: tr.fell_at.map(|_| distance),
-    }
+    TrialMetrics { success, tracking_error: err_sum / n.max(1) as f64, distance_m: distance, fail_distance_m: tr.fell_at.map(|_| distance) }
 }
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
@@ -87,10 +74,7 @@ pub struct SpeedSummary {
 fn mean_std(x: &[f64]) -> (f64, f64) {
     let n = x.len().max(1) as f64;
     let mean = x.iter().sum::<f64>() / n;
-    (
-        mean,
-        (x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt(),
-    )
+    (mean, (x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt())
 }
 
 pub fn summarize(vx_cmd: f64, m: &[TrialMetrics]) -> SpeedSummary {
@@ -133,20 +117,8 @@ mod tests {
     fn run(vx_cmd: f64, vx: f64, steps: usize, fall_after: Option<usize>, end_x: f64) -> Trial {
         let dt = 0.02;
         let n = fall_after.unwrap_or(steps);
-        let samples = (0..n)
-            .map(|k| Sample {
-                t: k as f64 * dt,
-                x: k as f64 * dt * vx,
-                vx,
-                wz: 0.0,
-            })
-            .collect();
-        Trial {
-            vx_cmd,
-            samples,
-            fell_at: fall_after.map(|k| k as f64 * dt),
-            end_x,
-        }
+        let samples = (0..n).map(|k| Sample { t: k as f64 * dt, x: k as f64 * dt * vx, vx, wz: 0.0 }).collect();
+        Trial { vx_cmd, samples, fell_at: fall_after.map(|k| k as f64 * dt), end_x }
     }
 
     #[test]
@@ -164,11 +136,7 @@ mod tests {
         // error = (0 * 100 + 1.0 * 400) / 500 = 0.8.
         let m = trial_metrics(&run(1.0, 1.0, 500, Some(100), 10.0), 0.02);
         assert!(!m.success);
-        assert!(
-            (m.tracking_error - 0.8).abs() < 1e-9,
-            "{}",
-            m.tracking_error
-        );
+        assert!((m.tracking_error - 0.8).abs() < 1e-9, "{}", m.tracking_error);
         assert!((m.fail_distance_m.unwrap() - 1.98).abs() < 1e-9);
         // Not reaching the end without falling (timeout) is no success either.
         assert!(!trial_metrics(&run(1.0, 0.5, 300, None, 10.0), 0.02).success);
@@ -176,28 +144,12 @@ mod tests {
 
     #[test]
     fn summary_and_sweep_thresholds() {
-        let a = TrialMetrics {
-            success: true,
-            tracking_error: 0.1,
-            distance_m: 10.0,
-            fail_distance_m: None,
-        };
-        let b = TrialMetrics {
-            success: false,
-            tracking_error: 0.5,
-            distance_m: 4.0,
-            fail_distance_m: Some(4.0),
-        };
+        let a = TrialMetrics { success: true, tracking_error: 0.1, distance_m: 10.0, fail_distance_m: None };
+        let b = TrialMetrics { success: false, tracking_error: 0.5, distance_m: 4.0, fail_distance_m: Some(4.0) };
         let s = summarize(1.0, &[a, b]);
         assert_eq!((s.trials, s.success_rate), (2, 0.5));
-        assert!(
-            (s.tracking_error_mean - 0.3).abs() < 1e-12
-                && (s.tracking_error_std - 0.2).abs() < 1e-12
-        );
-        assert_eq!(
-            (s.fail_distance_mean_m, s.fail_distance_std_m),
-            (Some(4.0), Some(0.0))
-        );
+        assert!((s.tracking_error_mean - 0.3).abs() < 1e-12 && (s.tracking_error_std - 0.2).abs() < 1e-12);
+        assert_eq!((s.fail_distance_mean_m, s.fail_distance_std_m), (Some(4.0), Some(0.0)));
         assert!((s.distance_mean_m - 7.0).abs() < 1e-12 && (s.distance_std_m - 3.0).abs() < 1e-12);
         let e = [(0.1, 0.2), (0.3, 0.3), (0.6, 0.2), (0.2, 0.29)];
         // delta 0.25: linear 2 of 4, angular 2 of 4; delta 0.5: linear 3, angular 4.

@@ -28,11 +28,7 @@ pub fn sweep_heatmap(r: &SweepResult, out: &Path) -> Result<(), String> {
     let root = BitMapBackend::new(out, (720, 640)).into_drawing_area();
     root.fill(&WHITE).map_err(e)?;
     let grid = r.config.grid();
-    let h = if grid.len() > 1 {
-        0.5 * (grid[1] - grid[0])
-    } else {
-        0.5
-    };
+    let h = if grid.len() > 1 { 0.5 * (grid[1] - grid[0]) } else { 0.5 };
     let lim = r.config.limit + h;
     let s = &r.shares[0];
     let mut c = ChartBuilder::on(&root)
@@ -53,33 +49,17 @@ pub fn sweep_heatmap(r: &SweepResult, out: &Path) -> Result<(), String> {
         .y_label_area_size(50)
         .build_cartesian_2d(-lim..lim, -lim..lim)
         .map_err(e)?;
-    c.configure_mesh()
-        .x_desc("vx command (m/s)")
-        .y_desc("wz command (rad/s)")
-        .disable_mesh()
-        .draw()
-        .map_err(e)?;
+    c.configure_mesh().x_desc("vx command (m/s)").y_desc("wz command (rad/s)").disable_mesh().draw().map_err(e)?;
     c.draw_series(r.commands.iter().map(|cmd| {
         let v = 0.5 * (cmd.err_lin + cmd.err_ang);
-        Rectangle::new(
-            [(cmd.vx - h, cmd.wz - h), (cmd.vx + h, cmd.wz + h)],
-            heat(v, 2.0).filled(),
-        )
+        Rectangle::new([(cmd.vx - h, cmd.wz - h), (cmd.vx + h, cmd.wz + h)], heat(v, 2.0).filled())
     }))
     .map_err(e)?;
     c.draw_series(
         r.commands
             .iter()
             .filter(|cmd| cmd.err_lin < s.delta && cmd.err_ang < s.delta)
-            .map(|cmd| {
-                Rectangle::new(
-                    [
-                        (cmd.vx - h * 0.9, cmd.wz - h * 0.9),
-                        (cmd.vx + h * 0.9, cmd.wz + h * 0.9),
-                    ],
-                    BLUE.stroke_width(1),
-                )
-            }),
+            .map(|cmd| Rectangle::new([(cmd.vx - h * 0.9, cmd.wz - h * 0.9), (cmd.vx + h * 0.9, cmd.wz + h * 0.9)], BLUE.stroke_width(1))),
     )
     .map_err(e)?;
     root.present().map_err(e)
@@ -88,12 +68,7 @@ pub fn sweep_heatmap(r: &SweepResult, out: &Path) -> Result<(), String> {
 /// One line per controller: `(label, per-speed summaries)`.
 pub type Curves<'a> = [(&'a str, &'a [SpeedSummary])];
 
-const PALETTE: [RGBColor; 4] = [
-    RGBColor(30, 100, 200),
-    RGBColor(220, 80, 30),
-    RGBColor(40, 160, 70),
-    RGBColor(120, 60, 160),
-];
+const PALETTE: [RGBColor; 4] = [RGBColor(30, 100, 200), RGBColor(220, 80, 30), RGBColor(40, 160, 70), RGBColor(120, 60, 160)];
 
 fn speed_range(curves: &Curves) -> (f64, f64) {
     let vs = curves.iter().flat_map(|(_, s)| s.iter().map(|x| x.vx_cmd));
@@ -118,29 +93,17 @@ pub fn success_vs_speed(curves: &Curves, title: &str, out: &Path) -> Result<(), 
         .y_label_area_size(50)
         .build_cartesian_2d(x0..x1, 0.0..105.0)
         .map_err(e)?;
-    c.configure_mesh()
-        .x_desc("commanded vx (m/s)")
-        .y_desc("success (%)")
-        .draw()
-        .map_err(e)?;
+    c.configure_mesh().x_desc("commanded vx (m/s)").y_desc("success (%)").draw().map_err(e)?;
     for (i, (label, s)) in curves.iter().enumerate() {
         let col = PALETTE[i % PALETTE.len()];
-        let pts: Vec<(f64, f64)> = s
-            .iter()
-            .map(|x| (x.vx_cmd, 100.0 * x.success_rate))
-            .collect();
+        let pts: Vec<(f64, f64)> = s.iter().map(|x| (x.vx_cmd, 100.0 * x.success_rate)).collect();
         c.draw_series(LineSeries::new(pts.clone(), col.stroke_width(2)))
             .map_err(e)?
             .label(*label)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], col.stroke_width(2)));
-        c.draw_series(pts.into_iter().map(|p| Circle::new(p, 4, col.filled())))
-            .map_err(e)?;
+        c.draw_series(pts.into_iter().map(|p| Circle::new(p, 4, col.filled()))).map_err(e)?;
     }
-    c.configure_series_labels()
-        .border_style(BLACK)
-        .background_style(WHITE)
-        .draw()
-        .map_err(e)?;
+    c.configure_series_labels().border_style(BLACK).background_style(WHITE).draw().map_err(e)?;
     root.present().map_err(e)
 }
 
@@ -150,13 +113,7 @@ pub fn error_vs_speed(curves: &Curves, title: &str, out: &Path) -> Result<(), St
     let root = BitMapBackend::new(out, (720, 480)).into_drawing_area();
     root.fill(&WHITE).map_err(e)?;
     let (x0, x1) = speed_range(curves);
-    let ymax = curves
-        .iter()
-        .flat_map(|(_, s)| {
-            s.iter()
-                .map(|x| x.tracking_error_mean + x.tracking_error_std)
-        })
-        .fold(0.1, f64::max);
+    let ymax = curves.iter().flat_map(|(_, s)| s.iter().map(|x| x.tracking_error_mean + x.tracking_error_std)).fold(0.1, f64::max);
     let mut c = ChartBuilder::on(&root)
         .caption(format!("{title}: tracking error"), ("sans-serif", 18))
         .margin(10)
@@ -164,40 +121,22 @@ pub fn error_vs_speed(curves: &Curves, title: &str, out: &Path) -> Result<(), St
         .y_label_area_size(50)
         .build_cartesian_2d(x0..x1, 0.0..ymax * 1.1)
         .map_err(e)?;
-    c.configure_mesh()
-        .x_desc("commanded vx (m/s)")
-        .y_desc("mean |vx error| (m/s)")
-        .draw()
-        .map_err(e)?;
+    c.configure_mesh().x_desc("commanded vx (m/s)").y_desc("mean |vx error| (m/s)").draw().map_err(e)?;
     for (i, (label, s)) in curves.iter().enumerate() {
         let col = PALETTE[i % PALETTE.len()];
         // Offset the controllers a little so error bars do not overlap.
         let dx = 0.04 * i as f64;
-        let pts: Vec<(f64, f64)> = s
-            .iter()
-            .map(|x| (x.vx_cmd + dx, x.tracking_error_mean))
-            .collect();
+        let pts: Vec<(f64, f64)> = s.iter().map(|x| (x.vx_cmd + dx, x.tracking_error_mean)).collect();
         c.draw_series(LineSeries::new(pts, col.stroke_width(2)))
             .map_err(e)?
             .label(*label)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], col.stroke_width(2)));
         c.draw_series(s.iter().map(|x| {
             let m = x.tracking_error_mean;
-            ErrorBar::new_vertical(
-                x.vx_cmd + dx,
-                (m - x.tracking_error_std).max(0.0),
-                m,
-                m + x.tracking_error_std,
-                col.filled(),
-                8,
-            )
+            ErrorBar::new_vertical(x.vx_cmd + dx, (m - x.tracking_error_std).max(0.0), m, m + x.tracking_error_std, col.filled(), 8)
         }))
         .map_err(e)?;
     }
-    c.configure_series_labels()
-        .border_style(BLACK)
-        .background_style(WHITE)
-        .draw()
-        .map_err(e)?;
+    c.configure_series_labels().border_style(BLACK).background_style(WHITE).draw().map_err(e)?;
     root.present().map_err(e)
 }

@@ -31,41 +31,16 @@ pub struct PaperTrackRow {
 }
 
 const fn row(success: f64, e: f64, es: f64, d: f64, ds: f64, f: f64, fs: f64) -> PaperTrackRow {
-    PaperTrackRow {
-        success,
-        error: (e, es),
-        distance: (d, ds),
-        fail_distance: (f, fs),
-    }
+    PaperTrackRow { success, error: (e, es), distance: (d, ds), fail_distance: (f, fs) }
 }
 
 /// (speed, generalist, specialized) of the paper's multi-terrain Table.
 pub const PAPER_TRACK: [(f64, PaperTrackRow, PaperTrackRow); 5] = [
-    (
-        0.5,
-        row(76.0, 0.165, 0.194, 53.14, 12.71, 31.43, 7.28),
-        row(96.0, 0.053, 0.091, 58.58, 6.95, 24.53, 0.0),
-    ),
-    (
-        1.0,
-        row(92.0, 0.123, 0.259, 58.55, 4.91, 41.92, 0.15),
-        row(88.0, 0.167, 0.307, 54.94, 13.71, 17.83, 0.0),
-    ),
-    (
-        1.5,
-        row(96.0, 0.126, 0.281, 58.53, 7.19, 23.31, 0.0),
-        row(84.0, 0.301, 0.523, 54.62, 12.32, 26.80, 1.09),
-    ),
-    (
-        2.0,
-        row(40.0, 1.256, 0.912, 55.42, 7.10, 54.91, 3.27),
-        row(76.0, 0.561, 0.809, 54.55, 11.44, 41.44, 8.94),
-    ),
-    (
-        2.5,
-        row(4.0, 2.411, 0.436, 42.89, 13.44, 45.48, 11.04),
-        row(44.0, 1.469, 1.163, 39.43, 22.69, 46.69, 17.56),
-    ),
+    (0.5, row(76.0, 0.165, 0.194, 53.14, 12.71, 31.43, 7.28), row(96.0, 0.053, 0.091, 58.58, 6.95, 24.53, 0.0)),
+    (1.0, row(92.0, 0.123, 0.259, 58.55, 4.91, 41.92, 0.15), row(88.0, 0.167, 0.307, 54.94, 13.71, 17.83, 0.0)),
+    (1.5, row(96.0, 0.126, 0.281, 58.53, 7.19, 23.31, 0.0), row(84.0, 0.301, 0.523, 54.62, 12.32, 26.80, 1.09)),
+    (2.0, row(40.0, 1.256, 0.912, 55.42, 7.10, 54.91, 3.27), row(76.0, 0.561, 0.809, 54.55, 11.44, 41.44, 8.94)),
+    (2.5, row(4.0, 2.411, 0.436, 42.89, 13.44, 45.48, 11.04), row(44.0, 1.469, 1.163, 39.43, 22.69, 46.69, 17.56)),
 ];
 
 /// What the report runs for a manifest.
@@ -81,16 +56,9 @@ pub struct ReportPlan {
 }
 
 pub fn plan(manifest: &Manifest) -> ReportPlan {
-    let generalist = manifest
-        .policies
-        .iter()
-        .find(|p| p.terrain == "all")
-        .map(|p| p.name.clone());
-    let specialists: Vec<(String, TerrainClass)> = manifest
-        .policies
-        .iter()
-        .filter_map(|p| TerrainClass::from_name(&p.terrain).map(|c| (p.name.clone(), c)))
-        .collect();
+    let generalist = manifest.policies.iter().find(|p| p.terrain == "all").map(|p| p.name.clone());
+    let specialists: Vec<(String, TerrainClass)> =
+        manifest.policies.iter().filter_map(|p| TerrainClass::from_name(&p.terrain).map(|c| (p.name.clone(), c))).collect();
     let mut sweeps = Vec::new();
     for c in TerrainClass::ALL {
         for (name, _) in specialists.iter().filter(|(_, sc)| *sc == c) {
@@ -109,20 +77,12 @@ pub fn plan(manifest: &Manifest) -> ReportPlan {
     match &generalist {
         Some(g) => track_controllers.push(g.clone()),
         None => {
-            if let Some(d) = manifest
-                .default_policy
-                .clone()
-                .or_else(|| manifest.policies.first().map(|p| p.name.clone()))
-            {
+            if let Some(d) = manifest.default_policy.clone().or_else(|| manifest.policies.first().map(|p| p.name.clone())) {
                 track_controllers.push(d);
             }
         }
     }
-    ReportPlan {
-        sweeps,
-        track_controllers,
-        generalist,
-    }
+    ReportPlan { sweeps, track_controllers, generalist }
 }
 
 pub struct TrackView<'a> {
@@ -155,13 +115,7 @@ fn rel_link(markdown: &Path, out_dir: &Path, file: &str) -> String {
     }
 }
 
-pub fn markdown(
-    manifest: &Manifest,
-    plan: &ReportPlan,
-    sweeps: &[SweepResult],
-    tracks: &[TrackView],
-    info: &RunInfo,
-) -> String {
+pub fn markdown(manifest: &Manifest, plan: &ReportPlan, sweeps: &[SweepResult], tracks: &[TrackView], info: &RunInfo) -> String {
     let mut s = String::new();
     s += "# Results: the paper's two evaluations on the shipped policies\n\n";
     s += "Written by `loco-eval report` (do not edit by hand; rerun it). Command:\n\n";
@@ -193,30 +147,16 @@ pub fn markdown(
     }
 
     s += "\n## 1. Velocity sweep per terrain (paper: Tracking Performance of Locomotion Policies)\n\n";
-    let (g, t, w, sv) = sweeps
-        .first()
-        .map(|r| {
-            (
-                r.config.grid_n,
-                r.config.trials,
-                r.config.warmup,
-                r.config.steps,
-            )
-        })
-        .unwrap_or((41, 5, 50, 900));
+    let (g, t, w, sv) =
+        sweeps.first().map(|r| (r.config.grid_n, r.config.trials, r.config.warmup, r.config.steps)).unwrap_or((41, 5, 50, 900));
     s += &format!(
         "vx, wz in [-5, 5] on a {g} x {g} grid, {t} trials x {sv} steps per command, first {w} discarded. A command counts as tracked on an axis when its mean per-step |error| is under delta; a cell is the mean of the linear and the angular share (the paper's Table note). The paper does not say whether its error is per step or of the mean velocity; the second (what our curriculum thresholds) ignores the within-stride swing of the base velocity and is given beside. The policy is given the command clamped to its trained range, as the controller node does; the error is against the command asked.\n\n"
     );
     s += "| terrain | model | delta 0.25 | delta 0.50 | linear / angular at 0.25 | error of the mean velocity: 0.25 / 0.50 | paper 0.25 | paper 0.50 | falls | heatmap |\n|---|---|---|---|---|---|---|---|---|---|\n";
     for r in sweeps {
         let is_gen = plan.generalist.as_deref() == Some(r.policy.as_str());
-        let paper = PAPER_SWEEP
-            .iter()
-            .find(|p| p.0 == r.config.terrain)
-            .map(|p| if is_gen { p.1 } else { p.2 });
-        let (p25, p50) = paper
-            .map(|p| (format!("{:.1}%", p[0]), format!("{:.1}%", p[1])))
-            .unwrap_or(("-".into(), "-".into()));
+        let paper = PAPER_SWEEP.iter().find(|p| p.0 == r.config.terrain).map(|p| if is_gen { p.1 } else { p.2 });
+        let (p25, p50) = paper.map(|p| (format!("{:.1}%", p[0]), format!("{:.1}%", p[1]))).unwrap_or(("-".into(), "-".into()));
         let stem = format!("sweep_{}_{}", r.config.terrain.name(), r.policy);
         s += &format!(
             "| {} | {} ({}) | {} | {} | {} / {} | {} / {} | {} | {} | {:.1}% of rollouts | [png]({}) |\n",
@@ -237,9 +177,7 @@ pub fn markdown(
     }
     s += "\nThe share of the [-5, 5]^2 grid a policy can track is bounded by its trained range: a policy trained on |vx| <= 2.75 cannot track vx = 5 (error >= 2.25 m/s), so the sweep measures the curriculum's reach as much as the tracking inside it.\n";
     s += "\n### The same sweeps inside the curriculum space and the trained range\n\n";
-    let outside = sweeps
-        .first()
-        .and_then(|r| Some((r.regions.first()?.commands, r.regions.get(1)?.commands)));
+    let outside = sweeps.first().and_then(|r| Some((r.regions.first()?.commands, r.regions.get(1)?.commands)));
     if let Some((all, inner)) = outside {
         s += &format!(
             "The paper's 66-90% cannot be compared with the full [-5, 5]^2 grid: {:.1}% of its commands ({} of {}: |vx| or |wz| > 3) lie outside the [-3, 3]^2 space of the training curriculum (Algorithm 1), where no policy was ever asked to walk. Below, the same commands scored inside [-3, 3]^2 and inside each policy's own trained range (its manifest `vx_range` x `wz_range`), linear and angular shares apart (mean per-step error).\n\n",
@@ -278,37 +216,21 @@ pub fn markdown(
         info.trials
     );
     s += "| vx (m/s) | controller | success | tracking error (m/s) | total distance (m) | fail distance (m) | paper success | paper error | paper distance | paper fail distance |\n|---|---|---|---|---|---|---|---|---|---|\n";
-    let speeds: Vec<f64> = tracks
-        .first()
-        .map(|t| t.speeds.iter().map(|x| x.vx_cmd).collect())
-        .unwrap_or_default();
+    let speeds: Vec<f64> = tracks.first().map(|t| t.speeds.iter().map(|x| x.vx_cmd).collect()).unwrap_or_default();
     for v in speeds {
         for t in tracks {
             let Some(x) = t.speeds.iter().find(|x| x.vx_cmd == v) else {
                 continue;
             };
             let is_gen = plan.generalist.as_deref() == Some(t.controller);
-            let paper = PAPER_TRACK
-                .iter()
-                .find(|p| (p.0 - v).abs() < 1e-9)
-                .map(|p| if is_gen { p.1 } else { p.2 });
+            let paper = PAPER_TRACK.iter().find(|p| (p.0 - v).abs() < 1e-9).map(|p| if is_gen { p.1 } else { p.2 });
             // The paper's rows are "Specialized" (the selector) and "Generalist";
             // a lone default policy has no paper row.
-            let paper = if t.controller == "selector" || is_gen {
-                paper
-            } else {
-                None
-            };
+            let paper = if t.controller == "selector" || is_gen { paper } else { None };
             let pcols = match paper {
                 Some(p) => format!(
                     "{}% | {:.3} +- {:.3} | {:.2} +- {:.2} | {:.2} +- {:.2}",
-                    p.success,
-                    p.error.0,
-                    p.error.1,
-                    p.distance.0,
-                    p.distance.1,
-                    p.fail_distance.0,
-                    p.fail_distance.1
+                    p.success, p.error.0, p.error.1, p.distance.0, p.distance.1, p.fail_distance.0, p.fail_distance.1
                 ),
                 None => "- | - | - | -".into(),
             };
@@ -320,9 +242,7 @@ pub fn markdown(
                 x.tracking_error_std,
                 x.distance_mean_m,
                 x.distance_std_m,
-                x.fail_distance_mean_m
-                    .map(|d| format!("{d:.2} +- {:.2}", x.fail_distance_std_m.unwrap_or(0.0)))
-                    .unwrap_or("-".into()),
+                x.fail_distance_mean_m.map(|d| format!("{d:.2} +- {:.2}", x.fail_distance_std_m.unwrap_or(0.0))).unwrap_or("-".into()),
             );
         }
     }
@@ -330,18 +250,11 @@ pub fn markdown(
         .iter()
         .map(|t| {
             let n: usize = t.speeds.iter().map(|x| x.trials).sum();
-            let ok: f64 = t
-                .speeds
-                .iter()
-                .map(|x| x.success_rate * x.trials as f64)
-                .sum();
+            let ok: f64 = t.speeds.iter().map(|x| x.success_rate * x.trials as f64).sum();
             format!("{} {:.1}%", t.controller, 100.0 * ok / n.max(1) as f64)
         })
         .collect();
-    s += &format!(
-        "\nSuccess over all trials: {} (paper: specialized 77.6%, generalist 61.6%).\n\n",
-        total.join(", ")
-    );
+    s += &format!("\nSuccess over all trials: {} (paper: specialized 77.6%, generalist 61.6%).\n\n", total.join(", "));
     s += &format!(
         "![success]({}) ![tracking error]({})\n",
         rel_link(info.markdown, info.out_dir, "track_success.png"),
@@ -359,12 +272,7 @@ mod tests {
     fn manifest(entries: &[(&str, &str)]) -> Manifest {
         let mut m = Manifest::default();
         for (name, terrain) in entries {
-            m.policies
-                .push(Contract::current(&ActuatorConfig::default()).entry(
-                    name,
-                    terrain,
-                    &format!("{name}.onnx"),
-                ));
+            m.policies.push(Contract::current(&ActuatorConfig::default()).entry(name, terrain, &format!("{name}.onnx")));
         }
         m.default_policy = entries.first().map(|e| e.0.to_string());
         m
@@ -373,27 +281,14 @@ mod tests {
     #[test]
     fn specialists_only_compare_the_selector_with_the_default_policy() {
         let p = plan(&manifest(&[("flat", "flat"), ("flat_oil", "flat_oil")]));
-        assert_eq!(
-            p.sweeps,
-            vec![
-                ("flat".into(), TerrainClass::Flat),
-                ("flat_oil".into(), TerrainClass::FlatOil)
-            ]
-        );
-        assert_eq!(
-            p.track_controllers,
-            vec!["selector".to_string(), "flat".into()]
-        );
+        assert_eq!(p.sweeps, vec![("flat".into(), TerrainClass::Flat), ("flat_oil".into(), TerrainClass::FlatOil)]);
+        assert_eq!(p.track_controllers, vec!["selector".to_string(), "flat".into()]);
         assert_eq!(p.generalist, None);
     }
 
     #[test]
     fn a_generalist_is_swept_wherever_a_specialist_is() {
-        let p = plan(&manifest(&[
-            ("generalist", "all"),
-            ("flat", "flat"),
-            ("boxes", "boxes"),
-        ]));
+        let p = plan(&manifest(&[("generalist", "all"), ("flat", "flat"), ("boxes", "boxes")]));
         assert_eq!(
             p.sweeps,
             vec![
@@ -403,9 +298,6 @@ mod tests {
                 ("generalist".into(), TerrainClass::Boxes)
             ]
         );
-        assert_eq!(
-            p.track_controllers,
-            vec!["selector".to_string(), "generalist".into()]
-        );
+        assert_eq!(p.track_controllers, vec!["selector".to_string(), "generalist".into()]);
     }
 }

@@ -16,9 +16,7 @@
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
-use loco_policy::{
-    ActionMapping, Command, OnnxPolicy, PolicyEntry, PolicyStep, ProprioFrame, OBS_DIM,
-};
+use loco_policy::{ActionMapping, Command, OnnxPolicy, PolicyEntry, PolicyStep, ProprioFrame, OBS_DIM};
 use loco_sim::spec::{NUM_JOINTS, POLICY_DT};
 use loco_sim::{EnvConfig, RobotModel, Scenario, SimEnv, Terrain, TerrainClass, TerrainParams};
 use rand::SeedableRng;
@@ -48,27 +46,11 @@ pub struct SweepConfig {
 impl SweepConfig {
     /// The paper's protocol.
     pub fn paper(terrain: TerrainClass, seed: u64) -> Self {
-        Self {
-            terrain,
-            grid_n: 41,
-            limit: 5.0,
-            trials: 5,
-            steps: 900,
-            warmup: 50,
-            seed,
-        }
+        Self { terrain, grid_n: 41, limit: 5.0, trials: 5, steps: 900, warmup: 50, seed }
     }
     /// A 5 x 5 grid, one trial of 150 steps (tests, CI).
     pub fn quick(terrain: TerrainClass, seed: u64) -> Self {
-        Self {
-            terrain,
-            grid_n: 5,
-            limit: 5.0,
-            trials: 1,
-            steps: 150,
-            warmup: 50,
-            seed,
-        }
+        Self { terrain, grid_n: 5, limit: 5.0, trials: 1, steps: 150, warmup: 50, seed }
     }
     pub fn grid(&self) -> Vec<f64> {
         grid_values(self.grid_n, self.limit)
@@ -80,9 +62,7 @@ pub fn grid_values(n: usize, limit: f64) -> Vec<f64> {
     if n < 2 {
         return vec![0.0; n];
     }
-    (0..n)
-        .map(|i| -limit + 2.0 * limit * i as f64 / (n - 1) as f64)
-        .collect()
+    (0..n).map(|i| -limit + 2.0 * limit * i as f64 / (n - 1) as f64).collect()
 }
 
 /// The distinct policy inputs a grid needs: `pairs[i]` is a clamped command and
@@ -102,10 +82,7 @@ pub fn plan(grid: &[f64], clamp: impl Fn(f32, f32) -> (f32, f32)) -> Plan {
         for &wz in grid {
             commands.push((vx, wz));
             let p = clamp(vx as f32, wz as f32);
-            let i = match pairs
-                .iter()
-                .position(|q| q.0.to_bits() == p.0.to_bits() && q.1.to_bits() == p.1.to_bits())
-            {
+            let i = match pairs.iter().position(|q| q.0.to_bits() == p.0.to_bits() && q.1.to_bits() == p.1.to_bits()) {
                 Some(i) => i,
                 None => {
                     pairs.push(p);
@@ -115,11 +92,7 @@ pub fn plan(grid: &[f64], clamp: impl Fn(f32, f32) -> (f32, f32)) -> Plan {
             of_command.push(i);
         }
     }
-    Plan {
-        commands,
-        pairs,
-        of_command,
-    }
+    Plan { commands, pairs, of_command }
 }
 
 /// What one trial measured: base-frame vx and yaw rate after each policy step, up
@@ -159,12 +132,7 @@ pub fn trial_errors(r: &Rollout, cmd: (f64, f64), warmup: usize, steps: usize) -
         mv += v;
         mw += w;
     }
-    TrialError {
-        lin: el / n,
-        ang: ea / n,
-        lin_of_mean: (cmd.0 - mv / n).abs(),
-        ang_of_mean: (cmd.1 - mw / n).abs(),
-    }
+    TrialError { lin: el / n, ang: ea / n, lin_of_mean: (cmd.0 - mv / n).abs(), ang_of_mean: (cmd.1 - mw / n).abs() }
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -216,37 +184,19 @@ pub fn score_regions(entry: &PolicyEntry, cfg: &SweepConfig) -> Vec<(String, [f6
     vec![
         ("full grid".into(), [-g, g], [-g, g]),
         ("curriculum space".into(), [-c, c], [-c, c]),
-        (
-            "trained range".into(),
-            [vr[0] as f64, vr[1] as f64],
-            [wr[0] as f64, wr[1] as f64],
-        ),
+        ("trained range".into(), [vr[0] as f64, vr[1] as f64], [wr[0] as f64, wr[1] as f64]),
     ]
 }
 
 /// Shares within each region of [`score_regions`].
-pub fn region_shares(
-    commands: &[CommandResult],
-    regions: &[(String, [f64; 2], [f64; 2])],
-) -> Vec<RegionShares> {
+pub fn region_shares(commands: &[CommandResult], regions: &[(String, [f64; 2], [f64; 2])]) -> Vec<RegionShares> {
     regions
         .iter()
         .map(|(name, vx, wz)| {
             // A hair of tolerance: grid points sit exactly on the region edges.
-            let inside = |c: &&CommandResult| {
-                c.vx >= vx[0] - 1e-9
-                    && c.vx <= vx[1] + 1e-9
-                    && c.wz >= wz[0] - 1e-9
-                    && c.wz <= wz[1] + 1e-9
-            };
+            let inside = |c: &&CommandResult| c.vx >= vx[0] - 1e-9 && c.vx <= vx[1] + 1e-9 && c.wz >= wz[0] - 1e-9 && c.wz <= wz[1] + 1e-9;
             let sub: Vec<CommandResult> = commands.iter().filter(inside).cloned().collect();
-            RegionShares {
-                region: name.clone(),
-                vx: *vx,
-                wz: *wz,
-                commands: sub.len(),
-                shares: shares(&sub),
-            }
+            RegionShares { region: name.clone(), vx: *vx, wz: *wz, commands: sub.len(), shares: shares(&sub) }
         })
         .collect()
 }
@@ -268,21 +218,13 @@ pub struct SweepResult {
 }
 
 /// Score every command of the plan from the rollouts (`rollouts[pair][trial]`).
-pub fn score(
-    plan: &Plan,
-    rollouts: &[Vec<Rollout>],
-    warmup: usize,
-    steps: usize,
-) -> Vec<CommandResult> {
+pub fn score(plan: &Plan, rollouts: &[Vec<Rollout>], warmup: usize, steps: usize) -> Vec<CommandResult> {
     plan.commands
         .iter()
         .zip(&plan.of_command)
         .map(|(&cmd, &pi)| {
             let trials = &rollouts[pi];
-            let errs: Vec<TrialError> = trials
-                .iter()
-                .map(|r| trial_errors(r, cmd, warmup, steps))
-                .collect();
+            let errs: Vec<TrialError> = trials.iter().map(|r| trial_errors(r, cmd, warmup, steps)).collect();
             let n = errs.len().max(1) as f64;
             let mean = |f: fn(&TrialError) -> f64| errs.iter().map(f).sum::<f64>() / n;
             CommandResult {
@@ -302,10 +244,7 @@ pub fn score(
 
 pub fn shares(commands: &[CommandResult]) -> Vec<Share> {
     let errs: Vec<(f64, f64)> = commands.iter().map(|c| (c.err_lin, c.err_ang)).collect();
-    let of_mean: Vec<(f64, f64)> = commands
-        .iter()
-        .map(|c| (c.err_lin_of_mean, c.err_ang_of_mean))
-        .collect();
+    let of_mean: Vec<(f64, f64)> = commands.iter().map(|c| (c.err_lin_of_mean, c.err_ang_of_mean)).collect();
     let n = commands.len().max(1) as f64;
     DELTAS
         .iter()
@@ -357,9 +296,7 @@ pub fn run_sweep(
 ) -> Result<SweepResult, String> {
     let t0 = std::time::Instant::now();
     let params = TerrainParams::nominal(cfg.terrain);
-    let jobs: Vec<(usize, usize)> = (0..plan.pairs.len())
-        .flat_map(|p| (0..cfg.trials).map(move |k| (p, k)))
-        .collect();
+    let jobs: Vec<(usize, usize)> = (0..plan.pairs.len()).flat_map(|p| (0..cfg.trials).map(move |k| (p, k))).collect();
     // Chunks of envs stepped together with one batched inference per step; several
     // chunks per thread keep both cores busy to the end.
     let threads = rayon::current_num_threads().max(1);
@@ -375,17 +312,12 @@ pub fn run_sweep(
             Ok(batch.iter().copied().zip(out).collect())
         })
         .collect::<Result<_, String>>()?;
-    let mut rollouts: Vec<Vec<Rollout>> =
-        vec![vec![Rollout::default(); cfg.trials]; plan.pairs.len()];
+    let mut rollouts: Vec<Vec<Rollout>> = vec![vec![Rollout::default(); cfg.trials]; plan.pairs.len()];
     for ((p, k), r) in results.into_iter().flatten() {
         rollouts[p][k] = r;
     }
     let commands = score(plan, &rollouts, cfg.warmup, cfg.steps);
-    let fell = rollouts
-        .iter()
-        .flatten()
-        .filter(|r| r.fell_at.is_some())
-        .count();
+    let fell = rollouts.iter().flatten().filter(|r| r.fell_at.is_some()).count();
     Ok(SweepResult {
         policy: entry.name.clone(),
         config: cfg.clone(),
@@ -419,27 +351,15 @@ fn run_batch(
         let c = path_center(vx, wz, horizon);
         let lim = 0.5 * PATCH_SIZE_M - 1.0;
         let center = [c[0].clamp(-lim, lim), c[1].clamp(-lim, lim)];
-        let terrain = Terrain::patch_around(params, PATCH_SIZE_M, center, &mut rng)
-            .map_err(|e| e.to_string())?;
-        let scenario = Scenario::Fixed {
-            terrain: Arc::new(terrain),
-            spawn: [0.0, 0.0, 0.0],
-        };
-        envs.push(
-            SimEnv::new(model.clone(), scenario, EnvConfig::default(), seed)
-                .map_err(|e| e.to_string())?,
-        );
+        let terrain = Terrain::patch_around(params, PATCH_SIZE_M, center, &mut rng).map_err(|e| e.to_string())?;
+        let scenario = Scenario::Fixed { terrain: Arc::new(terrain), spawn: [0.0, 0.0, 0.0] };
+        envs.push(SimEnv::new(model.clone(), scenario, EnvConfig::default(), seed).map_err(|e| e.to_string())?);
     }
-    let mut policy_steps: Vec<PolicyStep> = envs
-        .iter()
-        .map(|e| PolicyStep::new(&ProprioFrame::from_state(e.state())))
-        .collect();
+    let mut policy_steps: Vec<PolicyStep> = envs.iter().map(|e| PolicyStep::new(&ProprioFrame::from_state(e.state()))).collect();
     let mut out: Vec<Rollout> = (0..envs.len()).map(|_| Rollout::default()).collect();
     let mut obs = Vec::with_capacity(envs.len() * OBS_DIM);
     for step in 0..cfg.steps {
-        let alive: Vec<usize> = (0..envs.len())
-            .filter(|&i| out[i].fell_at.is_none())
-            .collect();
+        let alive: Vec<usize> = (0..envs.len()).filter(|&i| out[i].fell_at.is_none()).collect();
         if alive.is_empty() {
             break;
         }
@@ -447,17 +367,12 @@ fn run_batch(
         obs.resize(alive.len() * OBS_DIM, 0.0);
         for (row, &i) in alive.iter().enumerate() {
             let (vx, wz) = plan.pairs[batch[i].0];
-            policy_steps[i].write_input(
-                Command { vx, wz },
-                &mut obs[row * OBS_DIM..(row + 1) * OBS_DIM],
-            );
+            policy_steps[i].write_input(Command { vx, wz }, &mut obs[row * OBS_DIM..(row + 1) * OBS_DIM]);
         }
         let actions = policy.run(&obs).map_err(|e| e.to_string())?;
         for (row, &i) in alive.iter().enumerate() {
             let a = &actions[row * NUM_JOINTS..(row + 1) * NUM_JOINTS];
-            let targets = policy_steps[i]
-                .act(a, &mapping)
-                .map_err(|e| e.to_string())?;
+            let targets = policy_steps[i].act(a, &mapping).map_err(|e| e.to_string())?;
             let s = envs[i].step(&targets).map_err(|e| e.to_string())?;
             policy_steps[i].observe(&ProprioFrame::from_state(s));
             out[i].vx.push(s.base_lin_vel[0]);
@@ -491,13 +406,7 @@ mod tests {
         assert_eq!(p.commands.len(), 1681);
         assert_eq!(p.pairs.len(), 23 * 23);
         for (c, &i) in p.commands.iter().zip(&p.of_command) {
-            assert_eq!(
-                p.pairs[i],
-                (
-                    (c.0 as f32).clamp(-2.75, 2.75),
-                    (c.1 as f32).clamp(-3.0, 2.5)
-                )
-            );
+            assert_eq!(p.pairs[i], ((c.0 as f32).clamp(-2.75, 2.75), (c.1 as f32).clamp(-3.0, 2.5)));
         }
         // No clamp: every command is its own rollout.
         assert_eq!(plan(&g, |a, b| (a, b)).pairs.len(), 1681);
@@ -506,11 +415,7 @@ mod tests {
     #[test]
     fn warmup_is_discarded_and_a_fall_counts_full_command_error() {
         // 10 steps, warm-up 2: steps 2..10 count. Perfect tracking at (1, 0.5).
-        let r = Rollout {
-            vx: vec![0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0],
-            wz: vec![0.5; 10],
-            fell_at: None,
-        };
+        let r = Rollout { vx: vec![0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0], wz: vec![0.5; 10], fell_at: None };
         assert_eq!(trial_errors(&r, (1.0, 0.5), 2, 10), TrialError::default());
         // Scored against a command of 2 the policy was clamped from: error 1 everywhere.
         let e = trial_errors(&r, (2.0, 0.5), 2, 10);
@@ -518,28 +423,12 @@ mod tests {
         // A fall seen at step 6 of a run tracking perfectly: steps 6..10 (4 of 8)
         // count |cmd|: lin (0*4 + 1*4)/8, ang (0*4 + 0.5*4)/8; the mean velocity
         // is half the command.
-        let f = Rollout {
-            vx: r.vx[..7].to_vec(),
-            wz: r.wz[..7].to_vec(),
-            fell_at: Some(6),
-        };
+        let f = Rollout { vx: r.vx[..7].to_vec(), wz: r.wz[..7].to_vec(), fell_at: Some(6) };
         let e = trial_errors(&f, (1.0, 0.5), 2, 10);
-        assert!(
-            (e.lin - 0.5).abs() < 1e-12 && (e.ang - 0.25).abs() < 1e-12,
-            "{e:?}"
-        );
-        assert!(
-            (e.lin_of_mean - 0.5).abs() < 1e-12 && (e.ang_of_mean - 0.25).abs() < 1e-12,
-            "{e:?}"
-        );
+        assert!((e.lin - 0.5).abs() < 1e-12 && (e.ang - 0.25).abs() < 1e-12, "{e:?}");
+        assert!((e.lin_of_mean - 0.5).abs() < 1e-12 && (e.ang_of_mean - 0.25).abs() < 1e-12, "{e:?}");
         // A velocity swinging +-0.2 around the command: per-step error 0.2, error of the mean 0.
-        let swing = Rollout {
-            vx: (0..10)
-                .map(|k| if k % 2 == 0 { 1.2 } else { 0.8 })
-                .collect(),
-            wz: vec![0.0; 10],
-            fell_at: None,
-        };
+        let swing = Rollout { vx: (0..10).map(|k| if k % 2 == 0 { 1.2 } else { 0.8 }).collect(), wz: vec![0.0; 10], fell_at: None };
         let e = trial_errors(&swing, (1.0, 0.0), 2, 10);
         assert!((e.lin - 0.2).abs() < 1e-6 && e.lin_of_mean < 1e-6, "{e:?}");
     }
@@ -550,33 +439,15 @@ mod tests {
         let p = plan(&g, |a, b| (a.min(0.5), b));
         assert_eq!(p.pairs.len(), 4);
         // Every rollout walks exactly its clamped command for 4 steps.
-        let rollouts: Vec<Vec<Rollout>> = p
-            .pairs
-            .iter()
-            .map(|&(vx, wz)| {
-                vec![
-                    Rollout {
-                        vx: vec![vx; 4],
-                        wz: vec![wz; 4],
-                        fell_at: None
-                    };
-                    2
-                ]
-            })
-            .collect();
+        let rollouts: Vec<Vec<Rollout>> =
+            p.pairs.iter().map(|&(vx, wz)| vec![Rollout { vx: vec![vx; 4], wz: vec![wz; 4], fell_at: None }; 2]).collect();
         let c = score(&p, &rollouts, 0, 4);
         // Commands (0,0),(0,1) tracked exactly; (1,0),(1,1) clamped to 0.5: err_lin 0.5.
-        assert_eq!(
-            c.iter().map(|c| c.err_lin).collect::<Vec<_>>(),
-            vec![0.0, 0.0, 0.5, 0.5]
-        );
+        assert_eq!(c.iter().map(|c| c.err_lin).collect::<Vec<_>>(), vec![0.0, 0.0, 0.5, 0.5]);
         assert!(c.iter().all(|c| c.err_ang == 0.0 && c.falls == 0));
         let s = shares(&c);
         // Linear: 2 of 4 under 0.25 and under 0.5 (0.5 is not < 0.5); angular: all.
-        assert_eq!(
-            (s[0].tracked_lin, s[0].tracked_ang, s[1].tracked_lin),
-            (0.5, 1.0, 0.5)
-        );
+        assert_eq!((s[0].tracked_lin, s[0].tracked_ang, s[1].tracked_lin), (0.5, 1.0, 0.5));
         assert_eq!((s[0].tracked, s[1].tracked), (0.75, 0.75));
     }
 

@@ -51,13 +51,7 @@ struct TrackRun {
 }
 
 impl TrackRun {
-    fn new(
-        model: Arc<RobotModel>,
-        track: &Track,
-        manifest: &Manifest,
-        spawn_offset: (f32, f32),
-        seed: u64,
-    ) -> Result<Self, String> {
+    fn new(model: Arc<RobotModel>, track: &Track, manifest: &Manifest, spawn_offset: (f32, f32), seed: u64) -> Result<Self, String> {
         let mut policies = Vec::new();
         for e in &manifest.policies {
             policies.push(OnnxPolicy::load(&manifest.file_path(e), 1).map_err(|e| e.to_string())?);
@@ -67,15 +61,9 @@ impl TrackRun {
             spawn[1] += spawn_offset.0;
             spawn[2] += spawn_offset.1;
         }
-        let env = SimEnv::new(model.clone(), scenario, EnvConfig::default(), seed)
-            .map_err(|e| e.to_string())?;
+        let env = SimEnv::new(model.clone(), scenario, EnvConfig::default(), seed).map_err(|e| e.to_string())?;
         let policy_step = PolicyStep::new(&ProprioFrame::from_state(env.state()));
-        Ok(Self {
-            env,
-            policies,
-            mapping: ActionMapping::for_model(&model),
-            policy_step,
-        })
+        Ok(Self { env, policies, mapping: ActionMapping::for_model(&model), policy_step })
     }
 
     /// One policy step with `policy` (None: hold the default pose, as the
@@ -85,9 +73,7 @@ impl TrackRun {
             Some(i) => {
                 let obs = self.policy_step.input(command);
                 let a = self.policies[i].run(&obs).map_err(|e| e.to_string())?;
-                self.policy_step
-                    .act(&a, &self.mapping)
-                    .map_err(|e| e.to_string())?
+                self.policy_step.act(&a, &self.mapping).map_err(|e| e.to_string())?
             }
             None => self.mapping.hold_pose(),
         };
@@ -100,12 +86,7 @@ impl TrackRun {
 /// Append the state after a step to the trial; true when the trial is over (fall,
 /// or the end of the track reached).
 fn record(trial: &mut Trial, s: &RobotState, t: f64) -> bool {
-    trial.samples.push(Sample {
-        t,
-        x: s.base_pos[0] as f64,
-        vx: s.base_lin_vel[0] as f64,
-        wz: s.base_ang_vel[2] as f64,
-    });
+    trial.samples.push(Sample { t, x: s.base_pos[0] as f64, vx: s.base_lin_vel[0] as f64, wz: s.base_ang_vel[2] as f64 });
     if s.pose_fallen() || !s.is_finite() {
         trial.fell_at = Some(t);
         return true;
@@ -126,11 +107,7 @@ pub fn run_episode(
     seed: u64,
 ) -> Result<Episode, String> {
     let fixed = match controller {
-        Controller::Fixed(name) => Some(
-            manifest
-                .index_of(name)
-                .ok_or_else(|| format!("policy '{name}' is not in the manifest"))?,
-        ),
+        Controller::Fixed(name) => Some(manifest.index_of(name).ok_or_else(|| format!("policy '{name}' is not in the manifest"))?),
         Controller::Selector => None,
     };
     let mut selector = Selector::new(manifest.clone(), DWELL_S)?;
@@ -139,12 +116,7 @@ pub fn run_episode(
     let x0 = run.env.state().base_pos[0] as f64;
     let limit_s = (end_x - x0) / vx_cmd.abs().max(0.1) * 2.0 + 10.0;
     let steps = (limit_s / POLICY_DT as f64) as usize;
-    let mut trial = Trial {
-        vx_cmd,
-        samples: vec![],
-        fell_at: None,
-        end_x,
-    };
+    let mut trial = Trial { vx_cmd, samples: vec![], fell_at: None, end_x };
     for k in 0..steps {
         let s = run.env.state();
         let active = match fixed {
@@ -161,10 +133,7 @@ pub fn run_episode(
             break;
         }
     }
-    Ok(Episode {
-        trial,
-        switches: selector.current().map(|c| c.switch_count).unwrap_or(0),
-    })
+    Ok(Episode { trial, switches: selector.current().map(|c| c.switch_count).unwrap_or(0) })
 }
 
 /// Replay a recorded run in-process: at step k the policy and command the
@@ -180,41 +149,23 @@ pub fn replay_episode(
     seed: u64,
 ) -> Result<Episode, String> {
     let mut run = TrackRun::new(model, track, manifest, (0.0, 0.0), seed)?;
-    let mut trial = Trial {
-        vx_cmd,
-        samples: vec![],
-        fell_at: None,
-        end_x: track.end_x() as f64,
-    };
+    let mut trial = Trial { vx_cmd, samples: vec![], fell_at: None, end_x: track.end_x() as f64 };
     let mut switches = 0;
     for (k, input) in inputs.iter().enumerate() {
         let policy = if input.policy.is_empty() {
             None
         } else {
-            Some(manifest.index_of(&input.policy).ok_or_else(|| {
-                format!(
-                    "the bag ran policy '{}' at step {k}, which this manifest does not have",
-                    input.policy
-                )
-            })?)
+            Some(
+                manifest
+                    .index_of(&input.policy)
+                    .ok_or_else(|| format!("the bag ran policy '{}' at step {k}, which this manifest does not have", input.policy))?,
+            )
         };
         if k > 0 && inputs[k - 1].policy != input.policy && !input.policy.is_empty() {
             switches += 1;
         }
-        let s = run.step(
-            policy,
-            Command {
-                vx: input.vx,
-                wz: input.wz,
-            },
-        )?;
-        if k >= first_step
-            && record(
-                &mut trial,
-                s,
-                (k + 1 - first_step) as f64 * POLICY_DT as f64,
-            )
-        {
+        let s = run.step(policy, Command { vx: input.vx, wz: input.wz })?;
+        if k >= first_step && record(&mut trial, s, (k + 1 - first_step) as f64 * POLICY_DT as f64) {
             break;
         }
     }

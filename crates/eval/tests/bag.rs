@@ -22,10 +22,7 @@ fn cdr<T: Serialize>(msg: &T) -> Vec<u8> {
 
 fn stamp(step: u64) -> m::Time {
     let ns = step * 20_000_000;
-    m::Time {
-        sec: (ns / 1_000_000_000) as i32,
-        nanosec: (ns % 1_000_000_000) as u32,
-    }
+    m::Time { sec: (ns / 1_000_000_000) as i32, nanosec: (ns % 1_000_000_000) as u32 }
 }
 
 fn odom(step: u64, x: f64, vx: f64, tilted: bool) -> m::Odometry {
@@ -35,21 +32,8 @@ fn odom(step: u64, x: f64, vx: f64, tilted: bool) -> m::Odometry {
     o.pose.pose.position.z = 0.55;
     // Upright, or rolled 90 degrees (a fall).
     let s = std::f64::consts::FRAC_1_SQRT_2;
-    o.pose.pose.orientation = if tilted {
-        m::Quaternion {
-            x: s,
-            y: 0.0,
-            z: 0.0,
-            w: s,
-        }
-    } else {
-        m::Quaternion {
-            x: 0.0,
-            y: 0.0,
-            z: 0.0,
-            w: 1.0,
-        }
-    };
+    o.pose.pose.orientation =
+        if tilted { m::Quaternion { x: s, y: 0.0, z: 0.0, w: s } } else { m::Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 } };
     o.twist.twist.linear.x = vx;
     o
 }
@@ -62,22 +46,13 @@ fn write_bag(dir: &Path, vx: f64, steps: u64, fall: Option<u64>) {
     let channel = |w: &mut mcap::Writer<_>, topic: &str, ty: &str| {
         let schema = m::schema_text(ty).unwrap();
         let sid = w.add_schema(ty, "ros2msg", schema.as_bytes()).unwrap();
-        w.add_channel(sid, topic, "cdr", &Default::default())
-            .unwrap()
+        w.add_channel(sid, topic, "cdr", &Default::default()).unwrap()
     };
-    let (co, cc) = (
-        channel(&mut w, "/odom", "nav_msgs/msg/Odometry"),
-        channel(&mut w, "/cmd_vel", "geometry_msgs/msg/Twist"),
-    );
+    let (co, cc) = (channel(&mut w, "/odom", "nav_msgs/msg/Odometry"), channel(&mut w, "/cmd_vel", "geometry_msgs/msg/Twist"));
     let mut seq = 0;
     let mut put = |w: &mut mcap::Writer<_>, ch: u16, t: u64, data: Vec<u8>| {
         seq += 1;
-        let h = mcap::records::MessageHeader {
-            channel_id: ch,
-            sequence: seq,
-            log_time: t,
-            publish_time: t,
-        };
+        let h = mcap::records::MessageHeader { channel_id: ch, sequence: seq, log_time: t, publish_time: t };
         w.write_to_known_channel(&h, &data).unwrap();
     };
     let mut tw = m::Twist::default();
@@ -85,26 +60,13 @@ fn write_bag(dir: &Path, vx: f64, steps: u64, fall: Option<u64>) {
     put(&mut w, cc, 0, cdr(&tw));
     for k in 0..=steps {
         let x = 0.5 + vx * k as f64 * 0.02;
-        put(
-            &mut w,
-            co,
-            k * 20_000_000,
-            cdr(&odom(
-                k,
-                x,
-                if k == 0 { 0.0 } else { vx },
-                fall.is_some_and(|f| k >= f),
-            )),
-        );
+        put(&mut w, co, k * 20_000_000, cdr(&odom(k, x, if k == 0 { 0.0 } else { vx }, fall.is_some_and(|f| k >= f))));
     }
     w.finish().unwrap();
 }
 
 fn bag_json(dir: &Path) -> serde_json::Value {
-    let o = Command::new(env!("CARGO_BIN_EXE_loco-eval"))
-        .args(["bag", dir.to_str().unwrap(), "--json"])
-        .output()
-        .unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_loco-eval")).args(["bag", dir.to_str().unwrap(), "--json"]).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     serde_json::from_slice(&o.stdout).unwrap()
 }
@@ -117,10 +79,7 @@ fn a_clean_run_to_the_finish_is_a_success() {
     let v = bag_json(&d);
     let mm = &v["metrics"];
     assert_eq!(mm["success"], true, "{v}");
-    assert!(
-        (mm["tracking_error"].as_f64().unwrap() - 0.1).abs() < 1e-6,
-        "{v}"
-    );
+    assert!((mm["tracking_error"].as_f64().unwrap() - 0.1).abs() < 1e-6, "{v}");
     assert!(mm["fail_distance_m"].is_null());
     assert_eq!(v["vx_cmd"], 1.0);
 }
@@ -138,19 +97,13 @@ fn a_fall_counts_full_command_error_for_the_rest_of_the_course() {
     let fd = mm["fail_distance_m"].as_f64().unwrap();
     assert!((fd - 9.98).abs() < 1e-6, "{v}");
     let want = (3224.0 - 500.0) / 3224.0;
-    assert!(
-        (mm["tracking_error"].as_f64().unwrap() - want).abs() < 1e-9,
-        "{v} want {want}"
-    );
+    assert!((mm["tracking_error"].as_f64().unwrap() - want).abs() < 1e-9, "{v} want {want}");
 }
 
 #[test]
 fn unreadable_bags_are_clear_errors() {
     let run = |p: &Path| {
-        let o = Command::new(env!("CARGO_BIN_EXE_loco-eval"))
-            .args(["bag", p.to_str().unwrap()])
-            .output()
-            .unwrap();
+        let o = Command::new(env!("CARGO_BIN_EXE_loco-eval")).args(["bag", p.to_str().unwrap()]).output().unwrap();
         assert!(!o.status.success());
         String::from_utf8_lossy(&o.stderr).to_string()
     };
@@ -158,16 +111,8 @@ fn unreadable_bags_are_clear_errors() {
     let empty = out_dir("bag_empty");
     assert!(run(&empty).contains("no .mcap files"));
     let corrupt = out_dir("bag_corrupt");
-    std::fs::write(
-        corrupt.join("run_0.mcap"),
-        b"this is not an mcap file at all",
-    )
-    .unwrap();
-    assert!(
-        run(&corrupt).contains("not a readable MCAP file"),
-        "{}",
-        run(&corrupt)
-    );
+    std::fs::write(corrupt.join("run_0.mcap"), b"this is not an mcap file at all").unwrap();
+    assert!(run(&corrupt).contains("not a readable MCAP file"), "{}", run(&corrupt));
     // A bag cut short: the first half of a valid file.
     let cut = out_dir("bag_cut");
     write_bag(&cut, 1.0, 200, None);

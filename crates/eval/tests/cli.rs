@@ -5,10 +5,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn eval(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_loco-eval"))
-        .args(args)
-        .output()
-        .unwrap()
+    Command::new(env!("CARGO_BIN_EXE_loco-eval")).args(args).output().unwrap()
 }
 
 fn out_dir(name: &str) -> PathBuf {
@@ -24,39 +21,18 @@ fn stderr(o: &Output) -> String {
 #[test]
 fn quick_track_run_writes_summary_csv_and_plots() {
     let d = out_dir("track_quick");
-    let o = eval(&[
-        "track",
-        "--quick",
-        "--controller",
-        "flat",
-        "--speeds",
-        "0.5",
-        "--json",
-        "--no-progress",
-        "--out",
-        d.to_str().unwrap(),
-    ]);
+    let o = eval(&["track", "--quick", "--controller", "flat", "--speeds", "0.5", "--json", "--no-progress", "--out", d.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     let s = &v["speeds"][0];
     assert_eq!(s["trials"], 2);
-    for k in [
-        "success_rate",
-        "tracking_error_mean",
-        "tracking_error_std",
-        "distance_mean_m",
-        "distance_std_m",
-    ] {
+    for k in ["success_rate", "tracking_error_mean", "tracking_error_std", "distance_mean_m", "distance_std_m"] {
         assert!(s[k].is_number(), "{k} missing: {v}");
     }
     assert!(s["distance_mean_m"].as_f64().unwrap() > 1.0, "{v}");
     let csv = std::fs::read_to_string(d.join("track_flat.csv")).unwrap();
     assert_eq!(csv.lines().count(), 3, "{csv}");
-    for f in [
-        "track_flat.json",
-        "track_flat_success.png",
-        "track_flat_tracking_error.png",
-    ] {
+    for f in ["track_flat.json", "track_flat_success.png", "track_flat_tracking_error.png"] {
         assert!(d.join(f).is_file(), "{f} not written");
     }
 }
@@ -64,27 +40,13 @@ fn quick_track_run_writes_summary_csv_and_plots() {
 #[test]
 fn quick_sweep_scores_every_grid_command() {
     let d = out_dir("sweep_quick");
-    let o = eval(&[
-        "sweep",
-        "--terrain",
-        "flat",
-        "--policy",
-        "flat",
-        "--quick",
-        "--json",
-        "--no-progress",
-        "--out",
-        d.to_str().unwrap(),
-    ]);
+    let o = eval(&["sweep", "--terrain", "flat", "--policy", "flat", "--quick", "--json", "--no-progress", "--out", d.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["grid_n"], 5);
     let shares = v["shares"].as_array().unwrap();
     assert_eq!(shares.len(), 2);
-    let (s25, s50) = (
-        shares[0]["tracked"].as_f64().unwrap(),
-        shares[1]["tracked"].as_f64().unwrap(),
-    );
+    let (s25, s50) = (shares[0]["tracked"].as_f64().unwrap(), shares[1]["tracked"].as_f64().unwrap());
     // A walking policy tracks the commands near zero, and no policy trained on
     // |vx| <= 3 tracks vx = +-5; a looser threshold never tracks fewer.
     assert!(s25 > 0.0 && s50 < 1.0 && s50 >= s25, "{v}");
@@ -99,27 +61,13 @@ fn quick_sweep_scores_every_grid_command() {
 fn quick_report_writes_the_results_page() {
     let d = out_dir("report_quick");
     let md = d.join("results.md");
-    let o = eval(&[
-        "report",
-        "--quick",
-        "--no-progress",
-        "--out",
-        d.to_str().unwrap(),
-        "--markdown",
-        md.to_str().unwrap(),
-    ]);
+    let o = eval(&["report", "--quick", "--no-progress", "--out", d.to_str().unwrap(), "--markdown", md.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let text = std::fs::read_to_string(&md).unwrap();
     assert!(text.contains("Quick protocol"), "{text}");
     assert!(text.contains("| flat | specialist (flat) |"), "{text}");
     assert!(text.contains("| 0.5 | selector |"), "{text}");
-    for f in [
-        "summary.json",
-        "track_success.png",
-        "track_tracking_error.png",
-        "sweep_flat_flat.csv",
-        "track_selector.csv",
-    ] {
+    for f in ["summary.json", "track_success.png", "track_tracking_error.png", "sweep_flat_flat.csv", "track_selector.csv"] {
         assert!(d.join(f).is_file(), "{f} not written");
     }
 }
@@ -127,26 +75,11 @@ fn quick_report_writes_the_results_page() {
 #[test]
 fn unknown_inputs_are_clear_errors() {
     let cases: &[(&[&str], &str)] = &[
-        (
-            &["track", "--controller", "nope", "--quick"],
-            "unknown controller 'nope'",
-        ),
-        (
-            &["track", "--track", "/no/such.toml", "--quick"],
-            "/no/such.toml",
-        ),
-        (
-            &["sweep", "--terrain", "lava", "--policy", "flat", "--quick"],
-            "unknown terrain 'lava'",
-        ),
-        (
-            &["sweep", "--terrain", "flat", "--policy", "nope", "--quick"],
-            "unknown policy 'nope'",
-        ),
-        (
-            &["track", "--manifest", "/no/manifest.toml", "--quick"],
-            "/no/manifest.toml",
-        ),
+        (&["track", "--controller", "nope", "--quick"], "unknown controller 'nope'"),
+        (&["track", "--track", "/no/such.toml", "--quick"], "/no/such.toml"),
+        (&["sweep", "--terrain", "lava", "--policy", "flat", "--quick"], "unknown terrain 'lava'"),
+        (&["sweep", "--terrain", "flat", "--policy", "nope", "--quick"], "unknown policy 'nope'"),
+        (&["track", "--manifest", "/no/manifest.toml", "--quick"], "/no/manifest.toml"),
     ];
     for (args, want) in cases {
         let o = eval(args);

@@ -33,25 +33,17 @@ impl ActionMapping {
     /// (the caller keeps the robot in its hold pose), never a silent clamp.
     pub fn targets(&self, action: &[f32]) -> PolicyResult<[f32; NUM_JOINTS]> {
         if action.len() != NUM_JOINTS {
-            return Err(PolicyError::InvalidAction(format!(
-                "expected {NUM_JOINTS} actions, got {}",
-                action.len()
-            )));
+            return Err(PolicyError::InvalidAction(format!("expected {NUM_JOINTS} actions, got {}", action.len())));
         }
         if let Some(i) = action.iter().position(|a| !a.is_finite()) {
-            return Err(PolicyError::InvalidAction(format!(
-                "action {i} is {}",
-                action[i]
-            )));
+            return Err(PolicyError::InvalidAction(format!("action {i} is {}", action[i])));
         }
         Ok(self.targets_unchecked(action))
     }
 
     /// As [`Self::targets`] for actions already known finite (training hot loop).
     pub fn targets_unchecked(&self, action: &[f32]) -> [f32; NUM_JOINTS] {
-        std::array::from_fn(|j| {
-            (self.default_pose[j] + self.scale * action[j]).clamp(self.lower[j], self.upper[j])
-        })
+        std::array::from_fn(|j| (self.default_pose[j] + self.scale * action[j]).clamp(self.lower[j], self.upper[j]))
     }
 
     /// The hold pose: the default standing pose.
@@ -65,12 +57,7 @@ mod tests {
     use super::*;
 
     fn mapping() -> ActionMapping {
-        ActionMapping {
-            scale: 0.5,
-            default_pose: DEFAULT_JOINT_POS,
-            lower: [-1.0; 12],
-            upper: [1.0; 12],
-        }
+        ActionMapping { scale: 0.5, default_pose: DEFAULT_JOINT_POS, lower: [-1.0; 12], upper: [1.0; 12] }
     }
 
     #[test]
@@ -91,10 +78,6 @@ mod tests {
         let mut a = [0.0; 12];
         a[5] = f32::NAN;
         assert!(m.targets(&a).unwrap_err().to_string().contains("action 5"));
-        assert!(m
-            .targets(&[0.0; 11])
-            .unwrap_err()
-            .to_string()
-            .contains("expected 12"));
+        assert!(m.targets(&[0.0; 11]).unwrap_err().to_string().contains("expected 12"));
     }
 }

@@ -9,10 +9,7 @@ pub enum PolicyError {
     #[error("policy manifest {path}: {msg}")]
     Manifest { path: String, msg: String },
     #[error("policy '{name}' does not match the contract this program expects:\n  {}", .differences.join("\n  "))]
-    ContractMismatch {
-        name: String,
-        differences: Vec<String>,
-    },
+    ContractMismatch { name: String, differences: Vec<String> },
     #[error("ONNX Runtime: {0}")]
     Runtime(String),
     #[error("policy file {path}: {msg}")]

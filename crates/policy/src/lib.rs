@@ -23,8 +23,6 @@ pub mod step;
 pub use action::ActionMapping;
 pub use error::{PolicyError, PolicyResult};
 pub use manifest::{Contract, Manifest, PolicyEntry};
-pub use obs::{
-    Command, ObservationHistory, ProprioFrame, FRAME_DIM, HISTORY_LEN, OBS_DIM, OBS_LAYOUT,
-};
+pub use obs::{Command, ObservationHistory, ProprioFrame, FRAME_DIM, HISTORY_LEN, OBS_DIM, OBS_LAYOUT};
 pub use runtime::OnnxPolicy;
 pub use step::PolicyStep;

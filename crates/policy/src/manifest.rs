@@ -58,10 +58,7 @@ impl PolicyEntry {
     }
     /// Clamp a command to the trained ranges.
     pub fn clamp_command(&self, vx: f32, wz: f32) -> (f32, f32) {
-        (
-            vx.clamp(self.vx_range[0], self.vx_range[1]),
-            wz.clamp(self.wz_range[0], self.wz_range[1]),
-        )
+        (vx.clamp(self.vx_range[0], self.vx_range[1]), wz.clamp(self.wz_range[0], self.wz_range[1]))
     }
 }
 
@@ -97,22 +94,13 @@ impl Contract {
     pub fn differences(&self, entry: &PolicyEntry) -> Vec<String> {
         let mut d = Vec::new();
         if entry.obs_layout != self.obs_layout {
-            d.push(format!(
-                "observation layout: policy has '{}', expected '{}'",
-                entry.obs_layout, self.obs_layout
-            ));
+            d.push(format!("observation layout: policy has '{}', expected '{}'", entry.obs_layout, self.obs_layout));
         }
         if entry.obs_dim != self.obs_dim {
-            d.push(format!(
-                "observation size: policy has {}, expected {}",
-                entry.obs_dim, self.obs_dim
-            ));
+            d.push(format!("observation size: policy has {}, expected {}", entry.obs_dim, self.obs_dim));
         }
         if entry.action_dim != self.action_dim {
-            d.push(format!(
-                "action size: policy has {}, expected {}",
-                entry.action_dim, self.action_dim
-            ));
+            d.push(format!("action size: policy has {}, expected {}", entry.action_dim, self.action_dim));
         }
         if entry.joint_order != self.joint_order {
             let first = entry
@@ -128,22 +116,10 @@ impl Contract {
             ));
         }
         if (entry.action_scale - self.action_scale).abs() > 1e-6 {
-            d.push(format!(
-                "action scale: policy has {}, expected {}",
-                entry.action_scale, self.action_scale
-            ));
+            d.push(format!("action scale: policy has {}, expected {}", entry.action_scale, self.action_scale));
         }
-        if entry.default_pose.len() != NUM_JOINTS
-            || entry
-                .default_pose
-                .iter()
-                .zip(&self.default_pose)
-                .any(|(a, b)| (a - b).abs() > 1e-6)
-        {
-            d.push(format!(
-                "default pose: policy has {:?}, expected {:?}",
-                entry.default_pose, self.default_pose
-            ));
+        if entry.default_pose.len() != NUM_JOINTS || entry.default_pose.iter().zip(&self.default_pose).any(|(a, b)| (a - b).abs() > 1e-6) {
+            d.push(format!("default pose: policy has {:?}, expected {:?}", entry.default_pose, self.default_pose));
         }
         if (entry.kp - self.kp).abs() > 1e-6 || (entry.kd - self.kd).abs() > 1e-6 {
             d.push(format!(
@@ -159,10 +135,7 @@ impl Contract {
         if differences.is_empty() {
             Ok(())
         } else {
-            Err(PolicyError::ContractMismatch {
-                name: entry.name.clone(),
-                differences,
-            })
+            Err(PolicyError::ContractMismatch { name: entry.name.clone(), differences })
         }
     }
 
@@ -206,13 +179,9 @@ pub struct Manifest {
 
 impl Manifest {
     pub fn load(path: &Path) -> PolicyResult<Self> {
-        let err = |msg: String| PolicyError::Manifest {
-            path: path.display().to_string(),
-            msg,
-        };
+        let err = |msg: String| PolicyError::Manifest { path: path.display().to_string(), msg };
         let text = std::fs::read_to_string(path).map_err(|e| err(format!("cannot read: {e}")))?;
-        let mut m: Manifest =
-            toml::from_str(&text).map_err(|e| err(format!("not a valid manifest: {e}")))?;
+        let mut m: Manifest = toml::from_str(&text).map_err(|e| err(format!("not a valid manifest: {e}")))?;
         m.dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
         m.validate().map_err(err)?;
         Ok(m)
@@ -223,10 +192,7 @@ impl Manifest {
         if path.exists() {
             Self::load(path)
         } else {
-            Ok(Manifest {
-                dir: path.parent().map(Path::to_path_buf).unwrap_or_default(),
-                ..Default::default()
-            })
+            Ok(Manifest { dir: path.parent().map(Path::to_path_buf).unwrap_or_default(), ..Default::default() })
         }
     }
 
@@ -264,9 +230,7 @@ impl Manifest {
 
     /// The specialist for a class, if the library has one.
     pub fn specialist_for(&self, class: TerrainClass) -> Option<&PolicyEntry> {
-        self.policies
-            .iter()
-            .find(|p| p.terrain_class() == Some(class))
+        self.policies.iter().find(|p| p.terrain_class() == Some(class))
     }
 
     /// Insert or replace an entry by name.
@@ -279,10 +243,7 @@ impl Manifest {
 
     /// Write atomically (temp file + rename): a crash never leaves half a manifest.
     pub fn save(&self, path: &Path) -> PolicyResult<()> {
-        let err = |msg: String| PolicyError::Manifest {
-            path: path.display().to_string(),
-            msg,
-        };
+        let err = |msg: String| PolicyError::Manifest { path: path.display().to_string(), msg };
         self.validate().map_err(err)?;
         let text = toml::to_string_pretty(self).map_err(|e| err(e.to_string()))?;
         let header = "# Policy library: one [[policy]] per ONNX file. Written by `loco-train export`;\n\
@@ -326,20 +287,13 @@ mod tests {
         m.save(&path).unwrap();
         let back = Manifest::load(&path).unwrap();
         assert_eq!(back.policies, m.policies);
-        assert_eq!(
-            back.specialist_for(TerrainClass::Flat).unwrap().name,
-            "flat"
-        );
+        assert_eq!(back.specialist_for(TerrainClass::Flat).unwrap().name, "flat");
         std::fs::write(&path, "[[policy]]\nname = 'x'\n").unwrap();
         let e = Manifest::load(&path).unwrap_err().to_string();
         assert!(e.contains("not a valid manifest"), "{e}");
         let mut bad = m.clone();
         bad.policies[0].terrain = "lava".into();
-        assert!(bad
-            .save(&path)
-            .unwrap_err()
-            .to_string()
-            .contains("unknown terrain 'lava'"));
+        assert!(bad.save(&path).unwrap_err().to_string().contains("unknown terrain 'lava'"));
         std::fs::remove_dir_all(&dir).ok();
     }
 }

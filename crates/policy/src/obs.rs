@@ -63,10 +63,7 @@ impl ProprioFrame {
     pub fn validate(&self) -> PolicyResult<()> {
         let v = self.values();
         if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-            return Err(PolicyError::InvalidObservation(format!(
-                "frame value {i} is {}",
-                v[i]
-            )));
+            return Err(PolicyError::InvalidObservation(format!("frame value {i} is {}", v[i])));
         }
         Ok(())
     }
@@ -85,11 +82,7 @@ pub struct ObservationHistory {
 
 impl Default for ObservationHistory {
     fn default() -> Self {
-        Self {
-            frames: [[0.0; FRAME_DIM]; HISTORY_LEN],
-            head: 0,
-            started: false,
-        }
+        Self { frames: [[0.0; FRAME_DIM]; HISTORY_LEN], head: 0, started: false }
     }
 }
 
@@ -118,11 +111,7 @@ impl ObservationHistory {
 
     /// Write the 509-value policy input into `out`.
     pub fn write_input(&self, command: Command, prev_action: &[f32; ACTION_DIM], out: &mut [f32]) {
-        assert_eq!(
-            out.len(),
-            OBS_DIM,
-            "policy input buffer must hold {OBS_DIM} values"
-        );
+        assert_eq!(out.len(), OBS_DIM, "policy input buffer must hold {OBS_DIM} values");
         for k in 0..HISTORY_LEN {
             let f = &self.frames[(self.head + k) % HISTORY_LEN];
             out[k * FRAME_DIM..(k + 1) * FRAME_DIM].copy_from_slice(f);
@@ -141,10 +130,11 @@ impl ObservationHistory {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn frame(x: f32) -> ProprioFrame {
+    /// A frame whose every value moves with `x` (upright), for the tests of this crate.
+    pub(crate) fn frame(x: f32) -> ProprioFrame {
         ProprioFrame {
             joint_pos: std::array::from_fn(|j| DEFAULT_JOINT_POS[j] + x),
             joint_vel: [x; NUM_JOINTS],
@@ -170,11 +160,7 @@ mod tests {
         let v = h.input(Command { vx: 0.7, wz: -0.2 }, &[0.5; 12]);
         // Frames 2..16 pushed after 1: history holds 2..16, oldest first.
         for k in 0..HISTORY_LEN {
-            assert!(
-                (v[k * FRAME_DIM] - (k + 2) as f32).abs() < 1e-5,
-                "frame {k}: {}",
-                v[k * FRAME_DIM]
-            );
+            assert!((v[k * FRAME_DIM] - (k + 2) as f32).abs() < 1e-5, "frame {k}: {}", v[k * FRAME_DIM]);
             assert_eq!(v[k * FRAME_DIM + 26], -1.0);
             assert_eq!(v[k * FRAME_DIM + 27], (k + 2) as f32);
         }
@@ -187,10 +173,6 @@ mod tests {
     fn non_finite_frame_is_rejected() {
         let mut f = frame(0.0);
         f.joint_vel[3] = f32::NAN;
-        assert!(f
-            .validate()
-            .unwrap_err()
-            .to_string()
-            .contains("frame value 15"));
+        assert!(f.validate().unwrap_err().to_string().contains("frame value 15"));
     }
 }

@@ -24,10 +24,7 @@ pub fn runtime_library() -> PolicyResult<PathBuf> {
         if p.is_file() {
             return Ok(p);
         }
-        return Err(PolicyError::Runtime(format!(
-            "ORT_DYLIB_PATH={} does not exist",
-            p.display()
-        )));
+        return Err(PolicyError::Runtime(format!("ORT_DYLIB_PATH={} does not exist", p.display())));
     }
     let venv_lib = loco_sim::repo_root().join(".venv/lib");
     if let Ok(pythons) = std::fs::read_dir(&venv_lib) {
@@ -75,10 +72,7 @@ pub struct OnnxPolicy {
 impl OnnxPolicy {
     /// Load and check the graph's interface (names, widths); `threads` intra-op threads.
     pub fn load(path: &Path, threads: usize) -> PolicyResult<Self> {
-        let file_err = |msg: String| PolicyError::PolicyFile {
-            path: path.display().to_string(),
-            msg,
-        };
+        let file_err = |msg: String| PolicyError::PolicyFile { path: path.display().to_string(), msg };
         if !path.is_file() {
             return Err(file_err("no such file".into()));
         }
@@ -87,35 +81,19 @@ impl OnnxPolicy {
             .and_then(|b| b.with_intra_threads(threads.max(1)).map_err(Into::into))
             .and_then(|mut b| b.commit_from_file(path))
             .map_err(|e| file_err(format!("not a loadable ONNX model: {e}")))?;
-        let inputs: Vec<String> = session
-            .inputs()
-            .iter()
-            .map(|i| i.name().to_string())
-            .collect();
-        let outputs: Vec<String> = session
-            .outputs()
-            .iter()
-            .map(|o| o.name().to_string())
-            .collect();
+        let inputs: Vec<String> = session.inputs().iter().map(|i| i.name().to_string()).collect();
+        let outputs: Vec<String> = session.outputs().iter().map(|o| o.name().to_string()).collect();
         if inputs != [INPUT_NAME] || outputs != [OUTPUT_NAME] {
             return Err(file_err(format!(
                 "expected input '{INPUT_NAME}' and output '{OUTPUT_NAME}', the graph has inputs {inputs:?} and outputs {outputs:?}"
             )));
         }
-        let mut policy = OnnxPolicy {
-            session,
-            path: path.to_path_buf(),
-        };
+        let mut policy = OnnxPolicy { session, path: path.to_path_buf() };
         // Probe the widths with one zero observation: a graph built for another
         // layout fails here, at load, not at the first control step.
-        let out = policy
-            .run(&[0.0; OBS_DIM])
-            .map_err(|e| file_err(format!("does not take [1, {OBS_DIM}] observations: {e}")))?;
+        let out = policy.run(&[0.0; OBS_DIM]).map_err(|e| file_err(format!("does not take [1, {OBS_DIM}] observations: {e}")))?;
         if out.len() != ACTION_DIM {
-            return Err(file_err(format!(
-                "outputs {} actions per observation, expected {ACTION_DIM}",
-                out.len()
-            )));
+            return Err(file_err(format!("outputs {} actions per observation, expected {ACTION_DIM}", out.len())));
         }
         Ok(policy)
     }
@@ -127,21 +105,12 @@ impl OnnxPolicy {
     /// Actions for a batch of observations (row-major [N, 509]) -> [N, 12].
     pub fn run(&mut self, obs: &[f32]) -> PolicyResult<Vec<f32>> {
         if obs.is_empty() || obs.len() % OBS_DIM != 0 {
-            return Err(PolicyError::InvalidObservation(format!(
-                "expected a multiple of {OBS_DIM} observation values, got {}",
-                obs.len()
-            )));
+            return Err(PolicyError::InvalidObservation(format!("expected a multiple of {OBS_DIM} observation values, got {}", obs.len())));
         }
         let n = obs.len() / OBS_DIM;
-        let input = Tensor::from_array(([n, OBS_DIM], obs.to_vec()))
-            .map_err(|e| PolicyError::Runtime(e.to_string()))?;
-        let outputs = self
-            .session
-            .run(ort::inputs![INPUT_NAME => input])
-            .map_err(|e| PolicyError::Runtime(e.to_string()))?;
-        let (_, data) = outputs[OUTPUT_NAME]
-            .try_extract_tensor::<f32>()
-            .map_err(|e| PolicyError::Runtime(e.to_string()))?;
+        let input = Tensor::from_array(([n, OBS_DIM], obs.to_vec())).map_err(|e| PolicyError::Runtime(e.to_string()))?;
+        let outputs = self.session.run(ort::inputs![INPUT_NAME => input]).map_err(|e| PolicyError::Runtime(e.to_string()))?;
+        let (_, data) = outputs[OUTPUT_NAME].try_extract_tensor::<f32>().map_err(|e| PolicyError::Runtime(e.to_string()))?;
         Ok(data.to_vec())
     }
 }

@@ -31,13 +31,7 @@ impl Selector {
         if manifest.policies.is_empty() {
             return Err("the policy manifest lists no policies".into());
         }
-        Ok(Self {
-            manifest,
-            dwell_s,
-            current: None,
-            candidate: None,
-            switches: 0,
-        })
+        Ok(Self { manifest, dwell_s, current: None, candidate: None, switches: 0 })
     }
 
     pub fn current(&self) -> Option<&Selection> {
@@ -48,16 +42,8 @@ impl Selector {
         if let Some(p) = self.manifest.specialist_for(class) {
             return (self.manifest.index_of(&p.name).unwrap(), false);
         }
-        let default = self
-            .manifest
-            .default_policy
-            .as_deref()
-            .and_then(|d| self.manifest.index_of(d));
-        let generalist = self
-            .manifest
-            .policies
-            .iter()
-            .position(|p| p.is_generalist());
+        let default = self.manifest.default_policy.as_deref().and_then(|d| self.manifest.index_of(d));
+        let generalist = self.manifest.policies.iter().position(|p| p.is_generalist());
         (default.or(generalist).unwrap_or(0), true)
     }
 
@@ -80,11 +66,7 @@ impl Selector {
         }
         self.candidate = None;
         let (index, fallback) = self.choose(class);
-        let changed_policy = self
-            .current
-            .as_ref()
-            .map(|c| c.policy_index != index)
-            .unwrap_or(true);
+        let changed_policy = self.current.as_ref().map(|c| c.policy_index != index).unwrap_or(true);
         if changed_policy && !first {
             self.switches += 1;
         }
@@ -118,26 +100,17 @@ mod tests {
     #[test]
     fn dwell_suppresses_chatter_and_fallback_is_flagged() {
         let mut s = Selector::new(manifest(), 0.3).unwrap();
-        assert_eq!(
-            s.update(TerrainClass::Flat, 0.0).unwrap().policy_name,
-            "flat"
-        );
+        assert_eq!(s.update(TerrainClass::Flat, 0.0).unwrap().policy_name, "flat");
         // A one-sample blip of oil does not switch.
         assert!(s.update(TerrainClass::FlatOil, 0.1).is_none());
         assert!(s.update(TerrainClass::Flat, 0.2).is_none());
         assert!(s.update(TerrainClass::FlatOil, 0.3).is_none());
         assert!(s.update(TerrainClass::FlatOil, 0.5).is_none());
         let sel = s.update(TerrainClass::FlatOil, 0.61).unwrap().clone();
-        assert_eq!(
-            (sel.policy_name.as_str(), sel.switch_count, sel.fallback),
-            ("oil", 1, false)
-        );
+        assert_eq!((sel.policy_name.as_str(), sel.switch_count, sel.fallback), ("oil", 1, false));
         // No waves specialist: the default (generalist) serves, flagged as fallback.
         s.update(TerrainClass::Waves, 1.0);
         let sel = s.update(TerrainClass::Waves, 1.4).unwrap();
-        assert_eq!(
-            (sel.policy_name.as_str(), sel.fallback, sel.switch_count),
-            ("generalist", true, 2)
-        );
+        assert_eq!((sel.policy_name.as_str(), sel.fallback, sel.switch_count), ("generalist", true, 2));
     }
 }

@@ -61,11 +61,7 @@ impl PolicyStep {
     /// Take the policy's `action`: the PD targets, with the action remembered as the
     /// previous one. A wrongly sized or non-finite action is an error and changes nothing
     /// (the caller holds the pose).
-    pub fn act(
-        &mut self,
-        action: &[f32],
-        mapping: &ActionMapping,
-    ) -> PolicyResult<[f32; NUM_JOINTS]> {
+    pub fn act(&mut self, action: &[f32], mapping: &ActionMapping) -> PolicyResult<[f32; NUM_JOINTS]> {
         let targets = mapping.targets(action)?;
         self.prev_action.copy_from_slice(action);
         Ok(targets)
@@ -73,11 +69,7 @@ impl PolicyStep {
 
     /// [`Self::act`] for an action known to be finite and of the right size (the
     /// training hot loop, whose actions come from its own network).
-    pub fn act_unchecked(
-        &mut self,
-        action: [f32; NUM_JOINTS],
-        mapping: &ActionMapping,
-    ) -> [f32; NUM_JOINTS] {
+    pub fn act_unchecked(&mut self, action: [f32; NUM_JOINTS], mapping: &ActionMapping) -> [f32; NUM_JOINTS] {
         self.prev_action = action;
         mapping.targets_unchecked(&action)
     }
@@ -90,26 +82,12 @@ impl PolicyStep {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::obs::tests::frame;
     use crate::obs::OBS_DIM;
     use loco_sim::spec::DEFAULT_JOINT_POS;
 
-    fn frame(x: f32) -> ProprioFrame {
-        ProprioFrame {
-            joint_pos: std::array::from_fn(|j| DEFAULT_JOINT_POS[j] + x),
-            joint_vel: [x; NUM_JOINTS],
-            projected_gravity: [0.0, 0.0, -1.0],
-            base_lin_vel: [x, 0.0, 0.0],
-            base_ang_vel: [0.0, 0.0, x],
-        }
-    }
-
     fn mapping() -> ActionMapping {
-        ActionMapping {
-            scale: 0.5,
-            default_pose: DEFAULT_JOINT_POS,
-            lower: [-10.0; NUM_JOINTS],
-            upper: [10.0; NUM_JOINTS],
-        }
+        ActionMapping { scale: 0.5, default_pose: DEFAULT_JOINT_POS, lower: [-10.0; NUM_JOINTS], upper: [10.0; NUM_JOINTS] }
     }
 
     #[test]
@@ -121,10 +99,7 @@ mod tests {
         let obs = p.input(Command { vx: 1.0, wz: -0.5 });
         assert_eq!(obs.len(), OBS_DIM);
         assert_eq!(&obs[OBS_DIM - NUM_JOINTS..], &a);
-        assert_eq!(
-            obs[OBS_DIM - NUM_JOINTS - 2..OBS_DIM - NUM_JOINTS],
-            [1.0, -0.5]
-        );
+        assert_eq!(obs[OBS_DIM - NUM_JOINTS - 2..OBS_DIM - NUM_JOINTS], [1.0, -0.5]);
     }
 
     #[test]
@@ -146,9 +121,6 @@ mod tests {
         p.reset();
         assert!(p.is_empty());
         p.observe(&frame(0.3));
-        assert_eq!(
-            p.input(Command::default()),
-            PolicyStep::new(&frame(0.3)).input(Command::default())
-        );
+        assert_eq!(p.input(Command::default()), PolicyStep::new(&frame(0.3)).input(Command::default()));
     }
 }

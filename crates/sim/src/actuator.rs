@@ -25,13 +25,7 @@ impl Default for ActuatorConfig {
     /// kp 80, kd 2: stiff enough that the standing robot sags ~0.26 rad at the knee
     /// (MuJoCo agrees, see docs/sim.md), soft enough for stable 200 Hz PD.
     fn default() -> Self {
-        Self {
-            kp: 80.0,
-            kd: 2.0,
-            saturation_torque: 120.0,
-            effort_limit: 80.0,
-            velocity_limit: 7.5,
-        }
+        Self { kp: 80.0, kd: 2.0, saturation_torque: 120.0, effort_limit: 80.0, velocity_limit: 7.5 }
     }
 }
 
@@ -65,18 +59,10 @@ impl ActuatorConfig {
     pub fn validate(&self) -> Result<(), String> {
         let finite_pos = |v: f32| v.is_finite() && v > 0.0;
         if !(finite_pos(self.kp) && self.kd.is_finite() && self.kd >= 0.0) {
-            return Err(format!(
-                "gains must be finite with kp > 0, kd >= 0 (got kp {}, kd {})",
-                self.kp, self.kd
-            ));
+            return Err(format!("gains must be finite with kp > 0, kd >= 0 (got kp {}, kd {})", self.kp, self.kd));
         }
-        if !(finite_pos(self.saturation_torque)
-            && finite_pos(self.effort_limit)
-            && finite_pos(self.velocity_limit))
-        {
-            return Err(
-                "saturation torque, effort limit and velocity limit must be finite and > 0".into(),
-            );
+        if !(finite_pos(self.saturation_torque) && finite_pos(self.effort_limit) && finite_pos(self.velocity_limit)) {
+            return Err("saturation torque, effort limit and velocity limit must be finite and > 0".into());
         }
         Ok(())
     }

@@ -13,10 +13,7 @@ use crate::error::{SimError, SimResult};
 use crate::ground::build_ground;
 use crate::physics::SolverSettings;
 use crate::robot::Robot;
-use crate::spec::{
-    DECIMATION, DEFAULT_JOINT_POS, GRAVITY, NOMINAL_BASE_HEIGHT, NUM_JOINTS, NUM_LEGS, PHYSICS_DT,
-    POLICY_DT,
-};
+use crate::spec::{DECIMATION, DEFAULT_JOINT_POS, GRAVITY, NOMINAL_BASE_HEIGHT, NUM_JOINTS, NUM_LEGS, PHYSICS_DT, POLICY_DT};
 use crate::terrain::{Range, Terrain, TerrainClass, TerrainParams, TerrainRanges};
 use crate::urdf_model::RobotModel;
 
@@ -33,11 +30,7 @@ pub struct EnvConfig {
 
 impl Default for EnvConfig {
     fn default() -> Self {
-        Self {
-            actuator: ActuatorConfig::default(),
-            solver: SolverSettings::fast(),
-            contact_force_threshold: 1.0,
-        }
+        Self { actuator: ActuatorConfig::default(), solver: SolverSettings::fast(), contact_force_threshold: 1.0 }
     }
 }
 
@@ -45,36 +38,22 @@ impl Default for EnvConfig {
 #[derive(Clone, Debug)]
 pub enum Scenario {
     /// The same ground every reset (a track, or one fixed patch); spawn at (x, y, yaw).
-    Fixed {
-        terrain: Arc<Terrain>,
-        spawn: [f32; 3],
-    },
+    Fixed { terrain: Arc<Terrain>, spawn: [f32; 3] },
     /// Training: every reset samples a patch. `class: None` samples c ~ Cat(alpha)
     /// (the generalist); `Some(c)` trains a specialist on class c. theta_c and the
     /// friction come from `ranges`; the added base mass is uniform in `added_mass`.
-    Randomized {
-        ranges: TerrainRanges,
-        class: Option<TerrainClass>,
-        patch_size: f32,
-        added_mass: Range,
-    },
+    Randomized { ranges: TerrainRanges, class: Option<TerrainClass>, patch_size: f32, added_mass: Range },
 }
 
 impl Scenario {
     /// A fixed square patch of one class at the given parameters, spawn at the origin.
     pub fn patch(params: TerrainParams, size: f32, seed: u64) -> SimResult<Self> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        Ok(Scenario::Fixed {
-            terrain: Arc::new(Terrain::patch(&params, size, &mut rng)?),
-            spawn: [0.0, 0.0, 0.0],
-        })
+        Ok(Scenario::Fixed { terrain: Arc::new(Terrain::patch(&params, size, &mut rng)?), spawn: [0.0, 0.0, 0.0] })
     }
 
     pub fn track(track: &crate::track::Track) -> Self {
-        Scenario::Fixed {
-            terrain: Arc::new(track.terrain()),
-            spawn: [track.start_x() + 0.5, 0.0, 0.0],
-        }
+        Scenario::Fixed { terrain: Arc::new(track.terrain()), spawn: [track.start_x() + 0.5, 0.0, 0.0] }
     }
 }
 
@@ -183,16 +162,8 @@ pub struct SimEnv {
 }
 
 impl SimEnv {
-    pub fn new(
-        model: Arc<RobotModel>,
-        scenario: Scenario,
-        config: EnvConfig,
-        seed: u64,
-    ) -> SimResult<Self> {
-        config
-            .actuator
-            .validate()
-            .map_err(SimError::InvalidAction)?;
+    pub fn new(model: Arc<RobotModel>, scenario: Scenario, config: EnvConfig, seed: u64) -> SimResult<Self> {
+        config.actuator.validate().map_err(SimError::InvalidAction)?;
         let (world, robot, terrain, params, mass) = Self::build(&model, &scenario, &config, seed)?;
         let mut env = SimEnv {
             config,
@@ -217,33 +188,16 @@ impl SimEnv {
         scenario: &Scenario,
         config: &EnvConfig,
         seed: u64,
-    ) -> SimResult<(
-        PhysicsWorld,
-        Robot,
-        Arc<Terrain>,
-        Option<TerrainParams>,
-        f32,
-    )> {
+    ) -> SimResult<(PhysicsWorld, Robot, Arc<Terrain>, Option<TerrainParams>, f32)> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let (terrain, spawn, params, added_mass) = match scenario {
             Scenario::Fixed { terrain, spawn } => (terrain.clone(), *spawn, None, 0.0),
-            Scenario::Randomized {
-                ranges,
-                class,
-                patch_size,
-                added_mass,
-            } => {
+            Scenario::Randomized { ranges, class, patch_size, added_mass } => {
                 let class = class.unwrap_or_else(|| ranges.sample_class(&mut rng));
                 let params = ranges.sample_params(class, &mut rng);
                 let terrain = Arc::new(Terrain::patch(&params, *patch_size, &mut rng)?);
-                let yaw =
-                    rand::Rng::random_range(&mut rng, -std::f32::consts::PI..std::f32::consts::PI);
-                (
-                    terrain,
-                    [0.0, 0.0, yaw],
-                    Some(params),
-                    added_mass.sample(&mut rng),
-                )
+                let yaw = rand::Rng::random_range(&mut rng, -std::f32::consts::PI..std::f32::consts::PI);
+                (terrain, [0.0, 0.0, yaw], Some(params), added_mass.sample(&mut rng))
             }
         };
         let mut world = PhysicsWorld::new();
@@ -255,21 +209,13 @@ impl SimEnv {
             Vector::new(spawn[0], spawn[1], ground_z + NOMINAL_BASE_HEIGHT),
             Rotation::from_axis_angle(Vector::Z, spawn[2]),
         );
-        let robot = Robot::spawn(
-            &mut world,
-            model.clone(),
-            base_pose,
-            &DEFAULT_JOINT_POS,
-            added_mass,
-            &config.actuator,
-        );
+        let robot = Robot::spawn(&mut world, model.clone(), base_pose, &DEFAULT_JOINT_POS, added_mass, &config.actuator);
         Ok((world, robot, terrain, params, added_mass))
     }
 
     /// Rebuild the world for a new episode. Same seed, same episode, bit for bit.
     pub fn reset(&mut self, seed: u64) -> SimResult<&RobotState> {
-        let (world, robot, terrain, params, mass) =
-            Self::build(&self.model, &self.scenario, &self.config, seed)?;
+        let (world, robot, terrain, params, mass) = Self::build(&self.model, &self.scenario, &self.config, seed)?;
         self.world = world;
         self.robot = robot;
         self.terrain = terrain;
@@ -307,14 +253,8 @@ impl SimEnv {
         (1..bodies.len())
             .filter_map(|b| {
                 let parent = bodies[b].parent?;
-                let rel = self.robot.body_pose(&self.world, parent).inverse()
-                    * self.robot.body_pose(&self.world, b);
-                Some((
-                    bodies[parent].name.clone(),
-                    bodies[b].name.clone(),
-                    rel.translation.to_array(),
-                    rel.rotation.to_array(),
-                ))
+                let rel = self.robot.body_pose(&self.world, parent).inverse() * self.robot.body_pose(&self.world, b);
+                Some((bodies[parent].name.clone(), bodies[b].name.clone(), rel.translation.to_array(), rel.rotation.to_array()))
             })
             .collect()
     }
@@ -326,17 +266,11 @@ impl SimEnv {
     /// Check PD targets: finite and within the joint limits.
     pub fn validate_targets(&self, targets: &[f32]) -> SimResult<[f32; NUM_JOINTS]> {
         if targets.len() != NUM_JOINTS {
-            return Err(SimError::InvalidAction(format!(
-                "expected {NUM_JOINTS} joint targets, got {}",
-                targets.len()
-            )));
+            return Err(SimError::InvalidAction(format!("expected {NUM_JOINTS} joint targets, got {}", targets.len())));
         }
         for (i, (&t, j)) in targets.iter().zip(&self.model.joints).enumerate() {
             if !t.is_finite() {
-                return Err(SimError::InvalidAction(format!(
-                    "target {i} ({}) is {t}; targets must be finite",
-                    j.name
-                )));
+                return Err(SimError::InvalidAction(format!("target {i} ({}) is {t}; targets must be finite", j.name)));
             }
             if t < j.lower || t > j.upper {
                 return Err(SimError::InvalidAction(format!(
@@ -361,13 +295,7 @@ impl SimEnv {
         let mut qd_prev = qd;
         let mut torques = [0.0; NUM_JOINTS];
         for _ in 0..DECIMATION {
-            let rests = self.robot.apply_pd(
-                &mut self.world,
-                &self.config.actuator,
-                &self.targets,
-                &q,
-                &qd,
-            );
+            let rests = self.robot.apply_pd(&mut self.world, &self.config.actuator, &self.targets, &q, &qd);
             if self.base_push_force != Vector::ZERO {
                 let h = self.robot.base_handle();
                 let rb = &mut self.world.bodies[h];
@@ -458,12 +386,8 @@ impl SimEnv {
         s.foot_pos = std::array::from_fn(|i| fp[i].to_array());
         s.foot_vel = std::array::from_fn(|i| fv[i].to_array());
         s.foot_slip_speed = r.foot_slip_speeds(w);
-        s.terrain_class = self
-            .terrain
-            .class_at(pose.translation.x, pose.translation.y);
-        s.ground_height = self
-            .terrain
-            .height_at(pose.translation.x, pose.translation.y);
+        s.terrain_class = self.terrain.class_at(pose.translation.x, pose.translation.y);
+        s.ground_height = self.terrain.height_at(pose.translation.x, pose.translation.y);
     }
 }
 
@@ -496,11 +420,7 @@ impl SimEnv {
         for c in &self.robot.colliders {
             for pair in w.narrow_phase.contact_pairs_with(c.handle) {
                 let robot_is_1 = pair.collider1 == c.handle;
-                let other = if robot_is_1 {
-                    pair.collider2
-                } else {
-                    pair.collider1
-                };
+                let other = if robot_is_1 { pair.collider2 } else { pair.collider1 };
                 let mut force = 0.0;
                 let mut deepest: Option<(f32, [f32; 3])> = None;
                 for m in pair.solver_manifolds() {

@@ -35,18 +35,10 @@ pub fn build_ground(world: &mut PhysicsWorld, terrain: &Terrain) -> usize {
 }
 
 fn slab(r: &Rect, top: f32) -> (Vector, Vector) {
-    (
-        Vector::new(0.5 * (r.x0 + r.x1), 0.5 * (r.y0 + r.y1), top - 0.5 * SLAB),
-        Vector::new(0.5 * r.width(), 0.5 * r.depth(), 0.5 * SLAB),
-    )
+    (Vector::new(0.5 * (r.x0 + r.x1), 0.5 * (r.y0 + r.y1), top - 0.5 * SLAB), Vector::new(0.5 * r.width(), 0.5 * r.depth(), 0.5 * SLAB))
 }
 
-fn insert_box(
-    world: &mut PhysicsWorld,
-    (center, half): (Vector, Vector),
-    friction: f32,
-    tag: u128,
-) -> usize {
+fn insert_box(world: &mut PhysicsWorld, (center, half): (Vector, Vector), friction: f32, tag: u128) -> usize {
     let c = ColliderBuilder::cuboid(half.x, half.y, half.z)
         .translation(center)
         .friction(friction)
@@ -61,12 +53,7 @@ fn build_region(world: &mut PhysicsWorld, r: &Region, tag: u128) -> usize {
     let rect = r.rect;
     match &r.surface {
         Surface::Flat { z } => insert_box(world, slab(&rect, *z), r.friction, tag),
-        Surface::Waves {
-            amplitude,
-            wavelength,
-            taper,
-            ..
-        } => {
+        Surface::Waves { amplitude, wavelength, taper, .. } => {
             let cell = waves_cell(*amplitude, *wavelength, *taper);
             let nx = ((rect.width() / cell).ceil() as usize).max(1) + 1;
             let ny = ((rect.depth() / cell).ceil() as usize).max(1) + 1;
@@ -85,25 +72,17 @@ fn build_region(world: &mut PhysicsWorld, r: &Region, tag: u128) -> usize {
                 Vector::new(0.5 * (rect.x0 + rect.x1), 0.5 * (rect.y0 + rect.y1), 0.0),
                 Rotation::from_axis_angle(Vector::X, std::f32::consts::FRAC_PI_2),
             );
-            let c =
-                ColliderBuilder::heightfield(heights, Vector::new(rect.width(), 1.0, rect.depth()))
-                    .position(pose)
-                    .friction(r.friction)
-                    .friction_combine_rule(CoefficientCombineRule::Multiply)
-                    .collision_groups(ground_groups())
-                    .user_data(tag);
+            let c = ColliderBuilder::heightfield(heights, Vector::new(rect.width(), 1.0, rect.depth()))
+                .position(pose)
+                .friction(r.friction)
+                .friction_combine_rule(CoefficientCombineRule::Multiply)
+                .collision_groups(ground_groups())
+                .user_data(tag);
             world.insert_collider(c, None);
             // A slab under the waves' lowest point catches anything that slips through.
             1 + insert_box(world, slab(&rect, -amplitude - 0.05), r.friction, tag)
         }
-        Surface::Pillars {
-            cell,
-            pitch,
-            nx,
-            ny,
-            tops,
-            floor_z,
-        } => {
+        Surface::Pillars { cell, pitch, nx, ny, tops, floor_z } => {
             let mut n = insert_box(world, slab(&rect, *floor_z), r.friction, tag);
             for j in 0..*ny {
                 for i in 0..*nx {
@@ -130,27 +109,17 @@ fn build_region(world: &mut PhysicsWorld, r: &Region, tag: u128) -> usize {
 /// |s''| <= 6/taper^2), C <= a (k^2 + 3 k / taper + 6 / taper^2).
 pub fn waves_cell(a: f32, l: f32, taper: f32) -> f32 {
     let k = std::f32::consts::TAU / l;
-    let taper_terms = if taper > 0.0 {
-        3.0 * k / taper + 6.0 / (taper * taper)
-    } else {
-        0.0
-    };
+    let taper_terms = if taper > 0.0 { 3.0 * k / taper + 6.0 / (taper * taper) } else { 0.0 };
     let curvature = a * (k * k + taper_terms);
     if curvature <= 0.0 {
         return WAVES_CELL;
     }
-    (8.0 * WAVES_MAX_INTERPOLATION_ERROR / curvature)
-        .sqrt()
-        .min(WAVES_CELL)
+    (8.0 * WAVES_MAX_INTERPOLATION_ERROR / curvature).sqrt().min(WAVES_CELL)
 }
 
 fn slab_between(r: &Rect, bottom: f32, top: f32) -> (Vector, Vector) {
     (
-        Vector::new(
-            0.5 * (r.x0 + r.x1),
-            0.5 * (r.y0 + r.y1),
-            0.5 * (bottom + top),
-        ),
+        Vector::new(0.5 * (r.x0 + r.x1), 0.5 * (r.y0 + r.y1), 0.5 * (bottom + top)),
         Vector::new(0.5 * r.width(), 0.5 * r.depth(), 0.5 * (top - bottom)),
     )
 }

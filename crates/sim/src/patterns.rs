@@ -8,11 +8,7 @@ use crate::spec::{DEFAULT_JOINT_POS, NUM_JOINTS, NUM_LEGS};
 pub fn trot_targets(t: f32) -> [f32; NUM_JOINTS] {
     let mut q = DEFAULT_JOINT_POS;
     for leg in 0..NUM_LEGS {
-        let phase = if leg == 0 || leg == 3 {
-            0.0
-        } else {
-            std::f32::consts::PI
-        };
+        let phase = if leg == 0 || leg == 3 { 0.0 } else { std::f32::consts::PI };
         let s = (std::f32::consts::TAU * 2.0 * t + phase).sin();
         let knee_sign = if leg < 2 { 1.0 } else { -1.0 };
         q[leg * 3 + 1] += 0.3 * s;

@@ -105,19 +105,11 @@ impl SolverSettings {
         p.num_solver_iterations = self.solver_iterations.max(1);
         p.num_internal_pgs_iterations = self.internal_pgs_iterations.max(1);
         p.num_internal_stabilization_iterations = self.stabilization_iterations;
-        p.friction_model = if self.coulomb_friction {
-            FrictionModel::Coulomb
-        } else {
-            FrictionModel::Simplified
-        };
+        p.friction_model = if self.coulomb_friction { FrictionModel::Coulomb } else { FrictionModel::Simplified };
         p.contact_clustering = self.contact_clustering;
         p.normalized_prediction_distance = self.prediction_distance;
         // 0 substeps is rapier's global CCD switch.
-        p.max_ccd_substeps = if self.ccd {
-            p.max_ccd_substeps.max(1)
-        } else {
-            0
-        };
+        p.max_ccd_substeps = if self.ccd { p.max_ccd_substeps.max(1) } else { 0 };
         p
     }
 }

@@ -68,15 +68,13 @@ impl Robot {
         let mut base_colliders = Vec::new();
         for (bi, b) in model.bodies.iter().enumerate() {
             let i = b.inertia;
-            let inertia = rapier3d::glamx::Mat3::from_cols_array(&[
-                i[0][0], i[1][0], i[2][0], i[0][1], i[1][1], i[2][1], i[0][2], i[1][2], i[2][2],
-            ]);
+            let inertia =
+                rapier3d::glamx::Mat3::from_cols_array(&[i[0][0], i[1][0], i[2][0], i[0][1], i[1][1], i[2][1], i[0][2], i[1][2], i[2][2]]);
             let mut mprops = MassProperties::with_inertia_matrix(b.com, b.mass, inertia);
             if bi == 0 && added_base_mass != 0.0 {
                 // Added payload at the base COM: scales the base inertia with its mass.
                 let scale = (b.mass + added_base_mass) / b.mass;
-                mprops =
-                    MassProperties::with_inertia_matrix(b.com, b.mass * scale, inertia * scale);
+                mprops = MassProperties::with_inertia_matrix(b.com, b.mass * scale, inertia * scale);
             }
             let rb = RigidBodyBuilder::dynamic()
                 .pose(poses[bi])
@@ -87,27 +85,15 @@ impl Robot {
             let h = world.insert_body(rb);
             for c in &b.colliders {
                 let shape = match c.shape {
-                    ShapeSpec::Cuboid { half_extents } => {
-                        ColliderBuilder::cuboid(half_extents.x, half_extents.y, half_extents.z)
-                    }
+                    ShapeSpec::Cuboid { half_extents } => ColliderBuilder::cuboid(half_extents.x, half_extents.y, half_extents.z),
                     // URDF cylinders/capsules are along z, rapier's along y.
-                    ShapeSpec::Cylinder {
-                        radius,
-                        half_length,
-                    } => ColliderBuilder::cylinder(half_length, radius),
-                    ShapeSpec::Capsule {
-                        radius,
-                        half_length,
-                    } => ColliderBuilder::capsule_y(half_length, radius),
+                    ShapeSpec::Cylinder { radius, half_length } => ColliderBuilder::cylinder(half_length, radius),
+                    ShapeSpec::Capsule { radius, half_length } => ColliderBuilder::capsule_y(half_length, radius),
                     ShapeSpec::Sphere { radius } => ColliderBuilder::ball(radius),
                 };
                 let local = match c.shape {
                     ShapeSpec::Cylinder { .. } | ShapeSpec::Capsule { .. } => {
-                        c.pose
-                            * Pose::from_rotation(Rotation::from_axis_angle(
-                                Vector::X,
-                                std::f32::consts::FRAC_PI_2,
-                            ))
+                        c.pose * Pose::from_rotation(Rotation::from_axis_angle(Vector::X, std::f32::consts::FRAC_PI_2))
                     }
                     _ => c.pose,
                 };
@@ -125,12 +111,7 @@ impl Robot {
                 if bi == 0 {
                     base_colliders.push(ch);
                 }
-                colliders.push(RobotCollider {
-                    handle: ch,
-                    body: bi,
-                    foot_of: c.foot_of,
-                    name: c.name.clone(),
-                });
+                colliders.push(RobotCollider { handle: ch, body: bi, foot_of: c.foot_of, name: c.name.clone() });
             }
             body_handles.push(h);
         }
@@ -143,63 +124,33 @@ impl Robot {
                 .build();
             world
                 .multibody_joints
-                .insert(
-                    body_handles[j.parent_body],
-                    body_handles[j.child_body],
-                    joint,
-                    true,
-                )
+                .insert(body_handles[j.parent_body], body_handles[j.child_body], joint, true)
                 .expect("URDF tree is acyclic, so every joint inserts");
         }
-        let mb_index = world
-            .multibody_joints
-            .rigid_body_link(body_handles[0])
-            .unwrap()
-            .multibody;
+        let mb_index = world.multibody_joints.rigid_body_link(body_handles[0]).unwrap().multibody;
         let mut joint_link = [0; NUM_JOINTS];
         let mut joint_dof = [0; NUM_JOINTS];
         {
             let mb = world.multibody_joints.get_multibody(mb_index).unwrap();
             for (ji, j) in model.joints.iter().enumerate() {
-                let link = world
-                    .multibody_joints
-                    .rigid_body_link(body_handles[j.child_body])
-                    .unwrap()
-                    .id;
+                let link = world.multibody_joints.rigid_body_link(body_handles[j.child_body]).unwrap().id;
                 joint_link[ji] = link;
                 joint_dof[ji] = mb.link(link).unwrap().assembly_id();
             }
         }
-        let robot = Robot {
-            model,
-            body_handles,
-            mb_index,
-            joint_link,
-            joint_dof,
-            colliders,
-            foot_colliders,
-            base_colliders,
-        };
+        let robot = Robot { model, body_handles, mb_index, joint_link, joint_dof, colliders, foot_colliders, base_colliders };
         robot.configure_drives(world, actuator);
         robot.place(world, base_pose, joint_pos);
         robot
     }
 
     /// Spawn in the default pose with the base at `base_pose`.
-    pub fn spawn_default(
-        world: &mut PhysicsWorld,
-        model: Arc<RobotModel>,
-        base_pose: Pose,
-        actuator: &ActuatorConfig,
-    ) -> Self {
+    pub fn spawn_default(world: &mut PhysicsWorld, model: Arc<RobotModel>, base_pose: Pose, actuator: &ActuatorConfig) -> Self {
         Self::spawn(world, model, base_pose, &DEFAULT_JOINT_POS, 0.0, actuator)
     }
 
     fn configure_drives(&self, world: &mut PhysicsWorld, actuator: &ActuatorConfig) {
-        let mb = world
-            .multibody_joints
-            .get_multibody_mut(self.mb_index)
-            .unwrap();
+        let mb = world.multibody_joints.get_multibody_mut(self.mb_index).unwrap();
         // rapier gives every angular DoF (the floating base's too) a default damping of 0.1.
         mb.damping_mut().fill(0.0);
         for ji in 0..NUM_JOINTS {
@@ -210,10 +161,7 @@ impl Robot {
     /// Place a freshly inserted robot: base pose and joint angles, zero velocity.
     /// (Multibody coordinates start at zero whatever pose the bodies were built at.)
     fn place(&self, world: &mut PhysicsWorld, base_pose: Pose, q: &[f32; NUM_JOINTS]) {
-        let mb = world
-            .multibody_joints
-            .get_multibody_mut(self.mb_index)
-            .unwrap();
+        let mb = world.multibody_joints.get_multibody_mut(self.mb_index).unwrap();
         let mut disp = vec![0.0; mb.ndofs()];
         let root = mb.link(0).unwrap().joint().coords();
         let (axis, angle) = base_pose.rotation.to_axis_angle();
@@ -233,9 +181,7 @@ impl Robot {
 
     pub fn joint_positions(&self, world: &PhysicsWorld) -> [f32; NUM_JOINTS] {
         let mb = world.multibody_joints.get_multibody(self.mb_index).unwrap();
-        std::array::from_fn(|ji| {
-            mb.link(self.joint_link[ji]).unwrap().joint().coords()[REVOLUTE_AXIS]
-        })
+        std::array::from_fn(|ji| mb.link(self.joint_link[ji]).unwrap().joint().coords()[REVOLUTE_AXIS])
     }
 
     pub fn joint_velocities(&self, world: &PhysicsWorld) -> [f32; NUM_JOINTS] {
@@ -254,19 +200,12 @@ impl Robot {
         q: &[f32; NUM_JOINTS],
         qd: &[f32; NUM_JOINTS],
     ) -> [f32; NUM_JOINTS] {
-        let mb = world
-            .multibody_joints
-            .get_multibody_mut(self.mb_index)
-            .unwrap();
+        let mb = world.multibody_joints.get_multibody_mut(self.mb_index).unwrap();
         let mut rests = [0.0; NUM_JOINTS];
         for ji in 0..NUM_JOINTS {
             let (rest, _) = actuator.spring_rest(targets[ji], q[ji], qd[ji]);
             rests[ji] = rest;
-            mb.link_mut(self.joint_link[ji]).unwrap().joint.set_spring(
-                REVOLUTE_AXIS,
-                actuator.kp,
-                rest,
-            );
+            mb.link_mut(self.joint_link[ji]).unwrap().joint.set_spring(REVOLUTE_AXIS, actuator.kp, rest);
         }
         rests
     }
@@ -279,10 +218,7 @@ impl Robot {
         q_old: &[f32; NUM_JOINTS],
         qd_new: &[f32; NUM_JOINTS],
     ) -> [f32; NUM_JOINTS] {
-        std::array::from_fn(|j| {
-            actuator.kp * (rests[j] - q_old[j])
-                - (actuator.kp * PHYSICS_DT + actuator.kd) * qd_new[j]
-        })
+        std::array::from_fn(|j| actuator.kp * (rests[j] - q_old[j]) - (actuator.kp * PHYSICS_DT + actuator.kd) * qd_new[j])
     }
 
     pub fn base_handle(&self) -> RigidBodyHandle {

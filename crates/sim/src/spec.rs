@@ -5,10 +5,8 @@
 //! the most common cause of sim-to-sim failures, so nothing else may hard-code it.
 
 /// Canonical joint order (DESIGN.md): legs LF, RF, LH, RH; per leg HAA, HFE, KFE.
-pub const JOINT_NAMES: [&str; NUM_JOINTS] = [
-    "LF_HAA", "LF_HFE", "LF_KFE", "RF_HAA", "RF_HFE", "RF_KFE", "LH_HAA", "LH_HFE", "LH_KFE",
-    "RH_HAA", "RH_HFE", "RH_KFE",
-];
+pub const JOINT_NAMES: [&str; NUM_JOINTS] =
+    ["LF_HAA", "LF_HFE", "LF_KFE", "RF_HAA", "RF_HFE", "RF_KFE", "LH_HAA", "LH_HFE", "LH_KFE", "RH_HAA", "RH_HFE", "RH_KFE"];
 /// Leg order used for per-foot quantities (contacts, air time, gait metrics).
 pub const LEG_NAMES: [&str; NUM_LEGS] = ["LF", "RF", "LH", "RH"];
 pub const NUM_JOINTS: usize = 12;
@@ -16,9 +14,7 @@ pub const NUM_LEGS: usize = 4;
 
 /// Default (nominal standing) joint angles in canonical order, rad.
 /// HAA 0; HFE +0.4 front, -0.4 hind; KFE -0.8 front, +0.8 hind (X stance, knees in).
-pub const DEFAULT_JOINT_POS: [f32; NUM_JOINTS] = [
-    0.0, 0.4, -0.8, 0.0, 0.4, -0.8, 0.0, -0.4, 0.8, 0.0, -0.4, 0.8,
-];
+pub const DEFAULT_JOINT_POS: [f32; NUM_JOINTS] = [0.0, 0.4, -0.8, 0.0, 0.4, -0.8, 0.0, -0.4, 0.8, 0.0, -0.4, 0.8];
 
 /// Physics step, s.
 pub const PHYSICS_DT: f32 = 0.005;
@@ -45,10 +41,7 @@ pub fn canonical_order(names: &[String]) -> Result<[usize; NUM_JOINTS], String> 
     }
     let mut order = [0; NUM_JOINTS];
     for (j, name) in JOINT_NAMES.iter().enumerate() {
-        order[j] = names
-            .iter()
-            .position(|n| n == name)
-            .ok_or(format!("joint {name} missing from names"))?;
+        order[j] = names.iter().position(|n| n == name).ok_or(format!("joint {name} missing from names"))?;
     }
     Ok(order)
 }

@@ -17,9 +17,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{SimError, SimResult};
 
 /// The terrain classes of the paper, with fixed ids (DESIGN.md).
-#[derive(
-    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord,
-)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
 #[serde(rename_all = "snake_case")]
 pub enum TerrainClass {
     #[default]
@@ -31,13 +29,8 @@ pub enum TerrainClass {
 }
 
 impl TerrainClass {
-    pub const ALL: [TerrainClass; 5] = [
-        TerrainClass::Flat,
-        TerrainClass::FlatOil,
-        TerrainClass::Waves,
-        TerrainClass::SteppingStones,
-        TerrainClass::Boxes,
-    ];
+    pub const ALL: [TerrainClass; 5] =
+        [TerrainClass::Flat, TerrainClass::FlatOil, TerrainClass::Waves, TerrainClass::SteppingStones, TerrainClass::Boxes];
     pub const COUNT: usize = 5;
 
     pub fn id(self) -> u8 {
@@ -69,11 +62,7 @@ impl fmt::Display for TerrainClass {
 impl FromStr for TerrainClass {
     type Err = SimError;
     fn from_str(s: &str) -> SimResult<Self> {
-        Self::ALL
-            .iter()
-            .copied()
-            .find(|c| c.name() == s)
-            .ok_or_else(|| SimError::UnknownTerrain(s.to_string()))
+        Self::ALL.iter().copied().find(|c| c.name() == s).ok_or_else(|| SimError::UnknownTerrain(s.to_string()))
     }
 }
 
@@ -152,11 +141,7 @@ impl TerrainParams {
             return bad(format!("friction must be in (0, 10], got {mu}"));
         }
         match *self {
-            TerrainParams::Waves {
-                amplitude,
-                wavelength,
-                ..
-            } => {
+            TerrainParams::Waves { amplitude, wavelength, .. } => {
                 if !(amplitude.is_finite() && (0.0..=1.0).contains(&amplitude)) {
                     return bad(format!("amplitude must be in [0, 1] m, got {amplitude}"));
                 }
@@ -164,13 +149,7 @@ impl TerrainParams {
                     return bad(format!("wavelength must be >= 0.4 m (heightfield cells are 0.1 m), got {wavelength}"));
                 }
             }
-            TerrainParams::SteppingStones {
-                stone_size,
-                gap,
-                height_noise,
-                pit_depth,
-                ..
-            } => {
+            TerrainParams::SteppingStones { stone_size, gap, height_noise, pit_depth, .. } => {
                 if !(stone_size.is_finite() && stone_size >= 0.1) {
                     return bad(format!("stone_size must be >= 0.1 m, got {stone_size}"));
                 }
@@ -178,19 +157,13 @@ impl TerrainParams {
                     return bad(format!("gap must be in [0, 1] m, got {gap}"));
                 }
                 if !(height_noise.is_finite() && (0.0..=0.2).contains(&height_noise)) {
-                    return bad(format!(
-                        "height_noise must be in [0, 0.2] m, got {height_noise}"
-                    ));
+                    return bad(format!("height_noise must be in [0, 0.2] m, got {height_noise}"));
                 }
                 if !(pit_depth.is_finite() && (0.05..=5.0).contains(&pit_depth)) {
                     return bad(format!("pit_depth must be in [0.05, 5] m, got {pit_depth}"));
                 }
             }
-            TerrainParams::Boxes {
-                cell_size,
-                max_height,
-                ..
-            } => {
+            TerrainParams::Boxes { cell_size, max_height, .. } => {
                 if !(cell_size.is_finite() && cell_size >= 0.1) {
                     return bad(format!("cell_size must be >= 0.1 m, got {cell_size}"));
                 }
@@ -271,14 +244,10 @@ impl TerrainRanges {
         let friction = self.flat_friction.mid();
         match class {
             TerrainClass::Flat => TerrainParams::Flat { friction: 1.0 },
-            TerrainClass::FlatOil => TerrainParams::FlatOil {
-                friction: self.oil_friction.mid(),
-            },
-            TerrainClass::Waves => TerrainParams::Waves {
-                friction,
-                amplitude: self.waves_amplitude.mid(),
-                wavelength: self.waves_wavelength.mid(),
-            },
+            TerrainClass::FlatOil => TerrainParams::FlatOil { friction: self.oil_friction.mid() },
+            TerrainClass::Waves => {
+                TerrainParams::Waves { friction, amplitude: self.waves_amplitude.mid(), wavelength: self.waves_wavelength.mid() }
+            }
             TerrainClass::SteppingStones => TerrainParams::SteppingStones {
                 friction,
                 stone_size: self.stone_size.mid(),
@@ -286,11 +255,9 @@ impl TerrainRanges {
                 height_noise: self.stone_height_noise,
                 pit_depth: self.stone_pit_depth,
             },
-            TerrainClass::Boxes => TerrainParams::Boxes {
-                friction,
-                cell_size: self.box_cell_size.mid(),
-                max_height: self.box_max_height.mid(),
-            },
+            TerrainClass::Boxes => {
+                TerrainParams::Boxes { friction, cell_size: self.box_cell_size.mid(), max_height: self.box_max_height.mid() }
+            }
         }
     }
 
@@ -299,9 +266,7 @@ impl TerrainRanges {
         let friction = self.flat_friction.sample(rng);
         match class {
             TerrainClass::Flat => TerrainParams::Flat { friction },
-            TerrainClass::FlatOil => TerrainParams::FlatOil {
-                friction: self.oil_friction.sample(rng),
-            },
+            TerrainClass::FlatOil => TerrainParams::FlatOil { friction: self.oil_friction.sample(rng) },
             TerrainClass::Waves => TerrainParams::Waves {
                 friction,
                 amplitude: self.waves_amplitude.sample(rng),
@@ -314,11 +279,9 @@ impl TerrainRanges {
                 height_noise: self.stone_height_noise,
                 pit_depth: self.stone_pit_depth,
             },
-            TerrainClass::Boxes => TerrainParams::Boxes {
-                friction,
-                cell_size: self.box_cell_size.sample(rng),
-                max_height: self.box_max_height.sample(rng),
-            },
+            TerrainClass::Boxes => {
+                TerrainParams::Boxes { friction, cell_size: self.box_cell_size.sample(rng), max_height: self.box_max_height.sample(rng) }
+            }
         }
     }
 
@@ -347,12 +310,7 @@ pub struct Rect {
 
 impl Rect {
     pub fn centered(size_x: f32, size_y: f32) -> Self {
-        Self {
-            x0: -0.5 * size_x,
-            x1: 0.5 * size_x,
-            y0: -0.5 * size_y,
-            y1: 0.5 * size_y,
-        }
+        Self { x0: -0.5 * size_x, x1: 0.5 * size_x, y0: -0.5 * size_y, y1: 0.5 * size_y }
     }
     pub fn contains(&self, x: f32, y: f32) -> bool {
         x >= self.x0 && x < self.x1 && y >= self.y0 && y < self.y1
@@ -368,12 +326,7 @@ impl Rect {
     }
     /// The overlap of two rectangles (empty where they do not overlap).
     pub fn intersect(&self, o: &Rect) -> Rect {
-        Rect {
-            x0: self.x0.max(o.x0),
-            x1: self.x1.min(o.x1),
-            y0: self.y0.max(o.y0),
-            y1: self.y1.min(o.y1),
-        }
+        Rect { x0: self.x0.max(o.x0), x1: self.x1.min(o.x1), y0: self.y0.max(o.y0), y1: self.y1.min(o.y1) }
     }
 
     /// `self` minus the union of `holes`, as disjoint rectangles: what the apron covers
@@ -382,24 +335,13 @@ impl Rect {
     /// runs across neighbouring columns.
     pub fn minus(&self, holes: &[Rect]) -> Vec<Rect> {
         let cuts = |lo: f32, hi: f32, edges: &mut dyn Iterator<Item = f32>| {
-            let mut v: Vec<f32> = std::iter::once(lo)
-                .chain(std::iter::once(hi))
-                .chain(edges.filter(|e| *e > lo && *e < hi))
-                .collect();
+            let mut v: Vec<f32> = std::iter::once(lo).chain(std::iter::once(hi)).chain(edges.filter(|e| *e > lo && *e < hi)).collect();
             v.sort_by(f32::total_cmp);
             v.dedup();
             v
         };
-        let xs = cuts(
-            self.x0,
-            self.x1,
-            &mut holes.iter().flat_map(|h| [h.x0, h.x1]),
-        );
-        let ys = cuts(
-            self.y0,
-            self.y1,
-            &mut holes.iter().flat_map(|h| [h.y0, h.y1]),
-        );
+        let xs = cuts(self.x0, self.x1, &mut holes.iter().flat_map(|h| [h.x0, h.x1]));
+        let ys = cuts(self.y0, self.y1, &mut holes.iter().flat_map(|h| [h.y0, h.y1]));
         let mut done: Vec<Rect> = Vec::new();
         let mut open: Vec<Rect> = Vec::new();
         for cx in xs.windows(2) {
@@ -424,12 +366,7 @@ impl Rect {
                         r.x1 = cx[1];
                         next.push(r);
                     }
-                    None => next.push(Rect {
-                        x0: cx[0],
-                        x1: cx[1],
-                        y0,
-                        y1,
-                    }),
+                    None => next.push(Rect { x0: cx[0], x1: cx[1], y0, y1 }),
                 }
             }
             done.append(&mut open);
@@ -448,24 +385,10 @@ pub enum Surface {
     /// Waves, tapered to 0 within `taper` of the region's x edges so that
     /// neighbouring segments meet without a step, and within `taper` around the level
     /// spawn `pad` (if any), so that a robot spawned there stands on level ground.
-    Waves {
-        amplitude: f32,
-        wavelength: f32,
-        phase_x: f32,
-        phase_y: f32,
-        taper: f32,
-        pad: Option<Rect>,
-    },
+    Waves { amplitude: f32, wavelength: f32, phase_x: f32, phase_y: f32, taper: f32, pad: Option<Rect> },
     /// Grid of pillars with the given top heights (row-major, `nx` along x); `None`
     /// is a gap down to `floor_z`.
-    Pillars {
-        cell: f32,
-        pitch: f32,
-        nx: usize,
-        ny: usize,
-        tops: Vec<Option<f32>>,
-        floor_z: f32,
-    },
+    Pillars { cell: f32, pitch: f32, nx: usize, ny: usize, tops: Vec<Option<f32>>, floor_z: f32 },
 }
 
 /// One region of the ground: where, what class, which friction, which surface.
@@ -480,19 +403,10 @@ pub struct Region {
 impl Region {
     /// Generate a region of the given parameters. `keep_flat` is an area (the spawn
     /// pad) that stays solid and level at height 0.
-    pub fn generate(
-        rect: Rect,
-        params: &TerrainParams,
-        keep_flat: Option<Rect>,
-        rng: &mut impl Rng,
-    ) -> Self {
+    pub fn generate(rect: Rect, params: &TerrainParams, keep_flat: Option<Rect>, rng: &mut impl Rng) -> Self {
         let surface = match *params {
             TerrainParams::Flat { .. } | TerrainParams::FlatOil { .. } => Surface::Flat { z: 0.0 },
-            TerrainParams::Waves {
-                amplitude,
-                wavelength,
-                ..
-            } => Surface::Waves {
+            TerrainParams::Waves { amplitude, wavelength, .. } => Surface::Waves {
                 amplitude,
                 wavelength,
                 phase_x: rng.random_range(0.0..std::f32::consts::TAU),
@@ -500,71 +414,27 @@ impl Region {
                 taper: 0.5,
                 pad: keep_flat,
             },
-            TerrainParams::SteppingStones {
-                stone_size,
-                gap,
-                height_noise,
-                pit_depth,
-                ..
-            } => {
+            TerrainParams::SteppingStones { stone_size, gap, height_noise, pit_depth, .. } => {
                 let pitch = stone_size + gap;
-                let (nx, ny) = (
-                    (rect.width() / pitch).floor().max(1.0) as usize,
-                    (rect.depth() / pitch).floor().max(1.0) as usize,
-                );
+                let (nx, ny) = ((rect.width() / pitch).floor().max(1.0) as usize, (rect.depth() / pitch).floor().max(1.0) as usize);
                 let tops = (0..nx * ny)
-                    .map(|_| {
-                        Some(if height_noise > 0.0 {
-                            rng.random_range(-height_noise..=height_noise)
-                        } else {
-                            0.0
-                        })
-                    })
+                    .map(|_| Some(if height_noise > 0.0 { rng.random_range(-height_noise..=height_noise) } else { 0.0 }))
                     .collect();
-                Surface::Pillars {
-                    cell: stone_size,
-                    pitch,
-                    nx,
-                    ny,
-                    tops,
-                    floor_z: -pit_depth,
-                }
+                Surface::Pillars { cell: stone_size, pitch, nx, ny, tops, floor_z: -pit_depth }
             }
-            TerrainParams::Boxes {
-                cell_size,
-                max_height,
-                ..
-            } => {
+            TerrainParams::Boxes { cell_size, max_height, .. } => {
                 // The grid covers the whole region (cells at its edges are cut by it), so
                 // no strip of floor is left between a box field and its neighbours.
                 // (1e-4 keeps a region of exactly n cells from growing an (n+1)th sliver.)
                 let cells = |len: f32| ((len / cell_size - 1e-4).ceil().max(1.0)) as usize;
                 let (nx, ny) = (cells(rect.width()), cells(rect.depth()));
                 let tops = (0..nx * ny)
-                    .map(|_| {
-                        Some(if max_height > 0.0 {
-                            rng.random_range(-0.5 * max_height..=0.5 * max_height)
-                        } else {
-                            0.0
-                        })
-                    })
+                    .map(|_| Some(if max_height > 0.0 { rng.random_range(-0.5 * max_height..=0.5 * max_height) } else { 0.0 }))
                     .collect();
-                Surface::Pillars {
-                    cell: cell_size,
-                    pitch: cell_size,
-                    nx,
-                    ny,
-                    tops,
-                    floor_z: -0.5 * max_height - 0.1,
-                }
+                Surface::Pillars { cell: cell_size, pitch: cell_size, nx, ny, tops, floor_z: -0.5 * max_height - 0.1 }
             }
         };
-        let mut region = Region {
-            rect,
-            class: params.class(),
-            friction: params.friction(),
-            surface,
-        };
+        let mut region = Region { rect, class: params.class(), friction: params.friction(), surface };
         if let Some(pad) = keep_flat {
             region.flatten(pad);
         }
@@ -575,23 +445,13 @@ impl Region {
     /// themselves around their `pad`).
     fn flatten(&mut self, pad: Rect) {
         let rect = self.rect;
-        if let Surface::Pillars {
-            pitch,
-            nx,
-            ny,
-            tops,
-            ..
-        } = &mut self.surface
-        {
+        if let Surface::Pillars { pitch, nx, ny, tops, .. } = &mut self.surface {
             let (ox, oy) = pillar_origin(&rect, *pitch, *nx, *ny);
             for j in 0..*ny {
                 for i in 0..*nx {
                     let cx0 = ox + i as f32 * *pitch;
                     let cy0 = oy + j as f32 * *pitch;
-                    let overlaps = cx0 < pad.x1
-                        && cx0 + *pitch > pad.x0
-                        && cy0 < pad.y1
-                        && cy0 + *pitch > pad.y0;
+                    let overlaps = cx0 < pad.x1 && cx0 + *pitch > pad.x0 && cy0 < pad.y1 && cy0 + *pitch > pad.y0;
                     if overlaps {
                         tops[j * *nx + i] = Some(0.0);
                     }
@@ -604,32 +464,10 @@ impl Region {
     pub fn height_at(&self, x: f32, y: f32) -> f32 {
         match &self.surface {
             Surface::Flat { z } => *z,
-            Surface::Waves {
-                amplitude,
-                wavelength,
-                phase_x,
-                phase_y,
-                taper,
-                pad,
-            } => waves_height(
-                &self.rect,
-                *amplitude,
-                *wavelength,
-                *phase_x,
-                *phase_y,
-                *taper,
-                pad.as_ref(),
-                x,
-                y,
-            ),
-            Surface::Pillars {
-                cell,
-                pitch,
-                nx,
-                ny,
-                tops,
-                floor_z,
-            } => {
+            Surface::Waves { amplitude, wavelength, phase_x, phase_y, taper, pad } => {
+                waves_height(&self.rect, *amplitude, *wavelength, *phase_x, *phase_y, *taper, pad.as_ref(), x, y)
+            }
+            Surface::Pillars { cell, pitch, nx, ny, tops, floor_z } => {
                 let (ox, oy) = pillar_origin(&self.rect, *pitch, *nx, *ny);
                 let (fx, fy) = ((x - ox) / pitch, (y - oy) / pitch);
                 if fx < 0.0 || fy < 0.0 || fx >= *nx as f32 || fy >= *ny as f32 {
@@ -640,11 +478,7 @@ impl Region {
                 let (i, j) = (fx as usize, fy as usize);
                 let margin = 0.5 * (pitch - cell);
                 let (lx, ly) = (x - ox - i as f32 * pitch, y - oy - j as f32 * pitch);
-                let on_stone = margin <= 0.0
-                    || (lx >= margin
-                        && lx <= pitch - margin
-                        && ly >= margin
-                        && ly <= pitch - margin);
+                let on_stone = margin <= 0.0 || (lx >= margin && lx <= pitch - margin && ly >= margin && ly <= pitch - margin);
                 match tops[j * nx + i] {
                     Some(top) if on_stone => top,
                     _ => *floor_z,
@@ -664,44 +498,17 @@ pub(crate) fn pillar_origin(rect: &Rect, pitch: f32, nx: usize, ny: usize) -> (f
 
 /// The top face of pillar (i, j): a `cell`-wide square centred in its `pitch` cell, cut
 /// by the region (the colliders' footprint of what `Region::height_at` describes).
-pub fn pillar_rect(
-    rect: &Rect,
-    cell: f32,
-    pitch: f32,
-    nx: usize,
-    ny: usize,
-    i: usize,
-    j: usize,
-) -> Rect {
+pub fn pillar_rect(rect: &Rect, cell: f32, pitch: f32, nx: usize, ny: usize, i: usize, j: usize) -> Rect {
     let (ox, oy) = pillar_origin(rect, pitch, nx, ny);
     let margin = 0.5 * (pitch - cell);
-    let (x0, y0) = (
-        ox + i as f32 * pitch + margin,
-        oy + j as f32 * pitch + margin,
-    );
-    Rect {
-        x0,
-        x1: x0 + cell,
-        y0,
-        y1: y0 + cell,
-    }
-    .intersect(rect)
+    let (x0, y0) = (ox + i as f32 * pitch + margin, oy + j as f32 * pitch + margin);
+    Rect { x0, x1: x0 + cell, y0, y1: y0 + cell }.intersect(rect)
 }
 
 /// The waves surface: (a/2)(sin(kx + px) + sin(ky + py)), faded to 0 by a smoothstep
 /// within `taper` of the region's x edges and of the spawn pad (0 on the pad).
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn waves_height(
-    rect: &Rect,
-    a: f32,
-    l: f32,
-    px: f32,
-    py: f32,
-    taper: f32,
-    pad: Option<&Rect>,
-    x: f32,
-    y: f32,
-) -> f32 {
+pub(crate) fn waves_height(rect: &Rect, a: f32, l: f32, px: f32, py: f32, taper: f32, pad: Option<&Rect>, x: f32, y: f32) -> f32 {
     let k = std::f32::consts::TAU / l;
     let raw = 0.5 * a * ((k * x + px).sin() + (k * y + py).sin());
     // smoothstep keeps the slope continuous where the fade begins and ends
@@ -742,22 +549,13 @@ impl Terrain {
     /// A square patch centred at `center`, with the level spawn pad still at the
     /// origin: the velocity sweep centres the patch on the path a command will walk,
     /// so a 60 m patch holds every 18 s trial.
-    pub fn patch_around(
-        params: &TerrainParams,
-        size: f32,
-        center: [f32; 2],
-        rng: &mut impl Rng,
-    ) -> SimResult<Self> {
+    pub fn patch_around(params: &TerrainParams, size: f32, center: [f32; 2], rng: &mut impl Rng) -> SimResult<Self> {
         params.validate()?;
         if !(size.is_finite() && size >= 2.0) {
-            return Err(SimError::TerrainParams(format!(
-                "patch size must be >= 2 m, got {size}"
-            )));
+            return Err(SimError::TerrainParams(format!("patch size must be >= 2 m, got {size}")));
         }
         if !(center[0].abs() < 0.5 * size - 0.8 && center[1].abs() < 0.5 * size - 0.6) {
-            return Err(SimError::TerrainParams(format!(
-                "patch centre {center:?} leaves the spawn pad off a {size} m patch"
-            )));
+            return Err(SimError::TerrainParams(format!("patch centre {center:?} leaves the spawn pad off a {size} m patch")));
         }
         let mut rect = Rect::centered(size, size);
         rect.x0 += center[0];
@@ -769,23 +567,14 @@ impl Terrain {
         let pad = Rect::centered(1.6, 1.2);
         let mut regions = vec![Region::generate(rect, params, Some(pad), rng)];
         if matches!(regions[0].surface, Surface::Pillars { .. }) {
-            regions.push(Region {
-                rect: pad,
-                class: params.class(),
-                friction: params.friction(),
-                surface: Surface::Flat { z: 0.0 },
-            });
+            regions.push(Region { rect: pad, class: params.class(), friction: params.friction(), surface: Surface::Flat { z: 0.0 } });
         }
         let mut apron = Rect::centered(size + 20.0, size + 20.0);
         apron.x0 += center[0];
         apron.x1 += center[0];
         apron.y0 += center[1];
         apron.y1 += center[1];
-        Ok(Terrain {
-            regions,
-            apron,
-            apron_friction: params.friction(),
-        })
+        Ok(Terrain { regions, apron, apron_friction: params.friction() })
     }
 
     /// The region that owns (x, y): the last one listed that contains it.
@@ -799,8 +588,7 @@ impl Terrain {
     }
 
     pub fn friction_at(&self, x: f32, y: f32) -> f32 {
-        self.region_at(x, y)
-            .map_or(self.apron_friction, |r| r.friction)
+        self.region_at(x, y).map_or(self.apron_friction, |r| r.friction)
     }
 
     pub fn height_at(&self, x: f32, y: f32) -> f32 {
@@ -820,18 +608,12 @@ mod tests {
             assert_eq!(TerrainClass::from_id(c.id()), Some(c));
         }
         let err = "lava".parse::<TerrainClass>().unwrap_err().to_string();
-        assert!(
-            err.contains("unknown terrain class 'lava'") && err.contains("stepping_stones"),
-            "{err}"
-        );
+        assert!(err.contains("unknown terrain class 'lava'") && err.contains("stepping_stones"), "{err}");
     }
 
     #[test]
     fn cat_alpha_respects_weights() {
-        let ranges = TerrainRanges {
-            alpha: [0.0, 0.0, 1.0, 0.0, 3.0],
-            ..Default::default()
-        };
+        let ranges = TerrainRanges { alpha: [0.0, 0.0, 1.0, 0.0, 3.0], ..Default::default() };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let mut counts = [0usize; 5];
         for _ in 0..4000 {
@@ -852,9 +634,7 @@ mod tests {
                 p.validate().unwrap();
                 assert_eq!(p.class(), c);
                 if let TerrainParams::FlatOil { friction } = p {
-                    assert!(
-                        friction >= ranges.oil_friction.min && friction <= ranges.oil_friction.max
-                    );
+                    assert!(friction >= ranges.oil_friction.min && friction <= ranges.oil_friction.max);
                 }
             }
         }
@@ -862,28 +642,15 @@ mod tests {
 
     #[test]
     fn invalid_params_are_reported() {
-        let e = TerrainParams::Waves {
-            friction: 1.0,
-            amplitude: f32::NAN,
-            wavelength: 2.0,
-        }
-        .validate()
-        .unwrap_err();
+        let e = TerrainParams::Waves { friction: 1.0, amplitude: f32::NAN, wavelength: 2.0 }.validate().unwrap_err();
         assert!(e.to_string().contains("amplitude"), "{e}");
-        let e = TerrainParams::Flat { friction: -1.0 }
-            .validate()
-            .unwrap_err();
+        let e = TerrainParams::Flat { friction: -1.0 }.validate().unwrap_err();
         assert!(e.to_string().contains("friction"), "{e}");
     }
 
     #[test]
     fn waves_taper_to_zero_at_region_edges() {
-        let rect = Rect {
-            x0: 5.0,
-            x1: 10.0,
-            y0: -2.0,
-            y1: 2.0,
-        };
+        let rect = Rect { x0: 5.0, x1: 10.0, y0: -2.0, y1: 2.0 };
         for y in [-1.0, 0.3, 1.7] {
             assert!(waves_height(&rect, 0.2, 2.0, 0.3, 1.1, 0.5, None, 5.0, y).abs() < 1e-6);
             assert!(waves_height(&rect, 0.2, 2.0, 0.3, 1.1, 0.5, None, 10.0, y).abs() < 1e-6);
@@ -896,50 +663,23 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
         let t = Terrain::patch(&p, 8.0, &mut rng).unwrap();
         for (x, y) in [(0.0, 0.0), (0.79, 0.59), (-0.79, -0.59), (0.5, -0.4)] {
-            assert_eq!(
-                t.height_at(x, y),
-                0.0,
-                "({x}, {y}) is on the 1.6 x 1.2 m pad"
-            );
+            assert_eq!(t.height_at(x, y), 0.0, "({x}, {y}) is on the 1.6 x 1.2 m pad");
         }
-        let far = (0..200)
-            .map(|i| t.height_at(2.0 + 0.01 * i as f32, 2.0).abs())
-            .fold(0.0, f32::max);
-        assert!(
-            far > 0.5 * 0.085,
-            "waves away from the pad keep their amplitude (max |h| {far})"
-        );
+        let far = (0..200).map(|i| t.height_at(2.0 + 0.01 * i as f32, 2.0).abs()).fold(0.0, f32::max);
+        assert!(far > 0.5 * 0.085, "waves away from the pad keep their amplitude (max |h| {far})");
     }
 
     #[test]
     fn rect_minus_covers_exactly_what_no_hole_covers() {
         let outer = Rect::centered(10.0, 6.0);
         let holes = [
-            Rect {
-                x0: -3.0,
-                x1: 0.0,
-                y0: -1.0,
-                y1: 1.0,
-            },
-            Rect {
-                x0: 0.0,
-                x1: 2.0,
-                y0: -1.0,
-                y1: 1.0,
-            },
-            Rect {
-                x0: 1.0,
-                x1: 6.0,
-                y0: 2.0,
-                y1: 4.0,
-            },
+            Rect { x0: -3.0, x1: 0.0, y0: -1.0, y1: 1.0 },
+            Rect { x0: 0.0, x1: 2.0, y0: -1.0, y1: 1.0 },
+            Rect { x0: 1.0, x1: 6.0, y0: 2.0, y1: 4.0 },
         ];
         let pieces = outer.minus(&holes);
         let area: f32 = pieces.iter().map(|r| r.width() * r.depth()).sum();
-        assert!(
-            (area - (60.0 - 6.0 - 4.0 - 4.0 * 1.0)).abs() < 1e-4,
-            "area {area}"
-        );
+        assert!((area - (60.0 - 6.0 - 4.0 - 4.0 * 1.0)).abs() < 1e-4, "area {area}");
         // Neighbouring columns with the same free runs merge: the two side-by-side holes
         // leave one strip above and one below them.
         assert!(pieces.len() <= 7, "{} pieces: {pieces:?}", pieces.len());
@@ -948,11 +688,7 @@ mod tests {
                 let (x, y) = (-4.95 + 0.1 * i as f32, -2.95 + 0.1 * j as f32);
                 let in_hole = holes.iter().any(|h| h.contains(x, y));
                 let n = pieces.iter().filter(|r| r.contains(x, y)).count();
-                assert_eq!(
-                    n,
-                    usize::from(!in_hole),
-                    "({x}, {y}): in {n} pieces, in a hole: {in_hole}"
-                );
+                assert_eq!(n, usize::from(!in_hole), "({x}, {y}): in {n} pieces, in a hole: {in_hole}");
             }
         }
     }

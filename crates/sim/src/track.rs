@@ -43,10 +43,7 @@ pub struct Track {
 impl Track {
     pub fn from_file(path: impl AsRef<Path>) -> SimResult<Self> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| SimError::TrackIo {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let text = std::fs::read_to_string(path).map_err(|source| SimError::TrackIo { path: path.to_path_buf(), source })?;
         Self::from_toml_str(&text, path)
     }
 
@@ -56,10 +53,7 @@ impl Track {
     }
 
     pub fn from_toml_str(text: &str, path: &Path) -> SimResult<Self> {
-        let err = |msg: String| SimError::Track {
-            path: path.to_path_buf(),
-            msg,
-        };
+        let err = |msg: String| SimError::Track { path: path.to_path_buf(), msg };
         let track: Track = toml::from_str(text).map_err(|e| err(e.to_string()))?;
         if track.segments.is_empty() {
             return Err(err("no [[segment]] entries".into()));
@@ -69,17 +63,9 @@ impl Track {
         }
         for (i, s) in track.segments.iter().enumerate() {
             if !(s.start.is_finite() && s.end.is_finite() && s.end > s.start) {
-                return Err(err(format!(
-                    "segment {} ({}) must have start < end, got {} .. {}",
-                    i + 1,
-                    s.terrain.class(),
-                    s.start,
-                    s.end
-                )));
+                return Err(err(format!("segment {} ({}) must have start < end, got {} .. {}", i + 1, s.terrain.class(), s.start, s.end)));
             }
-            s.terrain
-                .validate()
-                .map_err(|e| err(format!("segment {}: {e}", i + 1)))?;
+            s.terrain.validate().map_err(|e| err(format!("segment {}: {e}", i + 1)))?;
         }
         for (i, w) in track.segments.windows(2).enumerate() {
             let (a, b) = (&w[0], &w[1]);
@@ -88,7 +74,13 @@ impl Track {
                 let kind = if d > 0.0 { "gap" } else { "overlap" };
                 return Err(err(format!(
                     "{kind} of {:.3} m between segment {} ({}, ends at {}) and segment {} ({}, starts at {})",
-                    d.abs(), i + 1, a.terrain.class(), a.end, i + 2, b.terrain.class(), b.start
+                    d.abs(),
+                    i + 1,
+                    a.terrain.class(),
+                    a.end,
+                    i + 2,
+                    b.terrain.class(),
+                    b.start
                 )));
             }
         }
@@ -107,10 +99,7 @@ impl Track {
 
     /// The segment containing x (None before the start or after the end).
     pub fn segment_at(&self, x: f32) -> Option<(usize, &Segment)> {
-        self.segments
-            .iter()
-            .enumerate()
-            .find(|(_, s)| x >= s.start && x < s.end)
+        self.segments.iter().enumerate().find(|(_, s)| x >= s.start && x < s.end)
     }
 
     /// Build the ground: one region per segment, plus flat run-up and run-out pads
@@ -120,38 +109,18 @@ impl Track {
         let half = 0.5 * self.width;
         let mut regions = Vec::with_capacity(self.segments.len() + 2);
         let flat = TerrainParams::Flat { friction: 1.0 };
-        let run_up = Rect {
-            x0: self.start_x() - 3.0,
-            x1: self.start_x(),
-            y0: -half,
-            y1: half,
-        };
+        let run_up = Rect { x0: self.start_x() - 3.0, x1: self.start_x(), y0: -half, y1: half };
         regions.push(Region::generate(run_up, &flat, None, &mut rng));
         for s in &self.segments {
-            let rect = Rect {
-                x0: s.start,
-                x1: s.end,
-                y0: -half,
-                y1: half,
-            };
+            let rect = Rect { x0: s.start, x1: s.end, y0: -half, y1: half };
             regions.push(Region::generate(rect, &s.terrain, None, &mut rng));
         }
-        let run_out = Rect {
-            x0: self.end_x(),
-            x1: self.end_x() + 3.0,
-            y0: -half,
-            y1: half,
-        };
+        let run_out = Rect { x0: self.end_x(), x1: self.end_x() + 3.0, y0: -half, y1: half };
         regions.push(Region::generate(run_out, &flat, None, &mut rng));
         let margin = 10.0;
         Terrain {
             regions,
-            apron: Rect {
-                x0: self.start_x() - 3.0 - margin,
-                x1: self.end_x() + 3.0 + margin,
-                y0: -half - margin,
-                y1: half + margin,
-            },
+            apron: Rect { x0: self.start_x() - 3.0 - margin, x1: self.end_x() + 3.0 + margin, y0: -half - margin, y1: half + margin },
             apron_friction: 1.0,
         }
     }
@@ -202,41 +171,29 @@ terrain = { class = "flat_oil", friction = 0.2 }
 
     #[test]
     fn gap_is_reported_with_both_segments() {
-        let e = parse(&TWO.replace("start = 5.0", "start = 5.5"))
-            .unwrap_err()
-            .to_string();
+        let e = parse(&TWO.replace("start = 5.0", "start = 5.5")).unwrap_err().to_string();
         assert!(e.contains("gap of 0.500 m between segment 1 (flat, ends at 5) and segment 2 (flat_oil, starts at 5.5)"), "{e}");
     }
 
     #[test]
     fn overlap_is_reported() {
-        let e = parse(&TWO.replace("start = 5.0", "start = 4.0"))
-            .unwrap_err()
-            .to_string();
+        let e = parse(&TWO.replace("start = 5.0", "start = 4.0")).unwrap_err().to_string();
         assert!(e.contains("overlap of 1.000 m"), "{e}");
     }
 
     #[test]
     fn unknown_class_and_bad_values_are_reported() {
-        let e = parse(&TWO.replace("flat_oil", "lava"))
-            .unwrap_err()
-            .to_string();
+        let e = parse(&TWO.replace("flat_oil", "lava")).unwrap_err().to_string();
         assert!(e.contains("lava"), "{e}");
-        let e = parse(&TWO.replace("friction = 0.2", "friction = -0.2"))
-            .unwrap_err()
-            .to_string();
+        let e = parse(&TWO.replace("friction = 0.2", "friction = -0.2")).unwrap_err().to_string();
         assert!(e.contains("segment 2") && e.contains("friction"), "{e}");
-        let e = parse("name = 'x'\nwidth = 4.0\nsegment = []\n")
-            .unwrap_err()
-            .to_string();
+        let e = parse("name = 'x'\nwidth = 4.0\nsegment = []\n").unwrap_err().to_string();
         assert!(e.contains("no [[segment]]"), "{e}");
     }
 
     #[test]
     fn missing_file_is_reported() {
-        let e = Track::from_file("/nonexistent/track.toml")
-            .unwrap_err()
-            .to_string();
+        let e = Track::from_file("/nonexistent/track.toml").unwrap_err().to_string();
         assert!(e.contains("/nonexistent/track.toml"), "{e}");
     }
 }

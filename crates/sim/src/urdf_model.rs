@@ -98,10 +98,7 @@ pub struct RobotModel {
 impl RobotModel {
     pub fn from_file(path: impl AsRef<Path>) -> SimResult<Self> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| SimError::UrdfIo {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let text = std::fs::read_to_string(path).map_err(|source| SimError::UrdfIo { path: path.to_path_buf(), source })?;
         Self::from_urdf_str(&text)
     }
 
@@ -115,73 +112,37 @@ impl RobotModel {
     }
 
     pub fn from_urdf_str(text: &str) -> SimResult<Self> {
-        let robot =
-            urdf_rs::read_from_string(text).map_err(|e| SimError::UrdfParse(e.to_string()))?;
+        let robot = urdf_rs::read_from_string(text).map_err(|e| SimError::UrdfParse(e.to_string()))?;
         let shape_err = |m: String| SimError::UrdfShape(m);
 
-        let link_index: HashMap<&str, usize> = robot
-            .links
-            .iter()
-            .enumerate()
-            .map(|(i, l)| (l.name.as_str(), i))
-            .collect();
+        let link_index: HashMap<&str, usize> = robot.links.iter().enumerate().map(|(i, l)| (l.name.as_str(), i)).collect();
         // children[link] = joints whose parent is that link
         let mut children: HashMap<&str, Vec<&urdf_rs::Joint>> = HashMap::new();
         let mut has_parent = vec![false; robot.links.len()];
         for j in &robot.joints {
             let Some(&ci) = link_index.get(j.child.link.as_str()) else {
-                return Err(shape_err(format!(
-                    "joint '{}' names unknown child link '{}'",
-                    j.name, j.child.link
-                )));
+                return Err(shape_err(format!("joint '{}' names unknown child link '{}'", j.name, j.child.link)));
             };
             if !link_index.contains_key(j.parent.link.as_str()) {
-                return Err(shape_err(format!(
-                    "joint '{}' names unknown parent link '{}'",
-                    j.name, j.parent.link
-                )));
+                return Err(shape_err(format!("joint '{}' names unknown parent link '{}'", j.name, j.parent.link)));
             }
             if has_parent[ci] {
-                return Err(shape_err(format!(
-                    "link '{}' has two parent joints",
-                    j.child.link
-                )));
+                return Err(shape_err(format!("link '{}' has two parent joints", j.child.link)));
             }
             has_parent[ci] = true;
             children.entry(j.parent.link.as_str()).or_default().push(j);
         }
-        let roots: Vec<&str> = robot
-            .links
-            .iter()
-            .enumerate()
-            .filter(|(i, _)| !has_parent[*i])
-            .map(|(_, l)| l.name.as_str())
-            .collect();
+        let roots: Vec<&str> = robot.links.iter().enumerate().filter(|(i, _)| !has_parent[*i]).map(|(_, l)| l.name.as_str()).collect();
         let [root] = roots.as_slice() else {
-            return Err(shape_err(format!(
-                "expected exactly one root link, found {:?}",
-                roots
-            )));
+            return Err(shape_err(format!("expected exactly one root link, found {:?}", roots)));
         };
 
         // Canonical joints must exist, be revolute, and appear once.
         for name in JOINT_NAMES {
             match robot.joints.iter().find(|j| j.name == name) {
-                None => {
-                    return Err(shape_err(format!(
-                        "missing joint '{name}' (the 12 leg joints {JOINT_NAMES:?} are required)"
-                    )))
-                }
-                Some(j)
-                    if !matches!(
-                        j.joint_type,
-                        urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous
-                    ) =>
-                {
-                    return Err(shape_err(format!(
-                        "joint '{name}' must be revolute, is {:?}",
-                        j.joint_type
-                    )))
+                None => return Err(shape_err(format!("missing joint '{name}' (the 12 leg joints {JOINT_NAMES:?} are required)"))),
+                Some(j) if !matches!(j.joint_type, urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous) => {
+                    return Err(shape_err(format!("joint '{name}' must be revolute, is {:?}", j.joint_type)))
                 }
                 _ => {}
             }
@@ -193,8 +154,7 @@ impl RobotModel {
         let mut feet: [Option<FootSpec>; NUM_LEGS] = Default::default();
 
         // Depth-first over moving bodies. For each, collect its fixed subtree.
-        let mut stack: Vec<(String, Option<usize>, Option<usize>)> =
-            vec![(root.to_string(), None, None)];
+        let mut stack: Vec<(String, Option<usize>, Option<usize>)> = vec![(root.to_string(), None, None)];
         let mut visited = 0usize;
         while let Some((link_name, parent, joint_idx)) = stack.pop() {
             visited += 1;
@@ -203,14 +163,7 @@ impl RobotModel {
             }
             let body_idx = bodies.len();
             let mut subtree: Vec<(String, Pose)> = Vec::new();
-            collect_fixed(
-                &link_name,
-                Pose::IDENTITY,
-                &children,
-                &is_moving,
-                &mut subtree,
-                0,
-            )?;
+            collect_fixed(&link_name, Pose::IDENTITY, &children, &is_moving, &mut subtree, 0)?;
 
             let mut mass = 0.0f64;
             let mut weighted = na::Vector3::<f64>::zeros();
@@ -227,9 +180,7 @@ impl RobotModel {
                     let t_in = *t * pose_of(&inertial.origin);
                     let r = quat_to_na(t_in.rotation);
                     let i = &inertial.inertia;
-                    let tensor = na::Matrix3::new(
-                        i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz,
-                    );
+                    let tensor = na::Matrix3::new(i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz);
                     if tensor.iter().any(|v| !v.is_finite()) {
                         return Err(shape_err(format!("link '{name}' has a non-finite inertia")));
                     }
@@ -242,9 +193,9 @@ impl RobotModel {
                 for (ci, c) in link.collision.iter().enumerate() {
                     let pose = *t * pose_of(&c.origin);
                     let shape = match &c.geometry {
-                        urdf_rs::Geometry::Box { size } => ShapeSpec::Cuboid {
-                            half_extents: Vector::new(size[0] as f32, size[1] as f32, size[2] as f32) * 0.5,
-                        },
+                        urdf_rs::Geometry::Box { size } => {
+                            ShapeSpec::Cuboid { half_extents: Vector::new(size[0] as f32, size[1] as f32, size[2] as f32) * 0.5 }
+                        }
                         urdf_rs::Geometry::Cylinder { radius, length } => {
                             ShapeSpec::Cylinder { radius: *radius as f32, half_length: *length as f32 * 0.5 }
                         }
@@ -260,28 +211,17 @@ impl RobotModel {
                     };
                     let foot_of = match (&shape, leg_of_foot) {
                         (ShapeSpec::Sphere { radius }, Some(leg)) => {
-                            feet[leg] = Some(FootSpec {
-                                body: body_idx,
-                                center: pose.translation,
-                                radius: *radius,
-                            });
+                            feet[leg] = Some(FootSpec { body: body_idx, center: pose.translation, radius: *radius });
                             Some(leg)
                         }
                         _ => None,
                     };
                     let cname = c.name.clone().unwrap_or_else(|| format!("{name}_{ci}"));
-                    colliders.push(ColliderSpec {
-                        name: cname,
-                        pose,
-                        shape,
-                        foot_of,
-                    });
+                    colliders.push(ColliderSpec { name: cname, pose, shape, foot_of });
                 }
             }
             if mass <= 0.0 {
-                return Err(shape_err(format!(
-                    "moving link '{link_name}' and its fixed children have no mass"
-                )));
+                return Err(shape_err(format!("moving link '{link_name}' and its fixed children have no mass")));
             }
             let com = weighted / mass;
             let mut inertia = na::Matrix3::<f64>::zeros();
@@ -307,20 +247,12 @@ impl RobotModel {
 
             // Moving joints below this body's fixed subtree.
             for (name, t) in &subtree {
-                for j in children
-                    .get(name.as_str())
-                    .map(|v| v.as_slice())
-                    .unwrap_or(&[])
-                {
+                for j in children.get(name.as_str()).map(|v| v.as_slice()).unwrap_or(&[]) {
                     if !is_moving(j) {
                         continue;
                     }
                     let ji = JOINT_NAMES.iter().position(|n| *n == j.name).unwrap();
-                    let axis = Vector::new(
-                        j.axis.xyz[0] as f32,
-                        j.axis.xyz[1] as f32,
-                        j.axis.xyz[2] as f32,
-                    );
+                    let axis = Vector::new(j.axis.xyz[0] as f32, j.axis.xyz[1] as f32, j.axis.xyz[2] as f32);
                     // Written as a negation so that a NaN axis is rejected too.
                     #[allow(clippy::neg_cmp_op_on_partial_ord)]
                     if !(axis.length() > 1e-6) {
@@ -372,13 +304,7 @@ impl RobotModel {
                 }
             }
         }
-        Ok(RobotModel {
-            name: robot.name.clone(),
-            bodies,
-            joints,
-            feet: feet_out.try_into().unwrap(),
-            urdf_text: text.to_string(),
-        })
+        Ok(RobotModel { name: robot.name.clone(), bodies, joints, feet: feet_out.try_into().unwrap(), urdf_text: text.to_string() })
     }
 }
 
@@ -400,23 +326,14 @@ fn collect_fixed(
     depth: usize,
 ) -> SimResult<()> {
     if depth > 64 {
-        return Err(SimError::UrdfShape(
-            "fixed-joint chain deeper than 64 (cycle?)".into(),
-        ));
+        return Err(SimError::UrdfShape("fixed-joint chain deeper than 64 (cycle?)".into()));
     }
     out.push((link.to_string(), t));
     for j in children.get(link).map(|v| v.as_slice()).unwrap_or(&[]) {
         if is_moving(j) {
             continue;
         }
-        collect_fixed(
-            &j.child.link,
-            t * pose_of(&j.origin),
-            children,
-            is_moving,
-            out,
-            depth + 1,
-        )?;
+        collect_fixed(&j.child.link, t * pose_of(&j.origin), children, is_moving, out, depth + 1)?;
     }
     Ok(())
 }
@@ -427,26 +344,13 @@ fn pose_of(o: &urdf_rs::Pose) -> Pose {
     let rot = rapier3d::math::Rotation::from_axis_angle(Vector::Z, y)
         * rapier3d::math::Rotation::from_axis_angle(Vector::Y, p)
         * rapier3d::math::Rotation::from_axis_angle(Vector::X, r);
-    Pose::from_parts(
-        Vector::new(o.xyz[0] as f32, o.xyz[1] as f32, o.xyz[2] as f32),
-        rot,
-    )
+    Pose::from_parts(Vector::new(o.xyz[0] as f32, o.xyz[1] as f32, o.xyz[2] as f32), rot)
 }
 
 fn quat_to_na(q: rapier3d::math::Rotation) -> na::Matrix3<f64> {
     let m = rapier3d::glamx::Mat3::from_quat(q);
     let c = m.to_cols_array();
-    na::Matrix3::new(
-        c[0] as f64,
-        c[3] as f64,
-        c[6] as f64,
-        c[1] as f64,
-        c[4] as f64,
-        c[7] as f64,
-        c[2] as f64,
-        c[5] as f64,
-        c[8] as f64,
-    )
+    na::Matrix3::new(c[0] as f64, c[3] as f64, c[6] as f64, c[1] as f64, c[4] as f64, c[7] as f64, c[2] as f64, c[5] as f64, c[8] as f64)
 }
 
 fn vec_to_na(v: Vector) -> na::Vector3<f64> {

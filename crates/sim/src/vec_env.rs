@@ -19,16 +19,9 @@ pub struct VecEnv {
 
 impl VecEnv {
     /// Env i starts with seed `seeds[i]`.
-    pub fn new(
-        model: Arc<RobotModel>,
-        scenario: Scenario,
-        config: EnvConfig,
-        seeds: &[u64],
-    ) -> SimResult<Self> {
-        let envs = seeds
-            .par_iter()
-            .map(|&s| SimEnv::new(model.clone(), scenario.clone(), config.clone(), s))
-            .collect::<SimResult<Vec<_>>>()?;
+    pub fn new(model: Arc<RobotModel>, scenario: Scenario, config: EnvConfig, seeds: &[u64]) -> SimResult<Self> {
+        let envs =
+            seeds.par_iter().map(|&s| SimEnv::new(model.clone(), scenario.clone(), config.clone(), s)).collect::<SimResult<Vec<_>>>()?;
         Ok(Self { envs })
     }
 
@@ -60,22 +53,15 @@ impl VecEnv {
             )));
         }
         for (i, (e, t)) in self.envs.iter().zip(targets.chunks(NUM_JOINTS)).enumerate() {
-            e.validate_targets(t)
-                .map_err(|err| SimError::InvalidAction(format!("env {i}: {err}")))?;
+            e.validate_targets(t).map_err(|err| SimError::InvalidAction(format!("env {i}: {err}")))?;
         }
-        self.envs
-            .par_iter_mut()
-            .zip(targets.par_chunks(NUM_JOINTS))
-            .try_for_each(|(e, t)| e.step(t).map(|_| ()))
+        self.envs.par_iter_mut().zip(targets.par_chunks(NUM_JOINTS)).try_for_each(|(e, t)| e.step(t).map(|_| ()))
     }
 
     /// Reset env `index` with `seed`.
     pub fn reset(&mut self, index: usize, seed: u64) -> SimResult<&RobotState> {
         let count = self.envs.len();
-        self.envs
-            .get_mut(index)
-            .ok_or(SimError::EnvIndex { index, count })?
-            .reset(seed)
+        self.envs.get_mut(index).ok_or(SimError::EnvIndex { index, count })?.reset(seed)
     }
 
     /// Reset several envs in parallel: (index, seed) pairs.
@@ -90,12 +76,9 @@ impl VecEnv {
         for &(i, s) in which {
             seeds[i] = Some(s);
         }
-        self.envs
-            .par_iter_mut()
-            .zip(seeds.par_iter())
-            .try_for_each(|(e, s)| match s {
-                Some(s) => e.reset(*s).map(|_| ()),
-                None => Ok(()),
-            })
+        self.envs.par_iter_mut().zip(seeds.par_iter()).try_for_each(|(e, s)| match s {
+            Some(s) => e.reset(*s).map(|_| ()),
+            None => Ok(()),
+        })
     }
 }

@@ -12,36 +12,19 @@ use rapier3d::math::Vector;
 use rapier3d::prelude::*;
 
 type NamedSettings = (&'static str, fn() -> SolverSettings);
-const SETTINGS: [NamedSettings; 2] = [
-    ("fast", SolverSettings::fast),
-    ("rapier_default", SolverSettings::rapier_default),
-];
+const SETTINGS: [NamedSettings; 2] = [("fast", SolverSettings::fast), ("rapier_default", SolverSettings::rapier_default)];
 
 /// A world with flat ground of friction `mu` and one dynamic body of `shape`.
-fn world_with_body(
-    mu: f32,
-    solver: &SolverSettings,
-    shape: ColliderBuilder,
-    mass: f32,
-    z: f32,
-) -> (PhysicsWorld, RigidBodyHandle) {
+fn world_with_body(mu: f32, solver: &SolverSettings, shape: ColliderBuilder, mass: f32, z: f32) -> (PhysicsWorld, RigidBodyHandle) {
     let mut world = PhysicsWorld::new();
     world.gravity = Vector::new(0.0, 0.0, -GRAVITY);
     solver.apply_to(&mut world);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     let terrain = Terrain::patch(&TerrainParams::Flat { friction: mu }, 20.0, &mut rng).unwrap();
     build_ground(&mut world, &terrain);
-    let rb = world.insert_body(
-        RigidBodyBuilder::dynamic()
-            .translation(Vector::new(0.0, 0.0, z))
-            .can_sleep(false),
-    );
+    let rb = world.insert_body(RigidBodyBuilder::dynamic().translation(Vector::new(0.0, 0.0, z)).can_sleep(false));
     world.insert_collider(
-        shape
-            .mass(mass)
-            .friction(1.0)
-            .friction_combine_rule(CoefficientCombineRule::Multiply)
-            .collision_groups(robot_groups()),
+        shape.mass(mass).friction(1.0).friction_combine_rule(CoefficientCombineRule::Multiply).collision_groups(robot_groups()),
         Some(rb),
     );
     (world, rb)
@@ -52,22 +35,9 @@ fn world_with_body(
 /// load) at ~0.3 W, long before friction is reached. A stiff stance (kp 400, kd 10)
 /// keeps the geometry, so sliding can only come from the contacts.
 fn stiff_env(mu: f32, solver: SolverSettings) -> SimEnv {
-    let config = EnvConfig {
-        solver,
-        actuator: ActuatorConfig {
-            kp: 400.0,
-            kd: 10.0,
-            ..ActuatorConfig::default()
-        },
-        ..EnvConfig::default()
-    };
-    SimEnv::new(
-        model(),
-        Scenario::patch(TerrainParams::Flat { friction: mu }, 10.0, 0).unwrap(),
-        config,
-        0,
-    )
-    .unwrap()
+    let config =
+        EnvConfig { solver, actuator: ActuatorConfig { kp: 400.0, kd: 10.0, ..ActuatorConfig::default() }, ..EnvConfig::default() };
+    SimEnv::new(model(), Scenario::patch(TerrainParams::Flat { friction: mu }, 10.0, 0).unwrap(), config, 0).unwrap()
 }
 
 fn settle(world: &mut PhysicsWorld, steps: usize) {
@@ -82,8 +52,7 @@ fn block_sticks_below_mu_m_g_and_slides_at_mu_g() {
     for (name, s) in SETTINGS {
         let solver = s();
         // Push at 0.8 mu m g: static friction holds.
-        let (mut w, b) =
-            world_with_body(mu, &solver, ColliderBuilder::cuboid(0.2, 0.2, 0.1), m, 0.1);
+        let (mut w, b) = world_with_body(mu, &solver, ColliderBuilder::cuboid(0.2, 0.2, 0.1), m, 0.1);
         settle(&mut w, 100);
         let x0 = w.bodies[b].translation().x;
         for _ in 0..200 {
@@ -92,14 +61,10 @@ fn block_sticks_below_mu_m_g_and_slides_at_mu_g() {
             w.step();
         }
         let drift = w.bodies[b].translation().x - x0;
-        assert!(
-            drift.abs() < 2e-3,
-            "{name}: block crept {drift} m under 0.8 mu m g"
-        );
+        assert!(drift.abs() < 2e-3, "{name}: block crept {drift} m under 0.8 mu m g");
 
         // Launched at 2 m/s with no force: decelerates at mu g.
-        let (mut w, b) =
-            world_with_body(mu, &solver, ColliderBuilder::cuboid(0.2, 0.2, 0.1), m, 0.1);
+        let (mut w, b) = world_with_body(mu, &solver, ColliderBuilder::cuboid(0.2, 0.2, 0.1), m, 0.1);
         settle(&mut w, 100);
         w.bodies[b].set_linvel(Vector::new(2.0, 0.0, 0.0), true);
         w.step();
@@ -109,14 +74,10 @@ fn block_sticks_below_mu_m_g_and_slides_at_mu_g() {
         let v1 = w.bodies[b].linvel().x;
         let decel = (v0 - v1) / (n as f32 * PHYSICS_DT);
         let expected = mu * GRAVITY;
-        assert!(
-            (decel - expected).abs() / expected < 0.05,
-            "{name}: deceleration {decel} vs mu g {expected}"
-        );
+        assert!((decel - expected).abs() / expected < 0.05, "{name}: deceleration {decel} vs mu g {expected}");
 
         // Pushed at 1.5 mu m g: accelerates at (F - mu m g) / m.
-        let (mut w, b) =
-            world_with_body(mu, &solver, ColliderBuilder::cuboid(0.2, 0.2, 0.1), m, 0.1);
+        let (mut w, b) = world_with_body(mu, &solver, ColliderBuilder::cuboid(0.2, 0.2, 0.1), m, 0.1);
         settle(&mut w, 100);
         let f = 1.5 * mu * m * GRAVITY;
         let mut v_start = 0.0;
@@ -130,10 +91,7 @@ fn block_sticks_below_mu_m_g_and_slides_at_mu_g() {
         }
         let acc = (w.bodies[b].linvel().x - v_start) / (80.0 * PHYSICS_DT);
         let expected = (f - mu * m * GRAVITY) / m;
-        assert!(
-            (acc - expected).abs() / expected < 0.05,
-            "{name}: acceleration {acc} vs {expected}"
-        );
+        assert!((acc - expected).abs() / expected < 0.05, "{name}: acceleration {acc} vs {expected}");
     }
 }
 
@@ -145,8 +103,7 @@ fn lightly_loaded_foot_cannot_slide_faster_than_friction_allows() {
     for (name, s) in SETTINGS {
         let solver = s();
         for (m, press) in [(0.8f32, 0.0f32), (0.8, 20.0)] {
-            let (mut w, b) =
-                world_with_body(mu, &solver, ColliderBuilder::ball(0.031455), m, 0.0315);
+            let (mut w, b) = world_with_body(mu, &solver, ColliderBuilder::ball(0.031455), m, 0.0315);
             // A foot is held by its shank: it cannot roll like a free ball.
             w.bodies[b].lock_rotations(true, true);
             settle(&mut w, 50);
@@ -190,15 +147,9 @@ fn standing_robot_holds_on_an_incline_below_atan_mu_and_slides_above() {
             let st = stand(&mut env, 2.0);
             let slid = st.base_pos[0] - x0;
             if should_hold {
-                assert!(
-                    slid.abs() < 0.03,
-                    "{name}: slid {slid} m on a {deg} deg incline (atan mu = 38.7 deg)"
-                );
+                assert!(slid.abs() < 0.03, "{name}: slid {slid} m on a {deg} deg incline (atan mu = 38.7 deg)");
             } else {
-                assert!(
-                    slid > 0.5,
-                    "{name}: only {slid} m on {deg} deg, above atan mu it must slide"
-                );
+                assert!(slid > 0.5, "{name}: only {slid} m on {deg} deg, above atan mu it must slide");
             }
         }
     }
@@ -216,11 +167,7 @@ fn standing_robot_resists_a_push_up_to_mu_times_weight() {
     let mu = 0.6f32;
     let weight = model().total_mass() * GRAVITY;
     for (name, s) in SETTINGS {
-        for (fraction, dir, should_hold) in [
-            (0.5f32, Vector::X, true),
-            (0.5, Vector::Y, true),
-            (1.25, Vector::X, false),
-        ] {
+        for (fraction, dir, should_hold) in [(0.5f32, Vector::X, true), (0.5, Vector::Y, true), (1.25, Vector::X, false)] {
             let mut env = stiff_env(mu, s());
             stand(&mut env, 1.0);
             let f0 = env.state().foot_pos;
@@ -229,21 +176,12 @@ fn standing_robot_resists_a_push_up_to_mu_times_weight() {
                 env.step(&DEFAULT_JOINT_POS).unwrap();
             }
             let f1 = env.state().foot_pos;
-            let slide = (0..4)
-                .map(|l| (f1[l][0] - f0[l][0]) * dir.x + (f1[l][1] - f0[l][1]) * dir.y)
-                .sum::<f32>()
-                / 4.0;
+            let slide = (0..4).map(|l| (f1[l][0] - f0[l][0]) * dir.x + (f1[l][1] - f0[l][1]) * dir.y).sum::<f32>() / 4.0;
             if should_hold {
                 // 2 cm: the foot spheres also roll (r = 3 cm) as the legs lean under the push.
-                assert!(
-                    slide.abs() < 0.02,
-                    "{name}: feet slid {slide} m under {fraction} mu W along {dir:?}"
-                );
+                assert!(slide.abs() < 0.02, "{name}: feet slid {slide} m under {fraction} mu W along {dir:?}");
             } else {
-                assert!(
-                    slide > 0.5,
-                    "{name}: feet slid only {slide} m under {fraction} mu W"
-                );
+                assert!(slide > 0.5, "{name}: feet slid only {slide} m under {fraction} mu W");
             }
         }
     }
@@ -254,32 +192,14 @@ fn contact_is_decided_by_force_not_by_prediction_distance() {
     // At spawn the feet hover ~1 cm above the ground, inside rapier's default 2 cm
     // prediction distance: rapier already reports an active contact, but no force
     // acts, so the foot is not in contact. Once the robot lands, it is.
-    let mut env = patch_env(
-        TerrainParams::Flat { friction: 1.0 },
-        SolverSettings::rapier_default(),
-        0,
-    );
+    let mut env = patch_env(TerrainParams::Flat { friction: 1.0 }, SolverSettings::rapier_default(), 0);
     let s = env.step(&DEFAULT_JOINT_POS).unwrap().clone();
     let clearance = s.foot_pos[0][2] - 0.031455 - s.ground_height;
-    assert!(
-        clearance > 0.005 && clearance < 0.02,
-        "clearance {clearance}"
-    );
+    assert!(clearance > 0.005 && clearance < 0.02, "clearance {clearance}");
     let foot = env.robot().foot_colliders[0];
-    let rapier_says = env
-        .world()
-        .narrow_phase
-        .contact_pairs_with(foot)
-        .any(|p| p.has_any_active_contact());
-    assert!(
-        rapier_says,
-        "rapier's flag should already be set within the prediction distance"
-    );
-    assert!(
-        s.foot_contact.iter().all(|c| !c),
-        "hovering feet reported in contact: {:?} N",
-        s.foot_force
-    );
+    let rapier_says = env.world().narrow_phase.contact_pairs_with(foot).any(|p| p.has_any_active_contact());
+    assert!(rapier_says, "rapier's flag should already be set within the prediction distance");
+    assert!(s.foot_contact.iter().all(|c| !c), "hovering feet reported in contact: {:?} N", s.foot_force);
     let s = stand(&mut env, 0.5);
     assert!(s.foot_contact.iter().all(|c| *c), "{:?}", s.foot_force);
 }

@@ -9,12 +9,7 @@ use loco_sim::*;
 use loco_sim::patterns::trot_targets as trot;
 
 fn randomized() -> Scenario {
-    Scenario::Randomized {
-        ranges: TerrainRanges::default(),
-        class: None,
-        patch_size: 8.0,
-        added_mass: Range::new(-2.0, 5.0),
-    }
+    Scenario::Randomized { ranges: TerrainRanges::default(), class: None, patch_size: 8.0, added_mass: Range::new(-2.0, 5.0) }
 }
 
 #[test]
@@ -43,18 +38,12 @@ fn same_seed_and_actions_give_bit_identical_states() {
 fn vectorized_env_equals_n_single_envs() {
     let seeds = [3u64, 5, 8, 13];
     let mut vec_env = VecEnv::new(model(), randomized(), EnvConfig::default(), &seeds).unwrap();
-    let mut singles: Vec<SimEnv> = seeds
-        .iter()
-        .map(|&s| SimEnv::new(model(), randomized(), EnvConfig::default(), s).unwrap())
-        .collect();
+    let mut singles: Vec<SimEnv> = seeds.iter().map(|&s| SimEnv::new(model(), randomized(), EnvConfig::default(), s).unwrap()).collect();
     for k in 0..60 {
-        let targets: Vec<f32> = (0..seeds.len())
-            .flat_map(|i| trot(k as f32 * POLICY_DT + i as f32 * 0.1))
-            .collect();
+        let targets: Vec<f32> = (0..seeds.len()).flat_map(|i| trot(k as f32 * POLICY_DT + i as f32 * 0.1)).collect();
         vec_env.step(&targets).unwrap();
         for (i, e) in singles.iter_mut().enumerate() {
-            e.step(&trot(k as f32 * POLICY_DT + i as f32 * 0.1))
-                .unwrap();
+            e.step(&trot(k as f32 * POLICY_DT + i as f32 * 0.1)).unwrap();
         }
         if k == 30 {
             vec_env.reset(2, 99).unwrap();
@@ -62,25 +51,14 @@ fn vectorized_env_equals_n_single_envs() {
         }
     }
     for (i, e) in singles.iter().enumerate() {
-        assert_eq!(
-            vec_env.env(i).state(),
-            e.state(),
-            "env {i} differs from its single twin"
-        );
+        assert_eq!(vec_env.env(i).state(), e.state(), "env {i} differs from its single twin");
     }
-    assert!(matches!(
-        vec_env.reset(9, 0),
-        Err(SimError::EnvIndex { index: 9, count: 4 })
-    ));
+    assert!(matches!(vec_env.reset(9, 0), Err(SimError::EnvIndex { index: 9, count: 4 })));
 }
 
 #[test]
 fn pd_tracks_targets_and_clips_torque() {
-    let mut env = patch_env(
-        TerrainParams::Flat { friction: 1.0 },
-        SolverSettings::fast(),
-        0,
-    );
+    let mut env = patch_env(TerrainParams::Flat { friction: 1.0 }, SolverSettings::fast(), 0);
     stand(&mut env, 1.0);
     // A step in LF_HFE: the joint follows and the torque never exceeds the effort limit.
     let mut q = DEFAULT_JOINT_POS;
@@ -91,26 +69,15 @@ fn pd_tracks_targets_and_clips_torque() {
         peak = peak.max(s.joint_torque.iter().fold(0.0f32, |m, t| m.max(t.abs())));
     }
     let s = env.state();
-    assert!(
-        (s.joint_pos[1] - q[1]).abs() < 0.1,
-        "LF_HFE at {} for target {}",
-        s.joint_pos[1],
-        q[1]
-    );
-    assert!(
-        peak <= 80.0 + 1e-3,
-        "torque {peak} above the 80 Nm effort limit"
-    );
+    assert!((s.joint_pos[1] - q[1]).abs() < 0.1, "LF_HFE at {} for target {}", s.joint_pos[1], q[1]);
+    assert!(peak <= 80.0 + 1e-3, "torque {peak} above the 80 Nm effort limit");
     // A huge step saturates: 80 Nm at rest, then the torque-speed line
     // 120 (1 - qdot / 7.5) caps it as the joint speeds up.
     q[1] = DEFAULT_JOINT_POS[1] + 3.0;
     let s = env.step(&q).unwrap();
     let (tau, qd) = (s.joint_torque[1], s.joint_vel[1]);
     let cap = (120.0 * (1.0 - qd / 7.5)).min(80.0);
-    assert!(
-        qd > 1.0 && tau <= cap + 5.0 && tau > 0.5 * cap,
-        "tau {tau} at qdot {qd} (cap {cap})"
-    );
+    assert!(qd > 1.0 && tau <= cap + 5.0 && tau > 0.5 * cap, "tau {tau} at qdot {qd} (cap {cap})");
 }
 
 #[test]
@@ -134,41 +101,22 @@ fn class_map_answers_at_known_track_points() {
     assert!((t.friction_at(12.5, 0.0) - 0.3).abs() < 1e-6);
     assert!((t.friction_at(37.5, 0.0) - 0.25).abs() < 1e-6);
     // The robot reports the class under its base.
-    let mut env = SimEnv::new(
-        model(),
-        Scenario::Fixed {
-            terrain: Arc::new(t),
-            spawn: [12.5, 0.0, 0.0],
-        },
-        EnvConfig::default(),
-        0,
-    )
-    .unwrap();
-    assert_eq!(
-        env.step(&DEFAULT_JOINT_POS).unwrap().terrain_class,
-        TerrainClass::FlatOil
-    );
+    let mut env = SimEnv::new(model(), Scenario::Fixed { terrain: Arc::new(t), spawn: [12.5, 0.0, 0.0] }, EnvConfig::default(), 0).unwrap();
+    assert_eq!(env.step(&DEFAULT_JOINT_POS).unwrap().terrain_class, TerrainClass::FlatOil);
 }
 
 #[test]
 fn ground_colliders_match_the_height_map() {
     // The wave heightfield must be where the class map says (parry heightfields are
     // Y-up and column-major: an easy place for a flipped axis).
-    let params = TerrainParams::Waves {
-        friction: 1.0,
-        amplitude: 0.15,
-        wavelength: 2.0,
-    };
+    let params = TerrainParams::Waves { friction: 1.0, amplitude: 0.15, wavelength: 2.0 };
     let mut env = patch_env(params, SolverSettings::fast(), 5);
     let s = stand(&mut env, 2.0);
     for leg in 0..4 {
         let [x, y, z] = s.foot_pos[leg];
         let ground = env.terrain().height_at(x, y);
         let gap = z - 0.031455 - ground;
-        assert!(
-            gap.abs() < 0.015,
-            "foot {leg} at z {z}, ground {ground} (gap {gap})"
-        );
+        assert!(gap.abs() < 0.015, "foot {leg} at z {z}, ground {ground} (gap {gap})");
     }
 }
 
@@ -193,19 +141,12 @@ fn oil_lets_feet_slip_where_flat_friction_does_not() {
     let flat = slip(TerrainParams::Flat { friction: 1.0 });
     let oil = slip(TerrainParams::FlatOil { friction: 0.25 });
     assert!(flat < 0.02, "feet slip {flat} m/s on mu 1.0");
-    assert!(
-        oil > 2.0 * flat && oil > 0.1,
-        "oil slip {oil} m/s vs flat {flat} m/s"
-    );
+    assert!(oil > 2.0 * flat && oil > 0.1, "oil slip {oil} m/s vs flat {flat} m/s");
 }
 
 #[test]
 fn bad_actions_are_rejected_without_moving_the_robot() {
-    let mut env = patch_env(
-        TerrainParams::Flat { friction: 1.0 },
-        SolverSettings::fast(),
-        0,
-    );
+    let mut env = patch_env(TerrainParams::Flat { friction: 1.0 }, SolverSettings::fast(), 0);
     stand(&mut env, 0.2);
     let before = env.state().clone();
     let mut nan = DEFAULT_JOINT_POS;
@@ -221,32 +162,16 @@ fn bad_actions_are_rejected_without_moving_the_robot() {
     assert!(e.contains("outside the joint limits"), "{e}");
     let e = env.step(&[0.0; 5]).unwrap_err().to_string();
     assert!(e.contains("expected 12 joint targets, got 5"), "{e}");
-    assert_eq!(
-        env.state(),
-        &before,
-        "a rejected action must not step the simulation"
-    );
-    assert_eq!(
-        env.targets(),
-        &DEFAULT_JOINT_POS,
-        "the last valid targets are kept"
-    );
+    assert_eq!(env.state(), &before, "a rejected action must not step the simulation");
+    assert_eq!(env.targets(), &DEFAULT_JOINT_POS, "the last valid targets are kept");
     // The vectorized env validates every env before stepping any.
-    let mut v = VecEnv::new(
-        model(),
-        Scenario::patch(TerrainParams::Flat { friction: 1.0 }, 6.0, 0).unwrap(),
-        EnvConfig::default(),
-        &[0, 1],
-    )
-    .unwrap();
+    let mut v =
+        VecEnv::new(model(), Scenario::patch(TerrainParams::Flat { friction: 1.0 }, 6.0, 0).unwrap(), EnvConfig::default(), &[0, 1])
+            .unwrap();
     let mut t: Vec<f32> = [DEFAULT_JOINT_POS, DEFAULT_JOINT_POS].concat();
     t[12 + 3] = f32::NAN;
     let e = v.step(&t).unwrap_err().to_string();
     assert!(e.contains("env 1"), "{e}");
     assert_eq!(v.env(0).state().step, 0);
-    assert!(v
-        .step(&t[..20])
-        .unwrap_err()
-        .to_string()
-        .contains("expected 2 x 12"));
+    assert!(v.step(&t[..20]).unwrap_err().to_string().contains("expected 2 x 12"));
 }

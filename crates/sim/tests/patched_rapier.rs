@@ -16,49 +16,25 @@ use rapier3d::prelude::*;
 
 #[test]
 fn sparse_mass_matrices_equal_upstream_dense_ones_on_a_trotting_robot() {
-    let mut env = patch_env(
-        TerrainParams::nominal(TerrainClass::Flat),
-        SolverSettings::fast(),
-        3,
-    );
+    let mut env = patch_env(TerrainParams::nominal(TerrainClass::Flat), SolverSettings::fast(), 3);
     let mut worst = (0.0f32, 0.0f32, 0.0f32);
     for k in 0..120 {
         env.step(&trot_targets(k as f32 * POLICY_DT)).unwrap();
         if k % 10 == 9 {
             let base = env.robot().body_handles[0];
             let world = env.world_mut();
-            let index = world
-                .multibody_joints
-                .rigid_body_link(base)
-                .unwrap()
-                .multibody;
+            let index = world.multibody_joints.rigid_body_link(base).unwrap().multibody;
             let mb = world.multibody_joints.get_multibody_mut(index).unwrap();
             let e = mb.patched_dynamics_error(PHYSICS_DT, &world.bodies);
-            worst = (
-                worst.0.max(e.body_jacobians),
-                worst.1.max(e.mass_matrix),
-                worst.2.max(e.acc_mass_matrix),
-            );
+            worst = (worst.0.max(e.body_jacobians), worst.1.max(e.mass_matrix), worst.2.max(e.acc_mass_matrix));
         }
     }
     eprintln!("worst relative errors {worst:?}");
     // f32 round-off of a different summation order: ~1e-7 relative; anything structural
     // (a dropped column, a missing Coriolis term) is O(1).
-    assert!(
-        worst.0 < 1e-5,
-        "body Jacobians differ from upstream by {:.2e} (relative)",
-        worst.0
-    );
-    assert!(
-        worst.1 < 1e-5,
-        "mass matrix differs from upstream by {:.2e} (relative)",
-        worst.1
-    );
-    assert!(
-        worst.2 < 1e-5,
-        "augmented mass matrix differs from upstream by {:.2e} (relative)",
-        worst.2
-    );
+    assert!(worst.0 < 1e-5, "body Jacobians differ from upstream by {:.2e} (relative)", worst.0);
+    assert!(worst.1 < 1e-5, "mass matrix differs from upstream by {:.2e} (relative)", worst.1);
+    assert!(worst.2 < 1e-5, "augmented mass matrix differs from upstream by {:.2e} (relative)", worst.2);
 }
 
 #[test]
@@ -70,32 +46,14 @@ fn a_violated_joint_limit_still_stops_the_joint() {
     world.gravity = Vector::new(0.0, 0.0, -GRAVITY);
     SolverSettings::fast().apply_to(&mut world);
     let root = world.insert_body(RigidBodyBuilder::fixed());
-    let bob = world.insert_body(
-        RigidBodyBuilder::dynamic()
-            .translation(Vector::new(0.5, 0.0, 0.0))
-            .can_sleep(false),
-    );
-    world.insert_collider(
-        ColliderBuilder::ball(0.05)
-            .mass(1.0)
-            .collision_groups(robot_groups()),
-        Some(bob),
-    );
+    let bob = world.insert_body(RigidBodyBuilder::dynamic().translation(Vector::new(0.5, 0.0, 0.0)).can_sleep(false));
+    world.insert_collider(ColliderBuilder::ball(0.05).mass(1.0).collision_groups(robot_groups()), Some(bob));
     let hinge = GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
-        .local_frame1(Pose::from_rotation(Rotation::from_axis_angle(
-            Vector::Z,
-            std::f32::consts::FRAC_PI_2,
-        )))
-        .local_frame2(Pose::from_parts(
-            Vector::new(-0.5, 0.0, 0.0),
-            Rotation::from_axis_angle(Vector::Z, std::f32::consts::FRAC_PI_2),
-        ))
+        .local_frame1(Pose::from_rotation(Rotation::from_axis_angle(Vector::Z, std::f32::consts::FRAC_PI_2)))
+        .local_frame2(Pose::from_parts(Vector::new(-0.5, 0.0, 0.0), Rotation::from_axis_angle(Vector::Z, std::f32::consts::FRAC_PI_2)))
         .limits(JointAxis::AngX, [-0.3, 0.3])
         .build();
-    world
-        .multibody_joints
-        .insert(root, bob, hinge, true)
-        .unwrap();
+    world.multibody_joints.insert(root, bob, hinge, true).unwrap();
     let mut extreme = 0.0f32;
     for _ in 0..400 {
         world.step();
@@ -106,14 +64,8 @@ fn a_violated_joint_limit_still_stops_the_joint() {
     // would swing down to 0.5 m.
     let at_limit = 0.5 * 0.3f32.sin();
     eprintln!("pendulum dropped {extreme:.4} m, limit at {at_limit:.4} m");
-    assert!(
-        extreme > at_limit - 0.02,
-        "the pendulum never reached its limit (dropped {extreme:.3} m)"
-    );
-    assert!(
-        extreme < at_limit + 0.02,
-        "the limit did not hold: dropped {extreme:.3} m, limit at {at_limit:.3} m"
-    );
+    assert!(extreme > at_limit - 0.02, "the pendulum never reached its limit (dropped {extreme:.3} m)");
+    assert!(extreme < at_limit + 0.02, "the limit did not hold: dropped {extreme:.3} m, limit at {at_limit:.3} m");
 }
 
 #[test]
@@ -122,32 +74,16 @@ fn the_broad_phase_margin_changes_cost_not_contacts() {
     // only created within the 2 mm prediction distance, so a foot-sized ball descending onto
     // the ground, slowly or at a swing-foot 2 m/s, must touch at the same step either way.
     let first_contact_step = |margin: f32, speed: f32| {
-        let solver = SolverSettings {
-            broad_phase_margin: margin,
-            ..SolverSettings::fast()
-        };
+        let solver = SolverSettings { broad_phase_margin: margin, ..SolverSettings::fast() };
         let mut world = PhysicsWorld::new();
         solver.apply_to(&mut world);
-        world.insert_collider(
-            ColliderBuilder::cuboid(1.0, 1.0, 0.5).translation(Vector::new(0.0, 0.0, -0.5)),
-            None,
-        );
-        let ball = world.insert_body(
-            RigidBodyBuilder::dynamic()
-                .gravity_scale(0.0)
-                .translation(Vector::new(0.0, 0.0, 0.2)),
-        );
-        let foot = world.insert_collider(
-            ColliderBuilder::ball(0.031).collision_groups(robot_groups()),
-            Some(ball),
-        );
+        world.insert_collider(ColliderBuilder::cuboid(1.0, 1.0, 0.5).translation(Vector::new(0.0, 0.0, -0.5)), None);
+        let ball = world.insert_body(RigidBodyBuilder::dynamic().gravity_scale(0.0).translation(Vector::new(0.0, 0.0, 0.2)));
+        let foot = world.insert_collider(ColliderBuilder::ball(0.031).collision_groups(robot_groups()), Some(ball));
         for k in 0..1000 {
             world.bodies[ball].set_linvel(Vector::new(0.0, 0.0, -speed), true);
             world.step();
-            let touching = world
-                .narrow_phase
-                .contact_pairs_with(foot)
-                .any(|p| p.has_any_active_contact());
+            let touching = world.narrow_phase.contact_pairs_with(foot).any(|p| p.has_any_active_contact());
             if touching {
                 return Some(k);
             }
@@ -155,18 +91,10 @@ fn the_broad_phase_margin_changes_cost_not_contacts() {
         None
     };
     for speed in [0.1, 2.0] {
-        let (tight, rapier) = (
-            first_contact_step(0.01, speed),
-            first_contact_step(0.04, speed),
-        );
+        let (tight, rapier) = (first_contact_step(0.01, speed), first_contact_step(0.04, speed));
         assert!(tight.is_some(), "no contact at {speed} m/s");
-        eprintln!(
-            "{speed} m/s: first contact at step {tight:?} (1 cm margin) and {rapier:?} (4 cm)"
-        );
-        assert_eq!(
-            tight, rapier,
-            "at {speed} m/s the first contact differs between margins"
-        );
+        eprintln!("{speed} m/s: first contact at step {tight:?} (1 cm margin) and {rapier:?} (4 cm)");
+        assert_eq!(tight, rapier, "at {speed} m/s the first contact differs between margins");
     }
 }
 
@@ -176,9 +104,7 @@ fn dense_lu_solves_like_nalgebra_lu_with_pivoting() {
     use rapier3d::na::{DMatrix, DVector};
     // A[0][0] = -4.5 is not the largest entry of its column, so the factorisation pivots.
     let n = 7;
-    let a = DMatrix::<f32>::from_fn(n, n, |r, c| {
-        ((r * 7 + c * 3) % 11) as f32 - 5.0 + if r == c { 0.5 } else { 0.0 }
-    });
+    let a = DMatrix::<f32>::from_fn(n, n, |r, c| ((r * 7 + c * 3) % 11) as f32 - 5.0 + if r == c { 0.5 } else { 0.0 });
     let b = DVector::<f32>::from_fn(n, |r, _| r as f32 - 2.0);
     let mut lu = DenseLu::new();
     lu.factor(&a, n);

@@ -37,9 +37,7 @@ fn collider_height(world: &PhysicsWorld, x: f32, y: f32) -> Option<(f32, u128)> 
 }
 
 fn piecewise_constant(terrain: &Terrain, x: f32, y: f32) -> bool {
-    terrain
-        .region_at(x, y)
-        .is_some_and(|r| matches!(r.surface, Surface::Pillars { .. }))
+    terrain.region_at(x, y).is_some_and(|r| matches!(r.surface, Surface::Pillars { .. }))
 }
 
 #[derive(Default, Debug)]
@@ -57,51 +55,27 @@ fn compare(terrain: &Terrain, area: Rect, step: f32, seed: u64) -> Report {
     let world = ground_world(terrain);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let (jx, jy) = (rng.random_range(0.0..step), rng.random_range(0.0..step));
-    let (nx, ny) = (
-        (area.width() / step) as usize,
-        (area.depth() / step) as usize,
-    );
+    let (nx, ny) = ((area.width() / step) as usize, (area.depth() / step) as usize);
     let mut report = Report::default();
     let d = EDGE_RADIUS;
-    let ring = [
-        (d, 0.0),
-        (-d, 0.0),
-        (0.0, d),
-        (0.0, -d),
-        (d, d),
-        (d, -d),
-        (-d, d),
-        (-d, -d),
-    ];
+    let ring = [(d, 0.0), (-d, 0.0), (0.0, d), (0.0, -d), (d, d), (d, -d), (-d, d), (-d, -d)];
     for j in 0..ny {
         for i in 0..nx {
-            let (x, y) = (
-                area.x0 + jx + i as f32 * step,
-                area.y0 + jy + j as f32 * step,
-            );
+            let (x, y) = (area.x0 + jx + i as f32 * step, area.y0 + jy + j as f32 * step);
             let truth = terrain.height_at(x, y);
-            let (hit, tag) =
-                collider_height(&world, x, y).unwrap_or((f32::NEG_INFINITY, u128::MAX));
+            let (hit, tag) = collider_height(&world, x, y).unwrap_or((f32::NEG_INFINITY, u128::MAX));
             report.rays += 1;
-            let stepped = std::iter::once((0.0, 0.0))
-                .chain(ring)
-                .any(|(dx, dy)| piecewise_constant(terrain, x + dx, y + dy));
+            let stepped = std::iter::once((0.0, 0.0)).chain(ring).any(|(dx, dy)| piecewise_constant(terrain, x + dx, y + dy));
             let error = if stepped {
                 // Near a wall the ray may hit either side: the error is the distance to
                 // the nearest height found within EDGE_RADIUS.
-                let near = std::iter::once(truth).chain(
-                    ring.iter()
-                        .map(|(dx, dy)| terrain.height_at(x + dx, y + dy)),
-                );
+                let near = std::iter::once(truth).chain(ring.iter().map(|(dx, dy)| terrain.height_at(x + dx, y + dy)));
                 let mut heights: Vec<f32> = near.collect();
                 heights.sort_by(f32::total_cmp);
                 if heights[0] != heights[8] {
                     report.edge_rays += 1;
                 }
-                heights
-                    .iter()
-                    .map(|h| (hit - h).abs())
-                    .fold(f32::INFINITY, f32::min)
+                heights.iter().map(|h| (hit - h).abs()).fold(f32::INFINITY, f32::min)
             } else {
                 (hit - truth).abs()
             };
@@ -120,12 +94,7 @@ fn compare(terrain: &Terrain, area: Rect, step: f32, seed: u64) -> Report {
 /// The patch with a 0.6 m border of apron around it.
 fn patch_area(terrain: &Terrain) -> Rect {
     let r = terrain.regions[0].rect;
-    Rect {
-        x0: r.x0 - 0.6,
-        x1: r.x1 + 0.6,
-        y0: r.y0 - 0.6,
-        y1: r.y1 + 0.6,
-    }
+    Rect { x0: r.x0 - 0.6, x1: r.x1 + 0.6, y0: r.y0 - 0.6, y1: r.y1 + 0.6 }
 }
 
 /// The failures of one terrain, or None where it is truthful.
@@ -140,12 +109,7 @@ fn check(what: &str, terrain: &Terrain, area: Rect, step: f32, seed: u64) -> Opt
 }
 
 fn assert_all_truthful(failures: Vec<String>, checked: usize) {
-    assert!(
-        failures.is_empty(),
-        "{} of {checked} terrains disagree with height_at:\n{}",
-        failures.len(),
-        failures.join("\n")
-    );
+    assert!(failures.is_empty(), "{} of {checked} terrains disagree with height_at:\n{}", failures.len(), failures.join("\n"));
 }
 
 const PATCH_SIZE: f32 = 6.0;
@@ -157,13 +121,7 @@ fn every_class_at_nominal_parameters_matches_height_at() {
         let params = TerrainParams::nominal(class);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
         let terrain = Terrain::patch(&params, PATCH_SIZE, &mut rng).unwrap();
-        failures.extend(check(
-            &format!("{class} nominal {params:?}"),
-            &terrain,
-            patch_area(&terrain),
-            0.02,
-            1,
-        ));
+        failures.extend(check(&format!("{class} nominal {params:?}"), &terrain, patch_area(&terrain), 0.02, 1));
     }
     assert_all_truthful(failures, TerrainClass::COUNT);
 }
@@ -177,13 +135,7 @@ fn every_class_at_twenty_random_draws_matches_height_at() {
         for draw in 0..20 {
             let params = ranges.sample_params(class, &mut rng);
             let terrain = Terrain::patch(&params, PATCH_SIZE, &mut rng).unwrap();
-            failures.extend(check(
-                &format!("{class} draw {draw} {params:?}"),
-                &terrain,
-                patch_area(&terrain),
-                0.035,
-                draw,
-            ));
+            failures.extend(check(&format!("{class} draw {draw} {params:?}"), &terrain, patch_area(&terrain), 0.035, draw));
         }
     }
     assert_all_truthful(failures, 20 * TerrainClass::COUNT);
@@ -193,18 +145,8 @@ fn every_class_at_twenty_random_draws_matches_height_at() {
 fn the_shipped_track_matches_height_at() {
     let track = Track::multi_terrain().unwrap();
     let terrain = track.terrain();
-    let area = Rect {
-        x0: track.start_x() - 4.0,
-        x1: track.end_x() + 4.0,
-        y0: -0.5 * track.width - 1.0,
-        y1: 0.5 * track.width + 1.0,
-    };
-    assert_all_truthful(
-        check("multi_terrain track", &terrain, area, 0.02, 3)
-            .into_iter()
-            .collect(),
-        1,
-    );
+    let area = Rect { x0: track.start_x() - 4.0, x1: track.end_x() + 4.0, y0: -0.5 * track.width - 1.0, y1: 0.5 * track.width + 1.0 };
+    assert_all_truthful(check("multi_terrain track", &terrain, area, 0.02, 3).into_iter().collect(), 1);
 }
 
 /// Drop a ball of radius `r` at (x, y) onto `terrain`; its resting height after 1.5 s.
@@ -214,12 +156,7 @@ fn drop_ball(terrain: &Terrain, x: f32, y: f32, r: f32) -> f32 {
     SolverSettings::fast().apply_to(&mut world);
     build_ground(&mut world, terrain);
     let body = world.insert_body(RigidBodyBuilder::dynamic().translation(Vector::new(x, y, 0.3)));
-    world.insert_collider(
-        ColliderBuilder::ball(r)
-            .collision_groups(loco_sim::physics::robot_groups())
-            .friction(1.0),
-        Some(body),
-    );
+    world.insert_collider(ColliderBuilder::ball(r).collision_groups(loco_sim::physics::robot_groups()).friction(1.0), Some(body));
     for _ in 0..(1.5 / loco_sim::spec::PHYSICS_DT) as usize {
         world.step();
     }
@@ -229,32 +166,17 @@ fn drop_ball(terrain: &Terrain, x: f32, y: f32, r: f32) -> f32 {
 #[test]
 fn a_ball_dropped_into_a_stone_gap_rests_on_the_pit_floor() {
     let params = TerrainParams::nominal(TerrainClass::SteppingStones);
-    let TerrainParams::SteppingStones { gap, pit_depth, .. } = params else {
-        unreachable!()
-    };
+    let TerrainParams::SteppingStones { gap, pit_depth, .. } = params else { unreachable!() };
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
     let terrain = Terrain::patch(&params, PATCH_SIZE, &mut rng).unwrap();
     // A point of pit with no stone within r + 1 cm of it, away from the spawn pad.
     let r = 0.3 * gap;
     let clear = r + 0.01;
     let in_pit = |x: f32, y: f32| terrain.height_at(x, y) < -0.5 * pit_depth;
-    let around = [
-        (clear, 0.0),
-        (-clear, 0.0),
-        (0.0, clear),
-        (0.0, -clear),
-        (clear, clear),
-        (clear, -clear),
-        (-clear, clear),
-        (-clear, -clear),
-    ];
+    let around =
+        [(clear, 0.0), (-clear, 0.0), (0.0, clear), (0.0, -clear), (clear, clear), (clear, -clear), (-clear, clear), (-clear, -clear)];
     let (x, y) = (0..400 * 400)
-        .map(|k| {
-            (
-                1.0 + (k % 400) as f32 * 0.005,
-                1.0 + (k / 400) as f32 * 0.005,
-            )
-        })
+        .map(|k| (1.0 + (k % 400) as f32 * 0.005, 1.0 + (k / 400) as f32 * 0.005))
         .find(|&(x, y)| in_pit(x, y) && around.iter().all(|(dx, dy)| in_pit(x + dx, y + dy)))
         .expect("the nominal stone field has gaps wider than the ball");
     let rest = drop_ball(&terrain, x, y, r);
@@ -277,22 +199,22 @@ fn a_ball_dropped_onto_a_low_box_rests_on_its_top() {
         for i in 0..40 {
             let (x, y) = (1.0 + i as f32 * 0.05, 1.0 + j as f32 * 0.05);
             let h = terrain.height_at(x, y);
-            let flat_around = [(0.06, 0.0), (-0.06, 0.0), (0.0, 0.06), (0.0, -0.06)]
-                .iter()
-                .all(|(dx, dy)| terrain.height_at(x + dx, y + dy) == h);
+            let flat_around =
+                [(0.06, 0.0), (-0.06, 0.0), (0.0, 0.06), (0.0, -0.06)].iter().all(|(dx, dy)| terrain.height_at(x + dx, y + dy) == h);
             if flat_around && h < lowest.2 {
                 lowest = (x, y, h);
             }
         }
     }
     let (x, y, top) = lowest;
-    assert!(
-        top < -0.02,
-        "the nominal box field has cells well below 0 (lowest found {top})"
-    );
+    assert!(top < -0.02, "the nominal box field has cells well below 0 (lowest found {top})");
     let r = 0.04;
     let rest = drop_ball(&terrain, x, y, r);
-    assert!((rest - (top + r)).abs() < 0.005, "ball on the box at ({x:.2}, {y:.2}) rests at z = {rest:.4}; the box top is {top:.4} (expected {:.4})", top + r);
+    assert!(
+        (rest - (top + r)).abs() < 0.005,
+        "ball on the box at ({x:.2}, {y:.2}) rests at z = {rest:.4}; the box top is {top:.4} (expected {:.4})",
+        top + r
+    );
 }
 
 /// The waves cause (docs/sim.md, "Terrain truth"): a robot spawned on waves had its
@@ -306,29 +228,16 @@ fn a_spawned_robot_stands_on_the_surface_of_every_class() {
     for class in TerrainClass::ALL {
         for seed in 0..3 {
             // Friction 1 on every class: the default pose splays on oil, by design (standing.rs).
-            let scenario =
-                Scenario::patch(TerrainParams::nominal(class).with_friction(1.0), 10.0, seed)
-                    .unwrap();
+            let scenario = Scenario::patch(TerrainParams::nominal(class).with_friction(1.0), 10.0, seed).unwrap();
             let mut env = SimEnv::new(model.clone(), scenario, EnvConfig::default(), seed).unwrap();
             for _ in 0..(1.0 / loco_sim::spec::POLICY_DT) as usize {
-                let touching = env
-                    .step(&loco_sim::spec::DEFAULT_JOINT_POS)
-                    .unwrap()
-                    .non_foot_contacts;
-                assert_eq!(
-                    touching,
-                    0,
-                    "{class} seed {seed}: {:?}",
-                    env.ground_contacts()
-                );
+                let touching = env.step(&loco_sim::spec::DEFAULT_JOINT_POS).unwrap().non_foot_contacts;
+                assert_eq!(touching, 0, "{class} seed {seed}: {:?}", env.ground_contacts());
             }
             for (leg, f) in env.state().foot_pos.iter().enumerate() {
                 let radius = model.feet[leg].radius;
                 let gap = f[2] - radius - env.terrain().height_at(f[0], f[1]);
-                assert!(
-                    gap.abs() < 0.005,
-                    "{class} seed {seed}: foot {leg} is {gap:.4} m off the surface"
-                );
+                assert!(gap.abs() < 0.005, "{class} seed {seed}: foot {leg} is {gap:.4} m off the surface");
             }
         }
     }

@@ -26,10 +26,7 @@ pub enum CheckpointError {
     #[error("checkpoint {path}: {msg}")]
     Invalid { path: String, msg: String },
     #[error("checkpoint {path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    Io { path: String, source: std::io::Error },
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -59,10 +56,7 @@ pub struct Checkpoint {
 
 impl Checkpoint {
     pub fn save(&self, path: &Path) -> Result<(), CheckpointError> {
-        let io = |source| CheckpointError::Io {
-            path: path.display().to_string(),
-            source,
-        };
+        let io = |source| CheckpointError::Io { path: path.display().to_string(), source };
         let p = &self.ppo;
         let sections: Vec<(&str, &[f32])> = vec![
             ("actor", &p.ac.actor.params),
@@ -77,10 +71,7 @@ impl Checkpoint {
             ("obs_sample", &self.obs_sample),
         ];
         let mut header = self.header.clone();
-        header.sections = sections
-            .iter()
-            .map(|(n, s)| (n.to_string(), s.len()))
-            .collect();
+        header.sections = sections.iter().map(|(n, s)| (n.to_string(), s.len())).collect();
         header.adam_steps = [p.adam_actor.t, p.adam_critic.t, p.adam_log_std.t];
         header.learning_rate = p.learning_rate;
         header.actor_dims = p.ac.actor.dims.clone();
@@ -90,54 +81,36 @@ impl Checkpoint {
         let mut f = std::io::BufWriter::new(std::fs::File::create(&tmp).map_err(io)?);
         f.write_all(MAGIC).map_err(io)?;
         f.write_all(&FORMAT.to_le_bytes()).map_err(io)?;
-        f.write_all(&(json.len() as u64).to_le_bytes())
-            .map_err(io)?;
+        f.write_all(&(json.len() as u64).to_le_bytes()).map_err(io)?;
         f.write_all(&json).map_err(io)?;
         for (_, s) in &sections {
             for v in s.iter() {
                 f.write_all(&v.to_le_bytes()).map_err(io)?;
             }
         }
-        f.into_inner()
-            .map_err(|e| io(e.into_error()))?
-            .sync_all()
-            .map_err(io)?;
+        f.into_inner().map_err(|e| io(e.into_error()))?.sync_all().map_err(io)?;
         std::fs::rename(&tmp, path).map_err(io)
     }
 
     pub fn load(path: &Path) -> Result<Self, CheckpointError> {
-        let bad = |msg: String| CheckpointError::Invalid {
-            path: path.display().to_string(),
-            msg,
-        };
+        let bad = |msg: String| CheckpointError::Invalid { path: path.display().to_string(), msg };
         let mut bytes = Vec::new();
         std::fs::File::open(path)
             .and_then(|mut f| f.read_to_end(&mut bytes))
-            .map_err(|source| CheckpointError::Io {
-                path: path.display().to_string(),
-                source,
-            })?;
+            .map_err(|source| CheckpointError::Io { path: path.display().to_string(), source })?;
         if bytes.len() < 8 || &bytes[..8] != MAGIC {
             return Err(bad("not a loco-train checkpoint (bad magic)".into()));
         }
         if bytes.len() < 20 {
-            return Err(bad(format!(
-                "truncated: {} bytes, shorter than the file header",
-                bytes.len()
-            )));
+            return Err(bad(format!("truncated: {} bytes, shorter than the file header", bytes.len())));
         }
         let format = u32::from_le_bytes(bytes[8..12].try_into().unwrap());
         if format != FORMAT {
-            return Err(bad(format!(
-                "format version {format}, this build reads {FORMAT}"
-            )));
+            return Err(bad(format!("format version {format}, this build reads {FORMAT}")));
         }
         let hlen = u64::from_le_bytes(bytes[12..20].try_into().unwrap()) as usize;
-        let body = bytes
-            .get(20..20usize.saturating_add(hlen))
-            .ok_or_else(|| bad("truncated header".into()))?;
-        let header: Header =
-            serde_json::from_slice(body).map_err(|e| bad(format!("corrupt header: {e}")))?;
+        let body = bytes.get(20..20usize.saturating_add(hlen)).ok_or_else(|| bad("truncated header".into()))?;
+        let header: Header = serde_json::from_slice(body).map_err(|e| bad(format!("corrupt header: {e}")))?;
         let mut off = 20 + hlen;
         let expected: usize = header.sections.iter().map(|(_, n)| n * 4).sum();
         if bytes.len() - off != expected {
@@ -147,73 +120,37 @@ impl Checkpoint {
             )));
         }
         let mut take = |name: &str, len: usize| -> Result<Vec<f32>, CheckpointError> {
-            let l = header
-                .sections
-                .iter()
-                .find(|(n, _)| n == name)
-                .ok_or_else(|| bad(format!("missing section {name}")))?
-                .1;
+            let l = header.sections.iter().find(|(n, _)| n == name).ok_or_else(|| bad(format!("missing section {name}")))?.1;
             if len != usize::MAX && l != len {
-                return Err(bad(format!(
-                    "section {name} has {l} values, expected {len}"
-                )));
+                return Err(bad(format!("section {name} has {l} values, expected {len}")));
             }
-            let v = bytes[off..off + l * 4]
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
-                .collect();
+            let v = bytes[off..off + l * 4].chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
             off += l * 4;
             Ok(v)
         };
         let na = Mlp::<f32>::num_params(&header.actor_dims);
         let nc = Mlp::<f32>::num_params(&header.critic_dims);
-        let act_dim = *header
-            .actor_dims
-            .last()
-            .ok_or_else(|| bad("empty actor dims".into()))?;
+        let act_dim = *header.actor_dims.last().ok_or_else(|| bad("empty actor dims".into()))?;
         let actor = take("actor", na)?;
         let critic = take("critic", nc)?;
         let log_std = take("log_std", act_dim)?;
         let mut adams = Vec::new();
         for (k, len) in [na, na, nc, nc, act_dim, act_dim].into_iter().enumerate() {
-            let name = [
-                "adam_actor_m",
-                "adam_actor_v",
-                "adam_critic_m",
-                "adam_critic_v",
-                "adam_log_std_m",
-                "adam_log_std_v",
-            ][k];
+            let name = ["adam_actor_m", "adam_actor_v", "adam_critic_m", "adam_critic_v", "adam_log_std_m", "adam_log_std_v"][k];
             adams.push(take(name, len)?);
         }
         let obs_sample = take("obs_sample", usize::MAX)?;
-        if let Some(i) = actor
-            .iter()
-            .chain(&critic)
-            .chain(&log_std)
-            .position(|v| !v.is_finite())
-        {
+        if let Some(i) = actor.iter().chain(&critic).chain(&log_std).position(|v| !v.is_finite()) {
             return Err(bad(format!("network parameter {i} is not finite")));
         }
-        let mk = |m: Vec<f32>, v: Vec<f32>, t: u64| Adam {
-            m,
-            v,
-            t,
-            ..Adam::new(0)
-        };
+        let mk = |m: Vec<f32>, v: Vec<f32>, t: u64| Adam { m, v, t, ..Adam::new(0) };
         let mut it = adams.into_iter();
         let mut next = || it.next().unwrap();
         let ppo = Ppo {
             cfg: header.config.ppo.clone(),
             ac: ActorCritic {
-                actor: Mlp {
-                    dims: header.actor_dims.clone(),
-                    params: actor,
-                },
-                critic: Mlp {
-                    dims: header.critic_dims.clone(),
-                    params: critic,
-                },
+                actor: Mlp { dims: header.actor_dims.clone(), params: actor },
+                critic: Mlp { dims: header.critic_dims.clone(), params: critic },
                 log_std,
             },
             adam_actor: mk(next(), next(), header.adam_steps[0]),
@@ -221,10 +158,6 @@ impl Checkpoint {
             adam_log_std: mk(next(), next(), header.adam_steps[2]),
             learning_rate: header.learning_rate,
         };
-        Ok(Self {
-            header,
-            ppo,
-            obs_sample,
-        })
+        Ok(Self { header, ppo, obs_sample })
     }
 }

@@ -33,17 +33,8 @@ impl GridCurriculum {
     }
 
     pub fn new(cells: usize, limit: f32, eps_vx: f32, eps_wz: f32) -> Self {
-        assert!(
-            cells >= 1 && cells % 2 == 1,
-            "the grid needs an odd cell count so that (0, 0) is a cell centre"
-        );
-        let mut g = Self {
-            cells,
-            limit,
-            eps_vx,
-            eps_wz,
-            unlocked: vec![false; cells * cells],
-        };
+        assert!(cells >= 1 && cells % 2 == 1, "the grid needs an odd cell count so that (0, 0) is a cell centre");
+        let mut g = Self { cells, limit, eps_vx, eps_wz, unlocked: vec![false; cells * cells] };
         let c = cells / 2;
         g.unlocked[c * cells + c] = true;
         g
@@ -76,10 +67,7 @@ impl GridCurriculum {
     }
 
     pub fn bounds(&self) -> Bounds {
-        let mut b = Bounds {
-            vx: [f32::MAX, f32::MIN],
-            wz: [f32::MAX, f32::MIN],
-        };
+        let mut b = Bounds { vx: [f32::MAX, f32::MIN], wz: [f32::MAX, f32::MIN] };
         for i in 0..self.cells {
             for j in 0..self.cells {
                 if self.is_unlocked(i, j) {
@@ -110,10 +98,7 @@ impl GridCurriculum {
         if !(errors.0 < self.eps_vx && errors.1 < self.eps_wz) {
             return 0;
         }
-        let (i, j) = (
-            self.nearest(command.0) as isize,
-            self.nearest(command.1) as isize,
-        );
+        let (i, j) = (self.nearest(command.0) as isize, self.nearest(command.1) as isize);
         let mut new = 0;
         for di in -1..=1 {
             for dj in -1..=1 {
@@ -140,13 +125,7 @@ mod tests {
         let mut g = GridCurriculum::paper();
         assert_eq!(g.unlocked_count(), 1);
         assert_eq!(g.spacing(), 0.25);
-        assert_eq!(
-            g.bounds(),
-            Bounds {
-                vx: [0.0, 0.0],
-                wz: [0.0, 0.0]
-            }
-        );
+        assert_eq!(g.bounds(), Bounds { vx: [0.0, 0.0], wz: [0.0, 0.0] });
         // vx error too large, wz error too large, exactly at threshold: nothing.
         assert_eq!(g.update((0.0, 0.0), (0.2, 0.0)), 0);
         assert_eq!(g.update((0.0, 0.0), (0.0, 0.3)), 0);
@@ -154,22 +133,10 @@ mod tests {
         // Tracked: the 8 neighbours unlock, bounds grow by one cell each way.
         assert_eq!(g.update((0.05, -0.1), (0.1, 0.2)), 8);
         assert_eq!(g.unlocked_count(), 9);
-        assert_eq!(
-            g.bounds(),
-            Bounds {
-                vx: [-0.25, 0.25],
-                wz: [-0.25, 0.25]
-            }
-        );
+        assert_eq!(g.bounds(), Bounds { vx: [-0.25, 0.25], wz: [-0.25, 0.25] });
         // Command nearest the (0.25, 0.25) corner cell: grows towards it.
         assert_eq!(g.update((0.3, 0.2), (0.0, 0.0)), 5);
-        assert_eq!(
-            g.bounds(),
-            Bounds {
-                vx: [-0.25, 0.5],
-                wz: [-0.25, 0.5]
-            }
-        );
+        assert_eq!(g.bounds(), Bounds { vx: [-0.25, 0.5], wz: [-0.25, 0.5] });
     }
 
     #[test]
@@ -180,13 +147,7 @@ mod tests {
         // A corner cell has only 3 neighbours (plus itself).
         assert_eq!(g.update((3.0, 3.0), (0.0, 0.0)), 4);
         let b = g.bounds();
-        assert_eq!(
-            b,
-            Bounds {
-                vx: [0.0, 3.0],
-                wz: [0.0, 3.0]
-            }
-        );
+        assert_eq!(b, Bounds { vx: [0.0, 3.0], wz: [0.0, 3.0] });
         let mut rng = rand::rng();
         for _ in 0..1000 {
             let (vx, wz) = g.sample(&mut rng);

@@ -40,19 +40,10 @@ pub fn max_abs_diff(onnx: &Path, ck: &Checkpoint) -> Result<f32, String> {
     let mut normed = ck.obs_sample.clone();
     ck.header.normalizer.apply(&mut normed);
     let want = ck.ppo.ac.actor.predict(&normed, rows);
-    Ok(got
-        .iter()
-        .zip(&want)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0, f32::max))
+    Ok(got.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max))
 }
 
-pub fn export(
-    checkpoint: &Path,
-    policies_dir: &Path,
-    name: &str,
-    terrain: Option<&str>,
-) -> Result<ExportReport, String> {
+pub fn export(checkpoint: &Path, policies_dir: &Path, name: &str, terrain: Option<&str>) -> Result<ExportReport, String> {
     let ck = Checkpoint::load(checkpoint).map_err(|e| e.to_string())?;
     let h = &ck.header;
     let ac = &ck.ppo.ac;
@@ -66,12 +57,10 @@ pub fn export(
     let contract = Contract::current(&h.config.task.env.actuator);
     let manifest_path = policies_dir.join("manifest.toml");
     let mut manifest = Manifest::load_or_empty(&manifest_path).map_err(|e| e.to_string())?;
-    let terrain = terrain
-        .map(str::to_string)
-        .unwrap_or_else(|| match h.config.task.terrain {
-            Some(c) => c.name().to_string(),
-            None => loco_policy::manifest::GENERALIST_TERRAIN.to_string(),
-        });
+    let terrain = terrain.map(str::to_string).unwrap_or_else(|| match h.config.task.terrain {
+        Some(c) => c.name().to_string(),
+        None => loco_policy::manifest::GENERALIST_TERRAIN.to_string(),
+    });
     if let Some(old) = manifest.get(name) {
         let diff = contract.differences(old);
         if !diff.is_empty() {
@@ -85,10 +74,7 @@ pub fn export(
     }
     let rows = ck.obs_sample.len() / OBS_DIM;
     if rows == 0 {
-        return Err(format!(
-            "{}: the checkpoint holds no recorded observations to check the export on",
-            checkpoint.display()
-        ));
+        return Err(format!("{}: the checkpoint holds no recorded observations to check the export on", checkpoint.display()));
     }
     let (offset, divisor) = h.normalizer.affine();
     let bounds = h.curriculum.bounds();
@@ -100,8 +86,7 @@ pub fn export(
         ("iteration".to_string(), h.iteration.to_string()),
     ];
     let bytes = export_actor(&ac.actor, &offset, &divisor, INPUT_NAME, OUTPUT_NAME, &meta);
-    std::fs::create_dir_all(policies_dir)
-        .map_err(|e| format!("{}: {e}", policies_dir.display()))?;
+    std::fs::create_dir_all(policies_dir).map_err(|e| format!("{}: {e}", policies_dir.display()))?;
     let onnx_path = policies_dir.join(format!("{name}.onnx"));
     let tmp = policies_dir.join(format!(".{name}.onnx.tmp"));
     std::fs::write(&tmp, &bytes).map_err(|e| format!("{}: {e}", tmp.display()))?;
@@ -114,9 +99,7 @@ pub fn export(
         }
         Err(e) => {
             std::fs::remove_file(&tmp).ok();
-            return Err(format!(
-                "exported ONNX could not be checked ({e}); nothing was written"
-            ));
+            return Err(format!("exported ONNX could not be checked ({e}); nothing was written"));
         }
     };
     std::fs::rename(&tmp, &onnx_path).map_err(|e| e.to_string())?;
@@ -127,11 +110,7 @@ pub fn export(
     entry.git_revision = h.config.git_revision.clone();
     entry.iterations = h.iteration;
     // A fine-tuned policy counts its base run's compute too: what it cost to get here.
-    let (base_samples, base_wall) = h
-        .config
-        .init_from
-        .as_ref()
-        .map_or((0, 0.0), |b| (b.samples, b.wall_clock_s));
+    let (base_samples, base_wall) = h.config.init_from.as_ref().map_or((0, 0.0), |b| (b.samples, b.wall_clock_s));
     entry.samples = h.samples + base_samples;
     entry.wall_clock_s = ((h.wall_clock_s + base_wall) * 10.0).round() / 10.0;
     manifest.upsert(entry);
@@ -146,8 +125,7 @@ pub fn export(
     for f in ["train_log.csv", "return.png", "curriculum.png"] {
         let src = run_dir.join(f);
         if src.exists() && src.canonicalize().ok() != report_dir.join(f).canonicalize().ok() {
-            std::fs::copy(&src, report_dir.join(f))
-                .map_err(|e| format!("{}: {e}", src.display()))?;
+            std::fs::copy(&src, report_dir.join(f)).map_err(|e| format!("{}: {e}", src.display()))?;
         }
     }
     if checkpoint.canonicalize().ok() != report_dir.join("checkpoint.bin").canonicalize().ok() {

@@ -17,10 +17,7 @@ use loco_train::task::TaskConfig;
 use loco_train::trainer::{CsvLog, RunFiles, TrainConfig, Trainer};
 
 #[derive(Parser)]
-#[command(
-    name = "loco-train",
-    about = "Train, export, play and benchmark ANYmal-D locomotion policies (PPO, no ROS)"
-)]
+#[command(name = "loco-train", about = "Train, export, play and benchmark ANYmal-D locomotion policies (PPO, no ROS)")]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -154,26 +151,18 @@ fn parse_terrain(s: &str) -> Result<Option<TerrainClass>, String> {
     if s == "all" {
         return Ok(None);
     }
-    TerrainClass::from_name(s).map(Some).ok_or_else(|| {
-        format!(
-            "unknown terrain '{s}': expected one of {} or 'all'",
-            TerrainClass::ALL.map(|c| c.name()).join(", ")
-        )
-    })
+    TerrainClass::from_name(s)
+        .map(Some)
+        .ok_or_else(|| format!("unknown terrain '{s}': expected one of {} or 'all'", TerrainClass::ALL.map(|c| c.name()).join(", ")))
 }
 
 fn load_model() -> Result<Arc<RobotModel>, String> {
-    RobotModel::anymal_d()
-        .map(Arc::new)
-        .map_err(|e| e.to_string())
+    RobotModel::anymal_d().map(Arc::new).map_err(|e| e.to_string())
 }
 
 fn set_threads(t: Option<usize>) {
     if let Some(t) = t {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(t)
-            .build_global()
-            .ok();
+        rayon::ThreadPoolBuilder::new().num_threads(t).build_global().ok();
     }
 }
 
@@ -194,8 +183,7 @@ fn main() {
 
 fn write_plots(files: &RunFiles, trainer: &Trainer) {
     let title = &trainer.cfg.name;
-    let r = plot::read_return_curve(&files.log())
-        .and_then(|pts| plot::plot_return_curve(&pts, title, &files.return_plot()));
+    let r = plot::read_return_curve(&files.log()).and_then(|pts| plot::plot_return_curve(&pts, title, &files.return_plot()));
     let c = plot::plot_curriculum(&trainer.task.curriculum, title, &files.curriculum_plot());
     for e in [r, c].into_iter().filter_map(Result::err) {
         eprintln!("warning: plot skipped: {e}");
@@ -210,13 +198,7 @@ fn apply_recipe(mut a: TrainArgs) -> Result<(TrainArgs, Option<Recipe>), String>
     let r = Recipe::load(&path)?;
     a.terrain = Some(r.terrain.clone());
     a.name = r.name.clone().or(a.name);
-    a.init_from = r.init_from.as_ref().map(|p| {
-        if p.is_absolute() {
-            p.clone()
-        } else {
-            loco_sim::repo_root().join(p)
-        }
-    });
+    a.init_from = r.init_from.as_ref().map(|p| if p.is_absolute() { p.clone() } else { loco_sim::repo_root().join(p) });
     a.envs = r.envs.unwrap_or(a.envs);
     a.steps = r.steps.unwrap_or(a.steps);
     a.iterations = r.iterations.unwrap_or(a.iterations);
@@ -230,19 +212,9 @@ fn train(a: TrainArgs) -> Result<(), String> {
     set_threads(a.threads);
     let (a, recipe) = apply_recipe(a)?;
     let terrain = parse_terrain(a.terrain.as_deref().unwrap_or_default())?;
-    let rewards = RewardTable::by_name(&a.rewards).ok_or(format!(
-        "unknown reward table '{}': paper or as_written",
-        a.rewards
-    ))?;
-    let name = a.name.clone().unwrap_or_else(|| {
-        terrain
-            .map(|c| c.name().to_string())
-            .unwrap_or("generalist".into())
-    });
-    let out = a
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("runs").join(&name));
+    let rewards = RewardTable::by_name(&a.rewards).ok_or(format!("unknown reward table '{}': paper or as_written", a.rewards))?;
+    let name = a.name.clone().unwrap_or_else(|| terrain.map(|c| c.name().to_string()).unwrap_or("generalist".into()));
+    let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(&name));
     let files = RunFiles { dir: out.clone() };
     let model = load_model()?;
     let mut trainer = if a.resume {
@@ -258,15 +230,9 @@ fn train(a: TrainArgs) -> Result<(), String> {
         Trainer::resume(model, ck).map_err(|e| e.to_string())?
     } else {
         if files.checkpoint().exists() {
-            return Err(format!(
-                "{} already holds a run; pass --resume to continue it or --out for a new directory",
-                out.display()
-            ));
+            return Err(format!("{} already holds a run; pass --resume to continue it or --out for a new directory", out.display()));
         }
-        let (mut task, mut ppo) = (
-            TaskConfig::new(a.envs, terrain, rewards),
-            PpoConfig::default(),
-        );
+        let (mut task, mut ppo) = (TaskConfig::new(a.envs, terrain, rewards), PpoConfig::default());
         if let Some(r) = &recipe {
             task = r.task_config(&task)?;
             ppo = r.ppo_config(&ppo)?;
@@ -291,26 +257,13 @@ fn train(a: TrainArgs) -> Result<(), String> {
         }
     };
     std::fs::create_dir_all(&out).map_err(|e| format!("{}: {e}", out.display()))?;
-    let mut log = CsvLog::open(
-        &files.log(),
-        &trainer.term_names,
-        a.resume.then_some(trainer.iteration),
-    )
-    .map_err(|e| format!("{}: {e}", files.log().display()))?;
+    let mut log = CsvLog::open(&files.log(), &trainer.term_names, a.resume.then_some(trainer.iteration))
+        .map_err(|e| format!("{}: {e}", files.log().display()))?;
     let start = Instant::now();
     let first = trainer.iteration;
     let total = a.iterations.max(first);
-    let bar = if a.no_progress {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(total)
-    };
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{prefix} [{elapsed_precise} eta {eta_precise}] {bar:30} {pos}/{len} it  {msg}",
-        )
-        .unwrap(),
-    );
+    let bar = if a.no_progress { ProgressBar::hidden() } else { ProgressBar::new(total) };
+    bar.set_style(ProgressStyle::with_template("{prefix} [{elapsed_precise} eta {eta_precise}] {bar:30} {pos}/{len} it  {msg}").unwrap());
     bar.set_prefix(trainer.cfg.name.clone());
     bar.set_position(first);
     eprintln!(
@@ -323,19 +276,26 @@ fn train(a: TrainArgs) -> Result<(), String> {
         out.display()
     );
     while trainer.iteration < total {
-        if a.minutes
-            .is_some_and(|m| start.elapsed().as_secs_f64() > m * 60.0)
-        {
+        if a.minutes.is_some_and(|m| start.elapsed().as_secs_f64() > m * 60.0) {
             eprintln!("wall-clock budget of {} min reached", a.minutes.unwrap());
             break;
         }
         let l = trainer.iterate().map_err(|e| e.to_string())?;
-        log.write(&l, &trainer.last_terms)
-            .map_err(|e| e.to_string())?;
+        log.write(&l, &trainer.last_terms).map_err(|e| e.to_string())?;
         let msg = format!(
             "ret {:.2} len {:.1}s fall {:.2} | cells {} vx [{:.2},{:.2}] wz [{:.2},{:.2}] | lr {:.1e} kl {:.4} std {:.2} | {:.0} samp/s",
-            l.mean_return, l.mean_episode_s, l.fall_rate, l.unlocked_cells, l.vx_min, l.vx_max, l.wz_min, l.wz_max,
-            l.learning_rate, l.kl, l.action_std, l.samples_per_s
+            l.mean_return,
+            l.mean_episode_s,
+            l.fall_rate,
+            l.unlocked_cells,
+            l.vx_min,
+            l.vx_max,
+            l.wz_min,
+            l.wz_max,
+            l.learning_rate,
+            l.kl,
+            l.action_std,
+            l.samples_per_s
         );
         if a.no_progress {
             eprintln!("it {} {msg}", l.iteration);
@@ -343,17 +303,11 @@ fn train(a: TrainArgs) -> Result<(), String> {
         bar.set_message(msg);
         bar.set_position(trainer.iteration);
         if trainer.iteration % trainer.cfg.checkpoint_every == 0 || trainer.iteration == total {
-            trainer
-                .checkpoint()
-                .save(&files.checkpoint())
-                .map_err(|e| e.to_string())?;
+            trainer.checkpoint().save(&files.checkpoint()).map_err(|e| e.to_string())?;
             write_plots(&files, &trainer);
         }
     }
-    trainer
-        .checkpoint()
-        .save(&files.checkpoint())
-        .map_err(|e| e.to_string())?;
+    trainer.checkpoint().save(&files.checkpoint()).map_err(|e| e.to_string())?;
     write_plots(&files, &trainer);
     bar.finish();
     eprintln!(
@@ -373,24 +327,14 @@ fn plot_run(a: PlotArgs) -> Result<(), String> {
     let pts = plot::read_return_curve(&files.log())?;
     plot::plot_return_curve(&pts, title, &files.return_plot())?;
     plot::plot_curriculum(&ck.header.curriculum, title, &files.curriculum_plot())?;
-    eprintln!(
-        "wrote {} and {}",
-        files.return_plot().display(),
-        files.curriculum_plot().display()
-    );
+    eprintln!("wrote {} and {}", files.return_plot().display(), files.curriculum_plot().display());
     Ok(())
 }
 
 fn export(a: ExportArgs) -> Result<(), String> {
     let name = match a.name {
         Some(n) => n,
-        None => {
-            Checkpoint::load(&a.checkpoint)
-                .map_err(|e| e.to_string())?
-                .header
-                .config
-                .name
-        }
+        None => Checkpoint::load(&a.checkpoint).map_err(|e| e.to_string())?.header.config.name,
     };
     let r = loco_train::export::export(&a.checkpoint, &a.policies, &name, None)?;
     println!("{}", serde_json::to_string(&r).unwrap());

@@ -171,10 +171,7 @@ impl<T: Real> Mlp<T> {
 
     /// Offsets of layer l's weights and bias in `params`.
     fn offsets(&self, l: usize) -> (usize, usize) {
-        let w: usize = self.dims[..l + 1]
-            .windows(2)
-            .map(|w| w[0] * w[1] + w[1])
-            .sum();
+        let w: usize = self.dims[..l + 1].windows(2).map(|w| w[0] * w[1] + w[1]).sum();
         (w, w + self.dims[l] * self.dims[l + 1])
     }
 
@@ -197,31 +194,19 @@ impl<T: Real> Mlp<T> {
         let mut params = Vec::with_capacity(Self::num_params(dims));
         for (l, w) in dims.windows(2).enumerate() {
             let (fan_in, fan_out) = (w[0], w[1]);
-            let gain = if l + 2 == dims.len() {
-                out_gain
-            } else {
-                2f64.sqrt()
-            };
+            let gain = if l + 2 == dims.len() { out_gain } else { 2f64.sqrt() };
             let bound = gain * (3.0 / fan_in as f64).sqrt();
             for _ in 0..fan_in * fan_out {
                 params.push(T::from_f64(rng.random_range(-bound..bound)));
             }
             params.extend(std::iter::repeat_n(T::zero(), fan_out));
         }
-        Self {
-            dims: dims.to_vec(),
-            params,
-        }
+        Self { dims: dims.to_vec(), params }
     }
 
     /// Forward pass on `n` rows of `x` ([n, in]); returns [n, out] and the cache.
     pub fn forward(&self, x: &[T], n: usize) -> (Vec<T>, MlpCache<T>) {
-        assert_eq!(
-            x.len(),
-            n * self.dims[0],
-            "input must be [{n}, {}]",
-            self.dims[0]
-        );
+        assert_eq!(x.len(), n * self.dims[0], "input must be [{n}, {}]", self.dims[0]);
         let mut acts = vec![x.to_vec()];
         let last = self.layers() - 1;
         for l in 0..self.layers() {
@@ -260,19 +245,7 @@ impl<T: Real> Mlp<T> {
             let (wo, bo) = self.offsets(l);
             let x = &cache.acts[l];
             // dW[out, in] += dZ^T[out, n] * X[n, in]
-            matmul(
-                dout,
-                din,
-                n,
-                &mut grad[wo..bo],
-                true,
-                &dz,
-                1,
-                dout,
-                x,
-                din,
-                1,
-            );
+            matmul(dout, din, n, &mut grad[wo..bo], true, &dz, 1, dout, x, din, 1);
             // db[out] += sum over rows of dZ
             let gb = &mut grad[bo..bo + dout];
             for r in 0..n {
@@ -298,14 +271,7 @@ impl<T: Real> Mlp<T> {
     }
 
     pub fn cast<U: Real>(&self) -> Mlp<U> {
-        Mlp {
-            dims: self.dims.clone(),
-            params: self
-                .params
-                .iter()
-                .map(|v| U::from_f64(v.to_f64()))
-                .collect(),
-        }
+        Mlp { dims: self.dims.clone(), params: self.params.iter().map(|v| U::from_f64(v.to_f64())).collect() }
     }
 }
 
@@ -323,14 +289,7 @@ pub struct Adam {
 
 impl Adam {
     pub fn new(n: usize) -> Self {
-        Self {
-            m: vec![0.0; n],
-            v: vec![0.0; n],
-            t: 0,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-8,
-        }
+        Self { m: vec![0.0; n], v: vec![0.0; n], t: 0, beta1: 0.9, beta2: 0.999, eps: 1e-8 }
     }
 
     /// One step on `params` with gradient `grad` (already clipped), rate `lr`.
@@ -362,9 +321,7 @@ mod tests {
         let y = net.predict(&x, 2);
         for r in 0..2 {
             let (w0, b0) = net.layer(0);
-            let h: Vec<f64> = (0..4)
-                .map(|o| elu(b0[o] + (0..3).map(|i| w0[o * 3 + i] * x[r * 3 + i]).sum::<f64>()))
-                .collect();
+            let h: Vec<f64> = (0..4).map(|o| elu(b0[o] + (0..3).map(|i| w0[o * 3 + i] * x[r * 3 + i]).sum::<f64>())).collect();
             let (w1, b1) = net.layer(1);
             for o in 0..2 {
                 let expect = b1[o] + (0..4).map(|i| w1[o * 4 + i] * h[i]).sum::<f64>();

@@ -15,11 +15,7 @@ pub struct Normalizer {
 
 impl Normalizer {
     pub fn new(dim: usize) -> Self {
-        Self {
-            mean: vec![0.0; dim],
-            var: vec![1.0; dim],
-            count: 0.0,
-        }
+        Self { mean: vec![0.0; dim], var: vec![1.0; dim], count: 0.0 }
     }
 
     pub fn dim(&self) -> usize {
@@ -59,13 +55,7 @@ impl Normalizer {
 
     /// Per-dimension (offset, divisor) as applied: x_n = (x - offset) / divisor.
     pub fn affine(&self) -> (Vec<f32>, Vec<f32>) {
-        (
-            self.mean.iter().map(|&m| m as f32).collect(),
-            self.var
-                .iter()
-                .map(|&v| v.sqrt() as f32 + NORMALIZER_EPS)
-                .collect(),
-        )
+        (self.mean.iter().map(|&m| m as f32).collect(), self.var.iter().map(|&v| v.sqrt() as f32 + NORMALIZER_EPS).collect())
     }
 
     pub fn apply(&self, x: &mut [f32]) {
@@ -85,9 +75,7 @@ mod tests {
 
     #[test]
     fn batched_update_equals_moments_of_all_data() {
-        let data: Vec<f32> = (0..40)
-            .map(|i| ((i * 7919) % 23) as f32 * 0.5 - 3.0)
-            .collect(); // 20 rows x 2
+        let data: Vec<f32> = (0..40).map(|i| ((i * 7919) % 23) as f32 * 0.5 - 3.0).collect(); // 20 rows x 2
         let mut n = Normalizer::new(2);
         n.update(&data[..14], 7);
         n.update(&data[14..], 13);

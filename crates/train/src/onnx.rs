@@ -159,12 +159,8 @@ fn value_info(name: &str, width: usize) -> ValueInfoProto {
                 elem_type: FLOAT,
                 shape: Some(TensorShapeProto {
                     dim: vec![
-                        Dimension {
-                            value: Some(DimensionValue::DimParam("N".into())),
-                        },
-                        Dimension {
-                            value: Some(DimensionValue::DimValue(width as i64)),
-                        },
+                        Dimension { value: Some(DimensionValue::DimParam("N".into())) },
+                        Dimension { value: Some(DimensionValue::DimValue(width as i64)) },
                     ],
                 }),
             }),
@@ -172,13 +168,7 @@ fn value_info(name: &str, width: usize) -> ValueInfoProto {
     }
 }
 
-fn node(
-    op: &str,
-    name: &str,
-    inputs: &[&str],
-    output: &str,
-    attrs: Vec<AttributeProto>,
-) -> NodeProto {
+fn node(op: &str, name: &str, inputs: &[&str], output: &str, attrs: Vec<AttributeProto>) -> NodeProto {
     NodeProto {
         input: inputs.iter().map(|s| s.to_string()).collect(),
         output: vec![output.into()],
@@ -201,25 +191,10 @@ pub fn export_actor(
     assert_eq!(offset.len(), d_in);
     assert_eq!(divisor.len(), d_in);
     let mut nodes = vec![
-        node(
-            "Sub",
-            "normalize_sub",
-            &[input_name, "obs_mean"],
-            "obs_centered",
-            vec![],
-        ),
-        node(
-            "Div",
-            "normalize_div",
-            &["obs_centered", "obs_std"],
-            "h0",
-            vec![],
-        ),
+        node("Sub", "normalize_sub", &[input_name, "obs_mean"], "obs_centered", vec![]),
+        node("Div", "normalize_div", &["obs_centered", "obs_std"], "h0", vec![]),
     ];
-    let mut init = vec![
-        tensor("obs_mean", &[d_in], offset),
-        tensor("obs_std", &[d_in], divisor),
-    ];
+    let mut init = vec![tensor("obs_mean", &[d_in], offset), tensor("obs_std", &[d_in], divisor)];
     let layers = actor.layers();
     for l in 0..layers {
         let (w, b) = actor.layer(l);
@@ -229,47 +204,19 @@ pub fn export_actor(
         init.push(tensor(&bn, &[dout], b));
         let input = format!("h{l}");
         let last = l + 1 == layers;
-        let gemm_out = if last {
-            output_name.to_string()
-        } else {
-            format!("z{l}")
-        };
-        let trans_b = AttributeProto {
-            name: "transB".into(),
-            i: 1,
-            r#type: ATTR_INT,
-            ..Default::default()
-        };
-        nodes.push(node(
-            "Gemm",
-            &format!("gemm{l}"),
-            &[&input, &wn, &bn],
-            &gemm_out,
-            vec![trans_b],
-        ));
+        let gemm_out = if last { output_name.to_string() } else { format!("z{l}") };
+        let trans_b = AttributeProto { name: "transB".into(), i: 1, r#type: ATTR_INT, ..Default::default() };
+        nodes.push(node("Gemm", &format!("gemm{l}"), &[&input, &wn, &bn], &gemm_out, vec![trans_b]));
         if !last {
-            let alpha = AttributeProto {
-                name: "alpha".into(),
-                f: 1.0,
-                r#type: ATTR_FLOAT,
-                ..Default::default()
-            };
-            nodes.push(node(
-                "Elu",
-                &format!("elu{l}"),
-                &[&gemm_out],
-                &format!("h{}", l + 1),
-                vec![alpha],
-            ));
+            let alpha = AttributeProto { name: "alpha".into(), f: 1.0, r#type: ATTR_FLOAT, ..Default::default() };
+            nodes.push(node("Elu", &format!("elu{l}"), &[&gemm_out], &format!("h{}", l + 1), vec![alpha]));
         }
     }
     let model = ModelProto {
         ir_version: 8,
         producer_name: "loco-train".into(),
         producer_version: env!("CARGO_PKG_VERSION").into(),
-        doc_string:
-            "ANYmal-D locomotion policy: obs [N, 509] -> actions [N, 12] (normalisation baked in)"
-                .into(),
+        doc_string: "ANYmal-D locomotion policy: obs [N, 509] -> actions [N, 12] (normalisation baked in)".into(),
         graph: Some(GraphProto {
             node: nodes,
             name: "policy".into(),
@@ -277,17 +224,8 @@ pub fn export_actor(
             input: vec![value_info(input_name, d_in)],
             output: vec![value_info(output_name, *actor.dims.last().unwrap())],
         }),
-        opset_import: vec![OperatorSetIdProto {
-            domain: String::new(),
-            version: 17,
-        }],
-        metadata_props: metadata
-            .iter()
-            .map(|(k, v)| StringStringEntryProto {
-                key: k.clone(),
-                value: v.clone(),
-            })
-            .collect(),
+        opset_import: vec![OperatorSetIdProto { domain: String::new(), version: 17 }],
+        metadata_props: metadata.iter().map(|(k, v)| StringStringEntryProto { key: k.clone(), value: v.clone() }).collect(),
     };
     model.encode_to_vec()
 }

@@ -5,9 +5,7 @@
 use std::path::Path;
 use std::sync::Arc;
 
-use loco_policy::{
-    ActionMapping, Command, Contract, Manifest, OnnxPolicy, PolicyEntry, PolicyStep, ProprioFrame,
-};
+use loco_policy::{ActionMapping, Command, Contract, Manifest, OnnxPolicy, PolicyEntry, PolicyStep, ProprioFrame};
 use loco_sim::spec::{NUM_JOINTS, NUM_LEGS, POLICY_DT};
 use loco_sim::{EnvConfig, RobotModel, Scenario, SimEnv, TerrainClass, TerrainParams};
 use serde::Serialize;
@@ -62,20 +60,10 @@ pub fn entry_for_file(policy: &Path) -> Result<PolicyEntry, String> {
     let dir = policy.parent().unwrap_or(Path::new("."));
     let manifest_path = dir.join("manifest.toml");
     let m = Manifest::load(&manifest_path).map_err(|e| e.to_string())?;
-    let file = policy
-        .file_name()
-        .map(|f| f.to_string_lossy().to_string())
-        .unwrap_or_default();
-    m.policies
-        .iter()
-        .find(|p| p.file == file)
-        .cloned()
-        .ok_or_else(|| {
-            format!(
-                "{} lists no policy with file '{file}'; export the policy with `loco-train export`",
-                manifest_path.display()
-            )
-        })
+    let file = policy.file_name().map(|f| f.to_string_lossy().to_string()).unwrap_or_default();
+    m.policies.iter().find(|p| p.file == file).cloned().ok_or_else(|| {
+        format!("{} lists no policy with file '{file}'; export the policy with `loco-train export`", manifest_path.display())
+    })
 }
 
 pub struct PlayArgs<'a> {
@@ -90,15 +78,9 @@ pub struct PlayArgs<'a> {
     pub trajectory: Option<&'a Path>,
 }
 
-pub fn play(
-    model: Arc<RobotModel>,
-    env_cfg: EnvConfig,
-    a: &PlayArgs,
-) -> Result<PlayReport, String> {
+pub fn play(model: Arc<RobotModel>, env_cfg: EnvConfig, a: &PlayArgs) -> Result<PlayReport, String> {
     let entry = entry_for_file(a.policy)?;
-    Contract::current(&env_cfg.actuator)
-        .check(&entry)
-        .map_err(|e| e.to_string())?;
+    Contract::current(&env_cfg.actuator).check(&entry).map_err(|e| e.to_string())?;
     let mut policy = OnnxPolicy::load(a.policy, 1).map_err(|e| e.to_string())?;
     let mut params = TerrainParams::nominal(a.terrain);
     if let Some(mu) = a.friction {
@@ -106,19 +88,14 @@ pub fn play(
     }
     let friction = params.friction();
     let scenario = Scenario::patch(params, 40.0, a.seed).map_err(|e| e.to_string())?;
-    let mut env =
-        SimEnv::new(model.clone(), scenario, env_cfg, a.seed).map_err(|e| e.to_string())?;
+    let mut env = SimEnv::new(model.clone(), scenario, env_cfg, a.seed).map_err(|e| e.to_string())?;
     let mapping = ActionMapping::for_model(&model);
     let mut policy_step = PolicyStep::new(&ProprioFrame::from_state(env.state()));
     let steps = (a.seconds / POLICY_DT).round() as usize;
     let warm = (a.warmup_s / POLICY_DT).round() as usize;
     let (mut ev, mut ew, mut svx, mut swz, mut n) = (0.0, 0.0, 0.0, 0.0, 0usize);
-    let (mut contact, mut touch, mut slip_sum, mut slip_n) = (
-        [0usize; NUM_LEGS],
-        [0usize; NUM_LEGS],
-        [0.0f64; NUM_LEGS],
-        [0usize; NUM_LEGS],
-    );
+    let (mut contact, mut touch, mut slip_sum, mut slip_n) =
+        ([0usize; NUM_LEGS], [0usize; NUM_LEGS], [0.0f64; NUM_LEGS], [0usize; NUM_LEGS]);
     let (mut non_foot, mut height) = (0usize, 0.0f64);
     let mut distance = 0.0f64;
     let mut last_xy = [env.state().base_pos[0], env.state().base_pos[1]];
@@ -127,20 +104,12 @@ pub fn play(
     let mut traj = String::new();
     let mut record = |step: usize, q: &[f32; NUM_JOINTS]| {
         if a.trajectory.is_some() {
-            traj += &format!(
-                "{step},{}\n",
-                q.iter()
-                    .map(|v| format!("{v:.9}"))
-                    .collect::<Vec<_>>()
-                    .join(",")
-            );
+            traj += &format!("{step},{}\n", q.iter().map(|v| format!("{v:.9}")).collect::<Vec<_>>().join(","));
         }
     };
     record(0, &env.state().joint_pos);
     for k in 0..steps {
-        let act = policy
-            .run(&policy_step.input(a.command))
-            .map_err(|e| e.to_string())?;
+        let act = policy.run(&policy_step.input(a.command)).map_err(|e| e.to_string())?;
         let targets = policy_step.act(&act, &mapping).map_err(|e| e.to_string())?;
         let s = env.step(&targets).map_err(|e| e.to_string())?.clone();
         policy_step.observe(&ProprioFrame::from_state(&s));
@@ -163,10 +132,7 @@ pub fn play(
             }
             for c in env.ground_contacts().into_iter().filter(|c| !c.is_foot) {
                 let above = (c.point[2] - env.terrain().height_at(c.point[0], c.point[1])) as f64;
-                let k = match tallies
-                    .iter()
-                    .position(|t| t.robot_collider == c.robot_collider && t.ground == c.ground)
-                {
+                let k = match tallies.iter().position(|t| t.robot_collider == c.robot_collider && t.ground == c.ground) {
                     Some(k) => k,
                     None => {
                         tallies.push(ContactTally {
@@ -221,13 +187,7 @@ pub fn play(
         fell: fell_at.is_some(),
         time_to_fall_s: fell_at,
         contact_frac: std::array::from_fn(|l| contact[l] as f64 / nf),
-        touchdowns_per_s: std::array::from_fn(|l| {
-            if dur > 0.0 {
-                touch[l] as f64 / dur
-            } else {
-                0.0
-            }
-        }),
+        touchdowns_per_s: std::array::from_fn(|l| if dur > 0.0 { touch[l] as f64 / dur } else { 0.0 }),
         foot_slip_mps: slip_sum.iter().sum::<f64>() / slip_n.iter().sum::<usize>().max(1) as f64,
         foot_slip_per_foot_mps: std::array::from_fn(|l| slip_sum[l] / slip_n[l].max(1) as f64),
         non_foot_contact_frac: non_foot as f64 / nf,

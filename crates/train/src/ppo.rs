@@ -63,13 +63,7 @@ pub struct ActorCritic<T: Real> {
 }
 
 impl<T: Real> ActorCritic<T> {
-    pub fn new(
-        obs_dim: usize,
-        act_dim: usize,
-        hidden: &[usize],
-        init_std: f64,
-        rng: &mut impl Rng,
-    ) -> Self {
+    pub fn new(obs_dim: usize, act_dim: usize, hidden: &[usize], init_std: f64, rng: &mut impl Rng) -> Self {
         let dims = |out: usize| [&[obs_dim][..], hidden, &[out]].concat();
         Self {
             actor: Mlp::new(&dims(act_dim), 0.01, rng),
@@ -90,11 +84,7 @@ impl<T: Real> ActorCritic<T> {
         ActorCritic {
             actor: self.actor.cast(),
             critic: self.critic.cast(),
-            log_std: self
-                .log_std
-                .iter()
-                .map(|v| U::from_f64(v.to_f64()))
-                .collect(),
+            log_std: self.log_std.iter().map(|v| U::from_f64(v.to_f64())).collect(),
         }
     }
 }
@@ -109,21 +99,10 @@ pub struct Grads<T> {
 
 impl<T: Real> Grads<T> {
     pub fn norm(&self) -> f64 {
-        self.actor
-            .iter()
-            .chain(&self.critic)
-            .chain(&self.log_std)
-            .map(|g| g.to_f64() * g.to_f64())
-            .sum::<f64>()
-            .sqrt()
+        self.actor.iter().chain(&self.critic).chain(&self.log_std).map(|g| g.to_f64() * g.to_f64()).sum::<f64>().sqrt()
     }
     fn scale(&mut self, s: T) {
-        for g in self
-            .actor
-            .iter_mut()
-            .chain(self.critic.iter_mut())
-            .chain(self.log_std.iter_mut())
-        {
+        for g in self.actor.iter_mut().chain(self.critic.iter_mut()).chain(self.log_std.iter_mut()) {
             *g = *g * s;
         }
     }
@@ -170,11 +149,7 @@ pub fn log_prob<T: Real>(a: &[T], mu: &[T], log_std: &[T]) -> T {
 /// `L = mean(max(-A r, -A clip(r, 1-e, 1+e))) + c_v mean(max((V-R)^2, (Vc-R)^2))
 ///      - c_e mean(entropy)`, with `r = exp(logp - logp_old)` and
 /// `Vc = V_old + clip(V - V_old, -e, e)`.
-pub fn ppo_loss<T: Real>(
-    ac: &ActorCritic<T>,
-    b: &Batch<T>,
-    cfg: &PpoConfig,
-) -> (LossStats, Grads<T>) {
+pub fn ppo_loss<T: Real>(ac: &ActorCritic<T>, b: &Batch<T>, cfg: &PpoConfig) -> (LossStats, Grads<T>) {
     let (n, na) = (b.n, ac.act_dim());
     let inv_n = T::from_f64(1.0 / n as f64);
     let clip = T::from_f64(cfg.clip);
@@ -208,34 +183,20 @@ pub fn ppo_loss<T: Real>(
                     // d logp / d mu = (a - mu) / s^2; d logp / d log s = (a - mu)^2 / s^2 - 1
                     d_mu[i * na + j] = d_lp * diff / s2;
                     d_ls[j] += d_lp * (diff * diff / s2 - T::one());
-                    let (mo, so) = (
-                        b.old_mean[i * na + j].to_f64(),
-                        b.old_std[i * na + j].to_f64(),
-                    );
+                    let (mo, so) = (b.old_mean[i * na + j].to_f64(), b.old_std[i * na + j].to_f64());
                     let (mn, sn) = (m[j].to_f64(), std[j].to_f64());
                     kl += (sn / so).ln() + (so * so + (mo - mn).powi(2)) / (2.0 * sn * sn) - 0.5;
                 }
             }
             // Entropy of a diagonal Gaussian: sum_j (log s_j + 0.5 ln(2 pi e)); its
             // gradient w.r.t. each log s_j is 1.
-            let entropy: f64 = ac
-                .log_std
-                .iter()
-                .map(|l| l.to_f64() + HALF_LN_2PI + 0.5)
-                .sum();
+            let entropy: f64 = ac.log_std.iter().map(|l| l.to_f64() + HALF_LN_2PI + 0.5).sum();
             for g in &mut d_ls {
                 *g += T::from_f64(-cfg.entropy_coef);
             }
             let mut g_actor = vec![T::zero(); ac.actor.params.len()];
             ac.actor.backward(&cache, &d_mu, &mut g_actor);
-            (
-                surr / n as f64,
-                kl / n as f64,
-                clipped as f64 / n as f64,
-                entropy,
-                g_actor,
-                d_ls,
-            )
+            (surr / n as f64, kl / n as f64, clipped as f64 / n as f64, entropy, g_actor, d_ls)
         },
         || {
             let (v, cache) = ac.critic.forward(b.obs, n);
@@ -269,21 +230,7 @@ pub fn ppo_loss<T: Real>(
     let (surrogate, kl, clip_fraction, entropy, g_actor, g_ls) = actor_part;
     let (value, g_critic) = critic_part;
     let total = surrogate + cfg.value_coef * value - cfg.entropy_coef * entropy;
-    (
-        LossStats {
-            total,
-            surrogate,
-            value,
-            entropy,
-            kl,
-            clip_fraction,
-        },
-        Grads {
-            actor: g_actor,
-            critic: g_critic,
-            log_std: g_ls,
-        },
-    )
+    (LossStats { total, surrogate, value, entropy, kl, clip_fraction }, Grads { actor: g_actor, critic: g_critic, log_std: g_ls })
 }
 
 /// Generalised advantage estimation over a [steps, envs] rollout (rsl_rl's
@@ -335,12 +282,7 @@ pub struct Rollout {
 
 impl Rollout {
     pub fn new(envs: usize, obs_dim: usize, act_dim: usize) -> Self {
-        Self {
-            envs,
-            obs_dim,
-            act_dim,
-            ..Default::default()
-        }
+        Self { envs, obs_dim, act_dim, ..Default::default() }
     }
     pub fn clear(&mut self) {
         self.obs.clear();
@@ -418,10 +360,7 @@ impl Ppo {
             .par_chunks(ACT_CHUNK * od)
             .map(|x| {
                 let rows = x.len() / od;
-                (
-                    self.ac.actor.predict(x, rows),
-                    self.ac.critic.predict(x, rows),
-                )
+                (self.ac.actor.predict(x, rows), self.ac.critic.predict(x, rows))
             })
             .collect();
         let mut mean = Vec::with_capacity(n * na);
@@ -436,36 +375,19 @@ impl Ppo {
             let z: f32 = StandardNormal.sample(rng);
             *a += std[i % na] * z;
         }
-        let log_prob = (0..n)
-            .map(|i| {
-                log_prob(
-                    &actions[i * na..(i + 1) * na],
-                    &mean[i * na..(i + 1) * na],
-                    &self.ac.log_std,
-                )
-            })
-            .collect();
-        Acted {
-            actions,
-            mean,
-            values,
-            log_prob,
-        }
+        let log_prob = (0..n).map(|i| log_prob(&actions[i * na..(i + 1) * na], &mean[i * na..(i + 1) * na], &self.ac.log_std)).collect();
+        Acted { actions, mean, values, log_prob }
     }
 
     /// Deterministic actions (the policy mean), as exported.
     pub fn act_mean(&self, obs: &[f32]) -> Vec<f32> {
         let od = self.ac.obs_dim();
-        obs.par_chunks(ACT_CHUNK * od)
-            .flat_map_iter(|x| self.ac.actor.predict(x, x.len() / od))
-            .collect()
+        obs.par_chunks(ACT_CHUNK * od).flat_map_iter(|x| self.ac.actor.predict(x, x.len() / od)).collect()
     }
 
     pub fn values(&self, obs: &[f32]) -> Vec<f32> {
         let od = self.ac.obs_dim();
-        obs.par_chunks(ACT_CHUNK * od)
-            .flat_map_iter(|x| self.ac.critic.predict(x, x.len() / od))
-            .collect()
+        obs.par_chunks(ACT_CHUNK * od).flat_map_iter(|x| self.ac.critic.predict(x, x.len() / od)).collect()
     }
 
     /// The update: GAE, batch-normalised advantages, `epochs` x `minibatches`
@@ -474,43 +396,19 @@ impl Ppo {
     /// global gradient-norm clipping, Adam.
     pub fn update(&mut self, ro: &Rollout, last_values: &[f32], rng: &mut impl Rng) -> UpdateStats {
         let (od, na, n) = (ro.obs_dim, ro.act_dim, ro.len());
-        let (mut adv, returns) = compute_gae(
-            &ro.rewards,
-            &ro.dones,
-            &ro.values,
-            last_values,
-            ro.envs,
-            self.cfg.gamma as f32,
-            self.cfg.lambda as f32,
-        );
+        let (mut adv, returns) =
+            compute_gae(&ro.rewards, &ro.dones, &ro.values, last_values, ro.envs, self.cfg.gamma as f32, self.cfg.lambda as f32);
         let mean_adv = adv.iter().map(|&a| a as f64).sum::<f64>() / n as f64;
-        let std_adv = (adv
-            .iter()
-            .map(|&a| (a as f64 - mean_adv).powi(2))
-            .sum::<f64>()
-            / (n as f64 - 1.0).max(1.0))
-        .sqrt();
+        let std_adv = (adv.iter().map(|&a| (a as f64 - mean_adv).powi(2)).sum::<f64>() / (n as f64 - 1.0).max(1.0)).sqrt();
         for a in &mut adv {
             *a = ((*a as f64 - mean_adv) / (std_adv + 1e-8)) as f32;
         }
         let mb = n / self.cfg.minibatches;
-        let mut stats = UpdateStats {
-            lr_min_seen: self.learning_rate,
-            lr_max_seen: self.learning_rate,
-            ..Default::default()
-        };
+        let mut stats = UpdateStats { lr_min_seen: self.learning_rate, lr_max_seen: self.learning_rate, ..Default::default() };
         let mut passes = 0.0;
         // Gather buffers reused across minibatches.
-        let (mut g_obs, mut g_act, mut g_lp, mut g_val, mut g_adv, mut g_ret, mut g_mu, mut g_std) = (
-            vec![],
-            vec![],
-            vec![],
-            vec![],
-            vec![],
-            vec![],
-            vec![],
-            vec![],
-        );
+        let (mut g_obs, mut g_act, mut g_lp, mut g_val, mut g_adv, mut g_ret, mut g_mu, mut g_std) =
+            (vec![], vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
         for _ in 0..self.cfg.epochs {
             let mut perm: Vec<usize> = (0..n).collect();
             for i in (1..n).rev() {
@@ -562,12 +460,9 @@ impl Ppo {
                     grads.scale((self.cfg.max_grad_norm / (norm + 1e-6)) as f32);
                 }
                 let lr = self.learning_rate as f32;
-                self.adam_actor
-                    .step(&mut self.ac.actor.params, &grads.actor, lr);
-                self.adam_critic
-                    .step(&mut self.ac.critic.params, &grads.critic, lr);
-                self.adam_log_std
-                    .step(&mut self.ac.log_std, &grads.log_std, lr);
+                self.adam_actor.step(&mut self.ac.actor.params, &grads.actor, lr);
+                self.adam_critic.step(&mut self.ac.critic.params, &grads.critic, lr);
+                self.adam_log_std.step(&mut self.ac.log_std, &grads.log_std, lr);
                 stats.surrogate += ls.surrogate;
                 stats.value += ls.value;
                 stats.entropy += ls.entropy;
@@ -577,24 +472,12 @@ impl Ppo {
                 passes += 1.0;
             }
         }
-        for v in [
-            &mut stats.surrogate,
-            &mut stats.value,
-            &mut stats.entropy,
-            &mut stats.kl,
-            &mut stats.clip_fraction,
-            &mut stats.grad_norm,
-        ] {
+        for v in [&mut stats.surrogate, &mut stats.value, &mut stats.entropy, &mut stats.kl, &mut stats.clip_fraction, &mut stats.grad_norm]
+        {
             *v /= passes;
         }
         stats.learning_rate = self.learning_rate;
-        stats.mean_std = self
-            .ac
-            .log_std
-            .iter()
-            .map(|l| (l.exp()) as f64)
-            .sum::<f64>()
-            / na as f64;
+        stats.mean_std = self.ac.log_std.iter().map(|l| (l.exp()) as f64).sum::<f64>() / na as f64;
         stats
     }
 }

@@ -48,8 +48,7 @@ pub struct Recipe {
 
 impl Recipe {
     pub fn load(path: &Path) -> Result<Self, String> {
-        let text =
-            std::fs::read_to_string(path).map_err(|e| format!("recipe {}: {e}", path.display()))?;
+        let text = std::fs::read_to_string(path).map_err(|e| format!("recipe {}: {e}", path.display()))?;
         toml::from_str(&text).map_err(|e| format!("recipe {}: {e}", path.display()))
     }
 
@@ -65,16 +64,10 @@ impl Recipe {
 }
 
 /// `base` with the values of `over` written into it, key by key (tables recursively).
-fn overridden<T: Serialize + for<'de> Deserialize<'de>>(
-    base: &T,
-    over: &toml::Table,
-    at: &str,
-) -> Result<T, String> {
+fn overridden<T: Serialize + for<'de> Deserialize<'de>>(base: &T, over: &toml::Table, at: &str) -> Result<T, String> {
     let mut value = toml::Table::try_from(base).map_err(|e| format!("[{at}]: {e}"))?;
     merge(&mut value, over, at)?;
-    value
-        .try_into()
-        .map_err(|e: toml::de::Error| format!("[{at}]: {e}"))
+    value.try_into().map_err(|e: toml::de::Error| format!("[{at}]: {e}"))
 }
 
 fn merge(into: &mut toml::Table, over: &toml::Table, at: &str) -> Result<(), String> {
@@ -82,10 +75,7 @@ fn merge(into: &mut toml::Table, over: &toml::Table, at: &str) -> Result<(), Str
         let path = format!("{at}.{key}");
         let Some(slot) = into.get_mut(key) else {
             let known: Vec<&str> = into.keys().map(String::as_str).collect();
-            return Err(format!(
-                "unknown setting '{path}' (known here: {})",
-                known.join(", ")
-            ));
+            return Err(format!("unknown setting '{path}' (known here: {})", known.join(", ")));
         };
         match (slot, v) {
             (toml::Value::Table(t), toml::Value::Table(o)) => merge(t, o, &path)?,
@@ -106,48 +96,29 @@ mod tests {
 
     #[test]
     fn overrides_change_only_what_they_name() {
-        let r = parse("terrain = 'waves'\n[task]\nepisode_s = 12.5\n[task.ranges.waves_amplitude]\nmax = 0.1\n[ppo]\nentropy_coef = 0.003\n");
+        let r =
+            parse("terrain = 'waves'\n[task]\nepisode_s = 12.5\n[task.ranges.waves_amplitude]\nmax = 0.1\n[ppo]\nentropy_coef = 0.003\n");
         let base = TaskConfig::new(64, None, RewardTable::paper());
         let task = r.task_config(&base).unwrap();
         assert_eq!(task.episode_s, 12.5);
         assert_eq!(task.ranges.waves_amplitude.max, 0.1);
-        assert_eq!(
-            task.ranges.waves_amplitude.min,
-            base.ranges.waves_amplitude.min
-        );
+        assert_eq!(task.ranges.waves_amplitude.min, base.ranges.waves_amplitude.min);
         assert_eq!(task.patch_size, base.patch_size);
         let ppo = r.ppo_config(&PpoConfig::default()).unwrap();
         assert_eq!(ppo.entropy_coef, 0.003);
-        assert_eq!(
-            PpoConfig {
-                entropy_coef: PpoConfig::default().entropy_coef,
-                ..ppo
-            },
-            PpoConfig::default()
-        );
+        assert_eq!(PpoConfig { entropy_coef: PpoConfig::default().entropy_coef, ..ppo }, PpoConfig::default());
     }
 
     #[test]
     fn unknown_and_mistyped_settings_are_errors_naming_them() {
         let base = TaskConfig::new(64, None, RewardTable::paper());
-        let e = parse("terrain = 'waves'\n[task]\nepisode_sec = 12.5\n")
-            .task_config(&base)
-            .unwrap_err();
-        assert!(
-            e.contains("task.episode_sec") && e.contains("episode_s"),
-            "{e}"
-        );
-        let e = parse("terrain = 'waves'\n[task.ranges]\nwaves_amp = 1\n")
-            .task_config(&base)
-            .unwrap_err();
+        let e = parse("terrain = 'waves'\n[task]\nepisode_sec = 12.5\n").task_config(&base).unwrap_err();
+        assert!(e.contains("task.episode_sec") && e.contains("episode_s"), "{e}");
+        let e = parse("terrain = 'waves'\n[task.ranges]\nwaves_amp = 1\n").task_config(&base).unwrap_err();
         assert!(e.contains("task.ranges.waves_amp"), "{e}");
-        let e = parse("terrain = 'waves'\n[ppo]\nclip = 'wide'\n")
-            .ppo_config(&PpoConfig::default())
-            .unwrap_err();
+        let e = parse("terrain = 'waves'\n[ppo]\nclip = 'wide'\n").ppo_config(&PpoConfig::default()).unwrap_err();
         assert!(e.contains("ppo"), "{e}");
-        let e = toml::from_str::<Recipe>("terrain = 'waves'\nenvz = 3\n")
-            .unwrap_err()
-            .to_string();
+        let e = toml::from_str::<Recipe>("terrain = 'waves'\nenvz = 3\n").unwrap_err().to_string();
         assert!(e.contains("envz"), "{e}");
     }
 }

@@ -96,46 +96,24 @@ impl RewardFn {
         let s = x.state;
         let sq = |v: f32| (v as f64) * (v as f64);
         match *self {
-            RewardFn::TrackLinVelX { sigma2 } => {
-                (-sq(x.command.vx - s.base_lin_vel[0]) / sigma2).exp()
-            }
-            RewardFn::TrackAngVelZ { sigma2 } => {
-                (-sq(x.command.wz - s.base_ang_vel[2]) / sigma2).exp()
-            }
+            RewardFn::TrackLinVelX { sigma2 } => (-sq(x.command.vx - s.base_lin_vel[0]) / sigma2).exp(),
+            RewardFn::TrackAngVelZ { sigma2 } => (-sq(x.command.wz - s.base_ang_vel[2]) / sigma2).exp(),
             RewardFn::LinVelYz => sq(s.base_lin_vel[1]) + sq(s.base_lin_vel[2]),
             RewardFn::AngVelXy => sq(s.base_ang_vel[0]) + sq(s.base_ang_vel[1]),
             RewardFn::Torques => s.joint_torque.iter().map(|&t| sq(t)).sum(),
             RewardFn::JointAcc => s.joint_acc.iter().map(|&a| sq(a)).sum(),
-            RewardFn::ActionRate => x
-                .action
-                .iter()
-                .zip(x.prev_action)
-                .map(|(a, b)| sq(a - b))
-                .sum(),
+            RewardFn::ActionRate => x.action.iter().zip(x.prev_action).map(|(a, b)| sq(a - b)).sum(),
             RewardFn::FeetInAir => s.foot_contact.iter().filter(|c| !**c).count() as f64,
-            RewardFn::FeetAirTime {
-                threshold,
-                min_command,
-            } => {
+            RewardFn::FeetAirTime { threshold, min_command } => {
                 let cmd = (sq(x.command.vx) + sq(x.command.wz)).sqrt();
                 if cmd <= min_command {
                     return 0.0;
                 }
-                (0..NUM_LEGS)
-                    .filter(|&l| s.foot_first_contact[l])
-                    .map(|l| s.foot_last_air_time[l] as f64 - threshold)
-                    .sum()
+                (0..NUM_LEGS).filter(|&l| s.foot_first_contact[l]).map(|l| s.foot_last_air_time[l] as f64 - threshold).sum()
             }
             RewardFn::NonFootContacts => s.non_foot_contacts as f64,
-            RewardFn::FeetAirTooLong { max_air_s } => s
-                .foot_air_time
-                .iter()
-                .filter(|&&t| t as f64 > max_air_s)
-                .count() as f64,
-            RewardFn::FootSlip => (0..NUM_LEGS)
-                .filter(|&l| s.foot_contact[l])
-                .map(|l| s.foot_slip_speed[l] as f64)
-                .sum(),
+            RewardFn::FeetAirTooLong { max_air_s } => s.foot_air_time.iter().filter(|&&t| t as f64 > max_air_s).count() as f64,
+            RewardFn::FootSlip => (0..NUM_LEGS).filter(|&l| s.foot_contact[l]).map(|l| s.foot_slip_speed[l] as f64).sum(),
             RewardFn::Termination => {
                 if x.terminated {
                     1.0
@@ -163,11 +141,7 @@ pub struct RewardTable {
 }
 
 fn row(name: &str, weight: f64, func: RewardFn) -> RewardTerm {
-    RewardTerm {
-        name: name.into(),
-        weight,
-        func,
-    }
+    RewardTerm { name: name.into(), weight, func }
 }
 
 impl RewardTable {
@@ -176,20 +150,8 @@ impl RewardTable {
     pub fn as_written() -> Self {
         Self {
             terms: vec![
-                row(
-                    "track_lin_vel_x",
-                    1.0,
-                    RewardFn::TrackLinVelX {
-                        sigma2: TRACKING_SIGMA2,
-                    },
-                ),
-                row(
-                    "track_ang_vel_z",
-                    0.5,
-                    RewardFn::TrackAngVelZ {
-                        sigma2: TRACKING_SIGMA2,
-                    },
-                ),
+                row("track_lin_vel_x", 1.0, RewardFn::TrackLinVelX { sigma2: TRACKING_SIGMA2 }),
+                row("track_ang_vel_z", 0.5, RewardFn::TrackAngVelZ { sigma2: TRACKING_SIGMA2 }),
                 row("lin_vel_yz", -2.0, RewardFn::LinVelYz),
                 row("ang_vel_xy", -0.05, RewardFn::AngVelXy),
                 row("torques", -1.0e-5, RewardFn::Torques),
@@ -207,23 +169,9 @@ impl RewardTable {
     /// docs/training.md).
     pub fn paper() -> Self {
         let mut t = Self::as_written();
-        t.replace(row(
-            "feet_air",
-            0.2,
-            RewardFn::FeetAirTime {
-                threshold: AIR_TIME_THRESHOLD,
-                min_command: AIR_TIME_MIN_COMMAND,
-            },
-        ));
-        t.terms
-            .push(row("foot_slip", FOOT_SLIP_WEIGHT, RewardFn::FootSlip));
-        t.terms.push(row(
-            "feet_air_too_long",
-            FEET_AIR_TOO_LONG_WEIGHT,
-            RewardFn::FeetAirTooLong {
-                max_air_s: MAX_AIR_TIME,
-            },
-        ));
+        t.replace(row("feet_air", 0.2, RewardFn::FeetAirTime { threshold: AIR_TIME_THRESHOLD, min_command: AIR_TIME_MIN_COMMAND }));
+        t.terms.push(row("foot_slip", FOOT_SLIP_WEIGHT, RewardFn::FootSlip));
+        t.terms.push(row("feet_air_too_long", FEET_AIR_TOO_LONG_WEIGHT, RewardFn::FeetAirTooLong { max_air_s: MAX_AIR_TIME }));
         t
     }
 
@@ -237,11 +185,7 @@ impl RewardTable {
 
     /// Replace the row with the same name.
     pub fn replace(&mut self, term: RewardTerm) {
-        let r = self
-            .terms
-            .iter_mut()
-            .find(|t| t.name == term.name)
-            .expect("replace: no row of that name");
+        let r = self.terms.iter_mut().find(|t| t.name == term.name).expect("replace: no row of that name");
         *r = term;
     }
 

@@ -20,10 +20,7 @@ use std::sync::Arc;
 
 use loco_policy::{ActionMapping, Command, PolicyStep, ProprioFrame, OBS_DIM};
 use loco_sim::spec::{NUM_JOINTS, POLICY_DT};
-use loco_sim::{
-    EnvConfig, Range, RobotModel, RobotState, Scenario, SimResult, TerrainClass, TerrainRanges,
-    VecEnv,
-};
+use loco_sim::{EnvConfig, Range, RobotModel, RobotState, Scenario, SimResult, TerrainClass, TerrainRanges, VecEnv};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -133,36 +130,20 @@ pub struct LocomotionTask {
 }
 
 impl LocomotionTask {
-    pub fn new(
-        model: Arc<RobotModel>,
-        cfg: TaskConfig,
-        curriculum: GridCurriculum,
-        seed: u64,
-    ) -> SimResult<Self> {
+    pub fn new(model: Arc<RobotModel>, cfg: TaskConfig, curriculum: GridCurriculum, seed: u64) -> SimResult<Self> {
         let scenario = Scenario::Randomized {
             ranges: cfg.ranges.clone(),
             class: cfg.terrain,
             patch_size: cfg.patch_size,
             added_mass: Range::new(cfg.added_mass[0], cfg.added_mass[1]),
         };
-        let seeds: Vec<u64> = (0..cfg.envs as u64)
-            .map(|i| Self::env_seed(seed, i))
-            .collect();
+        let seeds: Vec<u64> = (0..cfg.envs as u64).map(|i| Self::env_seed(seed, i)).collect();
         let venv = VecEnv::new(model.clone(), scenario, cfg.env.clone(), &seeds)?;
         let mapping = ActionMapping::for_model(&model);
         let rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_7a5c);
         let episode_steps = cfg.episode_steps();
         let slots = vec![Slot::default(); seeds.len()];
-        let mut task = Self {
-            cfg,
-            venv,
-            mapping,
-            curriculum,
-            slots,
-            rng,
-            seed,
-            resets: seeds.len() as u64,
-        };
+        let mut task = Self { cfg, venv, mapping, curriculum, slots, rng, seed, resets: seeds.len() as u64 };
         for i in 0..task.slots.len() {
             task.start_episode(i);
             // Stagger the episode clocks so time-outs do not all land together.
@@ -218,10 +199,9 @@ impl LocomotionTask {
             let n = s.err_n as f64;
             let e = match self.cfg.curriculum_error {
                 CurriculumError::MeanAbsolute => ((s.err_vx / n) as f32, (s.err_wz / n) as f32),
-                CurriculumError::MeanVelocity => (
-                    (s.command.vx as f64 - s.sum_vx / n).abs() as f32,
-                    (s.command.wz as f64 - s.sum_wz / n).abs() as f32,
-                ),
+                CurriculumError::MeanVelocity => {
+                    ((s.command.vx as f64 - s.sum_vx / n).abs() as f32, (s.command.wz as f64 - s.sum_wz / n).abs() as f32)
+                }
             };
             self.curriculum.update((s.command.vx, s.command.wz), e);
         }
@@ -230,9 +210,7 @@ impl LocomotionTask {
     /// Write the [N, 509] raw policy inputs.
     pub fn observations(&self, out: &mut Vec<f32>) {
         out.resize(self.slots.len() * OBS_DIM, 0.0);
-        out.par_chunks_mut(OBS_DIM)
-            .zip(&self.slots)
-            .for_each(|(o, s)| s.policy_step.write_input(s.command, o));
+        out.par_chunks_mut(OBS_DIM).zip(&self.slots).for_each(|(o, s)| s.policy_step.write_input(s.command, o));
     }
 
     /// Apply actions ([N, 12]), step physics, compute rewards, reset finished envs.
@@ -251,10 +229,7 @@ impl LocomotionTask {
         let mut targets: Vec<f32> = Vec::with_capacity(actions.len());
         for (s, a) in self.slots.iter_mut().zip(actions.chunks(NUM_JOINTS)) {
             prev_actions.push(*s.policy_step.prev_action());
-            targets.extend(
-                s.policy_step
-                    .act_unchecked(a.try_into().unwrap(), &self.mapping),
-            );
+            targets.extend(s.policy_step.act_unchecked(a.try_into().unwrap(), &self.mapping));
         }
         self.venv.step(&targets)?;
         let episode_steps = self.cfg.episode_steps();
@@ -273,13 +248,7 @@ impl LocomotionTask {
                 s.command_step += 1;
                 let fell = st.fallen() || !st.is_finite();
                 let timeout = !fell && s.episode_step >= episode_steps;
-                let inputs = RewardInputs {
-                    state: st,
-                    command: s.command,
-                    action: &action,
-                    prev_action,
-                    terminated: fell,
-                };
+                let inputs = RewardInputs { state: st, command: s.command, action: &action, prev_action, terminated: fell };
                 let mut terms = vec![0.0; rewards_table.terms.len()];
                 let r = rewards_table.eval_terms(&inputs, &mut terms);
                 for (acc, t) in s.term_sums.iter_mut().zip(&terms) {
@@ -301,12 +270,7 @@ impl LocomotionTask {
             .collect();
         drop(states);
         let resample = self.cfg.steps(self.cfg.command_resample_s);
-        let mut result = StepResult {
-            rewards: vec![0.0; n],
-            dones: vec![false; n],
-            timeouts: vec![false; n],
-            ended: vec![],
-        };
+        let mut result = StepResult { rewards: vec![0.0; n], dones: vec![false; n], timeouts: vec![false; n], ended: vec![] };
         let mut to_reset = Vec::new();
         for (i, &(r, fell, timeout)) in per_env.iter().enumerate() {
             result.rewards[i] = r;
@@ -317,12 +281,7 @@ impl LocomotionTask {
                     self.feed_curriculum(i);
                 }
                 let s = &self.slots[i];
-                result.ended.push(EpisodeEnd {
-                    ret: s.episode_return,
-                    length: s.episode_step,
-                    fell,
-                    term_sums: s.term_sums.clone(),
-                });
+                result.ended.push(EpisodeEnd { ret: s.episode_return, length: s.episode_step, fell, term_sums: s.term_sums.clone() });
                 to_reset.push((i, Self::env_seed(self.seed, self.resets)));
                 self.resets += 1;
             } else if self.slots[i].command_step >= resample {

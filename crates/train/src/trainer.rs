@@ -105,17 +105,7 @@ impl Trainer {
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
         let ppo = Ppo::new(cfg.ppo.clone(), OBS_DIM, NUM_JOINTS, &mut rng);
         let task = LocomotionTask::new(model, cfg.task.clone(), GridCurriculum::paper(), cfg.seed)?;
-        Ok(Self::assemble(
-            cfg,
-            task,
-            ppo,
-            Normalizer::new(OBS_DIM),
-            0,
-            0,
-            0.0,
-            vec![],
-            rng,
-        ))
+        Ok(Self::assemble(cfg, task, ppo, Normalizer::new(OBS_DIM), 0, 0, 0.0, vec![], rng))
     }
 
     /// Continue from a checkpoint: same network, optimiser state, learning rate,
@@ -128,37 +118,21 @@ impl Trainer {
         let seed = cfg.seed ^ h.iteration.wrapping_mul(0x2545_f491_4f6c_dd1d);
         let task = LocomotionTask::new(model, cfg.task.clone(), h.curriculum.clone(), seed)?;
         let rng = ChaCha8Rng::seed_from_u64(seed);
-        Ok(Self::assemble(
-            cfg,
-            task,
-            ck.ppo,
-            h.normalizer,
-            h.iteration,
-            h.samples,
-            h.wall_clock_s,
-            ck.obs_sample,
-            rng,
-        ))
+        Ok(Self::assemble(cfg, task, ck.ppo, h.normalizer, h.iteration, h.samples, h.wall_clock_s, ck.obs_sample, rng))
     }
 
     /// Start a new run (new terrain, fresh curriculum and optimiser moments) from the
     /// network, action noise, normaliser and learning rate of another run. A
     /// specialist fine-tuned from a walking policy learns its terrain in a fraction
     /// of the samples of a run from scratch (docs/training.md).
-    pub fn from_base(
-        model: Arc<RobotModel>,
-        mut cfg: TrainConfig,
-        base: &Checkpoint,
-        base_path: &Path,
-    ) -> loco_sim::SimResult<Self> {
+    pub fn from_base(model: Arc<RobotModel>, mut cfg: TrainConfig, base: &Checkpoint, base_path: &Path) -> loco_sim::SimResult<Self> {
         let b = &base.header;
         cfg.init_from = Some(BaseRun {
             checkpoint: base_path.display().to_string(),
             name: b.config.name.clone(),
             iteration: b.iteration,
             samples: b.samples + b.config.init_from.as_ref().map_or(0, |r| r.samples),
-            wall_clock_s: b.wall_clock_s
-                + b.config.init_from.as_ref().map_or(0.0, |r| r.wall_clock_s),
+            wall_clock_s: b.wall_clock_s + b.config.init_from.as_ref().map_or(0.0, |r| r.wall_clock_s),
         });
         let mut t = Self::new(model, cfg)?;
         t.ppo.ac = base.ppo.ac.clone();
@@ -297,8 +271,7 @@ impl Trainer {
             update_s,
             samples_per_s: n / (collect_s + update_s),
             mean_return: eps.iter().map(|e| e.ret).sum::<f64>() / ne,
-            mean_episode_s: eps.iter().map(|e| e.length as f64).sum::<f64>() / ne
-                * loco_sim::spec::POLICY_DT as f64,
+            mean_episode_s: eps.iter().map(|e| e.length as f64).sum::<f64>() / ne * loco_sim::spec::POLICY_DT as f64,
             fall_rate: eps.iter().filter(|e| e.fell).count() as f64 / ne,
             episodes: eps.len(),
             mean_step_reward: self.rollout.rewards.iter().map(|&r| r as f64).sum::<f64>() / n,
@@ -339,11 +312,7 @@ pub struct CsvLog {
 }
 
 impl CsvLog {
-    pub fn open(
-        path: &Path,
-        term_names: &[String],
-        resume_at: Option<u64>,
-    ) -> std::io::Result<Self> {
+    pub fn open(path: &Path, term_names: &[String], resume_at: Option<u64>) -> std::io::Result<Self> {
         let header = Self::header(term_names);
         if let Some(iter) = resume_at {
             if path.exists() {

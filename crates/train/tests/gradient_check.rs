@@ -25,18 +25,10 @@ fn data(ac: &ActorCritic<f64>, n: usize, rng: &mut ChaCha8Rng) -> Data {
     let mu = ac.actor.predict(&obs, n);
     let v = ac.critic.predict(&obs, n);
     let std: Vec<f64> = ac.log_std.iter().map(|l| l.exp()).collect();
-    let actions: Vec<f64> = (0..n * na)
-        .map(|i| mu[i] + std[i % na] * rng.random_range(-1.5..1.5))
-        .collect();
+    let actions: Vec<f64> = (0..n * na).map(|i| mu[i] + std[i % na] * rng.random_range(-1.5..1.5)).collect();
     // Old log-probs shifted per sample so ratios land inside and outside [0.8, 1.2].
     let old_lp: Vec<f64> = (0..n)
-        .map(|i| {
-            log_prob(
-                &actions[i * na..(i + 1) * na],
-                &mu[i * na..(i + 1) * na],
-                &ac.log_std,
-            ) + rng.random_range(-0.6..0.6)
-        })
+        .map(|i| log_prob(&actions[i * na..(i + 1) * na], &mu[i * na..(i + 1) * na], &ac.log_std) + rng.random_range(-0.6..0.6))
         .collect();
     // Old values shifted so that value clipping is active for some samples.
     let old_v: Vec<f64> = v.iter().map(|x| x + rng.random_range(-0.5..0.5)).collect();
@@ -44,17 +36,7 @@ fn data(ac: &ActorCritic<f64>, n: usize, rng: &mut ChaCha8Rng) -> Data {
     let ret: Vec<f64> = v.iter().map(|x| x + rng.random_range(-1.0..1.0)).collect();
     let old_mu = mu.iter().map(|m| m + rng.random_range(-0.1..0.1)).collect();
     let old_std = (0..n * na).map(|i| std[i % na] * 1.1).collect();
-    Data {
-        obs,
-        actions,
-        old_lp,
-        old_v,
-        adv,
-        ret,
-        old_mu,
-        old_std,
-        n,
-    }
+    Data { obs, actions, old_lp, old_v, adv, ret, old_mu, old_std, n }
 }
 
 fn loss(ac: &ActorCritic<f64>, d: &Data, cfg: &PpoConfig) -> f64 {
@@ -86,21 +68,14 @@ fn ppo_loss_gradient_matches_finite_differences() {
     }
     let d = data(&ac, 40, &mut rng);
     let (stats, g) = ppo_loss(&ac, &batch(&d), &cfg);
-    assert!(
-        stats.clip_fraction > 0.05 && stats.clip_fraction < 0.95,
-        "clip fraction {}: both branches needed",
-        stats.clip_fraction
-    );
+    assert!(stats.clip_fraction > 0.05 && stats.clip_fraction < 0.95, "clip fraction {}: both branches needed", stats.clip_fraction);
 
     let h = 1e-6;
     let mut worst: f64 = 0.0;
     let mut checked = 0;
     let mut check = |name: &str, analytic: f64, numeric: f64| {
         let err = (analytic - numeric).abs() / (analytic.abs() + numeric.abs()).max(1e-6);
-        assert!(
-            err < 1e-4,
-            "{name}: analytic {analytic:e} vs finite difference {numeric:e} (rel err {err:e})"
-        );
+        assert!(err < 1e-4, "{name}: analytic {analytic:e} vs finite difference {numeric:e} (rel err {err:e})");
         worst = worst.max(err);
         checked += 1;
     };
@@ -118,11 +93,7 @@ fn ppo_loss_gradient_matches_finite_differences() {
         let up = loss(&p, &d, &cfg);
         p.critic.params[k] -= 2.0 * h;
         let down = loss(&p, &d, &cfg);
-        check(
-            &format!("critic[{k}]"),
-            g.critic[k],
-            (up - down) / (2.0 * h),
-        );
+        check(&format!("critic[{k}]"), g.critic[k], (up - down) / (2.0 * h));
     }
     for k in 0..ac.log_std.len() {
         let mut p = ac.clone();
@@ -130,11 +101,7 @@ fn ppo_loss_gradient_matches_finite_differences() {
         let up = loss(&p, &d, &cfg);
         p.log_std[k] -= 2.0 * h;
         let down = loss(&p, &d, &cfg);
-        check(
-            &format!("log_std[{k}]"),
-            g.log_std[k],
-            (up - down) / (2.0 * h),
-        );
+        check(&format!("log_std[{k}]"), g.log_std[k], (up - down) / (2.0 * h));
     }
     assert_eq!(checked, ac.num_params());
     eprintln!("checked {checked} parameters, worst relative error {worst:e}");
@@ -150,16 +117,8 @@ fn f32_gradient_agrees_with_f64() {
     let g64 = ppo_loss(&ac64, &batch(&d), &cfg).1;
     let ac32: ActorCritic<f32> = ac64.cast();
     let c = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
-    let (obs, act, lp, ov, adv, ret, om, os) = (
-        c(&d.obs),
-        c(&d.actions),
-        c(&d.old_lp),
-        c(&d.old_v),
-        c(&d.adv),
-        c(&d.ret),
-        c(&d.old_mu),
-        c(&d.old_std),
-    );
+    let (obs, act, lp, ov, adv, ret, om, os) =
+        (c(&d.obs), c(&d.actions), c(&d.old_lp), c(&d.old_v), c(&d.adv), c(&d.ret), c(&d.old_mu), c(&d.old_std));
     let b32 = Batch {
         obs: &obs,
         actions: &act,

@@ -20,29 +20,14 @@ fn tmp(name: &str) -> PathBuf {
 
 fn run(cmd: &mut Command) -> (bool, String, String) {
     let o = cmd.output().unwrap();
-    (
-        o.status.success(),
-        String::from_utf8_lossy(&o.stdout).into(),
-        String::from_utf8_lossy(&o.stderr).into(),
-    )
+    (o.status.success(), String::from_utf8_lossy(&o.stdout).into(), String::from_utf8_lossy(&o.stderr).into())
 }
 
 fn train(out: &Path, iterations: u64, resume: bool) -> (bool, String, String) {
     let mut c = bin();
-    c.args([
-        "train",
-        "--terrain",
-        "flat",
-        "--envs",
-        "4",
-        "--steps",
-        "8",
-        "--checkpoint-every",
-        "1",
-        "--no-progress",
-    ])
-    .args(["--iterations", &iterations.to_string(), "--out"])
-    .arg(out);
+    c.args(["train", "--terrain", "flat", "--envs", "4", "--steps", "8", "--checkpoint-every", "1", "--no-progress"])
+        .args(["--iterations", &iterations.to_string(), "--out"])
+        .arg(out);
     if resume {
         c.arg("--resume");
     }
@@ -55,12 +40,7 @@ fn smoke_train_resume_export_play() {
     let out = dir.join("run");
     let (ok, _, err) = train(&out, 2, false);
     assert!(ok, "train failed: {err}");
-    for f in [
-        "checkpoint.bin",
-        "train_log.csv",
-        "return.png",
-        "curriculum.png",
-    ] {
+    for f in ["checkpoint.bin", "train_log.csv", "return.png", "curriculum.png"] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
     let ck2 = Checkpoint::load(&out.join("checkpoint.bin")).unwrap();
@@ -90,20 +70,12 @@ fn smoke_train_resume_export_play() {
     assert_eq!(ck3.header.iteration, 3);
     assert_eq!(ck3.header.samples, 3 * 4 * 8);
     let log = std::fs::read_to_string(out.join("train_log.csv")).unwrap();
-    let iters: Vec<&str> = log
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').next().unwrap())
-        .collect();
+    let iters: Vec<&str> = log.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
     assert_eq!(iters, ["1", "2", "3"]);
 
     // Export: ONNX + manifest + the run's evidence; checked through ort.
     let policies = dir.join("policies");
-    let (ok, stdout, err) = run(bin()
-        .args(["export", "--checkpoint"])
-        .arg(out.join("checkpoint.bin"))
-        .arg("--policies")
-        .arg(&policies));
+    let (ok, stdout, err) = run(bin().args(["export", "--checkpoint"]).arg(out.join("checkpoint.bin")).arg("--policies").arg(&policies));
     assert!(ok, "export failed: {err}");
     let rep: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
     assert!(rep["max_abs_diff"].as_f64().unwrap() <= 1e-5);
@@ -118,38 +90,24 @@ fn smoke_train_resume_export_play() {
     assert!(d > 1e-5, "a changed network went unnoticed ({d})");
     let m = loco_policy::Manifest::load(&policies.join("manifest.toml")).unwrap();
     let e = m.get("flat").unwrap();
-    assert_eq!(
-        (e.terrain.as_str(), e.iterations, e.obs_dim),
-        ("flat", 3, 509)
-    );
+    assert_eq!((e.terrain.as_str(), e.iterations, e.obs_dim), ("flat", 3, 509));
     assert!(e.training_command.contains("train --terrain flat"));
 
     // Play prints every field DESIGN.md lists.
-    let (ok, stdout, err) = run(bin()
-        .args(["play", "--policy"])
-        .arg(policies.join("flat.onnx"))
-        .args([
-            "--terrain",
-            "flat",
-            "--vx",
-            "0.5",
-            "--wz",
-            "0.0",
-            "--seconds",
-            "2",
-            "--json",
-        ]));
+    let (ok, stdout, err) = run(bin().args(["play", "--policy"]).arg(policies.join("flat.onnx")).args([
+        "--terrain",
+        "flat",
+        "--vx",
+        "0.5",
+        "--wz",
+        "0.0",
+        "--seconds",
+        "2",
+        "--json",
+    ]));
     assert!(ok, "play failed: {err}");
     let p: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
-    for k in [
-        "mean_abs_err_vx",
-        "mean_abs_err_wz",
-        "distance_m",
-        "fell",
-        "time_to_fall_s",
-        "foot_slip_mps",
-        "non_foot_contact_frac",
-    ] {
+    for k in ["mean_abs_err_vx", "mean_abs_err_wz", "distance_m", "fell", "time_to_fall_s", "foot_slip_mps", "non_foot_contact_frac"] {
         assert!(p.get(k).is_some(), "play JSON lacks {k}: {stdout}");
     }
     assert_eq!(p["contact_frac"].as_array().unwrap().len(), 4);
@@ -157,30 +115,15 @@ fn smoke_train_resume_export_play() {
 
     // A manifest entry of the same name with another contract: refused, nothing overwritten.
     let manifest_path = policies.join("manifest.toml");
-    let text = std::fs::read_to_string(&manifest_path)
-        .unwrap()
-        .replace("kp = 80.0", "kp = 40.0");
+    let text = std::fs::read_to_string(&manifest_path).unwrap().replace("kp = 80.0", "kp = 40.0");
     std::fs::write(&manifest_path, &text).unwrap();
     let onnx_before = std::fs::read(policies.join("flat.onnx")).unwrap();
-    let (ok, _, err) = run(bin()
-        .args(["export", "--checkpoint"])
-        .arg(out.join("checkpoint.bin"))
-        .arg("--policies")
-        .arg(&policies));
-    assert!(
-        !ok && err.contains("another contract") && err.contains("kp 40"),
-        "{err}"
-    );
+    let (ok, _, err) = run(bin().args(["export", "--checkpoint"]).arg(out.join("checkpoint.bin")).arg("--policies").arg(&policies));
+    assert!(!ok && err.contains("another contract") && err.contains("kp 40"), "{err}");
     assert_eq!(std::fs::read_to_string(&manifest_path).unwrap(), text);
-    assert_eq!(
-        std::fs::read(policies.join("flat.onnx")).unwrap(),
-        onnx_before
-    );
+    assert_eq!(std::fs::read(policies.join("flat.onnx")).unwrap(), onnx_before);
     // ... and play refuses the mismatched policy, saying what differs.
-    let (ok, _, err) = run(bin()
-        .args(["play", "--policy"])
-        .arg(policies.join("flat.onnx"))
-        .args(["--seconds", "1"]));
+    let (ok, _, err) = run(bin().args(["play", "--policy"]).arg(policies.join("flat.onnx")).args(["--seconds", "1"]));
     assert!(!ok && err.contains("PD gains"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
@@ -188,49 +131,21 @@ fn smoke_train_resume_export_play() {
 #[test]
 fn bad_inputs_give_clear_errors() {
     let dir = tmp("bad");
-    let (ok, _, err) = run(bin()
-        .args(["train", "--terrain", "lava", "--out"])
-        .arg(dir.join("x")));
-    assert!(
-        !ok && err.contains("unknown terrain 'lava'") && err.contains("flat_oil"),
-        "{err}"
-    );
-    let (ok, _, err) = run(bin()
-        .args(["train", "--terrain", "flat", "--resume", "--out"])
-        .arg(dir.join("none")));
-    assert!(
-        !ok && err.contains("--resume") && err.contains("checkpoint.bin"),
-        "{err}"
-    );
+    let (ok, _, err) = run(bin().args(["train", "--terrain", "lava", "--out"]).arg(dir.join("x")));
+    assert!(!ok && err.contains("unknown terrain 'lava'") && err.contains("flat_oil"), "{err}");
+    let (ok, _, err) = run(bin().args(["train", "--terrain", "flat", "--resume", "--out"]).arg(dir.join("none")));
+    assert!(!ok && err.contains("--resume") && err.contains("checkpoint.bin"), "{err}");
     let missing = dir.join("missing.bin");
-    let (ok, _, err) = run(bin()
-        .args(["export", "--checkpoint"])
-        .arg(&missing)
-        .arg("--policies")
-        .arg(dir.join("p")));
+    let (ok, _, err) = run(bin().args(["export", "--checkpoint"]).arg(&missing).arg("--policies").arg(dir.join("p")));
     assert!(!ok && err.contains("missing.bin"), "{err}");
     let corrupt = dir.join("corrupt.bin");
     std::fs::write(&corrupt, b"LOCOCKPT\x01\0\0\0garbage").unwrap();
-    let (ok, _, err) = run(bin()
-        .args(["export", "--checkpoint"])
-        .arg(&corrupt)
-        .arg("--policies")
-        .arg(dir.join("p")));
-    assert!(
-        !ok && err.contains("corrupt.bin") && err.contains("truncated"),
-        "{err}"
-    );
+    let (ok, _, err) = run(bin().args(["export", "--checkpoint"]).arg(&corrupt).arg("--policies").arg(dir.join("p")));
+    assert!(!ok && err.contains("corrupt.bin") && err.contains("truncated"), "{err}");
     std::fs::write(&corrupt, b"not a checkpoint at all").unwrap();
-    let (ok, _, err) = run(bin()
-        .args(["export", "--checkpoint"])
-        .arg(&corrupt)
-        .arg("--policies")
-        .arg(dir.join("p")));
+    let (ok, _, err) = run(bin().args(["export", "--checkpoint"]).arg(&corrupt).arg("--policies").arg(dir.join("p")));
     assert!(!ok && err.contains("bad magic"), "{err}");
-    assert!(
-        !dir.join("p").exists(),
-        "a failed export must not create the policy library"
-    );
+    assert!(!dir.join("p").exists(), "a failed export must not create the policy library");
     let (ok, _, err) = run(bin().args(["play", "--policy"]).arg(dir.join("nope.onnx")));
     assert!(!ok && err.contains("manifest"), "{err}");
     std::fs::remove_dir_all(&dir).ok();

@@ -2,17 +2,11 @@
 
 use loco_policy::Command;
 use loco_sim::RobotState;
-use loco_train::rewards::{
-    RewardFn, RewardInputs, RewardTable, AIR_TIME_THRESHOLD, TRACKING_SIGMA2,
-};
+use loco_train::rewards::{RewardFn, RewardInputs, RewardTable, AIR_TIME_THRESHOLD, TRACKING_SIGMA2};
 
 fn state() -> RobotState {
-    let mut s = RobotState {
-        base_lin_vel: [0.8, 0.1, -0.2],
-        base_ang_vel: [0.3, -0.4, 0.25],
-        joint_torque: [0.0; 12],
-        ..Default::default()
-    };
+    let mut s =
+        RobotState { base_lin_vel: [0.8, 0.1, -0.2], base_ang_vel: [0.3, -0.4, 0.25], joint_torque: [0.0; 12], ..Default::default() };
     s.joint_torque[0] = 10.0;
     s.joint_torque[5] = -20.0;
     s.joint_acc = [0.0; 12];
@@ -31,13 +25,7 @@ fn eval(f: RewardFn, cmd: Command, terminated: bool) -> f64 {
     a[0] = 0.5;
     a[1] = -0.25;
     let prev = [0.0f32; 12];
-    f.eval(&RewardInputs {
-        state: &s,
-        command: cmd,
-        action: &a,
-        prev_action: &prev,
-        terminated,
-    })
+    f.eval(&RewardInputs { state: &s, command: cmd, action: &a, prev_action: &prev, terminated })
 }
 
 fn close(a: f64, b: f64) {
@@ -47,26 +35,8 @@ fn close(a: f64, b: f64) {
 #[test]
 fn each_term_matches_hand_computation() {
     let cmd = Command { vx: 1.0, wz: 0.5 };
-    close(
-        eval(
-            RewardFn::TrackLinVelX {
-                sigma2: TRACKING_SIGMA2,
-            },
-            cmd,
-            false,
-        ),
-        (-(0.2f64.powi(2)) / 0.25).exp(),
-    );
-    close(
-        eval(
-            RewardFn::TrackAngVelZ {
-                sigma2: TRACKING_SIGMA2,
-            },
-            cmd,
-            false,
-        ),
-        (-(0.25f64.powi(2)) / 0.25).exp(),
-    );
+    close(eval(RewardFn::TrackLinVelX { sigma2: TRACKING_SIGMA2 }, cmd, false), (-(0.2f64.powi(2)) / 0.25).exp());
+    close(eval(RewardFn::TrackAngVelZ { sigma2: TRACKING_SIGMA2 }, cmd, false), (-(0.25f64.powi(2)) / 0.25).exp());
     close(eval(RewardFn::LinVelYz, cmd, false), 0.01 + 0.04);
     close(eval(RewardFn::AngVelXy, cmd, false), 0.09 + 0.16);
     close(eval(RewardFn::Torques, cmd, false), 100.0 + 400.0);
@@ -75,14 +45,8 @@ fn each_term_matches_hand_computation() {
     // Table as written: feet in the air counted.
     close(eval(RewardFn::FeetInAir, cmd, false), 2.0);
     // Air-time form: two touchdowns, after 0.40 s and 0.10 s in the air.
-    let air = RewardFn::FeetAirTime {
-        threshold: AIR_TIME_THRESHOLD,
-        min_command: 0.1,
-    };
-    close(
-        eval(air.clone(), cmd, false),
-        (0.40 - AIR_TIME_THRESHOLD) + (0.10 - AIR_TIME_THRESHOLD),
-    );
+    let air = RewardFn::FeetAirTime { threshold: AIR_TIME_THRESHOLD, min_command: 0.1 };
+    close(eval(air.clone(), cmd, false), (0.40 - AIR_TIME_THRESHOLD) + (0.10 - AIR_TIME_THRESHOLD));
     // ... and off while standing still.
     close(eval(air, Command { vx: 0.05, wz: 0.0 }, false), 0.0);
     close(eval(RewardFn::NonFootContacts, cmd, false), 2.0);
@@ -90,22 +54,10 @@ fn each_term_matches_hand_computation() {
     let mut st = state();
     st.foot_slip_speed = [0.3, 9.0, 9.0, 0.1];
     let a = [0.0f32; 12];
-    let x = RewardInputs {
-        state: &st,
-        command: cmd,
-        action: &a,
-        prev_action: &a,
-        terminated: false,
-    };
+    let x = RewardInputs { state: &st, command: cmd, action: &a, prev_action: &a, terminated: false };
     close(RewardFn::FootSlip.eval(&x), 0.4);
     st.foot_air_time = [0.0, 0.7, 0.3, 2.0];
-    let x = RewardInputs {
-        state: &st,
-        command: cmd,
-        action: &a,
-        prev_action: &a,
-        terminated: false,
-    };
+    let x = RewardInputs { state: &st, command: cmd, action: &a, prev_action: &a, terminated: false };
     close(RewardFn::FeetAirTooLong { max_air_s: 0.5 }.eval(&x), 2.0);
     close(eval(RewardFn::Termination, cmd, true), 1.0);
     close(eval(RewardFn::Termination, cmd, false), 0.0);
@@ -114,11 +66,7 @@ fn each_term_matches_hand_computation() {
 #[test]
 fn table_holds_the_paper_weights_and_scales_by_dt() {
     let t = RewardTable::paper();
-    let w: Vec<(&str, f64)> = t
-        .terms
-        .iter()
-        .map(|r| (r.name.as_str(), r.weight))
-        .collect();
+    let w: Vec<(&str, f64)> = t.terms.iter().map(|r| (r.name.as_str(), r.weight)).collect();
     assert_eq!(
         w,
         [
@@ -139,31 +87,15 @@ fn table_holds_the_paper_weights_and_scales_by_dt() {
     // The as-written variant differs only in r_air (and lacks the slip penalty).
     let a = RewardTable::as_written();
     assert_eq!(a.terms.len() + 2, t.terms.len());
-    let differing: Vec<&str> = t
-        .terms
-        .iter()
-        .zip(&a.terms)
-        .filter(|(x, y)| x != y)
-        .map(|(x, _)| x.name.as_str())
-        .collect();
+    let differing: Vec<&str> = t.terms.iter().zip(&a.terms).filter(|(x, y)| x != y).map(|(x, _)| x.name.as_str()).collect();
     assert_eq!(differing, ["feet_air"]);
     // Total = dt * sum(weight * f).
     let s = state();
     let act = [0.0f32; 12];
-    let x = RewardInputs {
-        state: &s,
-        command: Command { vx: 1.0, wz: 0.5 },
-        action: &act,
-        prev_action: &act,
-        terminated: false,
-    };
+    let x = RewardInputs { state: &s, command: Command { vx: 1.0, wz: 0.5 }, action: &act, prev_action: &act, terminated: false };
     let mut parts = vec![0.0; t.terms.len()];
     let total = t.eval_terms(&x, &mut parts);
-    let by_hand: f64 = t
-        .terms
-        .iter()
-        .map(|r| 0.02 * r.weight * r.func.eval(&x))
-        .sum();
+    let by_hand: f64 = t.terms.iter().map(|r| 0.02 * r.weight * r.func.eval(&x)).sum();
     close(total, by_hand);
     close(parts[2], 0.02 * -2.0 * 0.05);
 }

@@ -28,10 +28,7 @@ use serde::{Deserialize, Serialize};
 const NODE: &str = "bag_recorder";
 
 #[derive(Parser)]
-#[command(
-    name = "bag_recorder",
-    about = "Record topics to a rosbag2 (MCAP) directory"
-)]
+#[command(name = "bag_recorder", about = "Record topics to a rosbag2 (MCAP) directory")]
 struct Cli {
     /// Output bag directory (must not exist yet).
     #[arg(long)]
@@ -67,18 +64,12 @@ const STACK_TOPICS: &[(&str, &str)] = &[
 
 impl Default for Params {
     fn default() -> Self {
-        Self {
-            topics: STACK_TOPICS.iter().map(|(t, _)| t.to_string()).collect(),
-            split_period_s: 2.0,
-        }
+        Self { topics: STACK_TOPICS.iter().map(|(t, _)| t.to_string()).collect(), split_period_s: 2.0 }
     }
 }
 
 fn now_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0)
+    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0)
 }
 
 /// The QoS a topic is subscribed with, and its rosbag2 YAML description.
@@ -86,12 +77,7 @@ fn topic_qos(topic: &str) -> (QosProfile, String) {
     let (q, reliability, durability, depth) = match topic {
         "/cmd_vel" | "/clock" => (qos::best_effort(100), 2, 2, 100),
         "/robot_description" => (qos::latched(), 1, 1, 1),
-        "/selector/active_policy" => (
-            qos::reliable(100).durability(qos::Durability::TransientLocal),
-            1,
-            1,
-            100,
-        ),
+        "/selector/active_policy" => (qos::reliable(100).durability(qos::Durability::TransientLocal), 1, 1, 100),
         _ => (qos::reliable(1000), 1, 2, 1000),
     };
     let inf = "\n    sec: 2147483647\n    nsec: 4294967295";
@@ -126,12 +112,7 @@ impl<M: Serialize + DeserializeOwned + 'static> Tap for TypedTap<M> {
     }
 }
 
-fn tap(
-    node: &mut RosNode,
-    topic: &str,
-    type_name: &str,
-    q: QosProfile,
-) -> Result<Box<dyn Tap>, String> {
+fn tap(node: &mut RosNode, topic: &str, type_name: &str, q: QosProfile) -> Result<Box<dyn Tap>, String> {
     macro_rules! t {
         ($($ty:ty),*) => {
             $(if type_name == <$ty>::TYPE_NAME {
@@ -194,40 +175,23 @@ impl Bag {
             .map_err(|e| e.to_string())?;
         let mut channels = Vec::new();
         for t in &self.topics {
-            let schema =
-                m::schema_text(&t.type_name).ok_or(format!("no schema for {}", t.type_name))?;
-            let sid = w
-                .add_schema(&t.type_name, "ros2msg", schema.as_bytes())
-                .map_err(|e| e.to_string())?;
+            let schema = m::schema_text(&t.type_name).ok_or(format!("no schema for {}", t.type_name))?;
+            let sid = w.add_schema(&t.type_name, "ros2msg", schema.as_bytes()).map_err(|e| e.to_string())?;
             let mut meta = BTreeMap::new();
             meta.insert("offered_qos_profiles".to_string(), t.qos_yaml.clone());
             meta.insert("topic_type_hash".to_string(), String::new());
-            channels.push(
-                w.add_channel(sid, &t.name, "cdr", &meta)
-                    .map_err(|e| e.to_string())?,
-            );
+            channels.push(w.add_channel(sid, &t.name, "cdr", &meta).map_err(|e| e.to_string())?);
         }
         self.writer = Some((w, channels));
-        self.current = FileInfo {
-            path: name,
-            start: u64::MAX,
-            end: 0,
-            count: 0,
-        };
+        self.current = FileInfo { path: name, start: u64::MAX, end: 0, count: 0 };
         Ok(())
     }
 
     fn write(&mut self, topic: usize, t: u64, data: &[u8]) -> Result<(), String> {
         let (w, ch) = self.writer.as_mut().expect("open split");
         self.sequence += 1;
-        let header = mcap::records::MessageHeader {
-            channel_id: ch[topic],
-            sequence: self.sequence,
-            log_time: t,
-            publish_time: t,
-        };
-        w.write_to_known_channel(&header, data)
-            .map_err(|e| e.to_string())?;
+        let header = mcap::records::MessageHeader { channel_id: ch[topic], sequence: self.sequence, log_time: t, publish_time: t };
+        w.write_to_known_channel(&header, data).map_err(|e| e.to_string())?;
         self.topics[topic].count += 1;
         self.current.count += 1;
         self.current.start = self.current.start.min(t);
@@ -241,15 +205,7 @@ impl Bag {
     fn close_split(&mut self) -> Result<(), String> {
         if let Some((mut w, _)) = self.writer.take() {
             w.finish().map_err(|e| e.to_string())?;
-            let f = std::mem::replace(
-                &mut self.current,
-                FileInfo {
-                    path: String::new(),
-                    start: 0,
-                    end: 0,
-                    count: 0,
-                },
-            );
+            let f = std::mem::replace(&mut self.current, FileInfo { path: String::new(), start: 0, end: 0, count: 0 });
             self.files.push(f);
             self.write_metadata()?;
         }
@@ -259,20 +215,13 @@ impl Bag {
     fn write_metadata(&self) -> Result<(), String> {
         let start = self.start.unwrap_or(0);
         let duration = self.end.saturating_sub(start);
-        let mut y = String::from(
-            "rosbag2_bagfile_information:\n  version: 9\n  storage_identifier: mcap\n",
-        );
+        let mut y = String::from("rosbag2_bagfile_information:\n  version: 9\n  storage_identifier: mcap\n");
         y += &format!("  duration:\n    nanoseconds: {duration}\n  starting_time:\n    nanoseconds_since_epoch: {start}\n");
         let total: u64 = self.files.iter().map(|f| f.count).sum();
         y += &format!("  message_count: {total}\n  topics_with_message_count:\n");
         // Counts of the finished splits only: that is what the listed files hold.
         for t in &self.topics {
-            let indented = t
-                .qos_yaml
-                .lines()
-                .map(|l| format!("          {l}"))
-                .collect::<Vec<_>>()
-                .join("\n");
+            let indented = t.qos_yaml.lines().map(|l| format!("          {l}")).collect::<Vec<_>>().join("\n");
             y += &format!(
                 "    - topic_metadata:\n        name: {}\n        type: {}\n        serialization_format: cdr\n        offered_qos_profiles:\n{indented}\n        type_description_hash: \"\"\n      message_count: {}\n",
                 t.name, t.type_name, t.count
@@ -284,11 +233,7 @@ impl Bag {
         }
         y += "  files:\n";
         for f in &self.files {
-            let (s, e) = if f.count == 0 {
-                (start, start)
-            } else {
-                (f.start, f.end)
-            };
+            let (s, e) = if f.count == 0 { (start, start) } else { (f.start, f.end) };
             y += &format!(
                 "    - path: {}\n      starting_time:\n        nanoseconds_since_epoch: {s}\n      duration:\n        nanoseconds: {}\n      message_count: {}\n",
                 f.path,
@@ -314,17 +259,10 @@ fn run() -> Result<(), String> {
         p.topics = t;
     }
     if cli.out.exists() {
-        return Err(format!(
-            "{} already exists; a bag is never overwritten",
-            cli.out.display()
-        ));
+        return Err(format!("{} already exists; a bag is never overwritten", cli.out.display()));
     }
     std::fs::create_dir_all(&cli.out).map_err(|e| format!("{}: {e}", cli.out.display()))?;
-    let stem = cli
-        .out
-        .file_name()
-        .map(|s| s.to_string_lossy().to_string())
-        .unwrap_or("bag".into());
+    let stem = cli.out.file_name().map(|s| s.to_string_lossy().to_string()).unwrap_or("bag".into());
     let stop = Arc::new(AtomicBool::new(false));
     let s2 = stop.clone();
     ctrlc::set_handler(move || s2.store(true, Ordering::SeqCst)).map_err(|e| e.to_string())?;
@@ -332,41 +270,22 @@ fn run() -> Result<(), String> {
     let mut node = RosNode::new(NODE)?;
     let mut topics = Vec::new();
     for name in &p.topics {
-        let type_name = STACK_TOPICS
-            .iter()
-            .find(|(t, _)| t == name)
-            .map(|(_, ty)| *ty)
-            .ok_or_else(|| {
-                format!(
-                    "topic {name} is not a topic of the stack; known: {}",
-                    STACK_TOPICS
-                        .iter()
-                        .map(|(t, _)| *t)
-                        .collect::<Vec<_>>()
-                        .join(" ")
-                )
-            })?;
+        let type_name = STACK_TOPICS.iter().find(|(t, _)| t == name).map(|(_, ty)| *ty).ok_or_else(|| {
+            format!(
+                "topic {name} is not a topic of the stack; known: {}",
+                STACK_TOPICS.iter().map(|(t, _)| *t).collect::<Vec<_>>().join(" ")
+            )
+        })?;
         let (q, qos_yaml) = topic_qos(name);
         let tap = tap(&mut node, name, type_name, q)?;
-        topics.push(TopicRec {
-            name: name.clone(),
-            type_name: type_name.into(),
-            qos_yaml,
-            count: 0,
-            tap,
-        });
+        topics.push(TopicRec { name: name.clone(), type_name: type_name.into(), qos_yaml, count: 0, tap });
     }
     let mut bag = Bag {
         dir: cli.out.clone(),
         stem,
         topics,
         writer: None,
-        current: FileInfo {
-            path: String::new(),
-            start: 0,
-            end: 0,
-            count: 0,
-        },
+        current: FileInfo { path: String::new(), start: 0, end: 0, count: 0 },
         files: vec![],
         start: None,
         end: 0,
@@ -374,13 +293,7 @@ fn run() -> Result<(), String> {
     };
     bag.write_metadata()?;
     bag.open_split()?;
-    log!(
-        NODE,
-        "recording {} topics to {} (split every {} s)",
-        p.topics.len(),
-        cli.out.display(),
-        p.split_period_s
-    );
+    log!(NODE, "recording {} topics to {} (split every {} s)", p.topics.len(), cli.out.display(), p.split_period_s);
     let split = Duration::from_secs_f64(p.split_period_s);
     let mut split_started = Instant::now();
     let mut errors = 0u64;
@@ -407,12 +320,7 @@ fn run() -> Result<(), String> {
     }
     bag.close_split()?;
     let total: u64 = bag.topics.iter().map(|t| t.count).sum();
-    log!(
-        NODE,
-        "stopped: {total} messages in {} files, {}",
-        bag.files.len(),
-        Path::new(&cli.out).display()
-    );
+    log!(NODE, "stopped: {total} messages in {} files, {}", bag.files.len(), Path::new(&cli.out).display());
     if errors > 0 {
         log!(NODE, "{errors} messages could not be decoded or encoded");
     }

@@ -25,19 +25,15 @@ pub fn domain_id() -> RosResult<u16> {
     match std::env::var("ROS_DOMAIN_ID") {
         Err(_) => Ok(0),
         Ok(s) if s.trim().is_empty() => Ok(0),
-        Ok(s) => s
-            .trim()
-            .parse::<u16>()
-            .ok()
-            .filter(|d| *d <= 232)
-            .ok_or_else(|| format!("ROS_DOMAIN_ID='{s}' is not a domain id (0-232)")),
+        Ok(s) => {
+            s.trim().parse::<u16>().ok().filter(|d| *d <= 232).ok_or_else(|| format!("ROS_DOMAIN_ID='{s}' is not a domain id (0-232)"))
+        }
     }
 }
 
 pub fn context() -> RosResult<Context> {
     let id = domain_id()?;
-    Context::with_options(ContextOptions::new().domain_id(id))
-        .map_err(|e| format!("cannot start DDS on domain {id}: {e:?}"))
+    Context::with_options(ContextOptions::new().domain_id(id)).map_err(|e| format!("cannot start DDS on domain {id}: {e:?}"))
 }
 
 pub mod qos {
@@ -54,10 +50,7 @@ pub mod qos {
     /// Best effort, keep last `depth` (sensor data). A best-effort subscriber
     /// accepts reliable and best-effort publishers alike.
     pub fn best_effort(depth: usize) -> QosProfile {
-        QosProfile::publisher_default()
-            .reliability_best_effort()
-            .durability(Durability::Volatile)
-            .history(History::KeepLast { depth })
+        QosProfile::publisher_default().reliability_best_effort().durability(Durability::Volatile).history(History::KeepLast { depth })
     }
     /// Reliable + transient local, depth 1 (latched, e.g. /robot_description).
     pub fn latched() -> QosProfile {
@@ -75,65 +68,35 @@ impl RosNode {
     pub fn new(name: &str) -> RosResult<Self> {
         let ctx = context()?;
         let node = ctx
-            .new_node(
-                NodeName::new("/", name).map_err(|e| format!("{e:?}"))?,
-                NodeOptions::new().enable_rosout(true),
-            )
+            .new_node(NodeName::new("/", name).map_err(|e| format!("{e:?}"))?, NodeOptions::new().enable_rosout(true))
             .map_err(|e| format!("cannot create node {name}: {e:?}"))?;
         // No Spinner: ros2-client's spinner subscribes /clock as
         // builtin_interfaces/msg/Time, which puts a second, wrong type on /clock
         // (rosgraph_msgs/msg/Clock is ours). The graph entries (node names, topics)
         // are announced by the context without it; we use no parameter services.
-        Ok(Self {
-            node,
-            name: name.to_string(),
-        })
+        Ok(Self { node, name: name.to_string() })
     }
 
-    fn topic<M: RosMessage>(
-        &mut self,
-        topic: &str,
-        qos: &QosProfile,
-    ) -> RosResult<ros2_client::dds::rustdds::Topic> {
+    fn topic<M: RosMessage>(&mut self, topic: &str, qos: &QosProfile) -> RosResult<ros2_client::dds::rustdds::Topic> {
         let mut parts = M::TYPE_NAME.split("/msg/");
-        let (pkg, ty) = (
-            parts.next().unwrap_or_default(),
-            parts.next().unwrap_or_default(),
-        );
+        let (pkg, ty) = (parts.next().unwrap_or_default(), parts.next().unwrap_or_default());
         let name = Name::parse(topic).map_err(|e| format!("bad topic name {topic}: {e:?}"))?;
-        self.node
-            .create_topic(&name, MessageTypeName::new(pkg, ty), qos)
-            .map_err(|e| format!("cannot create topic {topic}: {e:?}"))
+        self.node.create_topic(&name, MessageTypeName::new(pkg, ty), qos).map_err(|e| format!("cannot create topic {topic}: {e:?}"))
     }
 
-    pub fn publisher<M: RosMessage + Serialize>(
-        &mut self,
-        topic: &str,
-        qos: QosProfile,
-    ) -> RosResult<Publisher<M>> {
+    pub fn publisher<M: RosMessage + Serialize>(&mut self, topic: &str, qos: QosProfile) -> RosResult<Publisher<M>> {
         let t = self.topic::<M>(topic, &qos)?;
-        self.node
-            .create_publisher(&t, Some(qos))
-            .map_err(|e| format!("cannot publish {topic}: {e:?}"))
+        self.node.create_publisher(&t, Some(qos)).map_err(|e| format!("cannot publish {topic}: {e:?}"))
     }
 
-    pub fn subscription<M: RosMessage + DeserializeOwned + 'static>(
-        &mut self,
-        topic: &str,
-        qos: QosProfile,
-    ) -> RosResult<Subscription<M>> {
+    pub fn subscription<M: RosMessage + DeserializeOwned + 'static>(&mut self, topic: &str, qos: QosProfile) -> RosResult<Subscription<M>> {
         let t = self.topic::<M>(topic, &qos)?;
-        self.node
-            .create_subscription(&t, Some(qos))
-            .map_err(|e| format!("cannot subscribe {topic}: {e:?}"))
+        self.node.create_subscription(&t, Some(qos)).map_err(|e| format!("cannot subscribe {topic}: {e:?}"))
     }
 }
 
 /// Take every pending message, keeping the last (and counting decode errors).
-pub fn take_latest<M: DeserializeOwned + 'static>(
-    sub: &Subscription<M>,
-    errors: &mut u64,
-) -> Option<M> {
+pub fn take_latest<M: DeserializeOwned + 'static>(sub: &Subscription<M>, errors: &mut u64) -> Option<M> {
     let mut last = None;
     loop {
         match sub.take() {
@@ -172,17 +135,15 @@ pub mod params {
         let Some(path) = path else {
             return Ok(T::default());
         };
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| format!("parameter file {}: {e}", path.display()))?;
-        let doc: serde_yaml::Value = serde_yaml::from_str(&text)
-            .map_err(|e| format!("parameter file {}: not YAML: {e}", path.display()))?;
+        let text = std::fs::read_to_string(path).map_err(|e| format!("parameter file {}: {e}", path.display()))?;
+        let doc: serde_yaml::Value =
+            serde_yaml::from_str(&text).map_err(|e| format!("parameter file {}: not YAML: {e}", path.display()))?;
         let section = ["/**", node, &format!("/{node}")]
             .iter()
             .find_map(|k| doc.get(*k).and_then(|v| v.get("ros__parameters")))
             .cloned()
             .unwrap_or(doc);
-        serde_yaml::from_value(section)
-            .map_err(|e| format!("parameter file {}: {e}", path.display()))
+        serde_yaml::from_value(section).map_err(|e| format!("parameter file {}: {e}", path.display()))
     }
 }
 
@@ -219,8 +180,7 @@ pub fn exit_on_error(node: &str, result: RosResult<()>) {
 pub fn shutdown_flag() -> RosResult<std::sync::Arc<std::sync::atomic::AtomicBool>> {
     let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let f = flag.clone();
-    ctrlc::set_handler(move || f.store(true, std::sync::atomic::Ordering::SeqCst))
-        .map_err(|e| e.to_string())?;
+    ctrlc::set_handler(move || f.store(true, std::sync::atomic::Ordering::SeqCst)).map_err(|e| e.to_string())?;
     Ok(flag)
 }
 

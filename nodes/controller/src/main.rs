@@ -19,9 +19,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use clap::Parser;
-use loco_policy::{
-    ActionMapping, Command, Contract, Manifest, OnnxPolicy, PolicyEntry, PolicyStep, ProprioFrame,
-};
+use loco_policy::{ActionMapping, Command, Contract, Manifest, OnnxPolicy, PolicyEntry, PolicyStep, ProprioFrame};
 use loco_ros::{log, qos, take_all, RosNode};
 use loco_sim::spec::{JOINT_NAMES, NUM_JOINTS, POLICY_DT};
 use loco_sim::{ActuatorConfig, RobotModel};
@@ -32,10 +30,7 @@ use step_sync::StepSync;
 const NODE: &str = "controller";
 
 #[derive(Parser)]
-#[command(
-    name = "controller",
-    about = "Runs the ONNX locomotion policy on the robot state and publishes PD joint targets"
-)]
+#[command(name = "controller", about = "Runs the ONNX locomotion policy on the robot state and publishes PD joint targets")]
 struct Cli {
     #[arg(long)]
     params: Option<PathBuf>,
@@ -103,11 +98,7 @@ fn step_of(t: &m::Time) -> u64 {
 /// Joint positions/velocities in canonical order, validated.
 fn joints_canonical(js: &m::JointState) -> Result<([f32; NUM_JOINTS], [f32; NUM_JOINTS]), String> {
     if js.position.len() != NUM_JOINTS || js.velocity.len() != NUM_JOINTS {
-        return Err(format!(
-            "{} positions and {} velocities, expected {NUM_JOINTS} each",
-            js.position.len(),
-            js.velocity.len()
-        ));
+        return Err(format!("{} positions and {} velocities, expected {NUM_JOINTS} each", js.position.len(), js.velocity.len()));
     }
     let order = loco_sim::spec::canonical_order(&js.name)?;
     let q: [f32; NUM_JOINTS] = std::array::from_fn(|j| js.position[order[j]] as f32);
@@ -164,35 +155,22 @@ fn run() -> Result<(), String> {
                 "policy '{}' is not in {} (it lists: {})",
                 p.policy,
                 path.display(),
-                manifest
-                    .policies
-                    .iter()
-                    .map(|e| e.name.as_str())
-                    .collect::<Vec<_>>()
-                    .join(", ")
+                manifest.policies.iter().map(|e| e.name.as_str()).collect::<Vec<_>>().join(", ")
             )
         })?]
     };
     let mut policies = Vec::new();
     for e in &wanted {
         contract.check(e).map_err(|err| err.to_string())?;
-        let runtime = OnnxPolicy::load(&manifest.file_path(e), p.inference_threads)
-            .map_err(|err| err.to_string())?;
-        policies.push(Loaded {
-            entry: (*e).clone(),
-            runtime,
-        });
+        let runtime = OnnxPolicy::load(&manifest.file_path(e), p.inference_threads).map_err(|err| err.to_string())?;
+        policies.push(Loaded { entry: (*e).clone(), runtime });
     }
     if policies.is_empty() {
         return Err(format!("{} lists no policies", path.display()));
     }
     let policy_names: Vec<String> = policies.iter().map(|l| l.entry.name.clone()).collect();
     let index_of = |name: &str| policy_names.iter().position(|n| n == name);
-    let mut active = manifest
-        .default_policy
-        .as_deref()
-        .and_then(index_of)
-        .unwrap_or(0);
+    let mut active = manifest.default_policy.as_deref().and_then(index_of).unwrap_or(0);
     let model = RobotModel::anymal_d().map_err(|e| e.to_string())?;
     let mapping = ActionMapping::for_model(&model);
 
@@ -202,25 +180,15 @@ fn run() -> Result<(), String> {
     let odom_sub = node.subscription::<m::Odometry>("/odom", qos::reliable(10))?;
     // Best effort accepts both reliable and best-effort /cmd_vel publishers.
     let cmd_sub = node.subscription::<m::Twist>("/cmd_vel", qos::best_effort(10))?;
-    let sel_sub = node.subscription::<m::PolicySelection>(
-        "/selector/active_policy",
-        qos::reliable(10).durability(qos::Durability::TransientLocal),
-    )?;
+    let sel_sub =
+        node.subscription::<m::PolicySelection>("/selector/active_policy", qos::reliable(10).durability(qos::Durability::TransientLocal))?;
     let out = node.publisher::<m::JointTargets>("/joint_targets", qos::reliable(100))?;
     log!(
         NODE,
         "policies: {}; active {}; {}",
-        policies
-            .iter()
-            .map(|l| l.entry.name.as_str())
-            .collect::<Vec<_>>()
-            .join(", "),
+        policies.iter().map(|l| l.entry.name.as_str()).collect::<Vec<_>>().join(", "),
         policies[active].entry.name,
-        if p.policy.is_empty() {
-            "following /selector/active_policy"
-        } else {
-            "fixed policy"
-        }
+        if p.policy.is_empty() { "following /selector/active_policy" } else { "fixed policy" }
     );
 
     // History and previous action: the policy step that training, play and the
@@ -235,19 +203,11 @@ fn run() -> Result<(), String> {
     let mut lat_us: Vec<f64> = Vec::new();
     let mut inf_us: Vec<f64> = Vec::new();
     let mut last_stats = Instant::now();
-    let mut sync: StepSync<m::JointState, m::Imu, m::Odometry> =
-        StepSync::new(Duration::from_secs_f64(p.state_timeout_s));
+    let mut sync: StepSync<m::JointState, m::Imu, m::Odometry> = StepSync::new(Duration::from_secs_f64(p.state_timeout_s));
     let names: Vec<String> = JOINT_NAMES.iter().map(|s| s.to_string()).collect();
-    let publish = |step: u64,
-                   stamp: m::Time,
-                   targets: &[f32; NUM_JOINTS],
-                   given: Command,
-                   policy_name: &str| {
+    let publish = |step: u64, stamp: m::Time, targets: &[f32; NUM_JOINTS], given: Command, policy_name: &str| {
         let _ = out.publish(m::JointTargets {
-            header: m::Header {
-                stamp,
-                frame_id: "base".into(),
-            },
+            header: m::Header { stamp, frame_id: "base".into() },
             name: names.clone(),
             position: targets.iter().map(|&t| t as f64).collect(),
             kp: vec![actuator.kp as f64; NUM_JOINTS],
@@ -283,10 +243,7 @@ fn run() -> Result<(), String> {
             }
             // The raw command is kept; it is clamped at each step to the range of the
             // policy active then, so a switch never runs a policy out of its range.
-            command = Command {
-                vx: vx as f32,
-                wz: wz as f32,
-            };
+            command = Command { vx: vx as f32, wz: wz as f32 };
             last_cmd = Some(Instant::now());
             if watchdog_tripped {
                 log!(NODE, "/cmd_vel back: command (vx {cvx:.2}, wz {cwz:.2})");
@@ -307,21 +264,11 @@ fn run() -> Result<(), String> {
             }
             match index_of(&s.policy_name) {
                 Some(i) if i != active => {
-                    log!(
-                        NODE,
-                        "switching to policy '{}' for terrain {}",
-                        s.policy_name,
-                        s.terrain
-                    );
+                    log!(NODE, "switching to policy '{}' for terrain {}", s.policy_name, s.terrain);
                     active = i;
                 }
                 Some(_) => {}
-                None => log!(
-                    NODE,
-                    "selector chose '{}', which is not loaded; keeping '{}'",
-                    s.policy_name,
-                    policies[active].entry.name
-                ),
+                None => log!(NODE, "selector chose '{}', which is not loaded; keeping '{}'", s.policy_name, policies[active].entry.name),
             }
         }
         for js in take_all(&js_sub, &mut errors) {
@@ -366,10 +313,7 @@ fn run() -> Result<(), String> {
                         let t0 = Instant::now();
                         let ran = policies[active].runtime.run(&obs);
                         t_inf = t0.elapsed().as_secs_f64() * 1e6;
-                        match ran
-                            .map_err(|e| e.to_string())
-                            .and_then(|a| policy_step.act(&a, &mapping).map_err(|e| e.to_string()))
-                        {
+                        match ran.map_err(|e| e.to_string()).and_then(|a| policy_step.act(&a, &mapping).map_err(|e| e.to_string())) {
                             Ok(t) => t,
                             Err(e) => {
                                 log!(NODE, "policy step failed ({e}): hold pose");
@@ -385,28 +329,26 @@ fn run() -> Result<(), String> {
                     }
                 },
                 _ => {
-                    log!(
-                        NODE,
-                        "stale state at step {step} (/imu or /odom missing after {} s): hold pose",
-                        p.state_timeout_s
-                    );
+                    log!(NODE, "stale state at step {step} (/imu or /odom missing after {} s): hold pose", p.state_timeout_s);
                     (given, used) = (Command::default(), None);
                     mapping.hold_pose()
                 }
             };
-            publish(
-                step,
-                stamp,
-                &targets,
-                given,
-                used.map_or("", |i| policies[i].entry.name.as_str()),
-            );
+            publish(step, stamp, &targets, given, used.map_or("", |i| policies[i].entry.name.as_str()));
             lat_us.push(t_ready.elapsed().as_secs_f64() * 1e6);
             inf_us.push(t_inf);
             sync.answered(step);
             if last_stats.elapsed() >= STATS_PERIOD {
-                log!(NODE, "stats: {} steps, latency state->targets p50 {:.0} us p99 {:.0} us, inference p50 {:.0} us p99 {:.0} us, {} steps pending",
-                    lat_us.len(), pct(&mut lat_us, 0.5), pct(&mut lat_us, 0.99), pct(&mut inf_us, 0.5), pct(&mut inf_us, 0.99), sync.pending_len());
+                log!(
+                    NODE,
+                    "stats: {} steps, latency state->targets p50 {:.0} us p99 {:.0} us, inference p50 {:.0} us p99 {:.0} us, {} steps pending",
+                    lat_us.len(),
+                    pct(&mut lat_us, 0.5),
+                    pct(&mut lat_us, 0.99),
+                    pct(&mut inf_us, 0.5),
+                    pct(&mut inf_us, 0.99),
+                    sync.pending_len()
+                );
                 lat_us.clear();
                 inf_us.clear();
                 last_stats = Instant::now();
@@ -414,10 +356,7 @@ fn run() -> Result<(), String> {
             continue;
         }
         if errors > 0 {
-            log!(
-                NODE,
-                "{errors} messages could not be decoded and were dropped"
-            );
+            log!(NODE, "{errors} messages could not be decoded and were dropped");
             errors = 0;
         }
         if !got {
@@ -433,17 +372,8 @@ mod tests {
 
     /// Messages built the way sim_node builds them.
     fn messages(s: &loco_sim::RobotState) -> (m::JointState, m::Imu, m::Odometry) {
-        let v3 = |a: [f32; 3]| m::Vector3 {
-            x: a[0] as f64,
-            y: a[1] as f64,
-            z: a[2] as f64,
-        };
-        let q = m::Quaternion {
-            x: s.base_quat[0] as f64,
-            y: s.base_quat[1] as f64,
-            z: s.base_quat[2] as f64,
-            w: s.base_quat[3] as f64,
-        };
+        let v3 = |a: [f32; 3]| m::Vector3 { x: a[0] as f64, y: a[1] as f64, z: a[2] as f64 };
+        let q = m::Quaternion { x: s.base_quat[0] as f64, y: s.base_quat[1] as f64, z: s.base_quat[2] as f64, w: s.base_quat[3] as f64 };
         (
             m::JointState {
                 name: JOINT_NAMES.iter().map(|s| s.to_string()).collect(),
@@ -451,17 +381,10 @@ mod tests {
                 velocity: s.joint_vel.iter().map(|&v| v as f64).collect(),
                 ..Default::default()
             },
-            m::Imu {
-                orientation: q,
-                angular_velocity: v3(s.base_ang_vel),
-                ..Default::default()
-            },
+            m::Imu { orientation: q, angular_velocity: v3(s.base_ang_vel), ..Default::default() },
             m::Odometry {
                 twist: m::TwistWithCovariance {
-                    twist: m::Twist {
-                        linear: v3(s.base_lin_vel),
-                        angular: v3(s.base_ang_vel),
-                    },
+                    twist: m::Twist { linear: v3(s.base_lin_vel), angular: v3(s.base_ang_vel) },
                     ..Default::default()
                 },
                 ..Default::default()
@@ -480,18 +403,12 @@ mod tests {
         }
         let s = env.state().clone();
         let (js, imu, odom) = messages(&s);
-        assert_eq!(
-            frame(&js, &imu, &odom).unwrap(),
-            ProprioFrame::from_state(&s)
-        );
+        assert_eq!(frame(&js, &imu, &odom).unwrap(), ProprioFrame::from_state(&s));
     }
 
     #[test]
     fn joint_states_are_checked_and_reordered() {
-        let s = loco_sim::RobotState {
-            joint_pos: std::array::from_fn(|j| j as f32 * 0.1),
-            ..Default::default()
-        };
+        let s = loco_sim::RobotState { joint_pos: std::array::from_fn(|j| j as f32 * 0.1), ..Default::default() };
         let (mut js, _, _) = messages(&s);
         js.name.swap(2, 7);
         js.position.swap(2, 7);

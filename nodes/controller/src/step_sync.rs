@@ -50,20 +50,11 @@ pub struct StepSync<J, I, O> {
 
 impl<J, I, O> StepSync<J, I, O> {
     pub fn new(timeout: Duration) -> Self {
-        Self {
-            pending: BTreeMap::new(),
-            answered: None,
-            timeout,
-        }
+        Self { pending: BTreeMap::new(), answered: None, timeout }
     }
 
     fn entry(&mut self, step: u64, now: Instant) -> &mut Pending<J, I, O> {
-        self.pending.entry(step).or_insert_with(|| Pending {
-            joints: None,
-            imu: None,
-            odom: None,
-            since: now,
-        })
+        self.pending.entry(step).or_insert_with(|| Pending { joints: None, imu: None, odom: None, since: now })
     }
 
     pub fn joints(&mut self, step: u64, msg: J, now: Instant) {
@@ -81,8 +72,7 @@ impl<J, I, O> StepSync<J, I, O> {
 
     /// Drop stale entries, then the oldest ones beyond MAX_PENDING.
     fn bound(&mut self, now: Instant) {
-        self.pending
-            .retain(|_, v| now.duration_since(v.since) <= STALE_AFTER);
+        self.pending.retain(|_, v| now.duration_since(v.since) <= STALE_AFTER);
         while self.pending.len() > MAX_PENDING {
             self.pending.pop_first();
         }
@@ -101,11 +91,7 @@ impl<J, I, O> StepSync<J, I, O> {
             .pending
             .iter()
             .rev()
-            .find(|(_, v)| {
-                v.joints.is_some()
-                    && ((v.imu.is_some() && v.odom.is_some())
-                        || now.duration_since(v.since) > timeout)
-            })?
+            .find(|(_, v)| v.joints.is_some() && ((v.imu.is_some() && v.odom.is_some()) || now.duration_since(v.since) > timeout))?
             .0;
         let v = self.pending.remove(&step).unwrap();
         self.pending.retain(|k, _| *k > step);
@@ -118,13 +104,7 @@ impl<J, I, O> StepSync<J, I, O> {
             // Steps kept from before the restart are newer by number but older in time.
             self.pending.clear();
         }
-        Some(ReadyStep {
-            step,
-            joints: v.joints.unwrap(),
-            imu: v.imu,
-            odom: v.odom,
-            restarted_from,
-        })
+        Some(ReadyStep { step, joints: v.joints.unwrap(), imu: v.imu, odom: v.odom, restarted_from })
     }
 
     /// Record that `step` was answered (targets published).

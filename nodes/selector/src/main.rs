@@ -38,11 +38,7 @@ struct Params {
 
 impl Default for Params {
     fn default() -> Self {
-        Self {
-            manifest: "policies/manifest.toml".into(),
-            dwell_s: 0.2,
-            republish_period_s: 1.0,
-        }
+        Self { manifest: "policies/manifest.toml".into(), dwell_s: 0.2, republish_period_s: 1.0 }
     }
 }
 
@@ -65,33 +61,19 @@ fn run() -> Result<(), String> {
         }
     };
     let manifest = Manifest::load(&path).map_err(|e| e.to_string())?;
-    let names: Vec<String> = manifest
-        .policies
-        .iter()
-        .map(|p| format!("{} ({})", p.name, p.terrain))
-        .collect();
+    let names: Vec<String> = manifest.policies.iter().map(|p| format!("{} ({})", p.name, p.terrain)).collect();
     let mut selector = Selector::new(manifest, p.dwell_s)?;
     let mut node = RosNode::new(NODE)?;
     let est = node.subscription::<m::TerrainEstimate>("/terrain/estimate", qos::reliable(10))?;
-    let out = node.publisher::<m::PolicySelection>(
-        "/selector/active_policy",
-        qos::reliable(10).durability(qos::Durability::TransientLocal),
-    )?;
-    log!(
-        NODE,
-        "policies: {}; dwell {} s",
-        names.join(", "),
-        p.dwell_s
-    );
+    let out =
+        node.publisher::<m::PolicySelection>("/selector/active_policy", qos::reliable(10).durability(qos::Durability::TransientLocal))?;
+    log!(NODE, "policies: {}; dwell {} s", names.join(", "), p.dwell_s);
     let mut errors = 0;
     let mut last_pub = Instant::now();
     let mut last_stamp = m::Time::default();
     let publish = |sel: &loco_policy::selector::Selection, stamp: m::Time| {
         let _ = out.publish(m::PolicySelection {
-            header: m::Header {
-                stamp,
-                frame_id: String::new(),
-            },
+            header: m::Header { stamp, frame_id: String::new() },
             policy_name: sel.policy_name.clone(),
             policy_index: sel.policy_index as u32,
             terrain: sel.terrain.name().into(),
@@ -108,11 +90,7 @@ fn run() -> Result<(), String> {
         let msgs = take_all(&est, &mut errors);
         for e in &msgs {
             let Some(class) = TerrainClass::from_id(e.class_id) else {
-                log!(
-                    NODE,
-                    "ignored estimate with unknown class id {}",
-                    e.class_id
-                );
+                log!(NODE, "ignored estimate with unknown class id {}", e.class_id);
                 continue;
             };
             last_stamp = e.header.stamp;
@@ -122,11 +100,7 @@ fn run() -> Result<(), String> {
                     "terrain {} -> policy {}{} (switch {})",
                     class.name(),
                     sel.policy_name,
-                    if sel.fallback {
-                        " (no specialist: default policy)"
-                    } else {
-                        ""
-                    },
+                    if sel.fallback { " (no specialist: default policy)" } else { "" },
                     sel.switch_count
                 );
                 publish(&sel, e.header.stamp);

@@ -25,10 +25,7 @@ use serde::Deserialize;
 const NODE: &str = "sim_node";
 
 #[derive(Parser)]
-#[command(
-    name = "sim_node",
-    about = "Simulated ANYmal-D on a track (rapier), as a ROS 2 node"
-)]
+#[command(name = "sim_node", about = "Simulated ANYmal-D on a track (rapier), as a ROS 2 node")]
 struct Cli {
     /// YAML parameter file (ROS 2 `sim_node: ros__parameters:` layout or flat).
     #[arg(long)]
@@ -97,27 +94,19 @@ fn stamp(step: u64) -> m::Time {
 }
 
 fn header(step: u64, frame: &str) -> m::Header {
-    m::Header {
-        stamp: stamp(step),
-        frame_id: frame.into(),
-    }
+    m::Header { stamp: stamp(step), frame_id: frame.into() }
 }
 
 /// Validate a JointTargets message against the sim: names (any order, all 12),
 /// lengths, finiteness, gains, limits. Returns targets in canonical order.
 fn validate(msg: &m::JointTargets, env: &SimEnv) -> Result<[f32; NUM_JOINTS], String> {
     if msg.position.len() != NUM_JOINTS {
-        return Err(format!(
-            "{} positions, expected {NUM_JOINTS}",
-            msg.position.len()
-        ));
+        return Err(format!("{} positions, expected {NUM_JOINTS}", msg.position.len()));
     }
     let order = loco_sim::spec::canonical_order(&msg.name)?;
     let a = &env.config.actuator;
     for (what, gains, want) in [("kp", &msg.kp, a.kp), ("kd", &msg.kd, a.kd)] {
-        if !gains.is_empty()
-            && (gains.len() != NUM_JOINTS || gains.iter().any(|g| (*g as f32 - want).abs() > 1e-4))
-        {
+        if !gains.is_empty() && (gains.len() != NUM_JOINTS || gains.iter().any(|g| (*g as f32 - want).abs() > 1e-4)) {
             return Err(format!("{what} {gains:?} differs from the simulator's actuators ({what} {want} on every joint)"));
         }
     }
@@ -136,20 +125,10 @@ struct Pubs {
 
 fn publish_state(p: &Pubs, env: &SimEnv, step: u64, prev_vel_world: [f32; 3], link_tf: bool) {
     let s: &RobotState = env.state();
-    let v3 = |a: [f32; 3]| m::Vector3 {
-        x: a[0] as f64,
-        y: a[1] as f64,
-        z: a[2] as f64,
-    };
-    let quat = m::Quaternion {
-        x: s.base_quat[0] as f64,
-        y: s.base_quat[1] as f64,
-        z: s.base_quat[2] as f64,
-        w: s.base_quat[3] as f64,
-    };
+    let v3 = |a: [f32; 3]| m::Vector3 { x: a[0] as f64, y: a[1] as f64, z: a[2] as f64 };
+    let quat = m::Quaternion { x: s.base_quat[0] as f64, y: s.base_quat[1] as f64, z: s.base_quat[2] as f64, w: s.base_quat[3] as f64 };
     // Specific force in the base frame, as an accelerometer measures it: R^T (a - g).
-    let a_world: [f32; 3] =
-        std::array::from_fn(|i| (s.base_lin_vel_world[i] - prev_vel_world[i]) / POLICY_DT);
+    let a_world: [f32; 3] = std::array::from_fn(|i| (s.base_lin_vel_world[i] - prev_vel_world[i]) / POLICY_DT);
     let f_world = [a_world[0], a_world[1], a_world[2] + loco_sim::spec::GRAVITY];
     let acc_body = loco_sim::to_base_frame(s.base_quat, f_world);
     let _ = p.clock.publish(m::Clock { clock: stamp(step) });
@@ -165,30 +144,17 @@ fn publish_state(p: &Pubs, env: &SimEnv, step: u64, prev_vel_world: [f32; 3], li
         child_frame_id: "base".into(),
         pose: m::PoseWithCovariance {
             pose: m::Pose {
-                position: m::Point {
-                    x: s.base_pos[0] as f64,
-                    y: s.base_pos[1] as f64,
-                    z: s.base_pos[2] as f64,
-                },
+                position: m::Point { x: s.base_pos[0] as f64, y: s.base_pos[1] as f64, z: s.base_pos[2] as f64 },
                 orientation: quat,
             },
             ..Default::default()
         },
-        twist: m::TwistWithCovariance {
-            twist: m::Twist {
-                linear: v3(s.base_lin_vel),
-                angular: v3(s.base_ang_vel),
-            },
-            ..Default::default()
-        },
+        twist: m::TwistWithCovariance { twist: m::Twist { linear: v3(s.base_lin_vel), angular: v3(s.base_ang_vel) }, ..Default::default() },
     });
     let mut tfs = vec![m::TransformStamped {
         header: header(step, "odom"),
         child_frame_id: "base".into(),
-        transform: m::Transform {
-            translation: v3(s.base_pos),
-            rotation: quat,
-        },
+        transform: m::Transform { translation: v3(s.base_pos), rotation: quat },
     }];
     if link_tf {
         for (parent, child, t, q) in env.link_transforms() {
@@ -197,12 +163,7 @@ fn publish_state(p: &Pubs, env: &SimEnv, step: u64, prev_vel_world: [f32; 3], li
                 child_frame_id: child,
                 transform: m::Transform {
                     translation: v3(t),
-                    rotation: m::Quaternion {
-                        x: q[0] as f64,
-                        y: q[1] as f64,
-                        z: q[2] as f64,
-                        w: q[3] as f64,
-                    },
+                    rotation: m::Quaternion { x: q[0] as f64, y: q[1] as f64, z: q[2] as f64, w: q[3] as f64 },
                 },
             });
         }
@@ -214,10 +175,7 @@ fn publish_state(p: &Pubs, env: &SimEnv, step: u64, prev_vel_world: [f32; 3], li
         terrain: class.name().into(),
         class_id: class.id(),
         confidence: 1.0,
-        probabilities: TerrainClass::ALL
-            .iter()
-            .map(|c| if *c == class { 1.0 } else { 0.0 })
-            .collect(),
+        probabilities: TerrainClass::ALL.iter().map(|c| if *c == class { 1.0 } else { 0.0 }).collect(),
         source: "ground_truth".into(),
     });
     // Joint states last: the controller answers a step once its joint state is in.
@@ -261,21 +219,13 @@ fn run() -> Result<(), String> {
     let model = std::sync::Arc::new(RobotModel::anymal_d().map_err(|e| e.to_string())?);
     let (scenario, ground) = if p.terrain.is_empty() {
         let track = Track::from_file(&track_path).map_err(|e| e.to_string())?;
-        (
-            Scenario::track(&track),
-            format!("track {} ({:.0} m)", track_path.display(), track.length()),
-        )
+        (Scenario::track(&track), format!("track {} ({:.0} m)", track_path.display(), track.length()))
     } else {
-        let class = TerrainClass::from_name(&p.terrain)
-            .ok_or_else(|| format!("unknown terrain '{}'", p.terrain))?;
+        let class = TerrainClass::from_name(&p.terrain).ok_or_else(|| format!("unknown terrain '{}'", p.terrain))?;
         let params = loco_sim::TerrainParams::nominal(class);
-        (
-            Scenario::patch(params, 40.0, p.seed).map_err(|e| e.to_string())?,
-            format!("40 m patch of {}", class.name()),
-        )
+        (Scenario::patch(params, 40.0, p.seed).map_err(|e| e.to_string())?, format!("40 m patch of {}", class.name()))
     };
-    let mut env = SimEnv::new(model.clone(), scenario, EnvConfig::default(), p.seed)
-        .map_err(|e| e.to_string())?;
+    let mut env = SimEnv::new(model.clone(), scenario, EnvConfig::default(), p.seed).map_err(|e| e.to_string())?;
 
     let mut node = RosNode::new(NODE)?;
     let pubs = Pubs {
@@ -286,21 +236,11 @@ fn run() -> Result<(), String> {
         tf: node.publisher("/tf", qos::reliable(100))?,
         truth: node.publisher("/terrain/ground_truth", qos::reliable(100))?,
     };
-    let description: loco_ros::Publisher<m::StringMsg> =
-        node.publisher("/robot_description", qos::latched())?;
-    description
-        .publish(m::StringMsg {
-            data: model.urdf_text.clone(),
-        })
-        .map_err(|e| format!("{e:?}"))?;
+    let description: loco_ros::Publisher<m::StringMsg> = node.publisher("/robot_description", qos::latched())?;
+    description.publish(m::StringMsg { data: model.urdf_text.clone() }).map_err(|e| format!("{e:?}"))?;
     let targets_sub = node.subscription::<m::JointTargets>("/joint_targets", qos::reliable(10))?;
     let reset_sub = node.subscription::<m::StringMsg>("/sim/reset", qos::reliable(10))?;
-    log!(
-        NODE,
-        "{ground}, mode {}, domain {}; waiting for /joint_targets (holding the standing pose)",
-        p.mode,
-        loco_ros::domain_id()?
-    );
+    log!(NODE, "{ground}, mode {}, domain {}; waiting for /joint_targets (holding the standing pose)", p.mode, loco_ros::domain_id()?);
 
     let mut step: u64 = 0;
     let mut targets = *env.targets();
@@ -363,15 +303,8 @@ fn run() -> Result<(), String> {
                 }
             }
         }
-        if mode == Mode::Realtime
-            && !holding
-            && last_valid_targets.is_some_and(|t| t.elapsed().as_secs_f64() > p.targets_timeout_s)
-        {
-            log!(
-                NODE,
-                "no valid /joint_targets for {} s: back to the standing pose",
-                p.targets_timeout_s
-            );
+        if mode == Mode::Realtime && !holding && last_valid_targets.is_some_and(|t| t.elapsed().as_secs_f64() > p.targets_timeout_s) {
+            log!(NODE, "no valid /joint_targets for {} s: back to the standing pose", p.targets_timeout_s);
             targets = loco_sim::spec::DEFAULT_JOINT_POS;
             holding = true;
         }
@@ -392,9 +325,7 @@ fn run() -> Result<(), String> {
             waiting_since = Instant::now();
             last_republish = Instant::now();
         } else {
-            if mode == Mode::Lockstep
-                && last_republish.elapsed().as_secs_f64() > p.lockstep_republish_s
-            {
+            if mode == Mode::Lockstep && last_republish.elapsed().as_secs_f64() > p.lockstep_republish_s {
                 publish_state(&pubs, &env, step, prev_vel, p.publish_link_tf);
                 last_republish = Instant::now();
             }
@@ -402,26 +333,17 @@ fn run() -> Result<(), String> {
                 && waiting_since.elapsed().as_secs_f64() > p.lockstep_warn_after_s
                 && last_warn.elapsed().as_secs_f64() > p.lockstep_warn_after_s
             {
-                log!(
-                    NODE,
-                    "lockstep: waiting {:.0} s for /joint_targets answering step {step}",
-                    waiting_since.elapsed().as_secs_f64()
-                );
+                log!(NODE, "lockstep: waiting {:.0} s for /joint_targets answering step {step}", waiting_since.elapsed().as_secs_f64());
                 last_warn = Instant::now();
             }
             let nap = match mode {
-                Mode::Realtime => next_tick
-                    .saturating_duration_since(Instant::now())
-                    .min(Duration::from_micros(500)),
+                Mode::Realtime => next_tick.saturating_duration_since(Instant::now()).min(Duration::from_micros(500)),
                 Mode::Lockstep => Duration::from_micros(50),
             };
             std::thread::sleep(nap);
         }
         if errors > 0 {
-            log!(
-                NODE,
-                "{errors} messages could not be decoded and were dropped"
-            );
+            log!(NODE, "{errors} messages could not be decoded and were dropped");
             errors = 0;
         }
     }
@@ -434,8 +356,7 @@ mod tests {
 
     fn env() -> SimEnv {
         let model = std::sync::Arc::new(RobotModel::anymal_d().unwrap());
-        let sc =
-            Scenario::patch(loco_sim::TerrainParams::nominal(TerrainClass::Flat), 4.0, 0).unwrap();
+        let sc = Scenario::patch(loco_sim::TerrainParams::nominal(TerrainClass::Flat), 4.0, 0).unwrap();
         SimEnv::new(model, sc, EnvConfig::default(), 0).unwrap()
     }
 
@@ -460,9 +381,7 @@ mod tests {
         assert_eq!(validate(&r, &e).unwrap(), DEFAULT_JOINT_POS);
         let mut short = msg();
         short.position.pop();
-        assert!(validate(&short, &e)
-            .unwrap_err()
-            .contains("11 positions, expected 12"));
+        assert!(validate(&short, &e).unwrap_err().contains("11 positions, expected 12"));
         let mut nan = msg();
         nan.position[4] = f64::NAN;
         assert!(validate(&nan, &e).unwrap_err().contains("finite"));
@@ -474,9 +393,7 @@ mod tests {
         assert!(validate(&gains, &e).unwrap_err().contains("kp"));
         let mut unknown = msg();
         unknown.name[3] = "XX_HAA".into();
-        assert!(validate(&unknown, &e)
-            .unwrap_err()
-            .contains("RF_HAA missing"));
+        assert!(validate(&unknown, &e).unwrap_err().contains("RF_HAA missing"));
     }
 
     #[test]

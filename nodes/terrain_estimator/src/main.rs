@@ -16,10 +16,7 @@ use serde::Deserialize;
 const NODE: &str = "terrain_estimator";
 
 #[derive(Parser)]
-#[command(
-    name = "terrain_estimator",
-    about = "Terrain class estimation for the policy selector"
-)]
+#[command(name = "terrain_estimator", about = "Terrain class estimation for the policy selector")]
 struct Cli {
     /// YAML parameter file.
     #[arg(long)]
@@ -37,9 +34,7 @@ struct Params {
 
 impl Default for Params {
     fn default() -> Self {
-        Self {
-            mode: "privileged".into(),
-        }
+        Self { mode: "privileged".into() }
     }
 }
 
@@ -54,19 +49,14 @@ struct Privileged;
 
 impl Estimator for Privileged {
     fn on_ground_truth(&mut self, truth: &m::TerrainEstimate) -> Option<m::TerrainEstimate> {
-        Some(m::TerrainEstimate {
-            source: "privileged".into(),
-            ..truth.clone()
-        })
+        Some(m::TerrainEstimate { source: "privileged".into(), ..truth.clone() })
     }
 }
 
 fn estimator(mode: &str) -> Result<Box<dyn Estimator>, String> {
     match mode {
         "privileged" => Ok(Box::new(Privileged)),
-        "proprioceptive" => {
-            Err("mode 'proprioceptive' is not implemented yet; use 'privileged'".into())
-        }
+        "proprioceptive" => Err("mode 'proprioceptive' is not implemented yet; use 'privileged'".into()),
         other => Err(format!("unknown mode '{other}'; available: privileged")),
     }
 }
@@ -83,8 +73,7 @@ fn run() -> Result<(), String> {
     }
     let mut est = estimator(&p.mode)?;
     let mut node = RosNode::new(NODE)?;
-    let truth =
-        node.subscription::<m::TerrainEstimate>("/terrain/ground_truth", qos::reliable(10))?;
+    let truth = node.subscription::<m::TerrainEstimate>("/terrain/ground_truth", qos::reliable(10))?;
     let out = node.publisher::<m::TerrainEstimate>("/terrain/estimate", qos::reliable(100))?;
     log!(NODE, "mode {}, domain {}", p.mode, loco_ros::domain_id()?);
     let mut errors = 0;

@@ -9,9 +9,7 @@ use std::time::Instant;
 use clap::Parser;
 use loco_sim::patterns::trot_targets;
 use loco_sim::spec::{DECIMATION, DEFAULT_JOINT_POS, NUM_JOINTS, POLICY_DT};
-use loco_sim::{
-    EnvConfig, RobotModel, Scenario, SolverSettings, TerrainClass, TerrainParams, VecEnv,
-};
+use loco_sim::{EnvConfig, RobotModel, Scenario, SolverSettings, TerrainClass, TerrainParams, VecEnv};
 
 #[derive(Parser, Debug)]
 #[command(about = "Measure rapier robot-steps/s for N ANYmal-D robots on one terrain class")]
@@ -63,25 +61,15 @@ fn main() {
 }
 
 fn run(args: Args) -> Result<(), Box<dyn std::error::Error>> {
-    let threads = args.threads.unwrap_or_else(|| {
-        std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1)
-    });
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()?;
+    let threads = args.threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
     let class: TerrainClass = args.terrain.parse()?;
     let mut params = TerrainParams::nominal(class);
     if let Some(mu) = args.friction {
         params = params.with_friction(mu);
     }
-    let mut solver = SolverSettings::by_name(&args.solver).ok_or_else(|| {
-        format!(
-            "unknown solver '{}': use fast or rapier_default",
-            args.solver
-        )
-    })?;
+    let mut solver =
+        SolverSettings::by_name(&args.solver).ok_or_else(|| format!("unknown solver '{}': use fast or rapier_default", args.solver))?;
     if let Some(i) = args.iterations {
         solver.solver_iterations = i;
     }
@@ -94,10 +82,7 @@ fn run(args: Args) -> Result<(), Box<dyn std::error::Error>> {
     if args.simplified_friction {
         solver.coulomb_friction = false;
     }
-    let config = EnvConfig {
-        solver,
-        ..EnvConfig::default()
-    };
+    let config = EnvConfig { solver, ..EnvConfig::default() };
     let model = Arc::new(match &args.urdf {
         Some(path) => RobotModel::from_file(path)?,
         None => RobotModel::anymal_d()?,
@@ -113,11 +98,7 @@ fn run(args: Args) -> Result<(), Box<dyn std::error::Error>> {
     let t0 = Instant::now();
     pool.install(|| -> Result<(), loco_sim::SimError> {
         for k in 0..steps {
-            let q = if args.pattern == "trot" {
-                trot_targets(k as f32 * POLICY_DT)
-            } else {
-                DEFAULT_JOINT_POS
-            };
+            let q = if args.pattern == "trot" { trot_targets(k as f32 * POLICY_DT) } else { DEFAULT_JOINT_POS };
             for chunk in targets.chunks_mut(NUM_JOINTS) {
                 chunk.copy_from_slice(&q);
             }

@@ -9,14 +9,10 @@ use std::sync::Arc;
 
 use clap::Parser;
 use loco_sim::spec::{DEFAULT_JOINT_POS, JOINT_NAMES, POLICY_DT};
-use loco_sim::{
-    EnvConfig, RobotModel, Scenario, SimEnv, SolverSettings, TerrainClass, TerrainParams, Track,
-};
+use loco_sim::{EnvConfig, RobotModel, Scenario, SimEnv, SolverSettings, TerrainClass, TerrainParams, Track};
 
 #[derive(Parser, Debug)]
-#[command(
-    about = "Stand ANYmal-D on the multi-terrain track (or one terrain class) and report its state"
-)]
+#[command(about = "Stand ANYmal-D on the multi-terrain track (or one terrain class) and report its state")]
 struct Args {
     /// Track TOML (default: assets/tracks/multi_terrain.toml). Ignored with --terrain.
     #[arg(long)]
@@ -57,16 +53,9 @@ fn run(args: Args) -> Result<(), Box<dyn std::error::Error>> {
         Some(p) => RobotModel::from_file(p)?,
         None => RobotModel::anymal_d()?,
     });
-    let solver = SolverSettings::by_name(&args.solver).ok_or_else(|| {
-        format!(
-            "unknown solver settings '{}': use fast or rapier_default",
-            args.solver
-        )
-    })?;
-    let config = EnvConfig {
-        solver,
-        ..EnvConfig::default()
-    };
+    let solver = SolverSettings::by_name(&args.solver)
+        .ok_or_else(|| format!("unknown solver settings '{}': use fast or rapier_default", args.solver))?;
+    let config = EnvConfig { solver, ..EnvConfig::default() };
     let (scenario, where_) = match &args.terrain {
         Some(name) => {
             let class: TerrainClass = name.parse()?;
@@ -74,30 +63,15 @@ fn run(args: Args) -> Result<(), Box<dyn std::error::Error>> {
             if let Some(mu) = args.friction {
                 params = params.with_friction(mu);
             }
-            (
-                Scenario::patch(params, 10.0, args.seed)?,
-                format!("{class} patch ({params:?})"),
-            )
+            (Scenario::patch(params, 10.0, args.seed)?, format!("{class} patch ({params:?})"))
         }
         None => {
             let track = match &args.track {
                 Some(p) => Track::from_file(p)?,
                 None => Track::multi_terrain()?,
             };
-            let sc = Scenario::Fixed {
-                terrain: Arc::new(track.terrain()),
-                spawn: [args.x, 0.0, 0.0],
-            };
-            (
-                sc,
-                format!(
-                    "track '{}' ({} m, {} segments) at x = {}",
-                    track.name,
-                    track.length(),
-                    track.segments.len(),
-                    args.x
-                ),
-            )
+            let sc = Scenario::Fixed { terrain: Arc::new(track.terrain()), spawn: [args.x, 0.0, 0.0] };
+            (sc, format!("track '{}' ({} m, {} segments) at x = {}", track.name, track.length(), track.segments.len(), args.x))
         }
     };
     let mut env = SimEnv::new(model.clone(), scenario, config, args.seed)?;
@@ -137,21 +111,17 @@ fn run(args: Args) -> Result<(), Box<dyn std::error::Error>> {
     if args.json {
         println!("{report}");
     } else {
+        println!("ANYmal-D standing {} s on {}", args.seconds, report["where"].as_str().unwrap());
         println!(
-            "ANYmal-D standing {} s on {}",
-            args.seconds,
-            report["where"].as_str().unwrap()
+            "  base height above ground : {height:.3} m (min {min_h:.3} m), tilt max {:.1} deg, fallen: {}",
+            max_tilt.to_degrees(),
+            s.fallen()
         );
-        println!("  base height above ground : {height:.3} m (min {min_h:.3} m), tilt max {:.1} deg, fallen: {}", max_tilt.to_degrees(), s.fallen());
         println!(
             "  base position            : [{:.3}, {:.3}, {:.3}] on '{}'",
             s.base_pos[0], s.base_pos[1], s.base_pos[2], s.terrain_class
         );
-        println!(
-            "  foot contact (LF RF LH RH): {:?}, normal force {:?} N",
-            s.foot_contact,
-            s.foot_force.map(|f| f.round())
-        );
+        println!("  foot contact (LF RF LH RH): {:?}, normal force {:?} N", s.foot_contact, s.foot_force.map(|f| f.round()));
         println!("  joints (rad)             :");
         for (j, name) in JOINT_NAMES.iter().enumerate() {
             println!(
@@ -161,12 +131,7 @@ fn run(args: Args) -> Result<(), Box<dyn std::error::Error>> {
                 s.joint_pos[j] - DEFAULT_JOINT_POS[j]
             );
         }
-        println!(
-            "  simulated {:.1} s in {:.2} s wall ({:.0}x real time)",
-            args.seconds,
-            elapsed,
-            args.seconds as f64 / elapsed
-        );
+        println!("  simulated {:.1} s in {:.2} s wall ({:.0}x real time)", args.seconds, elapsed, args.seconds as f64 / elapsed);
     }
     Ok(())
 }

@@ -9,17 +9,8 @@ pub fn model() -> Arc<RobotModel> {
 }
 
 pub fn patch_env(params: TerrainParams, solver: SolverSettings, seed: u64) -> SimEnv {
-    let config = EnvConfig {
-        solver,
-        ..EnvConfig::default()
-    };
-    SimEnv::new(
-        model(),
-        Scenario::patch(params, 10.0, seed).unwrap(),
-        config,
-        seed,
-    )
-    .unwrap()
+    let config = EnvConfig { solver, ..EnvConfig::default() };
+    SimEnv::new(model(), Scenario::patch(params, 10.0, seed).unwrap(), config, seed).unwrap()
 }
 
 /// Hold the default pose for `seconds`; returns the final state.

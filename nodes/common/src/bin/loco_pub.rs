@@ -14,10 +14,7 @@ use serde::de::DeserializeOwned;
 use serde::Serialize;
 
 #[derive(Parser)]
-#[command(
-    name = "loco_pub",
-    about = "Publish a stack message from JSON (ros2 topic pub for locomotion_msgs)"
-)]
+#[command(name = "loco_pub", about = "Publish a stack message from JSON (ros2 topic pub for locomotion_msgs)")]
 struct Cli {
     topic: String,
     /// JointTargets, TerrainEstimate, PolicySelection, JointState, Twist, String.
@@ -40,8 +37,7 @@ fn publish<M: m::RosMessage + Serialize + DeserializeOwned + Default + Clone + s
     node: &mut RosNode,
     c: &Cli,
 ) -> Result<(), String> {
-    let mut v: serde_json::Value =
-        serde_json::from_str(&c.json).map_err(|e| format!("bad JSON: {e}"))?;
+    let mut v: serde_json::Value = serde_json::from_str(&c.json).map_err(|e| format!("bad JSON: {e}"))?;
     let mut base = serde_json::to_value(M::default()).unwrap();
     if let (Some(b), Some(o)) = (base.as_object_mut(), v.as_object_mut()) {
         for (k, val) in o.iter() {
@@ -53,11 +49,7 @@ fn publish<M: m::RosMessage + Serialize + DeserializeOwned + Default + Clone + s
         v = base;
     }
     let msg: M = serde_json::from_value(v).map_err(|e| format!("not a {}: {e}", M::TYPE_NAME))?;
-    let q = if c.best_effort {
-        qos::best_effort(10)
-    } else {
-        qos::reliable(10)
-    };
+    let q = if c.best_effort { qos::best_effort(10) } else { qos::reliable(10) };
     let p = node.publisher::<M>(&c.topic, q)?;
     let t0 = Instant::now();
     while p.get_subscription_count(&node.node) == 0 && t0.elapsed().as_secs_f64() < c.wait {
