@@ -72,6 +72,29 @@ impl Default for Params {
     }
 }
 
+impl Params {
+    /// Refuse values that would panic (`Duration::from_secs_f64` of a negative or NaN
+    /// timeout) or silently disable a safety feature (a NaN or huge watchdog timeout).
+    fn validate(&self) -> Result<(), String> {
+        let timeout = |name: &str, v: f64| {
+            if v.is_finite() && v > 0.0 && v <= 60.0 {
+                Ok(())
+            } else {
+                Err(format!("parameter {name} must be in (0, 60] s, got {v}"))
+            }
+        };
+        timeout("cmd_timeout_s", self.cmd_timeout_s)?;
+        timeout("state_timeout_s", self.state_timeout_s)?;
+        if !(self.max_abs_command.is_finite() && self.max_abs_command > 0.0) {
+            return Err(format!("parameter max_abs_command must be finite and > 0, got {}", self.max_abs_command));
+        }
+        if self.inference_threads == 0 {
+            return Err("parameter inference_threads must be >= 1".into());
+        }
+        Ok(())
+    }
+}
+
 struct Loaded {
     entry: PolicyEntry,
     runtime: OnnxPolicy,
@@ -136,6 +159,7 @@ fn run() -> Result<(), String> {
         p.policy = pol;
     }
     p.wait_for_command |= cli.wait_for_command;
+    p.validate()?;
     let path = {
         let m = PathBuf::from(&p.manifest);
         if m.is_absolute() {
@@ -368,6 +392,21 @@ fn run() -> Result<(), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn bad_timeouts_and_limits_are_refused_by_name() {
+        assert!(Params::default().validate().is_ok());
+        for (name, p) in [
+            ("cmd_timeout_s", Params { cmd_timeout_s: f64::NAN, ..Params::default() }),
+            ("cmd_timeout_s", Params { cmd_timeout_s: 1e12, ..Params::default() }),
+            ("state_timeout_s", Params { state_timeout_s: -0.1, ..Params::default() }),
+            ("max_abs_command", Params { max_abs_command: f64::INFINITY, ..Params::default() }),
+            ("inference_threads", Params { inference_threads: 0, ..Params::default() }),
+        ] {
+            let e = p.validate().unwrap_err();
+            assert!(e.contains(name), "{e}");
+        }
+    }
     use loco_sim::{EnvConfig, Scenario, SimEnv, TerrainClass, TerrainParams};
 
     /// Messages built the way sim_node builds them.
