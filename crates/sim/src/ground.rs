@@ -34,8 +34,9 @@ pub fn build_ground(world: &mut PhysicsWorld, terrain: &Terrain) -> usize {
     count
 }
 
+/// A SLAB-thick box over `r` whose top face is at `top`.
 fn slab(r: &Rect, top: f32) -> (Vector, Vector) {
-    (Vector::new(0.5 * (r.x0 + r.x1), 0.5 * (r.y0 + r.y1), top - 0.5 * SLAB), Vector::new(0.5 * r.width(), 0.5 * r.depth(), 0.5 * SLAB))
+    slab_between(r, top - SLAB, top)
 }
 
 fn insert_box(world: &mut PhysicsWorld, (center, half): (Vector, Vector), friction: f32, tag: u128) -> usize {
@@ -117,6 +118,7 @@ pub fn waves_cell(a: f32, l: f32, taper: f32) -> f32 {
     (8.0 * WAVES_MAX_INTERPOLATION_ERROR / curvature).sqrt().min(WAVES_CELL)
 }
 
+/// The box over `r` from `bottom` to `top`: (centre, half extents).
 fn slab_between(r: &Rect, bottom: f32, top: f32) -> (Vector, Vector) {
     (
         Vector::new(0.5 * (r.x0 + r.x1), 0.5 * (r.y0 + r.y1), 0.5 * (bottom + top)),
