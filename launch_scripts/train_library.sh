@@ -2,7 +2,7 @@
 # Train the policy library on the true terrain, in priority order, resumable at any
 # moment: compute accumulates across many invocations (sessions).
 #
-#   launch_scripts/train_library.sh [--minutes M] [--parallel N]
+#   launch_scripts/train_library.sh [--minutes M] [--parallel N] [--runs "NAME ..."]
 #
 # Each run lives in policies/training/<name>/: its recipe train.toml (every setting that
 # differs from the defaults), checkpoint.bin, train_log.csv, plots, train.out; commit
@@ -11,7 +11,8 @@
 # recipe says. Runs that reached their recipe's iteration target are skipped; the next
 # ones in the priority list below start. N runs go side by side, one core
 # each (default N = number of cores), each for at most M minutes in this invocation
-# (default 60). Invocations side by side train different runs (each run holds the lock
+# (default 60). --runs trains only the named runs, in the order given (default: the
+# whole library in priority order). Invocations side by side train different runs (each run holds the lock
 # policies/training/<name>/.lock while it trains). Export a finished run with
 #   target/release/loco-train export --checkpoint policies/training/<name>/checkpoint.bin
 #
@@ -28,11 +29,18 @@ while [ $# -gt 0 ]; do
   case "$1" in
     --minutes) minutes="$2"; shift 2 ;;
     --parallel) parallel="$2"; shift 2 ;;
-    *) echo "unknown option '$1' (use --minutes M, --parallel N)" >&2; exit 2 ;;
+    --runs) runs="$2"; shift 2 ;;
+    *) echo "unknown option '$1' (use --minutes M, --parallel N, --runs \"NAME ...\")" >&2; exit 2 ;;
   esac
 done
 
 library="waves stepping_stones boxes generalist"
+if [ -n "${runs:-}" ]; then
+  for name in $runs; do
+    [ -f "policies/training/$name/train.toml" ] || { echo "--runs: no run '$name' (no policies/training/$name/train.toml; runs: $library)" >&2; exit 2; }
+  done
+  library="$runs"
+fi
 
 cargo build --release -p loco-train >&2
 

@@ -159,12 +159,16 @@ pub struct SimEnv {
     pub added_base_mass: f32,
     /// Per-step external force on the base (tests: push the robot), N, world frame.
     pub base_push_force: Vector,
+    /// Terrain difficulty in [0, 1] that the next [`reset`](Self::reset) of a
+    /// [`Scenario::Randomized`] generates ([`TerrainRanges::sample_params_at`]); 1 (the
+    /// default) is the full range. The training task's difficulty curriculum sets it.
+    pub difficulty: f32,
 }
 
 impl SimEnv {
     pub fn new(model: Arc<RobotModel>, scenario: Scenario, config: EnvConfig, seed: u64) -> SimResult<Self> {
         config.actuator.validate().map_err(SimError::InvalidAction)?;
-        let (world, robot, terrain, params, mass) = Self::build(&model, &scenario, &config, seed)?;
+        let (world, robot, terrain, params, mass) = Self::build(&model, &scenario, &config, seed, 1.0)?;
         let mut env = SimEnv {
             config,
             model,
@@ -177,6 +181,7 @@ impl SimEnv {
             current_params: params,
             added_base_mass: mass,
             base_push_force: Vector::ZERO,
+            difficulty: 1.0,
         };
         env.refresh_state();
         Ok(env)
@@ -188,13 +193,14 @@ impl SimEnv {
         scenario: &Scenario,
         config: &EnvConfig,
         seed: u64,
+        difficulty: f32,
     ) -> SimResult<(PhysicsWorld, Robot, Arc<Terrain>, Option<TerrainParams>, f32)> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let (terrain, spawn, params, added_mass) = match scenario {
             Scenario::Fixed { terrain, spawn } => (terrain.clone(), *spawn, None, 0.0),
             Scenario::Randomized { ranges, class, patch_size, added_mass } => {
                 let class = class.unwrap_or_else(|| ranges.sample_class(&mut rng));
-                let params = ranges.sample_params(class, &mut rng);
+                let params = ranges.sample_params_at(class, difficulty, &mut rng);
                 let terrain = Arc::new(Terrain::patch(&params, *patch_size, &mut rng)?);
                 let yaw = rand::Rng::random_range(&mut rng, -std::f32::consts::PI..std::f32::consts::PI);
                 (terrain, [0.0, 0.0, yaw], Some(params), added_mass.sample(&mut rng))
@@ -215,7 +221,7 @@ impl SimEnv {
 
     /// Rebuild the world for a new episode. Same seed, same episode, bit for bit.
     pub fn reset(&mut self, seed: u64) -> SimResult<&RobotState> {
-        let (world, robot, terrain, params, mass) = Self::build(&self.model, &self.scenario, &self.config, seed)?;
+        let (world, robot, terrain, params, mass) = Self::build(&self.model, &self.scenario, &self.config, seed, self.difficulty)?;
         self.world = world;
         self.robot = robot;
         self.terrain = terrain;

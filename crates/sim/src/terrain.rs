@@ -263,25 +263,42 @@ impl TerrainRanges {
 
     /// theta_c ~ U(theta_min, theta_max) for a given class.
     pub fn sample_params(&self, class: TerrainClass, rng: &mut impl Rng) -> TerrainParams {
+        self.sample_params_at(class, 1.0, rng)
+    }
+
+    /// theta_c at difficulty `d` in [0, 1] (the training difficulty curriculum): theta_c
+    /// is drawn as [`sample_params`](Self::sample_params) draws it (the same random
+    /// numbers), then each parameter that makes the class hard moves from its easy end
+    /// toward the drawn value by `d`. Easy ends: wave amplitude 0, stone gap and height
+    /// noise 0 with the largest stone size, box height 0, oil friction at the flat
+    /// range's minimum. `d = 1` is exactly theta_c ~ U(min, max); `d = 0` is level ground
+    /// of the class (still the class: its friction, its geometry generator).
+    pub fn sample_params_at(&self, class: TerrainClass, d: f32, rng: &mut impl Rng) -> TerrainParams {
+        let d = if d.is_finite() { d.clamp(0.0, 1.0) } else { 1.0 };
+        let toward = |easy: f32, hard: f32| if d >= 1.0 { hard } else { easy + d * (hard - easy) };
         let friction = self.flat_friction.sample(rng);
         match class {
             TerrainClass::Flat => TerrainParams::Flat { friction },
-            TerrainClass::FlatOil => TerrainParams::FlatOil { friction: self.oil_friction.sample(rng) },
+            TerrainClass::FlatOil => TerrainParams::FlatOil {
+                friction: toward(self.flat_friction.min.max(self.oil_friction.max), self.oil_friction.sample(rng)),
+            },
             TerrainClass::Waves => TerrainParams::Waves {
                 friction,
-                amplitude: self.waves_amplitude.sample(rng),
+                amplitude: toward(0.0, self.waves_amplitude.sample(rng)),
                 wavelength: self.waves_wavelength.sample(rng),
             },
             TerrainClass::SteppingStones => TerrainParams::SteppingStones {
                 friction,
-                stone_size: self.stone_size.sample(rng),
-                gap: self.stone_gap.sample(rng),
-                height_noise: self.stone_height_noise,
+                stone_size: toward(self.stone_size.max, self.stone_size.sample(rng)),
+                gap: toward(0.0, self.stone_gap.sample(rng)),
+                height_noise: toward(0.0, self.stone_height_noise),
                 pit_depth: self.stone_pit_depth,
             },
-            TerrainClass::Boxes => {
-                TerrainParams::Boxes { friction, cell_size: self.box_cell_size.sample(rng), max_height: self.box_max_height.sample(rng) }
-            }
+            TerrainClass::Boxes => TerrainParams::Boxes {
+                friction,
+                cell_size: self.box_cell_size.sample(rng),
+                max_height: toward(0.0, self.box_max_height.sample(rng)),
+            },
         }
     }
 
@@ -635,6 +652,48 @@ mod tests {
                 assert_eq!(p.class(), c);
                 if let TerrainParams::FlatOil { friction } = p {
                     assert!(friction >= ranges.oil_friction.min && friction <= ranges.oil_friction.max);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn difficulty_one_is_the_full_range_and_lower_difficulty_is_easier() {
+        let ranges = TerrainRanges::default();
+        for c in TerrainClass::ALL {
+            for seed in 0..20 {
+                let draw = |d: f32| ranges.sample_params_at(c, d, &mut rand_chacha::ChaCha8Rng::seed_from_u64(seed));
+                let full = ranges.sample_params(c, &mut rand_chacha::ChaCha8Rng::seed_from_u64(seed));
+                assert_eq!(draw(1.0), full, "{c}: difficulty 1 draws exactly theta_c ~ U(min, max)");
+                assert_eq!(draw(f32::NAN), full, "{c}: a non-finite difficulty means full difficulty");
+                let (easy, half) = (draw(0.0), draw(0.5));
+                easy.validate().unwrap();
+                half.validate().unwrap();
+                match (easy, half, full) {
+                    (
+                        TerrainParams::SteppingStones { gap: g0, stone_size: s0, height_noise: n0, .. },
+                        TerrainParams::SteppingStones { gap: g5, .. },
+                        TerrainParams::SteppingStones { gap: g1, stone_size: s1, .. },
+                    ) => {
+                        assert_eq!((g0, n0, s0), (0.0, 0.0, ranges.stone_size.max));
+                        assert!((g5 - 0.5 * g1).abs() < 1e-6 && s1 <= s0);
+                    }
+                    (
+                        TerrainParams::Waves { amplitude: a0, .. },
+                        TerrainParams::Waves { amplitude: a5, .. },
+                        TerrainParams::Waves { amplitude: a1, .. },
+                    ) => {
+                        assert_eq!(a0, 0.0);
+                        assert!((a5 - 0.5 * a1).abs() < 1e-6);
+                    }
+                    (TerrainParams::Boxes { max_height: h0, .. }, _, TerrainParams::Boxes { max_height: h1, .. }) => {
+                        assert!(h0 == 0.0 && h1 > 0.0);
+                    }
+                    (TerrainParams::FlatOil { friction: f0 }, _, TerrainParams::FlatOil { friction: f1 }) => {
+                        assert!(f0 == ranges.flat_friction.min && f1 <= ranges.oil_friction.max);
+                    }
+                    (TerrainParams::Flat { .. }, _, _) => assert_eq!(easy, full, "flat has nothing to make easier"),
+                    other => panic!("{c}: classes differ: {other:?}"),
                 }
             }
         }

@@ -37,6 +37,9 @@ pub struct Header {
     pub wall_clock_s: f64,
     pub learning_rate: f64,
     pub curriculum: GridCurriculum,
+    /// Terrain difficulty level of every env (runs with the difficulty curriculum).
+    #[serde(default)]
+    pub difficulty_levels: Option<Vec<u8>>,
     pub normalizer: Normalizer,
     pub actor_dims: Vec<usize>,
     pub critic_dims: Vec<usize>,

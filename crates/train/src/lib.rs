@@ -4,6 +4,7 @@
 //! - [`ppo`]: PPO as rsl_rl (act, store, GAE, update with KL-adaptive rate).
 //! - [`rewards`]: the paper's reward table, one row per term.
 //! - [`curriculum`]: the paper's grid velocity curriculum (Algorithm 1).
+//! - [`difficulty`]: the terrain difficulty curriculum (levels per env; recipes opt in).
 //! - [`task`]: N robots on randomised terrain: commands, observations, rewards, resets.
 //! - [`trainer`]: the loop (collect, update, log), [`checkpoint`], [`normalizer`].
 //! - [`onnx`], [`export`]: ONNX export checked through ONNX Runtime.
@@ -13,6 +14,7 @@
 
 pub mod checkpoint;
 pub mod curriculum;
+pub mod difficulty;
 pub mod export;
 pub mod nn;
 pub mod normalizer;

@@ -282,8 +282,13 @@ fn train(a: TrainArgs) -> Result<(), String> {
         }
         let l = trainer.iterate().map_err(|e| e.to_string())?;
         log.write(&l, &trainer.last_terms).map_err(|e| e.to_string())?;
+        let terrain = if trainer.cfg.task.difficulty.enabled() {
+            format!(" | terrain {:.2} ({:.0}% full)", l.mean_difficulty, 100.0 * l.full_difficulty_share)
+        } else {
+            String::new()
+        };
         let msg = format!(
-            "ret {:.2} len {:.1}s fall {:.2} | cells {} vx [{:.2},{:.2}] wz [{:.2},{:.2}] | lr {:.1e} kl {:.4} std {:.2} | {:.0} samp/s",
+            "ret {:.2} len {:.1}s fall {:.2} | cells {} vx [{:.2},{:.2}] wz [{:.2},{:.2}]{terrain} | lr {:.1e} kl {:.4} std {:.2} | {:.0} samp/s",
             l.mean_return,
             l.mean_episode_s,
             l.fall_rate,

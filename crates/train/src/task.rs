@@ -9,6 +9,9 @@
 //! measured from 2 s after it was set (the robot needs time to get there) and fed to
 //! the curriculum at the next resample or time-out; a fall feeds nothing.
 //!
+//! With `[task.difficulty]` on, each env also has a terrain difficulty level that
+//! sets how hard its next patch is ([`crate::difficulty`]).
+//!
 //! The error fed to the curriculum is, by default, that of the mean velocity over
 //! the window, `|cmd - mean(v)|` ([`CurriculumError::MeanVelocity`]): the base
 //! velocity of a walking robot swings by +-0.1-0.2 m/s within every stride, so the
@@ -27,6 +30,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::curriculum::GridCurriculum;
+use crate::difficulty::{DifficultyConfig, DifficultyCurriculum, EpisodeOutcome};
 use crate::rewards::{RewardInputs, RewardTable};
 
 /// Which tracking error the curriculum thresholds (epsilon) apply to.
@@ -56,6 +60,9 @@ pub struct TaskConfig {
     pub rewards: RewardTable,
     pub ranges: TerrainRanges,
     pub env: EnvConfig,
+    /// Terrain difficulty curriculum (off by default: every patch at full difficulty).
+    #[serde(default)]
+    pub difficulty: DifficultyConfig,
 }
 
 impl TaskConfig {
@@ -72,6 +79,7 @@ impl TaskConfig {
             rewards,
             ranges: TerrainRanges::default(),
             env: EnvConfig::default(),
+            difficulty: DifficultyConfig::default(),
         }
     }
     pub fn episode_steps(&self) -> u32 {
@@ -96,6 +104,10 @@ struct Slot {
     sum_vx: f64,
     sum_wz: f64,
     err_n: u32,
+    /// Forward progress signed by the command and the commanded distance (integrals of
+    /// sign(cmd vx) vx and |cmd vx| over the episode, m): the difficulty curriculum's input.
+    progress: f64,
+    commanded: f64,
     episode_return: f64,
     term_sums: Vec<f64>,
 }
@@ -123,6 +135,7 @@ pub struct LocomotionTask {
     pub venv: VecEnv,
     pub mapping: ActionMapping,
     pub curriculum: GridCurriculum,
+    pub difficulty: DifficultyCurriculum,
     slots: Vec<Slot>,
     rng: ChaCha8Rng,
     seed: u64,
@@ -130,7 +143,16 @@ pub struct LocomotionTask {
 }
 
 impl LocomotionTask {
-    pub fn new(model: Arc<RobotModel>, cfg: TaskConfig, curriculum: GridCurriculum, seed: u64) -> SimResult<Self> {
+    /// `difficulty_levels`: the levels of a resumed run (ignored where they do not fit
+    /// `cfg.difficulty` and the env count).
+    pub fn new(
+        model: Arc<RobotModel>,
+        cfg: TaskConfig,
+        curriculum: GridCurriculum,
+        difficulty_levels: Option<&[u8]>,
+        seed: u64,
+    ) -> SimResult<Self> {
+        cfg.difficulty.validate().map_err(loco_sim::SimError::TerrainParams)?;
         let scenario = Scenario::Randomized {
             ranges: cfg.ranges.clone(),
             class: cfg.terrain,
@@ -138,12 +160,20 @@ impl LocomotionTask {
             added_mass: Range::new(cfg.added_mass[0], cfg.added_mass[1]),
         };
         let seeds: Vec<u64> = (0..cfg.envs as u64).map(|i| Self::env_seed(seed, i)).collect();
-        let venv = VecEnv::new(model.clone(), scenario, cfg.env.clone(), &seeds)?;
+        let mut venv = VecEnv::new(model.clone(), scenario, cfg.env.clone(), &seeds)?;
         let mapping = ActionMapping::for_model(&model);
-        let rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_7a5c);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_7a5c);
+        let difficulty = DifficultyCurriculum::restore(cfg.difficulty.clone(), seeds.len(), difficulty_levels, &mut rng);
+        if cfg.difficulty.enabled() {
+            // The envs were built at full difficulty: rebuild each at its level.
+            for i in 0..seeds.len() {
+                venv.env_mut(i).difficulty = difficulty.difficulty(i);
+            }
+            venv.reset_many(&seeds.iter().copied().enumerate().collect::<Vec<_>>())?;
+        }
         let episode_steps = cfg.episode_steps();
         let slots = vec![Slot::default(); seeds.len()];
-        let mut task = Self { cfg, venv, mapping, curriculum, slots, rng, seed, resets: seeds.len() as u64 };
+        let mut task = Self { cfg, venv, mapping, curriculum, difficulty, slots, rng, seed, resets: seeds.len() as u64 };
         for i in 0..task.slots.len() {
             task.start_episode(i);
             // Stagger the episode clocks so time-outs do not all land together.
@@ -187,6 +217,8 @@ impl LocomotionTask {
         s.policy_step.reset();
         s.policy_step.observe(&frame);
         s.episode_step = 0;
+        s.progress = 0.0;
+        s.commanded = 0.0;
         s.episode_return = 0.0;
         s.term_sums = vec![0.0; n_terms];
         self.new_command(i);
@@ -255,6 +287,15 @@ impl LocomotionTask {
                     *acc += t;
                 }
                 s.episode_return += r;
+                let heading = if s.command.vx > 0.0 {
+                    1.0
+                } else if s.command.vx < 0.0 {
+                    -1.0
+                } else {
+                    0.0
+                };
+                s.progress += (heading * st.base_lin_vel[0] * POLICY_DT) as f64;
+                s.commanded += (s.command.vx.abs() * POLICY_DT) as f64;
                 if s.command_step > settle {
                     s.err_vx += (s.command.vx - st.base_lin_vel[0]).abs() as f64;
                     s.err_wz += (s.command.wz - st.base_ang_vel[2]).abs() as f64;
@@ -282,6 +323,9 @@ impl LocomotionTask {
                 }
                 let s = &self.slots[i];
                 result.ended.push(EpisodeEnd { ret: s.episode_return, length: s.episode_step, fell, term_sums: s.term_sums.clone() });
+                let outcome = EpisodeOutcome { fell, progress: s.progress as f32, commanded: s.commanded as f32 };
+                self.difficulty.on_episode_end(i, outcome);
+                self.venv.env_mut(i).difficulty = self.difficulty.difficulty(i);
                 to_reset.push((i, Self::env_seed(self.seed, self.resets)));
                 self.resets += 1;
             } else if self.slots[i].command_step >= resample {

@@ -79,6 +79,10 @@ pub struct IterationLog {
     pub vx_max: f32,
     pub wz_min: f32,
     pub wz_max: f32,
+    /// Mean terrain difficulty over the envs and the share at full difficulty (both 1
+    /// without the difficulty curriculum).
+    pub mean_difficulty: f64,
+    pub full_difficulty_share: f64,
 }
 
 pub struct Trainer {
@@ -104,7 +108,7 @@ impl Trainer {
     pub fn new(model: Arc<RobotModel>, cfg: TrainConfig) -> loco_sim::SimResult<Self> {
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
         let ppo = Ppo::new(cfg.ppo.clone(), OBS_DIM, NUM_JOINTS, &mut rng);
-        let task = LocomotionTask::new(model, cfg.task.clone(), GridCurriculum::paper(), cfg.seed)?;
+        let task = LocomotionTask::new(model, cfg.task.clone(), GridCurriculum::paper(), None, cfg.seed)?;
         Ok(Self::assemble(cfg, task, ppo, Normalizer::new(OBS_DIM), 0, 0, 0.0, vec![], rng))
     }
 
@@ -116,7 +120,7 @@ impl Trainer {
         let h = ck.header;
         let cfg = h.config.clone();
         let seed = cfg.seed ^ h.iteration.wrapping_mul(0x2545_f491_4f6c_dd1d);
-        let task = LocomotionTask::new(model, cfg.task.clone(), h.curriculum.clone(), seed)?;
+        let task = LocomotionTask::new(model, cfg.task.clone(), h.curriculum.clone(), h.difficulty_levels.as_deref(), seed)?;
         let rng = ChaCha8Rng::seed_from_u64(seed);
         Ok(Self::assemble(cfg, task, ck.ppo, h.normalizer, h.iteration, h.samples, h.wall_clock_s, ck.obs_sample, rng))
     }
@@ -181,6 +185,7 @@ impl Trainer {
                 wall_clock_s: self.wall_clock_s,
                 learning_rate: self.ppo.learning_rate,
                 curriculum: self.task.curriculum.clone(),
+                difficulty_levels: self.task.cfg.difficulty.enabled().then(|| self.task.difficulty.levels.clone()),
                 normalizer: self.normalizer.clone(),
                 actor_dims: vec![],
                 critic_dims: vec![],
@@ -290,6 +295,8 @@ impl Trainer {
             vx_max: b.vx[1],
             wz_min: b.wz[0],
             wz_max: b.wz[1],
+            mean_difficulty: self.task.difficulty.mean_difficulty(),
+            full_difficulty_share: self.task.difficulty.share_at_top(),
         })
     }
 }
@@ -317,13 +324,24 @@ impl CsvLog {
         if let Some(iter) = resume_at {
             if path.exists() {
                 // Keep rows up to the checkpoint's iteration: rows logged after it
-                // (lost work) would otherwise appear twice.
+                // (lost work) would otherwise appear twice. A log written by an older
+                // build with other columns is rewritten under this header, column by
+                // name (columns it lacks stay empty).
                 let text = std::fs::read_to_string(path)?;
-                let mut kept: Vec<&str> = vec![];
-                for (k, line) in text.lines().enumerate() {
-                    let it: Option<u64> = line.split(',').next().and_then(|v| v.parse().ok());
-                    if k == 0 || it.is_some_and(|i| i <= iter) {
-                        kept.push(line);
+                let old_names: Vec<&str> = text.lines().next().unwrap_or("").split(',').collect();
+                let new_names: Vec<&str> = header.split(',').collect();
+                let map: Vec<Option<usize>> = new_names.iter().map(|n| old_names.iter().position(|o| o == n)).collect();
+                let mut kept: Vec<String> = vec![header.clone()];
+                for line in text.lines().skip(1) {
+                    let fields: Vec<&str> = line.split(',').collect();
+                    let it: Option<u64> = fields.first().and_then(|v| v.parse().ok());
+                    if it.is_some_and(|i| i <= iter) {
+                        if old_names == new_names {
+                            kept.push(line.to_string());
+                        } else {
+                            let row: Vec<&str> = map.iter().map(|k| k.and_then(|k| fields.get(k).copied()).unwrap_or("")).collect();
+                            kept.push(row.join(","));
+                        }
                     }
                 }
                 std::fs::write(path, kept.join("\n") + "\n")?;
@@ -339,7 +357,7 @@ impl CsvLog {
     fn header(term_names: &[String]) -> String {
         let base = "iteration,samples,wall_s,collect_s,update_s,samples_per_s,mean_return,mean_episode_s,fall_rate,episodes,\
                     mean_step_reward,learning_rate,lr_min,lr_max,kl,surrogate,value_loss,entropy,clip_fraction,grad_norm,\
-                    action_std,unlocked_cells,vx_min,vx_max,wz_min,wz_max";
+                    action_std,unlocked_cells,vx_min,vx_max,wz_min,wz_max,mean_difficulty,full_difficulty_share";
         let terms: Vec<String> = term_names.iter().map(|t| format!("rew_{t}")).collect();
         format!("{base},{}", terms.join(","))
     }
@@ -348,7 +366,7 @@ impl CsvLog {
         let t: Vec<String> = terms.iter().map(|v| format!("{v:.5}")).collect();
         writeln!(
             self.file,
-            "{},{},{:.2},{:.3},{:.3},{:.1},{:.4},{:.3},{:.4},{},{:.5},{:.3e},{:.3e},{:.3e},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{}",
+            "{},{},{:.2},{:.3},{:.3},{:.1},{:.4},{:.3},{:.4},{},{:.5},{:.3e},{:.3e},{:.3e},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{:.4},{:.4},{}",
             l.iteration,
             l.samples,
             l.wall_s,
@@ -375,6 +393,8 @@ impl CsvLog {
             l.vx_max,
             l.wz_min,
             l.wz_max,
+            l.mean_difficulty,
+            l.full_difficulty_share,
             t.join(",")
         )?;
         self.file.flush()

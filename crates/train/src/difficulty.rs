@@ -1,0 +1,201 @@
+//! The terrain difficulty curriculum: a level per env that decides how hard the next
+//! patch of its class is (legged_gym's terrain curriculum, per class parameters
+//! instead of a terrain grid). Not in the paper, whose only curriculum is the velocity
+//! grid; it is off unless a recipe turns it on (`[task.difficulty] levels = N`).
+//!
+//! Why: on the true stepping stones (0.4-0.7 m stones, 5-20 cm gaps over a 0.5 m pit)
+//! a policy fine-tuned from flat fell in 64-87% of its episodes for 12 M samples and
+//! the velocity grid never left |vx| <= 0.75 m/s (docs/training.md): almost every
+//! sample was a fall within the first metres, which teaches little. Starting on
+//! narrow gaps and widening them as the robot copes gives it episodes it can learn from.
+//!
+//! Level `l` of `L` is difficulty `(l + 1) / L` ([`TerrainRanges::sample_params_at`]:
+//! gaps, wave amplitude, box height scale with it; level `L - 1` is the full range).
+//! Envs start at a level uniform in `[0, start_levels)`. At the end of an episode:
+//! - a fall moves the env down a level;
+//! - a time-out whose forward progress reached `promote_progress` of the commanded
+//!   distance (or any time-out, where under 1 m was commanded) moves it up (it stays
+//!   at the top level once there);
+//! - a time-out that got less far moves it down (legged_gym's rule: it stood still).
+//!
+//! [`TerrainRanges::sample_params_at`]: loco_sim::TerrainRanges::sample_params_at
+
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DifficultyConfig {
+    /// Number of levels; 0 turns the curriculum off (every patch at full difficulty).
+    pub levels: u32,
+    /// New envs start at a level uniform in [0, start_levels).
+    pub start_levels: u32,
+    /// Share of the commanded distance (the integral of |cmd vx|) that a time-out must
+    /// have walked forward to move up.
+    pub promote_progress: f32,
+}
+
+impl Default for DifficultyConfig {
+    fn default() -> Self {
+        Self { levels: 0, start_levels: 3, promote_progress: 0.5 }
+    }
+}
+
+impl DifficultyConfig {
+    pub fn enabled(&self) -> bool {
+        self.levels > 0
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        if self.levels > 255 {
+            return Err(format!("task.difficulty.levels must be at most 255, got {}", self.levels));
+        }
+        if self.enabled() && !(1..=self.levels).contains(&self.start_levels) {
+            return Err(format!("task.difficulty.start_levels must be in [1, levels = {}], got {}", self.levels, self.start_levels));
+        }
+        if !(self.promote_progress.is_finite() && (0.0..=1.5).contains(&self.promote_progress)) {
+            return Err(format!("task.difficulty.promote_progress must be in [0, 1.5], got {}", self.promote_progress));
+        }
+        Ok(())
+    }
+}
+
+/// How an episode ended, as the difficulty curriculum judges it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EpisodeOutcome {
+    pub fell: bool,
+    /// Forward progress along the heading, signed by the command: the integral of
+    /// `sign(cmd vx) * vx`, m.
+    pub progress: f32,
+    /// The commanded distance: the integral of `|cmd vx|`, m.
+    pub commanded: f32,
+}
+
+/// The levels of all envs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DifficultyCurriculum {
+    pub cfg: DifficultyConfig,
+    pub levels: Vec<u8>,
+}
+
+impl DifficultyCurriculum {
+    pub fn new(cfg: DifficultyConfig, envs: usize, rng: &mut impl Rng) -> Self {
+        let levels = if cfg.enabled() { (0..envs).map(|_| rng.random_range(0..cfg.start_levels) as u8).collect() } else { vec![] };
+        Self { cfg, levels }
+    }
+
+    /// `levels` from a checkpoint where they fit this configuration and env count;
+    /// fresh levels otherwise.
+    pub fn restore(cfg: DifficultyConfig, envs: usize, saved: Option<&[u8]>, rng: &mut impl Rng) -> Self {
+        match saved {
+            Some(l) if cfg.enabled() && l.len() == envs && l.iter().all(|&v| (v as u32) < cfg.levels) => Self { cfg, levels: l.to_vec() },
+            _ => Self::new(cfg, envs, rng),
+        }
+    }
+
+    /// The terrain difficulty in [0, 1] of env i's next patch.
+    pub fn difficulty(&self, i: usize) -> f32 {
+        match self.levels.get(i) {
+            Some(&l) => (l as f32 + 1.0) / self.cfg.levels as f32,
+            None => 1.0,
+        }
+    }
+
+    /// Move env i's level by how its episode ended.
+    pub fn on_episode_end(&mut self, i: usize, outcome: EpisodeOutcome) {
+        let top = self.cfg.levels.saturating_sub(1) as u8;
+        let cfg = &self.cfg;
+        let Some(level) = self.levels.get_mut(i) else { return };
+        // Under 1 m commanded (standing, turning on the spot) surviving is the task.
+        let far_enough = outcome.commanded < 1.0 || outcome.progress >= cfg.promote_progress * outcome.commanded;
+        *level = if outcome.fell || !far_enough { level.saturating_sub(1) } else { (*level + 1).min(top) };
+    }
+
+    /// Mean difficulty over the envs (1 when the curriculum is off).
+    pub fn mean_difficulty(&self) -> f64 {
+        if self.levels.is_empty() {
+            return 1.0;
+        }
+        (0..self.levels.len()).map(|i| self.difficulty(i) as f64).sum::<f64>() / self.levels.len() as f64
+    }
+
+    /// Share of envs at the top level, full difficulty (1 when off).
+    pub fn share_at_top(&self) -> f64 {
+        if self.levels.is_empty() {
+            return 1.0;
+        }
+        let top = (self.cfg.levels - 1) as u8;
+        self.levels.iter().filter(|&&l| l == top).count() as f64 / self.levels.len() as f64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn on(levels: u32, start: u32) -> DifficultyConfig {
+        DifficultyConfig { levels, start_levels: start, ..Default::default() }
+    }
+    const WALKED: EpisodeOutcome = EpisodeOutcome { fell: false, progress: 12.0, commanded: 20.0 };
+    const STOOD: EpisodeOutcome = EpisodeOutcome { fell: false, progress: 2.0, commanded: 20.0 };
+    const FELL: EpisodeOutcome = EpisodeOutcome { fell: true, progress: 5.0, commanded: 5.0 };
+
+    #[test]
+    fn off_means_full_difficulty_for_every_env() {
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let mut c = DifficultyCurriculum::new(DifficultyConfig::default(), 8, &mut rng);
+        c.on_episode_end(3, FELL);
+        assert!((0..8).all(|i| c.difficulty(i) == 1.0));
+        assert_eq!((c.mean_difficulty(), c.share_at_top()), (1.0, 1.0));
+    }
+
+    #[test]
+    fn envs_start_low_climb_on_success_and_drop_on_falls_or_standing_still() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut c = DifficultyCurriculum::new(on(10, 3), 200, &mut rng);
+        assert!(c.levels.iter().all(|&l| l < 3) && c.levels.contains(&0) && c.levels.contains(&2));
+        c.levels[0] = 0;
+        assert_eq!(c.difficulty(0), 0.1);
+        for _ in 0..20 {
+            c.on_episode_end(0, WALKED);
+        }
+        assert_eq!((c.levels[0], c.difficulty(0)), (9, 1.0), "stays at the top, full difficulty");
+        c.on_episode_end(0, FELL);
+        assert_eq!(c.levels[0], 8);
+        c.on_episode_end(0, STOOD);
+        assert_eq!(c.levels[0], 7);
+        for _ in 0..20 {
+            c.on_episode_end(0, FELL);
+        }
+        assert_eq!(c.levels[0], 0, "never below the first level");
+        // Standing or turning on the spot (under 1 m commanded) without a fall is a success.
+        c.on_episode_end(0, EpisodeOutcome { fell: false, progress: -0.1, commanded: 0.6 });
+        assert_eq!(c.levels[0], 1);
+        c.on_episode_end(0, EpisodeOutcome { fell: false, progress: 0.4, commanded: 1.2 });
+        assert_eq!(c.levels[0], 0, "0.4 of 1.2 m is short of half");
+    }
+
+    #[test]
+    fn restore_keeps_saved_levels_only_where_they_fit() {
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let saved = vec![4u8; 16];
+        assert_eq!(DifficultyCurriculum::restore(on(10, 3), 16, Some(&saved), &mut rng).levels, saved);
+        let fresh = DifficultyCurriculum::restore(on(10, 3), 32, Some(&saved), &mut rng);
+        assert!(fresh.levels.len() == 32 && fresh.levels.iter().all(|&l| l < 3), "another env count starts afresh");
+        let fresh = DifficultyCurriculum::restore(on(4, 3), 16, Some(&saved), &mut rng);
+        assert!(fresh.levels.iter().all(|&l| l < 3), "levels past the configured count start afresh");
+    }
+
+    #[test]
+    fn bad_settings_are_named() {
+        assert!(on(300, 3).validate().unwrap_err().contains("levels"));
+        assert!(on(10, 0).validate().unwrap_err().contains("start_levels"));
+        assert!(on(10, 11).validate().unwrap_err().contains("start_levels"));
+        let e = DifficultyConfig { promote_progress: f32::NAN, ..on(10, 3) }.validate().unwrap_err();
+        assert!(e.contains("promote_progress"), "{e}");
+        on(10, 3).validate().unwrap();
+        DifficultyConfig::default().validate().unwrap();
+    }
+}

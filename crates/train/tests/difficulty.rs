@@ -1,0 +1,72 @@
+//! The terrain difficulty curriculum inside the training task: each env's patch is
+//! generated at its level, levels move with how episodes end, and a checkpoint keeps
+//! them for `--resume`.
+
+use std::sync::Arc;
+
+use loco_sim::spec::NUM_JOINTS;
+use loco_sim::{RobotModel, TerrainClass, TerrainParams};
+use loco_train::curriculum::GridCurriculum;
+use loco_train::difficulty::DifficultyConfig;
+use loco_train::rewards::RewardTable;
+use loco_train::task::{LocomotionTask, TaskConfig};
+
+fn model() -> Arc<RobotModel> {
+    Arc::new(RobotModel::anymal_d().expect("shipped URDF loads"))
+}
+
+fn stones_task(levels: Option<&[u8]>) -> LocomotionTask {
+    let mut cfg = TaskConfig::new(6, Some(TerrainClass::SteppingStones), RewardTable::paper());
+    cfg.difficulty = DifficultyConfig { levels: 5, start_levels: 5, ..Default::default() };
+    cfg.episode_s = 0.4;
+    cfg.patch_size = 6.0;
+    LocomotionTask::new(model(), cfg, GridCurriculum::paper(), levels, 7).unwrap()
+}
+
+fn gap(task: &LocomotionTask, i: usize) -> f32 {
+    match task.venv.env(i).current_params {
+        Some(TerrainParams::SteppingStones { gap, .. }) => gap,
+        other => panic!("env {i}: not stepping stones: {other:?}"),
+    }
+}
+
+#[test]
+fn each_patch_is_generated_at_its_envs_level() {
+    let levels = [0u8, 1, 2, 3, 4, 4];
+    let task = stones_task(Some(&levels));
+    assert_eq!(task.difficulty.levels, levels);
+    let max_gap = task.cfg.ranges.stone_gap.max;
+    for (i, &l) in levels.iter().enumerate() {
+        let d = (l as f32 + 1.0) / 5.0;
+        assert_eq!(task.difficulty.difficulty(i), d);
+        assert!(gap(&task, i) <= d * max_gap + 1e-6, "env {i} at level {l}: gap {} > {d} x {max_gap}", gap(&task, i));
+        assert!(gap(&task, i) >= d * task.cfg.ranges.stone_gap.min - 1e-6, "env {i}: gap {}", gap(&task, i));
+    }
+}
+
+#[test]
+fn standing_through_an_episode_moves_every_env_up_and_the_next_patch_follows() {
+    // The first command is (0, 0): standing still for the whole (0.4 s) episode is a
+    // success, so every env moves up one level (or stays at the top) at its time-out.
+    let mut task = stones_task(Some(&[0, 1, 2, 3, 4, 4]));
+    let actions = vec![0.0f32; task.len() * NUM_JOINTS];
+    let mut ended = 0;
+    for _ in 0..2 * task.cfg.episode_steps() {
+        let r = task.step(&actions).unwrap();
+        ended += r.ended.iter().filter(|e| !e.fell).count();
+        assert!(r.ended.iter().all(|e| !e.fell), "standing on the spawn pad never falls");
+    }
+    assert!(ended >= task.len(), "every env timed out at least once ({ended} ends)");
+    let levels = &task.difficulty.levels;
+    assert!(levels.iter().zip([0u8, 1, 2, 3, 4, 4]).all(|(&now, was)| now > was || now == 4), "levels {levels:?}");
+    for i in 0..task.len() {
+        let d = task.difficulty.difficulty(i);
+        assert!(gap(&task, i) <= d * task.cfg.ranges.stone_gap.max + 1e-6, "env {i}: the new patch is at the new level");
+    }
+}
+
+#[test]
+fn saved_levels_that_do_not_fit_start_afresh() {
+    let task = stones_task(Some(&[9, 9, 9, 9, 9, 9]));
+    assert!(task.difficulty.levels.iter().all(|&l| l < 5), "levels past the 5 configured are not restored");
+}
