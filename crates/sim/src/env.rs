@@ -216,6 +216,7 @@ impl SimEnv {
             Rotation::from_axis_angle(Vector::Z, spawn[2]),
         );
         let robot = Robot::spawn(&mut world, model.clone(), base_pose, &DEFAULT_JOINT_POS, added_mass, &config.actuator);
+        robot.multibody_mut(&mut world).set_implicit_coriolis(config.solver.implicit_coriolis);
         Ok((world, robot, terrain, params, added_mass))
     }
 

@@ -38,6 +38,19 @@ pub struct SolverSettings {
     /// 1 cm finds the same contacts (docs/sim.md, "Solver settings").
     #[serde(default = "broad_phase_margin_default")]
     pub broad_phase_margin: f32,
+    /// The multibody's Coriolis and gyroscopic forces semi-implicit (rapier's default: a
+    /// second, non-symmetric mass matrix built and factorised every step, plus an energy
+    /// guard) or explicit (false), as MuJoCo's `Euler` and `implicitfast` integrators do.
+    /// On in `fast`. Explicit is ~20% less time per step, but the shipped policies (trained
+    /// semi-implicit) track 40-60% worse in vx with it on flat and oil (docs/sim.md, "Solver
+    /// settings"): an option for a library trained with it, not a free speed-up.
+    /// (Serde default true: what configurations saved before the setting existed ran.)
+    #[serde(default = "implicit_coriolis_default")]
+    pub implicit_coriolis: bool,
+}
+
+fn implicit_coriolis_default() -> bool {
+    true
 }
 
 fn broad_phase_margin_default() -> f32 {
@@ -67,6 +80,7 @@ impl SolverSettings {
             prediction_distance: 0.002,
             ccd: false,
             broad_phase_margin: 0.01,
+            implicit_coriolis: true,
         }
     }
 
@@ -82,6 +96,7 @@ impl SolverSettings {
             prediction_distance: d.normalized_prediction_distance,
             ccd: d.max_ccd_substeps > 0,
             broad_phase_margin: RAPIER_BROAD_PHASE_MARGIN,
+            implicit_coriolis: Multibody::new().implicit_coriolis(),
         }
     }
 

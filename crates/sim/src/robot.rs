@@ -149,6 +149,11 @@ impl Robot {
         Self::spawn(world, model, base_pose, &DEFAULT_JOINT_POS, 0.0, actuator)
     }
 
+    /// The robot's rapier multibody (solver options such as `set_implicit_coriolis`).
+    pub fn multibody_mut<'w>(&self, world: &'w mut PhysicsWorld) -> &'w mut Multibody {
+        world.multibody_joints.get_multibody_mut(self.mb_index).expect("the robot's multibody lives as long as its world")
+    }
+
     fn configure_drives(&self, world: &mut PhysicsWorld, actuator: &ActuatorConfig) {
         let mb = world.multibody_joints.get_multibody_mut(self.mb_index).unwrap();
         // rapier gives every angular DoF (the floating base's too) a default damping of 0.1.

@@ -16,8 +16,16 @@ use rapier3d::prelude::*;
 
 #[test]
 fn sparse_mass_matrices_equal_upstream_dense_ones_on_a_trotting_robot() {
-    let mut env = patch_env(TerrainParams::nominal(TerrainClass::Flat), SolverSettings::fast(), 3);
+    // Both ways of treating the Coriolis terms: the augmented matrix is built only when implicit.
+    for implicit_coriolis in [true, false] {
+        patched_matrices_equal_upstream(SolverSettings { implicit_coriolis, ..SolverSettings::fast() });
+    }
+}
+
+fn patched_matrices_equal_upstream(solver: SolverSettings) {
+    let mut env = patch_env(TerrainParams::nominal(TerrainClass::Flat), solver, 3);
     let mut worst = (0.0f32, 0.0f32, 0.0f32);
+    let mut worst_solve = 0.0f32;
     for k in 0..120 {
         env.step(&trot_targets(k as f32 * POLICY_DT)).unwrap();
         if k % 10 == 9 {
@@ -27,14 +35,17 @@ fn sparse_mass_matrices_equal_upstream_dense_ones_on_a_trotting_robot() {
             let mb = world.multibody_joints.get_multibody_mut(index).unwrap();
             let e = mb.patched_dynamics_error(PHYSICS_DT, &world.bodies);
             worst = (worst.0.max(e.body_jacobians), worst.1.max(e.mass_matrix), worst.2.max(e.acc_mass_matrix));
+            worst_solve = worst_solve.max(e.solves);
+            assert!(e.arrow, "ANYmal (a free base with four 3-DoF legs) must take the arrow factorisation");
         }
     }
-    eprintln!("worst relative errors {worst:?}");
+    eprintln!("worst relative errors {worst:?}, solves {worst_solve:e}");
     // f32 round-off of a different summation order: ~1e-7 relative; anything structural
     // (a dropped column, a missing Coriolis term) is O(1).
     assert!(worst.0 < 1e-5, "body Jacobians differ from upstream by {:.2e} (relative)", worst.0);
     assert!(worst.1 < 1e-5, "mass matrix differs from upstream by {:.2e} (relative)", worst.1);
     assert!(worst.2 < 1e-5, "augmented mass matrix differs from upstream by {:.2e} (relative)", worst.2);
+    assert!(worst_solve < 1e-4, "solves with the patched factorisations differ from nalgebra's LU by {worst_solve:.2e} (relative)");
 }
 
 #[test]
@@ -96,6 +107,49 @@ fn the_broad_phase_margin_changes_cost_not_contacts() {
         eprintln!("{speed} m/s: first contact at step {tight:?} (1 cm margin) and {rapier:?} (4 cm)");
         assert_eq!(tight, rapier, "at {speed} m/s the first contact differs between margins");
     }
+}
+
+#[test]
+fn arrow_factorisation_solves_like_nalgebra_lu_and_falls_back_where_it_does_not_apply() {
+    use rapier3d::dynamics::MassLu;
+    use rapier3d::na::{DMatrix, DVector};
+    // A non-symmetric arrow (6 + 3 x 3 DoFs) whose limb blocks need pivoting (zero first
+    // diagonal entries): entries between limbs are exactly zero.
+    let n = 15;
+    let limb = |i: usize| (i >= 6).then(|| (i - 6) / 3);
+    let a = DMatrix::<f32>::from_fn(n, n, |r, c| match (limb(r), limb(c)) {
+        (Some(x), Some(y)) if x != y => 0.0,
+        _ if r == c && r >= 6 && (r - 6) % 3 == 0 => 0.0,
+        _ => ((r * 7 + c * 3) % 11) as f32 - 5.0 + if r == c { 9.5 } else { 0.3 * c as f32 },
+    });
+    let mut lu = MassLu::new();
+    lu.factor(&a, n);
+    assert!(lu.is_arrow() && lu.is_invertible());
+    let reference = a.clone().lu();
+    for k in 0..=n {
+        let b = DVector::<f32>::from_fn(n, |r, _| if k < n { f32::from(r == k) } else { r as f32 - 2.0 });
+        let mut x = b.clone();
+        assert!(lu.solve_mut(&mut x));
+        let x_ref = reference.solve(&b).unwrap();
+        assert!((&x - &x_ref).amax() < 1e-4 * x_ref.amax().max(1.0), "rhs {k}: {x} vs {x_ref}");
+    }
+    // One non-zero entry between two limbs: the dense LU, same answers.
+    let mut coupled = a.clone();
+    coupled[(7, 10)] = 0.25;
+    lu.factor(&coupled, n);
+    assert!(!lu.is_arrow());
+    let b = DVector::<f32>::from_fn(n, |r, _| r as f32 - 2.0);
+    let mut x = b.clone();
+    assert!(lu.solve_mut(&mut x));
+    assert!((x - coupled.clone().lu().solve(&b).unwrap()).amax() < 1e-3);
+    // A singular limb block in an invertible matrix: dense. A singular matrix: reported.
+    let mut swapped = a.clone();
+    swapped.swap_rows(6, 0);
+    lu.factor(&swapped, n);
+    let mut x = b.clone();
+    assert_eq!(lu.solve_mut(&mut x), swapped.clone().lu().solve(&b).is_some());
+    lu.factor(&DMatrix::<f32>::zeros(9, 9), 9);
+    assert!(!lu.is_invertible() && !lu.solve_mut(&mut DVector::<f32>::zeros(9)));
 }
 
 #[test]

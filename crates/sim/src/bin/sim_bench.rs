@@ -48,6 +48,10 @@ struct Args {
     /// Turn rapier's continuous collision detection on (off in the fast settings).
     #[arg(long)]
     ccd: bool,
+    /// Treat the multibody's Coriolis and gyroscopic forces explicitly (semi-implicit in the
+    /// fast settings, as in rapier)
+    #[arg(long)]
+    explicit_coriolis: bool,
     /// Robot URDF (default: assets/anymal_d/anymal_d.urdf).
     #[arg(long)]
     urdf: Option<std::path::PathBuf>,
@@ -75,6 +79,9 @@ fn run(args: Args) -> Result<(), Box<dyn std::error::Error>> {
     }
     if let Some(p) = args.pgs {
         solver.internal_pgs_iterations = p;
+    }
+    if args.explicit_coriolis {
+        solver.implicit_coriolis = false;
     }
     if args.ccd {
         solver.ccd = true;
