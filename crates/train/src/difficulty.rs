@@ -18,6 +18,11 @@
 //!   at the top level once there);
 //! - a time-out that got less far moves it down (legged_gym's rule: it stood still).
 //!
+//! Only envs at the top level feed the velocity grid (`grid_at_top_level`): the grid
+//! measures what the policy tracks on its terrain, not on an easier one. The envs below
+//! it walk moderate commands (`climb_command`, uniform in [-1, 1] m/s x [-1, 1] rad/s):
+//! the terrain is their lesson, and standing still would promote them without it.
+//!
 //! [`TerrainRanges::sample_params_at`]: loco_sim::TerrainRanges::sample_params_at
 
 use rand::Rng;
@@ -33,11 +38,29 @@ pub struct DifficultyConfig {
     /// Share of the commanded distance (the integral of |cmd vx|) that a time-out must
     /// have walked forward to move up.
     pub promote_progress: f32,
+    /// Feed the velocity grid only from envs at the top level (full difficulty). Without
+    /// it the grid unlocked speeds on easy patches, the falls at those speeds pulled the
+    /// levels down, and the terrain never got hard (docs/training.md, stepping_stones v3).
+    #[serde(default = "grid_at_top_level_default")]
+    pub grid_at_top_level: bool,
+    /// With `grid_at_top_level`, envs below the top level walk commands uniform in
+    /// [-vx, vx] x [-wz, wz] (m/s, rad/s) instead of the grid's: standing still on the
+    /// level spawn pad would climb the levels without ever touching the terrain.
+    #[serde(default = "climb_command_default")]
+    pub climb_command: [f32; 2],
+}
+
+fn climb_command_default() -> [f32; 2] {
+    [1.0, 1.0]
+}
+
+fn grid_at_top_level_default() -> bool {
+    true
 }
 
 impl Default for DifficultyConfig {
     fn default() -> Self {
-        Self { levels: 0, start_levels: 3, promote_progress: 0.5 }
+        Self { levels: 0, start_levels: 3, promote_progress: 0.5, grid_at_top_level: true, climb_command: climb_command_default() }
     }
 }
 
@@ -52,6 +75,9 @@ impl DifficultyConfig {
         }
         if self.enabled() && !(1..=self.levels).contains(&self.start_levels) {
             return Err(format!("task.difficulty.start_levels must be in [1, levels = {}], got {}", self.levels, self.start_levels));
+        }
+        if !self.climb_command.iter().all(|v| v.is_finite() && (0.0..=3.0).contains(v)) {
+            return Err(format!("task.difficulty.climb_command must be [vx, wz] in [0, 3], got {:?}", self.climb_command));
         }
         if !(self.promote_progress.is_finite() && (0.0..=1.5).contains(&self.promote_progress)) {
             return Err(format!("task.difficulty.promote_progress must be in [0, 1.5], got {}", self.promote_progress));
@@ -111,6 +137,21 @@ impl DifficultyCurriculum {
         *level = if outcome.fell || !far_enough { level.saturating_sub(1) } else { (*level + 1).min(top) };
     }
 
+    /// Whether env i's tracking may feed the velocity grid: always without the curriculum;
+    /// with it, at the top level only (unless `grid_at_top_level` is off).
+    pub fn feeds_velocity_grid(&self, i: usize) -> bool {
+        match self.levels.get(i) {
+            Some(&l) if self.cfg.grid_at_top_level => l as u32 + 1 == self.cfg.levels,
+            _ => true,
+        }
+    }
+
+    /// The command range of env i if it walks a climbing command (below the top level,
+    /// with `grid_at_top_level`); None: it follows the velocity grid.
+    pub fn climb_command(&self, i: usize) -> Option<[f32; 2]> {
+        (!self.feeds_velocity_grid(i)).then_some(self.cfg.climb_command)
+    }
+
     /// Mean difficulty over the envs (1 when the curriculum is off).
     pub fn mean_difficulty(&self) -> f64 {
         if self.levels.is_empty() {
@@ -149,6 +190,7 @@ mod tests {
         c.on_episode_end(3, FELL);
         assert!((0..8).all(|i| c.difficulty(i) == 1.0));
         assert_eq!((c.mean_difficulty(), c.share_at_top()), (1.0, 1.0));
+        assert!(c.feeds_velocity_grid(3));
     }
 
     #[test]
@@ -162,6 +204,10 @@ mod tests {
             c.on_episode_end(0, WALKED);
         }
         assert_eq!((c.levels[0], c.difficulty(0)), (9, 1.0), "stays at the top, full difficulty");
+        assert!(c.feeds_velocity_grid(0) && (c.levels[1] == 9 || !c.feeds_velocity_grid(1)), "only the top level feeds the grid");
+        c.cfg.grid_at_top_level = false;
+        assert!(c.feeds_velocity_grid(1));
+        c.cfg.grid_at_top_level = true;
         c.on_episode_end(0, FELL);
         assert_eq!(c.levels[0], 8);
         c.on_episode_end(0, STOOD);

@@ -198,7 +198,11 @@ impl LocomotionTask {
     }
 
     fn new_command(&mut self, i: usize) {
-        let (vx, wz) = self.curriculum.sample(&mut self.rng);
+        let (vx, wz) = match self.difficulty.climb_command(i) {
+            // Below the top terrain level: walk at moderate speeds (the terrain is the lesson).
+            Some([vx_max, wz_max]) => (self.rng.random_range(-vx_max..=vx_max), self.rng.random_range(-wz_max..=wz_max)),
+            None => self.curriculum.sample(&mut self.rng),
+        };
         let s = &mut self.slots[i];
         s.command = Command { vx, wz };
         s.command_step = 0;
@@ -227,7 +231,7 @@ impl LocomotionTask {
     /// Feed the finished command interval of env i to the curriculum.
     fn feed_curriculum(&mut self, i: usize) {
         let s = &self.slots[i];
-        if s.err_n as f32 * POLICY_DT >= 1.0 {
+        if s.err_n as f32 * POLICY_DT >= 1.0 && self.difficulty.feeds_velocity_grid(i) {
             let n = s.err_n as f64;
             let e = match self.cfg.curriculum_error {
                 CurriculumError::MeanAbsolute => ((s.err_vx / n) as f32, (s.err_wz / n) as f32),

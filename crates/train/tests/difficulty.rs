@@ -17,7 +17,9 @@ fn model() -> Arc<RobotModel> {
 
 fn stones_task(levels: Option<&[u8]>) -> LocomotionTask {
     let mut cfg = TaskConfig::new(6, Some(TerrainClass::SteppingStones), RewardTable::paper());
-    cfg.difficulty = DifficultyConfig { levels: 5, start_levels: 5, ..Default::default() };
+    // Every env follows the velocity grid (starting at (0, 0)): the climbing commands of
+    // the levels below the top are tested in the unit tests.
+    cfg.difficulty = DifficultyConfig { levels: 5, start_levels: 5, grid_at_top_level: false, ..Default::default() };
     cfg.episode_s = 0.4;
     cfg.patch_size = 6.0;
     LocomotionTask::new(model(), cfg, GridCurriculum::paper(), levels, 7).unwrap()
@@ -62,6 +64,21 @@ fn standing_through_an_episode_moves_every_env_up_and_the_next_patch_follows() {
     for i in 0..task.len() {
         let d = task.difficulty.difficulty(i);
         assert!(gap(&task, i) <= d * task.cfg.ranges.stone_gap.max + 1e-6, "env {i}: the new patch is at the new level");
+    }
+}
+
+#[test]
+fn envs_below_the_top_level_walk_climbing_commands_and_only_the_top_feeds_the_grid() {
+    let mut cfg = TaskConfig::new(6, Some(TerrainClass::SteppingStones), RewardTable::paper());
+    cfg.difficulty = DifficultyConfig { levels: 5, start_levels: 5, ..Default::default() };
+    cfg.patch_size = 6.0;
+    let task = LocomotionTask::new(model(), cfg, GridCurriculum::paper(), Some(&[0, 1, 2, 3, 4, 4]), 7).unwrap();
+    for i in 0..4 {
+        let c = task.command(i);
+        assert!(c.vx.abs() <= 1.0 && c.wz.abs() <= 1.0 && (c.vx, c.wz) != (0.0, 0.0), "env {i}: climbing command {c:?}");
+    }
+    for i in 4..6 {
+        assert_eq!((task.command(i).vx, task.command(i).wz), (0.0, 0.0), "env {i} (top level) follows the grid, still at (0, 0)");
     }
 }
 
