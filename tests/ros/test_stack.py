@@ -317,3 +317,20 @@ def test_nodes_take_the_shared_parameter_file(stack, node):
     bad.write_text("sim_node:\n  ros__parameters:\n    mdoe: lockstep\n")
     r = subprocess.run([str(BIN / "sim_node"), "--params", str(bad)], capture_output=True, text=True, timeout=30)
     assert r.returncode != 0 and "mdoe" in r.stderr, r.stderr
+
+
+def test_bad_values_are_refused_by_name_before_anything_is_written(tmp_path):
+    """A zero split period split every loop and a negative one panicked; `--rate 0` panicked
+    in loco_pub. Both are refused with the setting's name, and no bag directory is made."""
+    params = tmp_path / "split.yaml"
+    for value in ("0.0", "-1.0", ".nan"):
+        params.write_text(f"bag_recorder:\n  ros__parameters:\n    split_period_s: {value}\n")
+        out = tmp_path / f"bag_{value.strip('.-')}"
+        r = subprocess.run([str(BIN / "bag_recorder"), "--params", str(params), "--out", str(out)],
+                           capture_output=True, text=True, timeout=30)
+        assert r.returncode != 0 and "split_period_s" in r.stderr, (value, r.stderr)
+        assert not out.exists(), f"split_period_s {value}: {out} was created"
+    for rate in ("0", "-5", "nan"):
+        r = subprocess.run([str(BIN / "loco_pub"), "/cmd_vel", "Twist", "{}", f"--rate={rate}"],
+                           capture_output=True, text=True, timeout=30)
+        assert r.returncode == 2 and "--rate" in r.stderr and "panicked" not in r.stderr, (rate, r.stderr)

@@ -201,6 +201,12 @@ impl Manifest {
             if self.policies[..i].iter().any(|q| q.name == p.name) {
                 return Err(format!("policy name '{}' appears twice", p.name));
             }
+            // clamp() panics on min > max or NaN bounds: a bad range is a manifest error.
+            for (what, r) in [("vx_range", p.vx_range), ("wz_range", p.wz_range)] {
+                if !(r[0].is_finite() && r[1].is_finite() && r[0] <= r[1]) {
+                    return Err(format!("policy '{}': {what} must be [min, max] with finite min <= max, got {r:?}", p.name));
+                }
+            }
             if p.terrain != GENERALIST_TERRAIN && TerrainClass::from_name(&p.terrain).is_none() {
                 return Err(format!(
                     "policy '{}': unknown terrain '{}' (expected one of {} or '{GENERALIST_TERRAIN}')",
@@ -294,6 +300,17 @@ mod tests {
         let mut bad = m.clone();
         bad.policies[0].terrain = "lava".into();
         assert!(bad.save(&path).unwrap_err().to_string().contains("unknown terrain 'lava'"));
+        // A range whose min > max or NaN would panic in clamp_command: refused at load
+        // (written past save(), which refuses it too).
+        for (vx, wz) in [([1.5, -1.5], [0.0, 0.0]), ([0.0, 0.0], [f32::NAN, 1.0])] {
+            let mut bad = m.clone();
+            bad.policies[0].vx_range = vx;
+            bad.policies[0].wz_range = wz;
+            assert!(bad.save(&path).is_err());
+            std::fs::write(&path, toml::to_string(&bad).unwrap()).unwrap();
+            let e = Manifest::load(&path).unwrap_err().to_string();
+            assert!(e.contains("finite min <= max") && e.contains("policy 'flat'"), "{e}");
+        }
         std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -258,6 +258,10 @@ fn run() -> Result<(), String> {
     if let Some(t) = cli.topics {
         p.topics = t;
     }
+    // A zero period split every loop; a negative or NaN one panicked in Duration.
+    if !(p.split_period_s.is_finite() && (0.1..=3600.0).contains(&p.split_period_s)) {
+        return Err(format!("bag_recorder.split_period_s must be in [0.1, 3600] s, got {}", p.split_period_s));
+    }
     if cli.out.exists() {
         return Err(format!("{} already exists; a bag is never overwritten", cli.out.display()));
     }

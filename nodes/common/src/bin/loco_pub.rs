@@ -65,6 +65,11 @@ fn publish<M: m::RosMessage + Serialize + DeserializeOwned + Default + Clone + s
 
 fn main() {
     let c = Cli::parse();
+    // 1 / rate is a sleep: 0, negative or NaN panicked in Duration::from_secs_f64.
+    if !(c.rate.is_finite() && c.rate > 0.0 && c.rate <= 10_000.0) || !(c.wait.is_finite() && c.wait >= 0.0) {
+        eprintln!("loco_pub: --rate must be in (0, 10000] Hz and --wait >= 0 s (got --rate {} --wait {})", c.rate, c.wait);
+        std::process::exit(2);
+    }
     let r = RosNode::new("loco_pub").and_then(|mut n| match c.msg_type.as_str() {
         "JointTargets" => publish::<m::JointTargets>(&mut n, &c),
         "TerrainEstimate" => publish::<m::TerrainEstimate>(&mut n, &c),
