@@ -334,3 +334,9 @@ def test_bad_values_are_refused_by_name_before_anything_is_written(tmp_path):
         r = subprocess.run([str(BIN / "loco_pub"), "/cmd_vel", "Twist", "{}", f"--rate={rate}"],
                            capture_output=True, text=True, timeout=30)
         assert r.returncode == 2 and "--rate" in r.stderr and "panicked" not in r.stderr, (rate, r.stderr)
+    existing = tmp_path / "existing_bag"
+    existing.mkdir()
+    (existing / "keep.txt").write_text("data")
+    r = subprocess.run([str(BIN / "bag_recorder"), "--out", str(existing)], capture_output=True, text=True, timeout=30)
+    assert r.returncode != 0 and "never overwritten" in r.stderr, r.stderr
+    assert [p.name for p in existing.iterdir()] == ["keep.txt"] and (existing / "keep.txt").read_text() == "data"
