@@ -10,6 +10,7 @@ import pytest
 import rclpy
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
+from std_msgs.msg import String
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import JointState
@@ -113,6 +114,26 @@ def test_cmd_vel_moves_the_robot_and_the_watchdog_stops_it(stack, node, reliable
     assert "no /cmd_vel for 0.5 s: zero command" in stack.log("controller")
     assert abs(odom.last.twist.twist.linear.x) < 0.3, odom.last.twist.twist.linear.x
     assert odom.upright()
+
+
+def test_sim_reset_restarts_the_episode_in_the_simulator_and_the_controller(stack, node):
+    stack.full()
+    odom = OdomWatch(node)
+    pub = cmd_pub(node)
+    wait_until(lambda: odom.last is not None, 30, "/odom", node)
+    x0 = odom.x()
+    drive(node, pub, 0.8, 3.0)
+    assert odom.x() - x0 > 0.8, "the robot must have walked away from the spawn before the reset"
+    reset = node.create_publisher(String, "/sim/reset", 10)
+    wait_until(lambda: reset.get_subscription_count() >= 2, 30, "sim_node and the controller on /sim/reset", node)
+    reset.publish(String(data="3"))
+    wait_until(lambda: "reset at step" in stack.log("sim_node"), 10, "the simulator's reset line", node)
+    wait_until(lambda: "/sim/reset ('3'): observation history and previous action reset" in stack.log("controller"), 10,
+               "the controller's reset line", node)
+    spin_for(node, 0.5)
+    assert abs(odom.x() - x0) < 0.5, f"after the reset the robot is back at the spawn (x {odom.x():.2f}, spawn {x0:.2f})"
+    drive(node, pub, 0.8, 2.0)
+    assert odom.upright() and odom.x() - x0 > 0.4, "it walks again after the reset"
 
 
 def test_nan_and_huge_commands_are_refused(stack, node):

@@ -12,6 +12,8 @@
 //!   on half a state. Wrong-length messages are rejected with a log line.
 //! - Every policy is checked against this build's contract at load; a mismatch
 //!   stops the node with a message listing what differs.
+//! - /sim/reset (the simulator's episode reset) and state stamps that go back (a
+//!   restarted simulator) clear the observation history and the previous action.
 
 mod step_sync;
 
@@ -206,6 +208,9 @@ fn run() -> Result<(), String> {
     let cmd_sub = node.subscription::<m::Twist>("/cmd_vel", qos::best_effort(10))?;
     let sel_sub =
         node.subscription::<m::PolicySelection>("/selector/active_policy", qos::reliable(10).durability(qos::Durability::TransientLocal))?;
+    // The simulator's episode reset (the same message sim_node takes): a new episode
+    // starts with an empty observation history and a zero previous action, as in training.
+    let reset_sub = node.subscription::<m::StringMsg>("/sim/reset", qos::reliable(10))?;
     let out = node.publisher::<m::JointTargets>("/joint_targets", qos::reliable(100))?;
     log!(
         NODE,
@@ -294,6 +299,11 @@ fn run() -> Result<(), String> {
                 Some(_) => {}
                 None => log!(NODE, "selector chose '{}', which is not loaded; keeping '{}'", s.policy_name, policies[active].entry.name),
             }
+        }
+        for r in take_all(&reset_sub, &mut errors) {
+            got = true;
+            log!(NODE, "/sim/reset ('{}'): observation history and previous action reset", r.data.trim());
+            policy_step.reset();
         }
         for js in take_all(&js_sub, &mut errors) {
             got = true;
