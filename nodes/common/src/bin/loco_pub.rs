@@ -66,7 +66,8 @@ fn publish<M: m::RosMessage + Serialize + DeserializeOwned + Default + Clone + s
 fn main() {
     let c = Cli::parse();
     // 1 / rate is a sleep: 0, negative or NaN panicked in Duration::from_secs_f64.
-    if !(c.rate.is_finite() && c.rate > 0.0 && c.rate <= 10_000.0) || !(c.wait.is_finite() && c.wait >= 0.0) {
+    let rate_ok = c.rate.is_finite() && c.rate > 0.0 && c.rate <= 10_000.0;
+    if !(rate_ok && c.wait.is_finite() && c.wait >= 0.0) {
         eprintln!("loco_pub: --rate must be in (0, 10000] Hz and --wait >= 0 s (got --rate {} --wait {})", c.rate, c.wait);
         std::process::exit(2);
     }
