@@ -40,7 +40,7 @@ struct Cli {
     topics: Option<Vec<String>>,
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 struct Params {
     topics: Vec<String>,

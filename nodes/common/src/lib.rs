@@ -128,22 +128,93 @@ pub fn take_all<M: DeserializeOwned + 'static>(sub: &Subscription<M>, errors: &m
 pub mod params {
     use super::*;
 
-    /// Load parameters of type `T` from a YAML file: either the ROS 2 layout
-    /// (`<node>: {ros__parameters: {...}}` or `/**: {ros__parameters: ...}`) or a
-    /// flat mapping. Unknown keys are an error (a typo must not pass silently).
-    pub fn load<T: DeserializeOwned + Default>(path: Option<&Path>, node: &str) -> RosResult<T> {
+    /// `use_sim_time`, the one standard ROS 2 parameter every node of this stack accepts
+    /// (in its own section or in `/**`): its stamps are on the simulator's /clock time
+    /// base whatever the value (docs/ros.md).
+    pub const STANDARD_KEYS: &[&str] = &["use_sim_time"];
+
+    /// Load parameters of type `T` from a YAML file, as ROS 2 does: the `/**` section's
+    /// `ros__parameters` apply to every node (keys this node does not have are for other
+    /// nodes and are skipped), then the node's own section (`<node>` or `/<node>`)
+    /// overrides them key by key. A file without `ros__parameters` sections is a flat
+    /// mapping for this node. In the node's own section (or a flat file) an unknown key
+    /// is an error: a typo must not pass silently.
+    pub fn load<T: DeserializeOwned + Serialize + Default>(path: Option<&Path>, node: &str) -> RosResult<T> {
         let Some(path) = path else {
             return Ok(T::default());
         };
         let text = std::fs::read_to_string(path).map_err(|e| format!("parameter file {}: {e}", path.display()))?;
         let doc: serde_yaml::Value =
             serde_yaml::from_str(&text).map_err(|e| format!("parameter file {}: not YAML: {e}", path.display()))?;
-        let section = ["/**", node, &format!("/{node}")]
-            .iter()
-            .find_map(|k| doc.get(*k).and_then(|v| v.get("ros__parameters")))
-            .cloned()
-            .unwrap_or(doc);
-        serde_yaml::from_value(section).map_err(|e| format!("parameter file {}: {e}", path.display()))
+        merged::<T>(&doc, node).map_err(|e| format!("parameter file {}: {e}", path.display()))
+    }
+
+    /// The parameters of `node` in a parsed parameter file (see [`load`]).
+    pub fn merged<T: DeserializeOwned + Serialize + Default>(doc: &serde_yaml::Value, node: &str) -> RosResult<T> {
+        use serde_yaml::{Mapping, Value};
+        let section = |k: &str| doc.get(k).and_then(|v| v.get("ros__parameters"));
+        let ros_layout = doc.as_mapping().is_some_and(|m| m.values().any(|v| v.get("ros__parameters").is_some()));
+        let mut params = Mapping::new();
+        let take = |from: &Value, only_known: bool, params: &mut Mapping| -> RosResult<()> {
+            let m = from.as_mapping().ok_or_else(|| format!("the parameters of {node} must be a mapping"))?;
+            let known = serde_yaml::to_value(T::default()).ok().and_then(|v| v.as_mapping().cloned()).unwrap_or_default();
+            for (k, v) in m {
+                if k.as_str().is_some_and(|k| STANDARD_KEYS.contains(&k)) || (only_known && !known.contains_key(k)) {
+                    continue;
+                }
+                params.insert(k.clone(), v.clone());
+            }
+            Ok(())
+        };
+        if ros_layout {
+            if let Some(all) = section("/**") {
+                take(all, true, &mut params)?;
+            }
+            if let Some(own) = section(node).or_else(|| section(&format!("/{node}"))) {
+                take(own, false, &mut params)?;
+            }
+        } else if !doc.is_null() {
+            take(doc, false, &mut params)?;
+        }
+        serde_yaml::from_value(Value::Mapping(params)).map_err(|e| e.to_string())
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+        use serde::Deserialize;
+
+        #[derive(Debug, Default, PartialEq, Serialize, Deserialize)]
+        #[serde(deny_unknown_fields, default)]
+        struct P {
+            rate: f64,
+            name: String,
+        }
+
+        fn parse(yaml: &str) -> RosResult<P> {
+            merged::<P>(&serde_yaml::from_str(yaml).unwrap(), "n")
+        }
+
+        #[test]
+        fn wildcard_then_own_section_key_by_key_as_ros_2_does() {
+            let p = parse("/**:\n  ros__parameters:\n    use_sim_time: true\n    rate: 5.0\n    other_nodes_key: 1\nn:\n  ros__parameters:\n    name: x\n").unwrap();
+            assert_eq!(p, P { rate: 5.0, name: "x".into() }, "the wildcard's rate stays, the own section adds name");
+            let p = parse("/**:\n  ros__parameters:\n    rate: 5.0\n/n:\n  ros__parameters:\n    rate: 7.0\n").unwrap();
+            assert_eq!(p.rate, 7.0, "the node's own section wins");
+            let p = parse("/**:\n  ros__parameters:\n    use_sim_time: true\n").unwrap();
+            assert_eq!(p, P::default(), "a wildcard with only use_sim_time leaves the defaults");
+            let p = parse("other:\n  ros__parameters:\n    speed: 3\n").unwrap();
+            assert_eq!(p, P::default(), "another node's section is not ours");
+        }
+
+        #[test]
+        fn unknown_keys_of_the_own_section_or_a_flat_file_are_errors() {
+            let e = parse("n:\n  ros__parameters:\n    rtae: 5.0\n").unwrap_err();
+            assert!(e.contains("rtae"), "{e}");
+            let e = parse("rtae: 5.0\n").unwrap_err();
+            assert!(e.contains("rtae"), "{e}");
+            assert_eq!(parse("rate: 2.0\nuse_sim_time: false\n").unwrap().rate, 2.0);
+        }
     }
 }
 

@@ -18,7 +18,7 @@ use loco_ros::{log, qos, take_all, RosNode};
 use loco_sim::spec::JOINT_NAMES;
 use loco_sim::{ActuatorConfig, RobotModel};
 use locomotion_msgs as m;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 const NODE: &str = "controller";
 
@@ -38,7 +38,7 @@ struct Cli {
     wait_for_command: bool,
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 struct Params {
     manifest: String,

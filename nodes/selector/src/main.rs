@@ -13,7 +13,7 @@ use loco_policy::Manifest;
 use loco_ros::{log, qos, take_all, RosNode};
 use loco_sim::TerrainClass;
 use locomotion_msgs as m;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 const NODE: &str = "selector";
 
@@ -27,7 +27,7 @@ struct Cli {
     manifest: Option<PathBuf>,
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 struct Params {
     manifest: String,

@@ -20,7 +20,7 @@ use loco_ros::{log, qos, take_all, RosNode};
 use loco_sim::spec::{JOINT_NAMES, NUM_JOINTS, POLICY_DT};
 use loco_sim::{EnvConfig, RobotModel, RobotState, Scenario, SimEnv, TerrainClass, Track};
 use locomotion_msgs as m;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 const NODE: &str = "sim_node";
 
@@ -44,7 +44,7 @@ struct Cli {
     terrain: Option<String>,
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 struct Params {
     /// Track file, relative to the repository root unless absolute.

@@ -11,7 +11,7 @@ use std::time::Duration;
 use clap::Parser;
 use loco_ros::{log, qos, take_all, RosNode};
 use locomotion_msgs as m;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 const NODE: &str = "terrain_estimator";
 
@@ -26,7 +26,7 @@ struct Cli {
     mode: Option<String>,
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 struct Params {
     mode: String,
