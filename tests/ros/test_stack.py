@@ -361,3 +361,29 @@ def test_bad_values_are_refused_by_name_before_anything_is_written(tmp_path):
     r = subprocess.run([str(BIN / "bag_recorder"), "--out", str(existing)], capture_output=True, text=True, timeout=30)
     assert r.returncode != 0 and "never overwritten" in r.stderr, r.stderr
     assert [p.name for p in existing.iterdir()] == ["keep.txt"] and (existing / "keep.txt").read_text() == "data"
+
+
+def test_ros_args_namespace_remap_and_parameter_override(stack, node):
+    """Standard --ros-args: a namespaced simulator and controller (two robots could share
+    the domain), a remapped /cmd_vel, and a -p override of a parameter."""
+    ns = ("--ros-args", "-r", "__ns:=/robot1")
+    stack.start("sim_node", *ns, "-p", "terrain:=waves")
+    stack.start("controller", "--manifest", MANIFEST, "--policy", "flat", *ns, "-r", "cmd_vel:=/teleop/cmd_vel")
+
+    def there():
+        types = dict(node.get_topic_names_and_types())
+        return (types.get("/robot1/joint_states") == ["sensor_msgs/msg/JointState"]
+                and types.get("/robot1/joint_targets") == ["locomotion_msgs/msg/JointTargets"]
+                and "/teleop/cmd_vel" in types)
+
+    wait_until(there, 30, "/robot1/joint_states, /robot1/joint_targets and /teleop/cmd_vel", node)
+    types = dict(node.get_topic_names_and_types())
+    assert "/clock" in types, "/clock stays global"
+    # (ros2-client's endpoints carry no node name for rclpy, so the nodes are checked apart.)
+    wait_until(lambda: {("controller", "/robot1"), ("sim_node", "/robot1")} <= set(node.get_node_names_and_namespaces()), 30,
+               "controller and sim_node in /robot1", node)
+    wait_until(lambda: "40 m patch of waves" in stack.log("sim_node"), 30, "the -p terrain:=waves override")
+    r = subprocess.run([str(BIN / "sim_node"), "--ros-args", "--enclave", "/x"], capture_output=True, text=True, timeout=30)
+    assert r.returncode != 0 and "'--enclave' is not supported" in r.stderr, r.stderr
+    r = subprocess.run([str(BIN / "sim_node"), "--ros-args", "-p", "mdoe:=lockstep"], capture_output=True, text=True, timeout=30)
+    assert r.returncode != 0 and "mdoe" in r.stderr, r.stderr

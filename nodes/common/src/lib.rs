@@ -6,6 +6,8 @@
 //! - [`qos`]: explicit QoS presets (ros2-client's defaults differ from rclpy's).
 //! - [`RosNode`]: a node with typed publishers and subscriptions by message type.
 //! - [`params`]: parameters from a YAML file (ROS 2 `ros__parameters` layout or flat).
+//! - [`ros_args`]: the standard `--ros-args` (`-r` remaps, `__ns`, `__node`, `-p`,
+//!   `--params-file`) that every node takes after its own arguments.
 //! - [`log`]: one-line logs prefixed with the node name.
 
 use std::path::Path;
@@ -65,10 +67,15 @@ pub struct RosNode {
 }
 
 impl RosNode {
+    /// A node named `name` (or `__node:=` from `--ros-args`) in the namespace of
+    /// `__ns:=` (default `/`).
     pub fn new(name: &str) -> RosResult<Self> {
         let ctx = context()?;
+        let args = ros_args::current();
+        let name = args.node_name.clone().unwrap_or_else(|| name.to_string());
+        let ns = args.namespace.clone().unwrap_or_else(|| "/".into());
         let node = ctx
-            .new_node(NodeName::new("/", name).map_err(|e| format!("{e:?}"))?, NodeOptions::new().enable_rosout(true))
+            .new_node(NodeName::new(&ns, &name).map_err(|e| format!("node {ns} {name}: {e:?}"))?, NodeOptions::new().enable_rosout(true))
             .map_err(|e| format!("cannot create node {name}: {e:?}"))?;
         // No Spinner: ros2-client's spinner subscribes /clock as
         // builtin_interfaces/msg/Time, which puts a second, wrong type on /clock
@@ -80,6 +87,7 @@ impl RosNode {
     fn topic<M: RosMessage>(&mut self, topic: &str, qos: &QosProfile) -> RosResult<ros2_client::dds::rustdds::Topic> {
         let mut parts = M::TYPE_NAME.split("/msg/");
         let (pkg, ty) = (parts.next().unwrap_or_default(), parts.next().unwrap_or_default());
+        let topic = &ros_args::current().resolve(&self.name, topic);
         let name = Name::parse(topic).map_err(|e| format!("bad topic name {topic}: {e:?}"))?;
         self.node.create_topic(&name, MessageTypeName::new(pkg, ty), qos).map_err(|e| format!("cannot create topic {topic}: {e:?}"))
     }
@@ -92,6 +100,181 @@ impl RosNode {
     pub fn subscription<M: RosMessage + DeserializeOwned + 'static>(&mut self, topic: &str, qos: QosProfile) -> RosResult<Subscription<M>> {
         let t = self.topic::<M>(topic, &qos)?;
         self.node.create_subscription(&t, Some(qos)).map_err(|e| format!("cannot subscribe {topic}: {e:?}"))
+    }
+}
+
+pub mod ros_args {
+    //! `--ros-args` as ROS 2 nodes take them, after the node's own arguments:
+    //!
+    //! ```text
+    //! sim_node --terrain waves --ros-args -r __ns:=/robot1 -r cmd_vel:=/teleop/cmd_vel -p seed:=3
+    //! ```
+    //!
+    //! - `-r/--remap FROM:=TO` (also `NODE:FROM:=TO`, applied only in that node): topic
+    //!   remapping. `__ns:=/NS` puts the node and its topics in a namespace, `__node:=NAME`
+    //!   renames it.
+    //! - `-p/--param NAME:=VALUE` (VALUE in YAML) overrides a parameter, after the files.
+    //! - `--params-file FILE`: a parameter file (as `--params FILE`).
+    //! - `--log-level ...` and `--enable-rosout-logs`/`--disable-rosout-logs` are accepted
+    //!   and ignored (logs go to stderr); anything else is an error naming it.
+    //!
+    //! The stack's topic names are resolved in the node's namespace as relative names (the
+    //! stack writes them with a leading `/`): under `__ns:=/robot1`, `/cmd_vel` is
+    //! `/robot1/cmd_vel`, so two robots share a domain. `/clock` stays global, as in ROS.
+    use super::RosResult;
+    use std::path::PathBuf;
+    use std::sync::OnceLock;
+
+    #[derive(Clone, Debug, Default, PartialEq)]
+    pub struct RosArgs {
+        /// (node or None for all, from, to), in order.
+        pub remaps: Vec<(Option<String>, String, String)>,
+        pub namespace: Option<String>,
+        pub node_name: Option<String>,
+        /// `-p` overrides, in order: (name, YAML value).
+        pub params: Vec<(String, String)>,
+        pub params_files: Vec<PathBuf>,
+    }
+
+    static CURRENT: OnceLock<RosArgs> = OnceLock::new();
+
+    /// The `--ros-args` of this process ([`init`]; empty if it was not called).
+    pub fn current() -> &'static RosArgs {
+        CURRENT.get_or_init(RosArgs::default)
+    }
+
+    /// Split this process's arguments: returns the node's own (for clap) and keeps the
+    /// ROS ones for [`current`]. Call once, first thing in `main`.
+    pub fn init() -> RosResult<Vec<String>> {
+        let (own, ros) = split(std::env::args())?;
+        CURRENT.set(ros).map_err(|_| "ros_args::init called twice".to_string())?;
+        Ok(own)
+    }
+
+    fn pair(flag: &str, v: Option<String>) -> RosResult<(String, String)> {
+        let v = v.ok_or_else(|| format!("--ros-args: {flag} needs NAME:=VALUE"))?;
+        let (a, b) = v.split_once(":=").ok_or_else(|| format!("--ros-args: {flag} '{v}' is not NAME:=VALUE"))?;
+        if a.is_empty() || b.is_empty() {
+            return Err(format!("--ros-args: {flag} '{v}' has an empty side"));
+        }
+        Ok((a.to_string(), b.to_string()))
+    }
+
+    /// Split `argv` at `--ros-args` (up to a `--` or the end; several blocks allowed).
+    pub fn split(argv: impl IntoIterator<Item = String>) -> RosResult<(Vec<String>, RosArgs)> {
+        let mut own = Vec::new();
+        let mut ros = RosArgs::default();
+        let mut it = argv.into_iter();
+        while let Some(a) = it.next() {
+            if a != "--ros-args" {
+                own.push(a);
+                continue;
+            }
+            while let Some(f) = it.next() {
+                match f.as_str() {
+                    "--" => break,
+                    "--ros-args" => {}
+                    "-r" | "--remap" => {
+                        let (from, to) = pair(&f, it.next())?;
+                        match from.as_str() {
+                            "__ns" => {
+                                if !to.starts_with('/') {
+                                    return Err(format!("--ros-args: __ns:={to} must be absolute (start with /)"));
+                                }
+                                ros.namespace = Some(to.trim_end_matches('/').to_string()).filter(|n| !n.is_empty()).or(Some("/".into()));
+                            }
+                            "__node" | "__name" => ros.node_name = Some(to),
+                            _ => match from.split_once(':') {
+                                Some((node, from)) if !from.starts_with('=') => ros.remaps.push((Some(node.into()), from.into(), to)),
+                                _ => ros.remaps.push((None, from, to)),
+                            },
+                        }
+                    }
+                    "-p" | "--param" => ros.params.push(pair(&f, it.next())?),
+                    "--params-file" => {
+                        ros.params_files.push(it.next().ok_or("--ros-args: --params-file needs a FILE")?.into());
+                    }
+                    "--log-level" => {
+                        it.next().ok_or("--ros-args: --log-level needs a level")?;
+                    }
+                    "--enable-rosout-logs" | "--disable-rosout-logs" | "--enable-stdout-logs" | "--disable-stdout-logs" => {}
+                    other => {
+                        return Err(format!(
+                            "--ros-args: '{other}' is not supported (supported: -r/--remap, -p/--param, --params-file, --log-level)"
+                        ))
+                    }
+                }
+            }
+        }
+        Ok((own, ros))
+    }
+
+    impl RosArgs {
+        /// The topic name node `node` uses for `topic` as the stack writes it: remapped
+        /// (a remap names the topic with or without its leading `/`), then put in the
+        /// namespace unless the remap target is absolute or the topic is `/clock`.
+        pub fn resolve(&self, node: &str, topic: &str) -> String {
+            let bare = topic.trim_start_matches('/');
+            let remap = self
+                .remaps
+                .iter()
+                .rev()
+                .find(|(n, from, _)| n.as_deref().is_none_or(|n| n == node) && (from == topic || from.trim_start_matches('/') == bare));
+            let (name, absolute) = match remap {
+                Some((_, _, to)) if to.starts_with('/') => (to.clone(), true),
+                Some((_, _, to)) => (to.clone(), false),
+                None if topic == "/clock" => (topic.to_string(), true),
+                None => (bare.to_string(), false),
+            };
+            if absolute {
+                return name;
+            }
+            match self.namespace.as_deref() {
+                None | Some("/") => format!("/{name}"),
+                Some(ns) => format!("{ns}/{name}"),
+            }
+        }
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+
+        fn args(s: &str) -> Vec<String> {
+            s.split_whitespace().map(String::from).collect()
+        }
+
+        #[test]
+        fn ros_args_are_split_off_and_parsed() {
+            let (own, r) = split(args(
+                "sim_node --terrain waves --ros-args -r __ns:=/robot1 -r cmd_vel:=/teleop/cmd_vel -r controller:odom:=est                  -p seed:=3 --params-file a.yaml --log-level debug -- --seed 4",
+            ))
+            .unwrap();
+            assert_eq!(own, args("sim_node --terrain waves --seed 4"));
+            assert_eq!(r.namespace.as_deref(), Some("/robot1"));
+            assert_eq!(r.params, vec![("seed".to_string(), "3".to_string())]);
+            assert_eq!(r.params_files, vec![PathBuf::from("a.yaml")]);
+            assert_eq!(r.resolve("sim_node", "/joint_states"), "/robot1/joint_states");
+            assert_eq!(r.resolve("sim_node", "/cmd_vel"), "/teleop/cmd_vel", "an absolute target leaves the namespace");
+            assert_eq!(r.resolve("sim_node", "/clock"), "/clock", "/clock is global");
+            assert_eq!(r.resolve("controller", "/odom"), "/robot1/est", "a node-scoped remap, relative target");
+            assert_eq!(r.resolve("sim_node", "/odom"), "/robot1/odom", "another node's remap does not apply");
+            assert_eq!(RosArgs::default().resolve("x", "/cmd_vel"), "/cmd_vel", "no --ros-args: the names as written");
+        }
+
+        #[test]
+        fn bad_ros_args_are_named() {
+            for (argv, want) in [
+                ("n --ros-args -r cmd_vel", "NAME:=VALUE"),
+                ("n --ros-args -r __ns:=robot1", "absolute"),
+                ("n --ros-args -p", "needs NAME:=VALUE"),
+                ("n --ros-args -p :=3", "empty side"),
+                ("n --ros-args --enclave /x", "'--enclave' is not supported"),
+            ] {
+                let e = split(args(argv)).unwrap_err();
+                assert!(e.contains(want), "{argv}: {e}");
+            }
+        }
     }
 }
 
@@ -139,18 +322,44 @@ pub mod params {
     /// overrides them key by key. A file without `ros__parameters` sections is a flat
     /// mapping for this node. In the node's own section (or a flat file) an unknown key
     /// is an error: a typo must not pass silently.
+    ///
+    /// `--ros-args` add to this: its `--params-file`s are read after `path`, and its
+    /// `-p NAME:=VALUE` overrides come last (an unknown name is an error).
     pub fn load<T: DeserializeOwned + Serialize + Default>(path: Option<&Path>, node: &str) -> RosResult<T> {
-        let Some(path) = path else {
-            return Ok(T::default());
-        };
-        let text = std::fs::read_to_string(path).map_err(|e| format!("parameter file {}: {e}", path.display()))?;
-        let doc: serde_yaml::Value =
-            serde_yaml::from_str(&text).map_err(|e| format!("parameter file {}: not YAML: {e}", path.display()))?;
-        merged::<T>(&doc, node).map_err(|e| format!("parameter file {}: {e}", path.display()))
+        use serde_yaml::{Mapping, Value};
+        let args = crate::ros_args::current();
+        let mut params = serde_yaml::to_value(T::default()).map_err(|e| e.to_string())?;
+        for path in path.into_iter().chain(args.params_files.iter().map(|p| p.as_path())) {
+            let text = std::fs::read_to_string(path).map_err(|e| format!("parameter file {}: {e}", path.display()))?;
+            let doc: Value = serde_yaml::from_str(&text).map_err(|e| format!("parameter file {}: not YAML: {e}", path.display()))?;
+            let section = section_of::<T>(&doc, node).map_err(|e| format!("parameter file {}: {e}", path.display()))?;
+            // Validate the file alone, so an error names it.
+            serde_yaml::from_value::<T>(Value::Mapping(section.clone())).map_err(|e| format!("parameter file {}: {e}", path.display()))?;
+            if let Value::Mapping(m) = &mut params {
+                m.extend(section);
+            }
+        }
+        if !args.params.is_empty() {
+            let mut over = Mapping::new();
+            for (k, v) in &args.params {
+                let v: Value = serde_yaml::from_str(v).map_err(|e| format!("--ros-args -p {k}:={v}: not a YAML value: {e}"))?;
+                over.insert(Value::String(k.clone()), v);
+            }
+            serde_yaml::from_value::<T>(Value::Mapping(over.clone())).map_err(|e| format!("--ros-args -p: {e}"))?;
+            if let Value::Mapping(m) = &mut params {
+                m.extend(over);
+            }
+        }
+        serde_yaml::from_value(params).map_err(|e| e.to_string())
     }
 
     /// The parameters of `node` in a parsed parameter file (see [`load`]).
     pub fn merged<T: DeserializeOwned + Serialize + Default>(doc: &serde_yaml::Value, node: &str) -> RosResult<T> {
+        serde_yaml::from_value(serde_yaml::Value::Mapping(section_of::<T>(doc, node)?)).map_err(|e| e.to_string())
+    }
+
+    /// The keys a file sets for `node`: `/**` (keys of `T` only), then its own section.
+    fn section_of<T: Serialize + Default>(doc: &serde_yaml::Value, node: &str) -> RosResult<serde_yaml::Mapping> {
         use serde_yaml::{Mapping, Value};
         let section = |k: &str| doc.get(k).and_then(|v| v.get("ros__parameters"));
         let ros_layout = doc.as_mapping().is_some_and(|m| m.values().any(|v| v.get("ros__parameters").is_some()));
@@ -176,7 +385,7 @@ pub mod params {
         } else if !doc.is_null() {
             take(doc, false, &mut params)?;
         }
-        serde_yaml::from_value(Value::Mapping(params)).map_err(|e| e.to_string())
+        Ok(params)
     }
 
     #[cfg(test)]

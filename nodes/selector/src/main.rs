@@ -47,7 +47,7 @@ fn main() {
 }
 
 fn run() -> Result<(), String> {
-    let cli = Cli::parse();
+    let cli = Cli::parse_from(loco_ros::ros_args::init()?);
     let mut p: Params = loco_ros::params::load(cli.params.as_deref(), NODE)?;
     if let Some(mf) = cli.manifest {
         p.manifest = mf.display().to_string();

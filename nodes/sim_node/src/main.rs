@@ -189,7 +189,7 @@ fn publish_state(p: &Pubs, env: &SimEnv, step: u64, prev_vel_world: [f32; 3], li
 }
 
 fn run() -> Result<(), String> {
-    let cli = Cli::parse();
+    let cli = Cli::parse_from(loco_ros::ros_args::init()?);
     let mut p: Params = loco_ros::params::load(cli.params.as_deref(), NODE)?;
     if let Some(mode) = cli.mode {
         p.mode = mode;

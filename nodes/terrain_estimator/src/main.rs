@@ -66,7 +66,7 @@ fn main() {
 }
 
 fn run() -> Result<(), String> {
-    let cli = Cli::parse();
+    let cli = Cli::parse_from(loco_ros::ros_args::init()?);
     let mut p: Params = loco_ros::params::load(cli.params.as_deref(), NODE)?;
     if let Some(mode) = cli.mode {
         p.mode = mode;

@@ -64,7 +64,13 @@ fn publish<M: m::RosMessage + Serialize + DeserializeOwned + Default + Clone + s
 }
 
 fn main() {
-    let c = Cli::parse();
+    let c = match loco_ros::ros_args::init() {
+        Ok(args) => Cli::parse_from(args),
+        Err(e) => {
+            eprintln!("loco_pub: {e}");
+            std::process::exit(2);
+        }
+    };
     // 1 / rate is a sleep: 0, negative or NaN panicked in Duration::from_secs_f64.
     let rate_ok = c.rate.is_finite() && c.rate > 0.0 && c.rate <= 10_000.0;
     if !(rate_ok && c.wait.is_finite() && c.wait >= 0.0) {
