@@ -4,15 +4,19 @@
 # Usage: launch_scripts/run_stack.sh [--lockstep] [--record DIR] [--policy NAME]
 #                                    [--manifest FILE] [--track FILE] [--terrain CLASS]
 #                                    [--seed N] [--wait-for-command] [--params YAML]
+#                                    [--respawn [MAX]]
 # Realtime by default. Every log line is prefixed with its node's name. Ctrl-C or
-# SIGTERM stops every node; if one node dies, the others are stopped too.
+# SIGTERM stops every node: SIGINT, then SIGTERM after 3 s, then SIGKILL after 2 s more
+# (a hung node never hangs the launcher); the bag recorder is stopped last, after the
+# publishers, so the tail of a run is recorded. If one node dies the others are stopped,
+# unless --respawn: then a dead node is restarted (at most MAX times each, default 5).
 # Honours ROS_DOMAIN_ID. Builds the nodes first unless LOCO_NO_BUILD=1.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
 
 mode=realtime record="" policy="" manifest="policies/manifest.toml" track="" terrain="" seed="" wait_cmd=""
-params="launch_scripts/params/stack.yaml"
+params="launch_scripts/params/stack.yaml" respawn=0
 while [ $# -gt 0 ]; do
   case "$1" in
     --lockstep) mode=lockstep ;;
@@ -25,7 +29,10 @@ while [ $# -gt 0 ]; do
     --seed) seed="$2"; shift ;;
     --wait-for-command) wait_cmd=1 ;;
     --params) params="$2"; shift ;;
-    -h|--help) sed -n '2,10p' "$0"; exit 0 ;;
+    --respawn)
+      respawn=5
+      if [[ "${2:-}" =~ ^[0-9]+$ ]]; then respawn="$2"; shift; fi ;;
+    -h|--help) sed -n '2,14p' "$0"; exit 0 ;;
     *) echo "run_stack.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
   shift
@@ -40,17 +47,42 @@ export LOCO_LOG_PREFIXED=1
 
 pids=()
 names=()
+declare -A cmd restarts
+launch() { # index: (re)start node i from its recorded command
+  local i="$1" name="${names[$1]}"
+  # exec: the pid is the node itself (signals reach it, not a subshell around it).
+  eval "exec ${cmd[$name]}" > >(sed -u "s/^/$(printf '%-17s' "$name")| /") 2>&1 &
+  pids[$i]=$!
+}
 start() { # name, command...
   local name="$1"; shift
-  "$@" > >(sed -u "s/^/$(printf '%-17s' "$name")| /") 2>&1 &
-  pids+=($!)
+  cmd[$name]=$(printf '%q ' "$@")
+  restarts[$name]=0
   names+=("$name")
+  launch $((${#names[@]} - 1))
+}
+alive_any() { for p; do kill -0 "$p" 2>/dev/null && return 0; done; return 1; }
+stop_group() { # pids: SIGINT, SIGTERM after 3 s, SIGKILL after 2 s more
+  [ $# -gt 0 ] || return 0
+  kill -INT "$@" 2>/dev/null || true
+  for _ in $(seq 30); do alive_any "$@" || return 0; sleep 0.1; done
+  kill -TERM "$@" 2>/dev/null || true
+  for _ in $(seq 20); do alive_any "$@" || return 0; sleep 0.1; done
+  for p; do
+    if kill -0 "$p" 2>/dev/null; then
+      for i in "${!pids[@]}"; do [ "${pids[$i]}" = "$p" ] && echo "run_stack.sh: ${names[$i]} did not stop; killing it" >&2; done
+      kill -KILL "$p" 2>/dev/null || true
+    fi
+  done
 }
 stop_all() {
   trap - INT TERM
-  for p in "${pids[@]}"; do kill -INT "$p" 2>/dev/null || true; done
-  sleep 0.5
-  for p in "${pids[@]}"; do kill -TERM "$p" 2>/dev/null || true; done
+  local publishers=() recorder=()
+  for i in "${!pids[@]}"; do
+    if [ "${names[$i]}" = bag_recorder ]; then recorder+=("${pids[$i]}"); else publishers+=("${pids[$i]}"); fi
+  done
+  stop_group "${publishers[@]}"
+  stop_group "${recorder[@]}"
   wait 2>/dev/null || true
 }
 trap 'echo "run_stack.sh: stopping"; stop_all; exit 0' INT TERM
@@ -70,13 +102,27 @@ start terrain_estimator "$bin/terrain_estimator" --params "$params"
 start sim_node "$bin/sim_node" "${sim_args[@]}"
 echo "run_stack.sh: ${#pids[@]} nodes up (mode $mode, ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-0}); drive it with /cmd_vel, Ctrl-C to stop"
 
-# One node exiting stops the stack.
-set +e
-wait -n "${pids[@]}"
-rc=$?
-set -e
-for i in "${!pids[@]}"; do
-  if ! kill -0 "${pids[$i]}" 2>/dev/null; then echo "run_stack.sh: ${names[$i]} exited (status $rc); stopping the stack" >&2; fi
+# One node exiting stops the stack, unless --respawn restarts it.
+while true; do
+  set +e
+  wait -n "${pids[@]}"
+  rc=$?
+  set -e
+  stop=0
+  for i in "${!pids[@]}"; do
+    kill -0 "${pids[$i]}" 2>/dev/null && continue
+    name="${names[$i]}"
+    if [ "$respawn" -gt 0 ] && [ "${restarts[$name]}" -lt "$respawn" ]; then
+      restarts[$name]=$((restarts[$name] + 1))
+      echo "run_stack.sh: $name exited (status $rc); respawning it ($((restarts[$name])) of $respawn)" >&2
+      launch "$i"
+    else
+      [ "$respawn" -gt 0 ] && echo "run_stack.sh: $name exited (status $rc) and was respawned $respawn times already" >&2
+      echo "run_stack.sh: $name exited (status $rc); stopping the stack" >&2
+      stop=1
+    fi
+  done
+  [ "$stop" = 1 ] && break
 done
 stop_all
 exit "$rc"

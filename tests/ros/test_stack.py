@@ -387,3 +387,38 @@ def test_ros_args_namespace_remap_and_parameter_override(stack, node):
     assert r.returncode != 0 and "'--enclave' is not supported" in r.stderr, r.stderr
     r = subprocess.run([str(BIN / "sim_node"), "--ros-args", "-p", "mdoe:=lockstep"], capture_output=True, text=True, timeout=30)
     assert r.returncode != 0 and "mdoe" in r.stderr, r.stderr
+
+
+def test_run_stack_respawns_a_dead_node_and_never_hangs_on_a_stuck_one(tmp_path, node):
+    import os
+    import signal
+    out = tmp_path / "run_stack.log"
+    env = dict(os.environ, LOCO_NO_BUILD="1")
+    with open(out, "w") as log:
+        p = subprocess.Popen([str(ROOT / "launch_scripts" / "run_stack.sh"), "--respawn", "2", "--terrain", "flat"],
+                             stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, env=env, start_new_session=True)
+    text = lambda: out.read_text()
+    loads = lambda: sum(1 for line in text().splitlines() if line.startswith("controller") and "| policies:" in line)
+    pid_of = lambda name: int(subprocess.run(["pgrep", "-n", "-f", f"target/release/{name} "], capture_output=True,
+                                             text=True).stdout.split()[0])
+    try:
+        odom = OdomWatch(node)
+        wait_until(lambda: odom.last is not None and loads() == 1, 60, "the stack up", node)
+        os.kill(pid_of("controller"), signal.SIGKILL)
+        wait_until(lambda: "controller exited" in text() and "respawning it (1 of 2)" in text(), 15, "the respawn line", node)
+        wait_until(lambda: loads() == 2, 30, "the respawned controller to load its policies", node)
+        assert p.poll() is None, "the stack stays up"
+        # A node that cannot handle signals (stopped) is killed, the launcher does not hang.
+        selector = pid_of("selector")
+        os.kill(selector, signal.SIGSTOP)
+        t0 = time.time()
+        p.send_signal(signal.SIGINT)
+        p.wait(timeout=20)
+        assert time.time() - t0 < 12, f"stopping took {time.time() - t0:.1f} s"
+        assert "selector did not stop; killing it" in text(), text()[-2000:]
+        left = subprocess.run(["pgrep", "-f", "target/release/(sim_node|controller|selector|terrain_estimator) "],
+                              capture_output=True, text=True).stdout.split()
+        assert not left, f"nodes left running: {left}"
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
