@@ -422,3 +422,19 @@ def test_run_stack_respawns_a_dead_node_and_never_hangs_on_a_stuck_one(tmp_path,
     finally:
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
+
+
+def test_node_logs_reach_rosout_with_their_severity(stack, node):
+    from rcl_interfaces.msg import Log
+    got = []
+    q = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    node.create_subscription(Log, "/rosout", got.append, q)
+    stack.full()
+    wait_until(lambda: any(m.name == "controller" and "policies:" in m.msg for m in got), 30, "the controller's start line on /rosout", node)
+    pub = cmd_pub(node)
+    drive(node, pub, float("nan"), 0.5)
+    wait_until(lambda: any(m.name == "controller" and "refused /cmd_vel" in m.msg and m.level == Log.WARN for m in got), 10,
+               "the refusal on /rosout as a warning", node)
+    start = next(m for m in got if m.name == "controller" and "policies:" in m.msg)
+    assert start.level == Log.INFO, start.level
+    assert {m.name for m in got} >= {"controller", "sim_node", "selector"}, {m.name for m in got}

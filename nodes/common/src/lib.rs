@@ -8,7 +8,9 @@
 //! - [`params`]: parameters from a YAML file (ROS 2 `ros__parameters` layout or flat).
 //! - [`ros_args`]: the standard `--ros-args` (`-r` remaps, `__ns`, `__node`, `-p`,
 //!   `--params-file`) that every node takes after its own arguments.
-//! - [`log`]: one-line logs prefixed with the node name.
+//! - [`log`]: one-line logs prefixed with the node name, on stderr and on `/rosout`
+//!   (rcl_interfaces/msg/Log, what `ros2 topic echo /rosout` and rqt_console show);
+//!   warnings of the DDS layer (QoS mismatches, ...) go to stderr too ([`init_dds_log`]).
 
 use std::path::Path;
 use std::time::Duration;
@@ -77,6 +79,8 @@ impl RosNode {
         let node = ctx
             .new_node(NodeName::new(&ns, &name).map_err(|e| format!("node {ns} {name}: {e:?}"))?, NodeOptions::new().enable_rosout(true))
             .map_err(|e| format!("cannot create node {name}: {e:?}"))?;
+        let _ = ROSOUT.set(node.logging_handle());
+        init_dds_log();
         // No Spinner: ros2-client's spinner subscribes /clock as
         // builtin_interfaces/msg/Time, which puts a second, wrong type on /clock
         // (rosgraph_msgs/msg/Clock is ours). The graph entries (node names, topics)
@@ -427,17 +431,64 @@ pub mod params {
     }
 }
 
-/// Log one line to stderr, prefixed with the node name (unless the launcher
-/// prefixes lines itself: `LOCO_LOG_PREFIXED=1`, set by run_stack.sh).
+/// The process's node's `/rosout` writer, once [`RosNode::new`] made it.
+static ROSOUT: std::sync::OnceLock<ros2_client::NodeLoggingHandle> = std::sync::OnceLock::new();
+
+/// The `/rosout` severity of a log line: `fatal: ...` is Fatal; a line that refuses,
+/// rejects, fails, holds the pose or kills something is Warn; anything else Info.
+pub fn severity(line: &str) -> ros2_client::log::LogLevel {
+    use ros2_client::log::LogLevel;
+    let l = line.to_ascii_lowercase();
+    if l.starts_with("fatal") {
+        LogLevel::Fatal
+    } else if ["refused", "rejected", "failed", "hold pose", "stale", "could not", "not loaded", "did not"].iter().any(|w| l.contains(w)) {
+        LogLevel::Warn
+    } else {
+        LogLevel::Info
+    }
+}
+
+/// One log line: stderr (prefixed with the node name unless the launcher prefixes lines
+/// itself, `LOCO_LOG_PREFIXED=1`, set by run_stack.sh), and `/rosout` once the node exists.
+pub fn log_line(node: &str, line: &str, file: &str, line_no: u32) {
+    if std::env::var_os("LOCO_LOG_PREFIXED").is_some() {
+        eprintln!("{line}");
+    } else {
+        eprintln!("[{node}] {line}");
+    }
+    if let Some(h) = ROSOUT.get() {
+        use ros2_client::RosoutRaw;
+        h.rosout_raw(ros2_client::builtin_interfaces::Time::now(), severity(line), h.base_name(), line, file, "", line_no);
+    }
+}
+
+/// Log one line (see [`log_line`]).
 #[macro_export]
 macro_rules! log {
     ($node:expr, $($arg:tt)*) => {
-        if std::env::var_os("LOCO_LOG_PREFIXED").is_some() {
-            eprintln!("{}", format!($($arg)*))
-        } else {
-            eprintln!("[{}] {}", $node, format!($($arg)*))
-        }
+        $crate::log_line($node, &format!($($arg)*), file!(), line!())
     };
+}
+
+/// A `log` backend for the DDS layer (RustDDS, ros2-client): its warnings and errors
+/// (a QoS mismatch, a dropped sample) on stderr; without one they are lost.
+pub fn init_dds_log() {
+    struct DdsLog;
+    impl log::Log for DdsLog {
+        fn enabled(&self, m: &log::Metadata) -> bool {
+            m.level() <= log::Level::Warn
+        }
+        fn log(&self, r: &log::Record) {
+            if self.enabled(r.metadata()) {
+                eprintln!("dds {} ({}): {}", r.level().as_str().to_ascii_lowercase(), r.target(), r.args());
+            }
+        }
+        fn flush(&self) {}
+    }
+    static LOGGER: DdsLog = DdsLog;
+    if log::set_logger(&LOGGER).is_ok() {
+        log::set_max_level(log::LevelFilter::Warn);
+    }
 }
 
 /// Sleep helper for poll loops.
