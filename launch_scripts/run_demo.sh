@@ -6,6 +6,11 @@ set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
 speed="${1:-1.0}"
+# DDS on this machine only, for the nodes and for the rclpy driver alike, unless the
+# caller opted in to the network (ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET).
+if [ -z "${ROS_AUTOMATIC_DISCOVERY_RANGE:-}" ] && [ -z "${ROS_LOCALHOST_ONLY:-}" ]; then
+  export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+fi
 launch_scripts/setup_venv.sh
 cargo build --release -q -p sim_node -p terrain_estimator -p selector -p controller -p bag_recorder -p loco-eval
 mkdir -p runs

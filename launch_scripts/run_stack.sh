@@ -10,7 +10,10 @@
 # (a hung node never hangs the launcher); the bag recorder is stopped last, after the
 # publishers, so the tail of a run is recorded. If one node dies the others are stopped,
 # unless --respawn: then a dead node is restarted (at most MAX times each, default 5).
-# Honours ROS_DOMAIN_ID. Builds the nodes first unless LOCO_NO_BUILD=1.
+# Honours ROS_DOMAIN_ID. DDS stays on this machine unless you opt in to the network:
+# ROS_AUTOMATIC_DISCOVERY_RANGE defaults to LOCALHOST here (where neither it nor
+# ROS_LOCALHOST_ONLY is set); ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET reaches other machines.
+# Builds the nodes first unless LOCO_NO_BUILD=1.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
@@ -44,6 +47,9 @@ if [ -z "${LOCO_NO_BUILD:-}" ]; then
 fi
 bin="$root/target/release"
 export LOCO_LOG_PREFIXED=1
+if [ -z "${ROS_AUTOMATIC_DISCOVERY_RANGE:-}" ] && [ -z "${ROS_LOCALHOST_ONLY:-}" ]; then
+  export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+fi
 
 pids=()
 names=()
@@ -100,7 +106,7 @@ start controller "$bin/controller" "${ctl_args[@]}"
 start selector "$bin/selector" --params "$params" --manifest "$manifest"
 start terrain_estimator "$bin/terrain_estimator" --params "$params"
 start sim_node "$bin/sim_node" "${sim_args[@]}"
-echo "run_stack.sh: ${#pids[@]} nodes up (mode $mode, ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-0}); drive it with /cmd_vel, Ctrl-C to stop"
+echo "run_stack.sh: ${#pids[@]} nodes up (mode $mode, ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-0}, discovery ${ROS_AUTOMATIC_DISCOVERY_RANGE:-ROS_LOCALHOST_ONLY=${ROS_LOCALHOST_ONLY}}); drive it with /cmd_vel, Ctrl-C to stop"
 
 # One node exiting stops the stack, unless --respawn restarts it.
 while true; do

@@ -11,5 +11,7 @@ ip netns add "$ns"
 trap 'ip netns del "$ns" 2>/dev/null || true' EXIT
 ip netns exec "$ns" ip link set lo up
 domain=$(( ($$ % 200) + 20 ))
-ip netns exec "$ns" env ROS_DOMAIN_ID="$domain" RMW_IMPLEMENTATION=rmw_fastrtps_cpp \
+# And every participant (Fast DDS in rclpy, RustDDS in the nodes) localhost-only, as the
+# launchers run by default: the harness checks that mode interoperates.
+ip netns exec "$ns" env ROS_DOMAIN_ID="$domain" RMW_IMPLEMENTATION=rmw_fastrtps_cpp ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
   "$root/.venv/bin/python" -m pytest -q tests/ros "$@"

@@ -124,14 +124,15 @@ def test_sim_reset_restarts_the_episode_in_the_simulator_and_the_controller(stac
     x0 = odom.x()
     drive(node, pub, 0.8, 3.0)
     assert odom.x() - x0 > 0.8, "the robot must have walked away from the spawn before the reset"
+    # Let the watchdog zero the command first, so the robot stands after the reset.
+    wait_until(lambda: "no /cmd_vel for 0.5 s: zero command" in stack.log("controller"), 10, "the watchdog", node)
     reset = node.create_publisher(String, "/sim/reset", 10)
     wait_until(lambda: reset.get_subscription_count() >= 2, 30, "sim_node and the controller on /sim/reset", node)
     reset.publish(String(data="3"))
     wait_until(lambda: "reset at step" in stack.log("sim_node"), 10, "the simulator's reset line", node)
     wait_until(lambda: "/sim/reset ('3'): observation history and previous action reset" in stack.log("controller"), 10,
                "the controller's reset line", node)
-    spin_for(node, 0.5)
-    assert abs(odom.x() - x0) < 0.5, f"after the reset the robot is back at the spawn (x {odom.x():.2f}, spawn {x0:.2f})"
+    wait_until(lambda: abs(odom.x() - x0) < 0.3, 5, f"the robot back at the spawn x {x0:.2f} after the reset", node)
     drive(node, pub, 0.8, 2.0)
     assert odom.upright() and odom.x() - x0 > 0.4, "it walks again after the reset"
 
@@ -165,10 +166,13 @@ def test_wrong_length_messages_are_rejected_without_a_crash(stack, node):
     bad.name = [f"j{i}" for i in range(11)]
     bad.position = [0.0] * 11
     bad.velocity = [0.0] * 11
-    for _ in range(5):
+    # The controller takes sensor data best effort (SensorDataQoS): samples sent before
+    # its side of the match completes are not resent, so publish at a rate, as a driver does.
+    t0 = time.time()
+    while "rejected /joint_states" not in stack.log("controller") and time.time() - t0 < 10:
         js_pub.publish(bad)
         spin_for(node, 0.05)
-    wait_until(lambda: "rejected /joint_states" in stack.log("controller"), 10, "the controller's rejection line")
+    assert "rejected /joint_states" in stack.log("controller"), "the controller's rejection line"
     # JointTargets with 11 positions, published like `ros2 topic pub` would.
     r = subprocess.run(
         [str(BIN / "loco_pub"), "/joint_targets", "JointTargets", json.dumps({"position": [0.0] * 11, "step": 1}), "--count", "3"],
@@ -438,3 +442,30 @@ def test_node_logs_reach_rosout_with_their_severity(stack, node):
     start = next(m for m in got if m.name == "controller" and "policies:" in m.msg)
     assert start.level == Log.INFO, start.level
     assert {m.name for m in got} >= {"controller", "sim_node", "selector"}, {m.name for m in got}
+
+
+def test_a_best_effort_sensor_driver_is_answered(stack, node):
+    """A driver publishing /joint_states, /imu and /odom best effort (SensorDataQoS, what
+    hardware drivers do) matches the controller's subscriptions and gets answers."""
+    from sensor_msgs.msg import Imu
+    stack.start("controller", "--manifest", MANIFEST, "--policy", "flat")
+    q = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+    pubs = {"js": node.create_publisher(JointState, "/joint_states", q), "imu": node.create_publisher(Imu, "/imu", q),
+            "odom": node.create_publisher(Odometry, "/odom", q)}
+    wait_until(lambda: all(p.get_subscription_count() > 0 for p in pubs.values()), 30, "the controller to match best effort", node)
+    names = ["LF_HAA", "LF_HFE", "LF_KFE", "RF_HAA", "RF_HFE", "RF_KFE", "LH_HAA", "LH_HFE", "LH_KFE", "RH_HAA", "RH_HFE", "RH_KFE"]
+    pose = [0.0, 0.4, -0.8, 0.0, 0.4, -0.8, 0.0, -0.4, 0.8, 0.0, -0.4, 0.8]
+    for k in range(1, 200):
+        sec, ns = divmod(k * 20_000_000, 1_000_000_000)
+        js, imu, od = JointState(), Imu(), Odometry()
+        for m in (js, imu, od):
+            m.header.stamp.sec, m.header.stamp.nanosec = sec, ns
+        js.name, js.position, js.velocity = names, pose, [0.0] * 12
+        imu.orientation.w = 1.0
+        pubs["js"].publish(js)
+        pubs["imu"].publish(imu)
+        pubs["odom"].publish(od)
+        spin_for(node, 0.02)
+    wait_until(lambda: "stats:" in stack.log("controller"), 10, "the controller answering the driver's steps", node)
+    line = next(l for l in stack.log("controller").splitlines() if "stats:" in l)
+    assert int(line.split("stats:")[1].split()[0]) > 20, line

@@ -16,7 +16,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use locomotion_msgs::RosMessage;
-use ros2_client::{Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions};
+use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions};
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 
@@ -35,9 +35,67 @@ pub fn domain_id() -> RosResult<u16> {
     }
 }
 
+/// How far DDS discovery reaches: ROS 2's `ROS_AUTOMATIC_DISCOVERY_RANGE`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DiscoveryRange {
+    /// This machine only (loopback): `LOCALHOST`, the deprecated `ROS_LOCALHOST_ONLY=1`,
+    /// and `OFF` (the closest this stack has; it runs one process per node).
+    Localhost,
+    /// Every interface (`SUBNET`, `SYSTEM_DEFAULT`, unset: ROS 2's default).
+    Subnet,
+}
+
+/// The discovery range from the two variables ROS 2 reads (values as given; `None`:
+/// unset). `ROS_AUTOMATIC_DISCOVERY_RANGE` wins where both are set.
+pub fn discovery_range_from(range: Option<&str>, localhost_only: Option<&str>) -> RosResult<DiscoveryRange> {
+    match range.map(|r| r.trim().to_ascii_uppercase()).as_deref() {
+        Some("LOCALHOST") | Some("OFF") => return Ok(DiscoveryRange::Localhost),
+        Some("SUBNET") | Some("SYSTEM_DEFAULT") => return Ok(DiscoveryRange::Subnet),
+        Some("") | None => {}
+        Some(other) => return Err(format!("ROS_AUTOMATIC_DISCOVERY_RANGE='{other}': expected LOCALHOST, SUBNET, OFF or SYSTEM_DEFAULT")),
+    }
+    Ok(if localhost_only.map(str::trim) == Some("1") { DiscoveryRange::Localhost } else { DiscoveryRange::Subnet })
+}
+
+/// The discovery range of this process's environment.
+pub fn discovery_range() -> RosResult<DiscoveryRange> {
+    let var = |k: &str| std::env::var(k).ok();
+    discovery_range_from(var("ROS_AUTOMATIC_DISCOVERY_RANGE").as_deref(), var("ROS_LOCALHOST_ONLY").as_deref())
+}
+
+/// A ROS 2 context on `ROS_DOMAIN_ID`, discovering as far as `discovery_range()` says
+/// (ros2-client reads neither variable itself): with `Localhost` the participant uses and
+/// advertises the loopback interface only.
 pub fn context() -> RosResult<Context> {
+    use ros2_client::dds::rustdds::DomainParticipantBuilder;
     let id = domain_id()?;
-    Context::with_options(ContextOptions::new().domain_id(id)).map_err(|e| format!("cannot start DDS on domain {id}: {e:?}"))
+    let range = discovery_range()?;
+    let mut builder = DomainParticipantBuilder::new(id);
+    if range == DiscoveryRange::Localhost {
+        builder = builder.with_only_networks([std::net::IpAddr::V4(std::net::Ipv4Addr::LOCALHOST)]);
+    }
+    let participant = builder.build().map_err(|e| format!("cannot start DDS on domain {id} ({range:?}): {e:?}"))?;
+    Context::from_domain_participant(participant).map_err(|e| format!("cannot start DDS on domain {id}: {e:?}"))
+}
+
+#[cfg(test)]
+mod discovery_tests {
+    use super::*;
+
+    #[test]
+    fn discovery_range_reads_both_ros_variables() {
+        use DiscoveryRange::*;
+        assert_eq!(discovery_range_from(None, None).unwrap(), Subnet, "ROS 2's default");
+        assert_eq!(discovery_range_from(Some("LOCALHOST"), None).unwrap(), Localhost);
+        assert_eq!(discovery_range_from(Some("localhost"), Some("0")).unwrap(), Localhost);
+        assert_eq!(discovery_range_from(Some("OFF"), None).unwrap(), Localhost);
+        assert_eq!(discovery_range_from(Some("SUBNET"), Some("1")).unwrap(), Subnet, "the new variable wins");
+        assert_eq!(discovery_range_from(Some("SYSTEM_DEFAULT"), None).unwrap(), Subnet);
+        assert_eq!(discovery_range_from(None, Some("1")).unwrap(), Localhost, "the deprecated ROS_LOCALHOST_ONLY");
+        assert_eq!(discovery_range_from(Some(""), Some("1")).unwrap(), Localhost);
+        let e = discovery_range_from(Some("LAN"), None).unwrap_err();
+        assert!(e.contains("ROS_AUTOMATIC_DISCOVERY_RANGE='LAN'") && e.contains("LOCALHOST"), "{e}");
+    }
 }
 
 pub mod qos {

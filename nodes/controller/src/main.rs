@@ -157,9 +157,12 @@ fn run() -> Result<(), String> {
     let mut core = ControllerCore::new(cfg, policies, active, ActionMapping::for_model(&model))?;
 
     let mut node = RosNode::new(NODE)?;
-    let js_sub = node.subscription::<m::JointState>("/joint_states", qos::reliable(10))?;
-    let imu_sub = node.subscription::<m::Imu>("/imu", qos::reliable(10))?;
-    let odom_sub = node.subscription::<m::Odometry>("/odom", qos::reliable(10))?;
+    // Sensor data as ROS 2 subscribes it (SensorDataQoS: best effort), which matches
+    // reliable publishers (sim_node) and best-effort drivers alike; a reliable
+    // subscription never matches a best-effort driver.
+    let js_sub = node.subscription::<m::JointState>("/joint_states", qos::best_effort(10))?;
+    let imu_sub = node.subscription::<m::Imu>("/imu", qos::best_effort(10))?;
+    let odom_sub = node.subscription::<m::Odometry>("/odom", qos::best_effort(10))?;
     // Best effort accepts both reliable and best-effort /cmd_vel publishers.
     let cmd_sub = node.subscription::<m::Twist>("/cmd_vel", qos::best_effort(10))?;
     let sel_sub =
