@@ -39,9 +39,12 @@ class Stack:
         self.tmp = tmp_path
         self.procs = {}
 
-    def start(self, name, *args):
-        log = open(self.tmp / f"{name}.log", "w")
-        self.procs[name] = (subprocess.Popen([str(BIN / name), *map(str, args)], stdout=log, stderr=subprocess.STDOUT, cwd=ROOT), log)
+    def start(self, name, *args, key=None):
+        """Start node binary `name`; `key` names the process and its log (default: `name`),
+        so one binary can run twice (two namespaced stacks)."""
+        key = key or name
+        log = open(self.tmp / f"{key}.log", "w")
+        self.procs[key] = (subprocess.Popen([str(BIN / name), *map(str, args)], stdout=log, stderr=subprocess.STDOUT, cwd=ROOT), log)
         return self
 
     def full(self, mode="realtime", record=None, sim_args=(), ctl_args=()):

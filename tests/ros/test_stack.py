@@ -378,11 +378,10 @@ def test_ros_args_namespace_remap_and_parameter_override(stack, node):
         types = dict(node.get_topic_names_and_types())
         return (types.get("/robot1/joint_states") == ["sensor_msgs/msg/JointState"]
                 and types.get("/robot1/joint_targets") == ["locomotion_msgs/msg/JointTargets"]
-                and "/teleop/cmd_vel" in types)
+                and "/teleop/cmd_vel" in types and "/clock" in types)
 
-    wait_until(there, 30, "/robot1/joint_states, /robot1/joint_targets and /teleop/cmd_vel", node)
-    types = dict(node.get_topic_names_and_types())
-    assert "/clock" in types, "/clock stays global"
+    # (/clock stays global.)
+    wait_until(there, 30, "/robot1/joint_states, /robot1/joint_targets, /teleop/cmd_vel and /clock", node)
     # (ros2-client's endpoints carry no node name for rclpy, so the nodes are checked apart.)
     wait_until(lambda: {("controller", "/robot1"), ("sim_node", "/robot1")} <= set(node.get_node_names_and_namespaces()), 30,
                "controller and sim_node in /robot1", node)
@@ -469,3 +468,23 @@ def test_a_best_effort_sensor_driver_is_answered(stack, node):
     wait_until(lambda: "stats:" in stack.log("controller"), 10, "the controller answering the driver's steps", node)
     line = next(l for l in stack.log("controller").splitlines() if "stats:" in l)
     assert int(line.split("stats:")[1].split()[0]) > 20, line
+
+
+def test_two_stacks_share_a_domain_under_namespaces_and_are_driven_separately(stack, node):
+    """Two simulators and controllers in /robot1 and /robot2 on one domain: driving
+    /robot1/cmd_vel moves robot 1 only."""
+    for ns in ("robot1", "robot2"):
+        stack.start("sim_node", "--terrain", "flat", "--ros-args", "-r", f"__ns:=/{ns}", key=f"sim_{ns}")
+        stack.start("controller", "--manifest", MANIFEST, "--policy", "flat", "--ros-args", "-r", f"__ns:=/{ns}", key=f"controller_{ns}")
+    last = {}
+    for ns in ("robot1", "robot2"):
+        node.create_subscription(Odometry, f"/{ns}/odom", lambda m, ns=ns: last.__setitem__(ns, m), 10)
+    wait_until(lambda: len(last) == 2, 30, "/robot1/odom and /robot2/odom", node)
+    x0 = {ns: m.pose.pose.position.x for ns, m in last.items()}
+    q = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    pub = node.create_publisher(Twist, "/robot1/cmd_vel", q)
+    wait_until(lambda: pub.get_subscription_count() > 0, 30, "robot 1's controller on /robot1/cmd_vel", node)
+    drive(node, pub, 0.8, 3.0)
+    moved = {ns: last[ns].pose.pose.position.x - x0[ns] for ns in last}
+    assert moved["robot1"] > 0.5, moved
+    assert abs(moved["robot2"]) < 0.2, f"robot 2 must stand: {moved}"
