@@ -165,7 +165,12 @@ impl ControllerCore {
         }
         if self.watchdog_tripped {
             self.watchdog_tripped = false;
-            log = Some(format!("/cmd_vel back: command (vx {cvx:.2}, wz {cwz:.2})"));
+            // Both facts, as the node logged them before the core existed.
+            let back = format!("/cmd_vel back: command (vx {cvx:.2}, wz {cwz:.2})");
+            log = Some(match log {
+                Some(clamped) => format!("{clamped}; {back}"),
+                None => back,
+            });
         }
         log
     }
