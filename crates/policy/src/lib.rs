@@ -5,6 +5,7 @@
 //! - [`action`]: action -> PD joint targets (scale, default pose, joint limits).
 //! - [`step`]: [`PolicyStep`], the policy step once (history, input, action -> targets,
 //!   previous action) for training, play, evaluation and the controller.
+//! - [`symmetry`]: the left-right mirror of the input and the action (training augmentation).
 //! - [`manifest`]: `policies/manifest.toml`, one entry per shipped policy, and the
 //!   contract check that refuses a policy whose layout, joints or gains differ.
 //! - [`runtime`]: ONNX inference through ONNX Runtime (`ort`, loaded at run time).
@@ -19,6 +20,7 @@ pub mod obs;
 pub mod runtime;
 pub mod selector;
 pub mod step;
+pub mod symmetry;
 
 pub use action::ActionMapping;
 pub use error::{PolicyError, PolicyResult};

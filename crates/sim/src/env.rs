@@ -159,16 +159,17 @@ pub struct SimEnv {
     pub added_base_mass: f32,
     /// Per-step external force on the base (tests: push the robot), N, world frame.
     pub base_push_force: Vector,
-    /// Terrain difficulty in [0, 1] that the next [`reset`](Self::reset) of a
-    /// [`Scenario::Randomized`] generates ([`TerrainRanges::sample_params_at`]); 1 (the
-    /// default) is the full range. The training task's difficulty curriculum sets it.
-    pub difficulty: f32,
+    /// Terrain difficulty in [0, 1] per class (indexed by class id) at which the next
+    /// [`reset`](Self::reset) of a [`Scenario::Randomized`] generates its patch
+    /// ([`TerrainRanges::sample_params_at`]); 1 (the default) is the full range. The
+    /// training task's difficulty curriculum sets it.
+    pub difficulty: [f32; TerrainClass::COUNT],
 }
 
 impl SimEnv {
     pub fn new(model: Arc<RobotModel>, scenario: Scenario, config: EnvConfig, seed: u64) -> SimResult<Self> {
         config.actuator.validate().map_err(SimError::InvalidAction)?;
-        let (world, robot, terrain, params, mass) = Self::build(&model, &scenario, &config, seed, 1.0)?;
+        let (world, robot, terrain, params, mass) = Self::build(&model, &scenario, &config, seed, [1.0; TerrainClass::COUNT])?;
         let mut env = SimEnv {
             config,
             model,
@@ -181,7 +182,7 @@ impl SimEnv {
             current_params: params,
             added_base_mass: mass,
             base_push_force: Vector::ZERO,
-            difficulty: 1.0,
+            difficulty: [1.0; TerrainClass::COUNT],
         };
         env.refresh_state();
         Ok(env)
@@ -193,14 +194,14 @@ impl SimEnv {
         scenario: &Scenario,
         config: &EnvConfig,
         seed: u64,
-        difficulty: f32,
+        difficulty: [f32; TerrainClass::COUNT],
     ) -> SimResult<(PhysicsWorld, Robot, Arc<Terrain>, Option<TerrainParams>, f32)> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let (terrain, spawn, params, added_mass) = match scenario {
             Scenario::Fixed { terrain, spawn } => (terrain.clone(), *spawn, None, 0.0),
             Scenario::Randomized { ranges, class, patch_size, added_mass } => {
                 let class = class.unwrap_or_else(|| ranges.sample_class(&mut rng));
-                let params = ranges.sample_params_at(class, difficulty, &mut rng);
+                let params = ranges.sample_params_at(class, difficulty[class.id() as usize], &mut rng);
                 let terrain = Arc::new(Terrain::patch(&params, *patch_size, &mut rng)?);
                 let yaw = rand::Rng::random_range(&mut rng, -std::f32::consts::PI..std::f32::consts::PI);
                 (terrain, [0.0, 0.0, yaw], Some(params), added_mass.sample(&mut rng))

@@ -16,6 +16,21 @@ pub const NUM_LEGS: usize = 4;
 /// HAA 0; HFE +0.4 front, -0.4 hind; KFE -0.8 front, +0.8 hind (X stance, knees in).
 pub const DEFAULT_JOINT_POS: [f32; NUM_JOINTS] = [0.0, 0.4, -0.8, 0.0, 0.4, -0.8, 0.0, -0.4, 0.8, 0.0, -0.4, 0.8];
 
+/// The robot's left-right mirror (reflection through the base's x-z plane): in a
+/// mirrored configuration joint `j` takes `MIRROR_SIGN[j] * q[MIRROR_JOINT[j]]`. Left and
+/// right legs swap; HAA turns about the base x axis, whose rotations a reflection through
+/// x-z reverses, so its angle changes sign; HFE and KFE turn about y (the same world axis
+/// on both sides in this URDF), so theirs do not. Joint velocities, torques and
+/// actions mirror the same way. `tests/robot_description.rs` checks it against the
+/// URDF's kinematics (feet of a mirrored configuration are the mirror images).
+pub const MIRROR_JOINT: [usize; NUM_JOINTS] = [3, 4, 5, 0, 1, 2, 9, 10, 11, 6, 7, 8];
+pub const MIRROR_SIGN: [f32; NUM_JOINTS] = [-1.0, 1.0, 1.0, -1.0, 1.0, 1.0, -1.0, 1.0, 1.0, -1.0, 1.0, 1.0];
+
+/// Joint values (positions, velocities, actions) of the mirrored robot.
+pub fn mirror_joints(q: &[f32; NUM_JOINTS]) -> [f32; NUM_JOINTS] {
+    std::array::from_fn(|j| MIRROR_SIGN[j] * q[MIRROR_JOINT[j]])
+}
+
 /// Physics step, s.
 pub const PHYSICS_DT: f32 = 0.005;
 /// Physics steps per policy step (policy at 50 Hz).
@@ -49,4 +64,23 @@ pub fn canonical_order(names: &[String]) -> Result<[usize; NUM_JOINTS], String> 
 /// Index of a joint name in canonical order.
 pub fn joint_index(name: &str) -> Option<usize> {
     JOINT_NAMES.iter().position(|n| *n == name)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_mirror_swaps_left_and_right_and_is_its_own_inverse() {
+        for j in 0..NUM_JOINTS {
+            let partner = JOINT_NAMES[MIRROR_JOINT[j]];
+            let expected = JOINT_NAMES[j].replacen('L', "#", 1).replacen('R', "L", 1).replacen('#', "R", 1);
+            assert_eq!(partner, expected, "joint {}", JOINT_NAMES[j]);
+            assert_eq!(MIRROR_SIGN[j] < 0.0, JOINT_NAMES[j].ends_with("HAA"));
+        }
+        let q: [f32; NUM_JOINTS] = std::array::from_fn(|j| 0.1 * j as f32 - 0.3);
+        assert_eq!(mirror_joints(&mirror_joints(&q)), q);
+        // The standing pose is its own mirror image.
+        assert_eq!(mirror_joints(&DEFAULT_JOINT_POS), DEFAULT_JOINT_POS);
+    }
 }

@@ -42,6 +42,11 @@ impl TerrainClass {
     pub fn from_name(name: &str) -> Option<Self> {
         Self::ALL.iter().copied().find(|c| c.name() == name)
     }
+    /// Whether a patch of this class gets harder with the training difficulty
+    /// ([`TerrainRanges::sample_params_at`]): every class but flat.
+    pub fn scales_with_difficulty(self) -> bool {
+        self != TerrainClass::Flat
+    }
     pub fn name(self) -> &'static str {
         match self {
             TerrainClass::Flat => "flat",

@@ -49,3 +49,50 @@ fn wrong_shape_urdf_says_what_is_missing() {
     let e = RobotModel::from_urdf_str(&text.replacen("<mass value=\"31.85171\" />", "<mass value=\"-1\" />", 1)).unwrap_err().to_string();
     assert!(e.contains("invalid mass"), "{e}");
 }
+
+#[test]
+fn the_joint_mirror_is_the_urdf_kinematics_mirror() {
+    // Feet of a configuration and of its mirror (`spec::mirror_joints`) must be mirror
+    // images through the base's x-z plane; the masses and joint limits mirror too. This is
+    // what the symmetry augmentation of training relies on (crates/policy/src/symmetry.rs).
+    use loco_sim::robot::Robot;
+    use loco_sim::spec::{mirror_joints, DEFAULT_JOINT_POS, MIRROR_JOINT, MIRROR_SIGN, NUM_JOINTS};
+    use rapier3d::math::Pose;
+    use rapier3d::prelude::PhysicsWorld;
+    use std::sync::Arc;
+    let model = Arc::new(RobotModel::anymal_d().unwrap());
+    let feet = |q: &[f32; NUM_JOINTS]| {
+        let mut world = PhysicsWorld::new();
+        let robot = Robot::spawn(&mut world, model.clone(), Pose::IDENTITY, q, 0.0, &ActuatorConfig::default());
+        robot.foot_positions(&world)
+    };
+    let leg_mirror = [1, 0, 3, 2]; // LF <-> RF, LH <-> RH
+    for k in 0..5 {
+        let q: [f32; NUM_JOINTS] = std::array::from_fn(|j| DEFAULT_JOINT_POS[j] + 0.25 * ((j * 7 + k * 3) % 5) as f32 - 0.5);
+        let (a, b) = (feet(&q), feet(&mirror_joints(&q)));
+        for leg in 0..4 {
+            let (p, m) = (a[leg], b[leg_mirror[leg]]);
+            assert!(
+                (p.x - m.x).abs() < 1e-4 && (p.y + m.y).abs() < 1e-4 && (p.z - m.z).abs() < 1e-4,
+                "config {k} leg {leg}: {p:?} vs mirrored {m:?}"
+            );
+        }
+    }
+    for j in 0..NUM_JOINTS {
+        let (a, b) = (&model.joints[j], &model.joints[MIRROR_JOINT[j]]);
+        let (lo, hi) = if MIRROR_SIGN[j] < 0.0 { (-b.upper, -b.lower) } else { (b.lower, b.upper) };
+        assert!(
+            (a.lower - lo).abs() < 1e-4 && (a.upper - hi).abs() < 1e-4,
+            "{}: limits [{}, {}] vs mirrored [{lo}, {hi}]",
+            a.name,
+            a.lower,
+            a.upper
+        );
+    }
+    for (bi, b) in model.bodies.iter().enumerate() {
+        let partner = model.bodies.iter().find(|o| o.name == b.name.replacen('L', "#", 1).replacen('R', "L", 1).replacen('#', "R", 1));
+        if let Some(o) = partner {
+            assert!((b.mass - o.mass).abs() < 1e-3, "body {bi} {} mass {} vs {} {}", b.name, b.mass, o.name, o.mass);
+        }
+    }
+}

@@ -92,6 +92,23 @@ impl GridCurriculum {
         (u(b.vx, rng), u(b.wz, rng))
     }
 
+    /// A command from the unlocked cells only: one of them uniformly, then a point
+    /// uniform within it (+- half a cell, inside the grid's limits).
+    pub fn sample_unlocked(&self, rng: &mut impl Rng) -> (f32, f32) {
+        let cells: Vec<usize> = (0..self.unlocked.len()).filter(|&k| self.unlocked[k]).collect();
+        let k = cells[rng.random_range(0..cells.len())];
+        let half = 0.5 * self.spacing();
+        let jitter = |c: f32, rng: &mut dyn rand::RngCore| {
+            if half > 0.0 {
+                (c + rng.random_range(-half..=half)).clamp(-self.limit, self.limit)
+            } else {
+                c
+            }
+        };
+        let (vx, wz) = (self.centre(k / self.cells), self.centre(k % self.cells));
+        (jitter(vx, rng), jitter(wz, rng))
+    }
+
     /// Algorithm 1: the command (vx_cmd, wz_cmd) was tracked with mean absolute
     /// errors (e_vx, e_wz). Returns the number of newly unlocked cells.
     pub fn update(&mut self, command: (f32, f32), errors: (f32, f32)) -> usize {
@@ -153,5 +170,41 @@ mod tests {
             let (vx, wz) = g.sample(&mut rng);
             assert!((0.0..=3.0).contains(&vx) && (0.0..=3.0).contains(&wz));
         }
+    }
+
+    #[test]
+    fn unlocked_cell_sampling_never_asks_for_a_locked_cell() {
+        // An L-shaped unlocked set: three cells wide along +vx (at wz in [-0.25, 0.25]) and
+        // along +wz (at vx in [-0.25, 0.25]), out to 2.25: 57 of the bounding box's 121 cells.
+        let mut g = GridCurriculum::paper();
+        g.update((0.0, 0.0), (0.0, 0.0));
+        for k in 1..=8 {
+            g.update((0.25 * k as f32, 0.0), (0.0, 0.0));
+            g.update((0.0, 0.25 * k as f32), (0.0, 0.0));
+        }
+        assert_eq!(g.unlocked_count(), 57);
+        let mut rng = rand::rng();
+        let (mut locked_box, mut locked_cells) = (0, 0);
+        for _ in 0..4000 {
+            let (vx, wz) = g.sample(&mut rng);
+            locked_box += !g.is_unlocked(g.nearest(vx), g.nearest(wz)) as usize;
+            let (vx, wz) = g.sample_unlocked(&mut rng);
+            locked_cells += !g.is_unlocked(g.nearest(vx), g.nearest(wz)) as usize;
+        }
+        assert_eq!(locked_cells, 0);
+        // The paper's sampling asks for the locked 64 of 121 about half the time.
+        assert!((1600..2600).contains(&locked_box), "bounding-box sampling asked for {locked_box} locked commands of 4000");
+        // The corner cells and (0, 0): within +- half a cell of a centre, inside the limits.
+        let mut corner = GridCurriculum::paper();
+        corner.update((3.0, 3.0), (0.0, 0.0));
+        let mut at_corner = 0;
+        for _ in 0..1000 {
+            let (vx, wz) = corner.sample_unlocked(&mut rng);
+            let near_origin = vx.abs() <= 0.125 && wz.abs() <= 0.125;
+            let near_corner = (2.625..=3.0).contains(&vx) && (2.625..=3.0).contains(&wz);
+            assert!(near_origin || near_corner, "({vx}, {wz})");
+            at_corner += near_corner as usize;
+        }
+        assert!(at_corner > 600, "4 of the 5 unlocked cells are at the corner: {at_corner} of 1000");
     }
 }

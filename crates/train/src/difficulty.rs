@@ -9,6 +9,9 @@
 //! sample was a fall within the first metres, which teaches little. Starting on
 //! narrow gaps and widening them as the robot copes gives it episodes it can learn from.
 //!
+//! Each env keeps a level per terrain class (a generalist's env meets them all); flat, with
+//! nothing to scale, is always at the top.
+//!
 //! Level `l` of `L` is difficulty `(l + 1) / L` ([`TerrainRanges::sample_params_at`]:
 //! gaps, wave amplitude, box height scale with it; level `L - 1` is the full range).
 //! Envs start at a level uniform in `[0, start_levels)`. At the end of an episode:
@@ -25,6 +28,7 @@
 //!
 //! [`TerrainRanges::sample_params_at`]: loco_sim::TerrainRanges::sample_params_at
 
+use loco_sim::TerrainClass;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -97,76 +101,111 @@ pub struct EpisodeOutcome {
     pub commanded: f32,
 }
 
-/// The levels of all envs.
+/// The levels of all envs, one per env and terrain class (legged_gym keeps a level per
+/// env in its terrain type's column; a generalist's env meets every class, and a fall on
+/// stones says nothing about how hard its next waves may be). Classes with nothing to
+/// scale (flat) stay at the top level.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DifficultyCurriculum {
     pub cfg: DifficultyConfig,
+    /// `levels[env * TerrainClass::COUNT + class id]`; empty when off.
     pub levels: Vec<u8>,
 }
 
+const CLASSES: usize = TerrainClass::COUNT;
+
 impl DifficultyCurriculum {
     pub fn new(cfg: DifficultyConfig, envs: usize, rng: &mut impl Rng) -> Self {
-        let levels = if cfg.enabled() { (0..envs).map(|_| rng.random_range(0..cfg.start_levels) as u8).collect() } else { vec![] };
-        Self { cfg, levels }
+        let mut c = Self { levels: vec![], cfg };
+        if c.cfg.enabled() {
+            for _ in 0..envs {
+                for class in TerrainClass::ALL {
+                    let l = if class.scales_with_difficulty() { rng.random_range(0..c.cfg.start_levels) } else { c.cfg.levels - 1 };
+                    c.levels.push(l as u8);
+                }
+            }
+        }
+        c
     }
 
-    /// `levels` from a checkpoint where they fit this configuration and env count;
-    /// fresh levels otherwise.
+    /// `levels` from a checkpoint where they fit this configuration and env count (one per
+    /// env and class; or one per env, as runs saved them before levels were per class:
+    /// every class of the env takes it); fresh levels otherwise.
     pub fn restore(cfg: DifficultyConfig, envs: usize, saved: Option<&[u8]>, rng: &mut impl Rng) -> Self {
+        let fits = |l: &[u8]| l.iter().all(|&v| (v as u32) < cfg.levels);
         match saved {
-            Some(l) if cfg.enabled() && l.len() == envs && l.iter().all(|&v| (v as u32) < cfg.levels) => Self { cfg, levels: l.to_vec() },
+            Some(l) if cfg.enabled() && l.len() == envs * CLASSES && fits(l) => Self { cfg, levels: l.to_vec() },
+            Some(l) if cfg.enabled() && l.len() == envs && fits(l) => {
+                let top = (cfg.levels - 1) as u8;
+                let levels = l.iter().flat_map(|&v| TerrainClass::ALL.map(|c| if c.scales_with_difficulty() { v } else { top })).collect();
+                Self { cfg, levels }
+            }
             _ => Self::new(cfg, envs, rng),
         }
     }
 
-    /// The terrain difficulty in [0, 1] of env i's next patch.
-    pub fn difficulty(&self, i: usize) -> f32 {
-        match self.levels.get(i) {
-            Some(&l) => (l as f32 + 1.0) / self.cfg.levels as f32,
+    /// The level of env i on a class (None when off).
+    pub fn level(&self, i: usize, class: TerrainClass) -> Option<u8> {
+        self.levels.get(i * CLASSES + class.id() as usize).copied()
+    }
+
+    /// The terrain difficulty in [0, 1] of env i's next patch of a class.
+    pub fn difficulty(&self, i: usize, class: TerrainClass) -> f32 {
+        match self.level(i, class) {
+            Some(l) => (l as f32 + 1.0) / self.cfg.levels as f32,
             None => 1.0,
         }
     }
 
-    /// Move env i's level by how its episode ended.
-    pub fn on_episode_end(&mut self, i: usize, outcome: EpisodeOutcome) {
+    /// Env i's difficulty for every class (indexed by class id), what its sim env draws
+    /// its next patch at ([`loco_sim::SimEnv::difficulty`]).
+    pub fn difficulties(&self, i: usize) -> [f32; CLASSES] {
+        TerrainClass::ALL.map(|c| self.difficulty(i, c))
+    }
+
+    /// Move env i's level on the class it just walked by how its episode ended.
+    pub fn on_episode_end(&mut self, i: usize, class: TerrainClass, outcome: EpisodeOutcome) {
+        if !class.scales_with_difficulty() {
+            return;
+        }
         let top = self.cfg.levels.saturating_sub(1) as u8;
         let cfg = &self.cfg;
-        let Some(level) = self.levels.get_mut(i) else { return };
+        let Some(level) = self.levels.get_mut(i * CLASSES + class.id() as usize) else { return };
         // Under 1 m commanded (standing, turning on the spot) surviving is the task.
         let far_enough = outcome.commanded < 1.0 || outcome.progress >= cfg.promote_progress * outcome.commanded;
         *level = if outcome.fell || !far_enough { level.saturating_sub(1) } else { (*level + 1).min(top) };
     }
 
-    /// Whether env i's tracking may feed the velocity grid: always without the curriculum;
-    /// with it, at the top level only (unless `grid_at_top_level` is off).
-    pub fn feeds_velocity_grid(&self, i: usize) -> bool {
-        match self.levels.get(i) {
-            Some(&l) if self.cfg.grid_at_top_level => l as u32 + 1 == self.cfg.levels,
+    /// Whether env i's tracking on a class may feed the velocity grid: always without the
+    /// curriculum; with it, at the top level only (unless `grid_at_top_level` is off).
+    pub fn feeds_velocity_grid(&self, i: usize, class: TerrainClass) -> bool {
+        match self.level(i, class) {
+            Some(l) if self.cfg.grid_at_top_level => l as u32 + 1 == self.cfg.levels,
             _ => true,
         }
     }
 
-    /// The command range of env i if it walks a climbing command (below the top level,
-    /// with `grid_at_top_level`); None: it follows the velocity grid.
-    pub fn climb_command(&self, i: usize) -> Option<[f32; 2]> {
-        (!self.feeds_velocity_grid(i)).then_some(self.cfg.climb_command)
+    /// The command range of env i on a class if it walks a climbing command (below the
+    /// top level, with `grid_at_top_level`); None: it follows the velocity grid.
+    pub fn climb_command(&self, i: usize, class: TerrainClass) -> Option<[f32; 2]> {
+        (!self.feeds_velocity_grid(i, class)).then_some(self.cfg.climb_command)
     }
 
-    /// Mean difficulty over the envs (1 when the curriculum is off).
-    pub fn mean_difficulty(&self) -> f64 {
-        if self.levels.is_empty() {
+    /// Mean difficulty of the envs' current patches (`classes[i]`: env i's; 1 when off).
+    pub fn mean_difficulty(&self, classes: &[TerrainClass]) -> f64 {
+        if self.levels.is_empty() || classes.is_empty() {
             return 1.0;
         }
-        (0..self.levels.len()).map(|i| self.difficulty(i) as f64).sum::<f64>() / self.levels.len() as f64
+        classes.iter().enumerate().map(|(i, &c)| self.difficulty(i, c) as f64).sum::<f64>() / classes.len() as f64
     }
 
-    /// Share of envs at the top level, full difficulty (1 when off).
-    pub fn share_at_top(&self) -> f64 {
-        if self.levels.is_empty() {
+    /// Share of the envs' current patches at the top level, full difficulty (1 when off).
+    pub fn share_at_top(&self, classes: &[TerrainClass]) -> f64 {
+        if self.levels.is_empty() || classes.is_empty() {
             return 1.0;
         }
         let top = (self.cfg.levels - 1) as u8;
-        self.levels.iter().filter(|&&l| l == top).count() as f64 / self.levels.len() as f64
+        classes.iter().enumerate().filter(|&(i, &c)| self.level(i, c) == Some(top)).count() as f64 / classes.len() as f64
     }
 }
 
@@ -182,56 +221,82 @@ mod tests {
     const WALKED: EpisodeOutcome = EpisodeOutcome { fell: false, progress: 12.0, commanded: 20.0 };
     const STOOD: EpisodeOutcome = EpisodeOutcome { fell: false, progress: 2.0, commanded: 20.0 };
     const FELL: EpisodeOutcome = EpisodeOutcome { fell: true, progress: 5.0, commanded: 5.0 };
+    const S: TerrainClass = TerrainClass::SteppingStones;
 
     #[test]
     fn off_means_full_difficulty_for_every_env() {
         let mut rng = ChaCha8Rng::seed_from_u64(0);
         let mut c = DifficultyCurriculum::new(DifficultyConfig::default(), 8, &mut rng);
-        c.on_episode_end(3, FELL);
-        assert!((0..8).all(|i| c.difficulty(i) == 1.0));
-        assert_eq!((c.mean_difficulty(), c.share_at_top()), (1.0, 1.0));
-        assert!(c.feeds_velocity_grid(3));
+        c.on_episode_end(3, S, FELL);
+        assert!((0..8).all(|i| c.difficulty(i, S) == 1.0));
+        assert_eq!((c.mean_difficulty(&[S; 8]), c.share_at_top(&[S; 8])), (1.0, 1.0));
+        assert!(c.feeds_velocity_grid(3, S));
     }
 
     #[test]
     fn envs_start_low_climb_on_success_and_drop_on_falls_or_standing_still() {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let mut c = DifficultyCurriculum::new(on(10, 3), 200, &mut rng);
-        assert!(c.levels.iter().all(|&l| l < 3) && c.levels.contains(&0) && c.levels.contains(&2));
-        c.levels[0] = 0;
-        assert_eq!(c.difficulty(0), 0.1);
+        let stones: Vec<u8> = (0..200).map(|i| c.level(i, S).unwrap()).collect();
+        assert!(stones.iter().all(|&l| l < 3) && stones.contains(&0) && stones.contains(&2));
+        let at = |c: &DifficultyCurriculum| c.level(0, S).unwrap();
+        c.levels[S.id() as usize] = 0;
+        assert_eq!(c.difficulty(0, S), 0.1);
         for _ in 0..20 {
-            c.on_episode_end(0, WALKED);
+            c.on_episode_end(0, S, WALKED);
         }
-        assert_eq!((c.levels[0], c.difficulty(0)), (9, 1.0), "stays at the top, full difficulty");
-        assert!(c.feeds_velocity_grid(0) && (c.levels[1] == 9 || !c.feeds_velocity_grid(1)), "only the top level feeds the grid");
+        assert_eq!((at(&c), c.difficulty(0, S)), (9, 1.0), "stays at the top, full difficulty");
+        assert!(
+            c.feeds_velocity_grid(0, S) && (c.level(1, S) == Some(9) || !c.feeds_velocity_grid(1, S)),
+            "only the top level feeds the grid"
+        );
         c.cfg.grid_at_top_level = false;
-        assert!(c.feeds_velocity_grid(1));
+        assert!(c.feeds_velocity_grid(1, S));
         c.cfg.grid_at_top_level = true;
-        c.on_episode_end(0, FELL);
-        assert_eq!(c.levels[0], 8);
-        c.on_episode_end(0, STOOD);
-        assert_eq!(c.levels[0], 7);
+        c.on_episode_end(0, S, FELL);
+        assert_eq!(at(&c), 8);
+        c.on_episode_end(0, S, STOOD);
+        assert_eq!(at(&c), 7);
         for _ in 0..20 {
-            c.on_episode_end(0, FELL);
+            c.on_episode_end(0, S, FELL);
         }
-        assert_eq!(c.levels[0], 0, "never below the first level");
+        assert_eq!(at(&c), 0, "never below the first level");
         // Standing or turning on the spot (under 1 m commanded) without a fall is a success.
-        c.on_episode_end(0, EpisodeOutcome { fell: false, progress: -0.1, commanded: 0.6 });
-        assert_eq!(c.levels[0], 1);
-        c.on_episode_end(0, EpisodeOutcome { fell: false, progress: 0.4, commanded: 1.2 });
-        assert_eq!(c.levels[0], 0, "0.4 of 1.2 m is short of half");
+        c.on_episode_end(0, S, EpisodeOutcome { fell: false, progress: -0.1, commanded: 0.6 });
+        assert_eq!(at(&c), 1);
+        c.on_episode_end(0, S, EpisodeOutcome { fell: false, progress: 0.4, commanded: 1.2 });
+        assert_eq!(at(&c), 0, "0.4 of 1.2 m is short of half");
+    }
+
+    #[test]
+    fn each_class_has_its_own_level_and_flat_is_always_at_the_top() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let mut c = DifficultyCurriculum::new(on(10, 1), 2, &mut rng);
+        assert_eq!((c.level(0, S), c.level(0, TerrainClass::Waves), c.level(0, TerrainClass::Flat)), (Some(0), Some(0), Some(9)));
+        assert!(c.feeds_velocity_grid(0, TerrainClass::Flat) && c.climb_command(0, TerrainClass::Flat).is_none());
+        assert!(!c.feeds_velocity_grid(0, S) && c.climb_command(0, S).is_some());
+        c.on_episode_end(0, S, WALKED);
+        c.on_episode_end(0, TerrainClass::Flat, FELL);
+        assert_eq!((c.level(0, S), c.level(0, TerrainClass::Waves), c.level(0, TerrainClass::Flat)), (Some(1), Some(0), Some(9)));
+        assert_eq!(c.level(1, S), Some(0), "other envs do not move");
+        assert_eq!(c.difficulties(0), [1.0, 0.1, 0.1, 0.2, 0.1]);
+        assert!((c.mean_difficulty(&[S, TerrainClass::Flat]) - 0.6).abs() < 1e-6, "env 0 on stones (0.2), env 1 on flat (1.0)");
+        assert_eq!(c.share_at_top(&[S, TerrainClass::Flat]), 0.5);
     }
 
     #[test]
     fn restore_keeps_saved_levels_only_where_they_fit() {
         let mut rng = ChaCha8Rng::seed_from_u64(2);
-        let saved = vec![4u8; 16];
+        let saved: Vec<u8> = (0..16 * CLASSES).map(|k| (k % 7) as u8).collect();
         assert_eq!(DifficultyCurriculum::restore(on(10, 3), 16, Some(&saved), &mut rng).levels, saved);
-        let fresh = DifficultyCurriculum::restore(on(10, 3), 32, Some(&saved), &mut rng);
-        assert!(fresh.levels.len() == 32 && fresh.levels.iter().all(|&l| l < 3), "another env count starts afresh");
-        let fresh = DifficultyCurriculum::restore(on(4, 3), 16, Some(&saved), &mut rng);
-        assert!(fresh.levels.iter().all(|&l| l < 3), "levels past the configured count start afresh");
+        // One level per env (checkpoints from before per-class levels): every class takes it.
+        let old = DifficultyCurriculum::restore(on(10, 3), 16, Some(&[4u8; 16]), &mut rng);
+        assert!((0..16).all(|i| old.level(i, S) == Some(4) && old.level(i, TerrainClass::Boxes) == Some(4)));
+        assert!((0..16).all(|i| old.level(i, TerrainClass::Flat) == Some(9)));
+        let fresh = DifficultyCurriculum::restore(on(10, 3), 32, Some(&[4u8; 16]), &mut rng);
+        assert!((0..32).all(|i| fresh.level(i, S).unwrap() < 3), "another env count starts afresh");
+        let fresh = DifficultyCurriculum::restore(on(4, 3), 16, Some(&[4u8; 16]), &mut rng);
+        assert!((0..16).all(|i| fresh.level(i, S).unwrap() < 3), "levels past the configured count start afresh");
     }
 
     #[test]

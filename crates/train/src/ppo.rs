@@ -31,6 +31,12 @@ pub struct PpoConfig {
     /// rsl_rl bounds for the adaptive learning rate.
     pub lr_min: f64,
     pub lr_max: f64,
+    /// Left-right symmetry augmentation (rsl_rl's symmetry module, data augmentation):
+    /// every minibatch also trains on its mirror image, the mirrored observations with
+    /// the mirrored actions, with the same advantages and returns
+    /// (`loco_policy::symmetry`). Not in the paper; doubles the update's work.
+    #[serde(default)]
+    pub mirror_augmentation: bool,
 }
 
 impl Default for PpoConfig {
@@ -50,6 +56,7 @@ impl Default for PpoConfig {
             init_std: 1.0,
             lr_min: 1e-5,
             lr_max: 1e-2,
+            mirror_augmentation: false,
         }
     }
 }
@@ -171,7 +178,14 @@ pub fn ppo_loss<T: Real>(ac: &ActorCritic<T>, b: &Batch<T>, cfg: &PpoConfig) -> 
                 // Gradient flows only through the branch the max picks (ties: unclipped).
                 let d_lp = if unclipped >= clipped_v {
                     surr += unclipped.to_f64();
-                    -adv * ratio * inv_n
+                    // A vanishing ratio (an action the policy has all but ruled out) would
+                    // send subnormal floats through the backward pass, which x86 computes
+                    // ~100x slower; its gradient is nil either way.
+                    if ratio < T::from_f64(1e-20) {
+                        T::zero()
+                    } else {
+                        -adv * ratio * inv_n
+                    }
                 } else {
                     surr += clipped_v.to_f64();
                     clipped += 1;
@@ -310,6 +324,48 @@ pub struct Acted {
     pub log_prob: Vec<f32>,
 }
 
+/// The left-right mirror in the space the networks see (normalised observations
+/// `z = (x - offset) / divisor`, raw actions): for a signed permutation `x'_k = s_k x_p(k)`,
+/// `z'_k = (s_k (divisor_p z_p + offset_p) - offset_k) / divisor_k`, exact for any
+/// normaliser state. Rebuilt from the normaliser before every update.
+#[derive(Clone, Debug)]
+pub struct NormalizedMirror {
+    obs_source: Vec<usize>,
+    obs_scale: Vec<f32>,
+    obs_shift: Vec<f32>,
+    act_source: Vec<usize>,
+    act_sign: Vec<f32>,
+}
+
+impl NormalizedMirror {
+    /// `obs`/`act`: (source index, sign) of every mirrored value; `offset`/`divisor`: the
+    /// normaliser's affine map.
+    pub fn new(obs: (&[usize], &[f32]), act: (&[usize], &[f32]), offset: &[f32], divisor: &[f32]) -> Self {
+        let (src, sign) = obs;
+        assert!(src.len() == offset.len() && src.len() == divisor.len() && sign.len() == src.len());
+        let obs_scale = (0..src.len()).map(|k| sign[k] * divisor[src[k]] / divisor[k]).collect();
+        let obs_shift = (0..src.len()).map(|k| (sign[k] * offset[src[k]] - offset[k]) / divisor[k]).collect();
+        Self { obs_source: src.to_vec(), obs_scale, obs_shift, act_source: act.0.to_vec(), act_sign: act.1.to_vec() }
+    }
+    /// Append the mirror of one normalised observation row.
+    pub fn extend_obs(&self, z: &[f32], out: &mut Vec<f32>) {
+        out.extend((0..self.obs_source.len()).map(|k| self.obs_scale[k] * z[self.obs_source[k]] + self.obs_shift[k]));
+    }
+    /// Append the mirror of one action row.
+    pub fn extend_action(&self, a: &[f32], out: &mut Vec<f32>) {
+        out.extend((0..self.act_source.len()).map(|k| self.act_sign[k] * a[self.act_source[k]]));
+    }
+}
+
+/// [`Ppo::mirror_rollout`]: the mirrored rows, laid out like [`Rollout`].
+struct MirroredRollout {
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    mean: Vec<f32>,
+    values: Vec<f32>,
+    log_prob: Vec<f32>,
+}
+
 /// Rows per parallel forward chunk during rollouts.
 const ACT_CHUNK: usize = 128;
 
@@ -390,11 +446,31 @@ impl Ppo {
         obs.par_chunks(ACT_CHUNK * od).flat_map_iter(|x| self.ac.critic.predict(x, x.len() / od)).collect()
     }
 
+    /// The mirror image of every rollout row and what the rollout's policy (the current
+    /// one: called before the update's first step) makes of it. The mirrored robot taking
+    /// the mirrored action is as good as the original under a symmetric task, so it shares
+    /// the original's advantage and return; its ratio is taken against its own old
+    /// probability pi_old(M a | M o) (rsl_rl reuses pi_old(a | o), which equals it only for
+    /// a policy that is already symmetric: fine-tuned from an asymmetric one, most mirrored
+    /// rows would start far outside the clip range and teach nothing).
+    fn mirror_rollout(&self, ro: &Rollout, m: &NormalizedMirror) -> MirroredRollout {
+        let (od, na, n) = (ro.obs_dim, ro.act_dim, ro.len());
+        let (mut obs, mut actions) = (Vec::with_capacity(ro.obs.len()), Vec::with_capacity(ro.actions.len()));
+        for i in 0..n {
+            m.extend_obs(&ro.obs[i * od..(i + 1) * od], &mut obs);
+            m.extend_action(&ro.actions[i * na..(i + 1) * na], &mut actions);
+        }
+        let (mean, values) = (self.act_mean(&obs), self.values(&obs));
+        let log_prob = (0..n).map(|i| log_prob(&actions[i * na..(i + 1) * na], &mean[i * na..(i + 1) * na], &self.ac.log_std)).collect();
+        MirroredRollout { obs, actions, mean, values, log_prob }
+    }
+
     /// The update: GAE, batch-normalised advantages, `epochs` x `minibatches`
     /// passes in random order, KL-adaptive rate per minibatch (rsl_rl's rule:
     /// KL > 2 target -> lr / 1.5, KL < target / 2 -> lr * 1.5, within bounds),
-    /// global gradient-norm clipping, Adam.
-    pub fn update(&mut self, ro: &Rollout, last_values: &[f32], rng: &mut impl Rng) -> UpdateStats {
+    /// global gradient-norm clipping, Adam. With `mirror` (and `cfg.mirror_augmentation`)
+    /// every minibatch is followed by its mirror image in the same gradient step.
+    pub fn update(&mut self, ro: &Rollout, last_values: &[f32], mirror: Option<&NormalizedMirror>, rng: &mut impl Rng) -> UpdateStats {
         let (od, na, n) = (ro.obs_dim, ro.act_dim, ro.len());
         let (mut adv, returns) =
             compute_gae(&ro.rewards, &ro.dones, &ro.values, last_values, ro.envs, self.cfg.gamma as f32, self.cfg.lambda as f32);
@@ -403,6 +479,7 @@ impl Ppo {
         for a in &mut adv {
             *a = ((*a as f64 - mean_adv) / (std_adv + 1e-8)) as f32;
         }
+        let mirrored = mirror.filter(|_| self.cfg.mirror_augmentation).map(|m| self.mirror_rollout(ro, m));
         let mb = n / self.cfg.minibatches;
         let mut stats = UpdateStats { lr_min_seen: self.learning_rate, lr_max_seen: self.learning_rate, ..Default::default() };
         let mut passes = 0.0;
@@ -433,6 +510,18 @@ impl Ppo {
                     g_adv.push(adv[i]);
                     g_ret.push(returns[i]);
                 }
+                if let Some(mi) = &mirrored {
+                    for &i in chunk {
+                        g_obs.extend_from_slice(&mi.obs[i * od..(i + 1) * od]);
+                        g_act.extend_from_slice(&mi.actions[i * na..(i + 1) * na]);
+                        g_mu.extend_from_slice(&mi.mean[i * na..(i + 1) * na]);
+                        g_std.extend_from_slice(&ro.std[i * na..(i + 1) * na]);
+                        g_lp.push(mi.log_prob[i]);
+                        g_val.push(mi.values[i]);
+                        g_adv.push(adv[i]);
+                        g_ret.push(returns[i]);
+                    }
+                }
                 let batch = Batch {
                     obs: &g_obs,
                     actions: &g_act,
@@ -442,7 +531,7 @@ impl Ppo {
                     returns: &g_ret,
                     old_mean: &g_mu,
                     old_std: &g_std,
-                    n: chunk.len(),
+                    n: g_lp.len(),
                 };
                 let (ls, mut grads) = ppo_loss(&self.ac, &batch, &self.cfg);
                 // KL-adaptive learning rate, before the step (as rsl_rl).

@@ -44,10 +44,27 @@ pub enum CurriculumError {
     MeanAbsolute,
 }
 
+/// How a command is drawn from the velocity grid.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CommandSampling {
+    /// Uniform within the min/max of the unlocked cell centres (the paper's Eq. and
+    /// Algorithm 1). Where the unlocked set is not a rectangle, part of the box is still
+    /// locked: commands the policy has not earned (issue 13: 28-41% of them).
+    #[default]
+    BoundingBox,
+    /// An unlocked cell uniformly, then uniform within it (+- half a cell): only commands
+    /// the curriculum has unlocked.
+    UnlockedCells,
+}
+
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct TaskConfig {
     #[serde(default)]
     pub curriculum_error: CurriculumError,
+    /// How commands are drawn from the velocity grid ([`CommandSampling`]).
+    #[serde(default)]
+    pub command_sampling: CommandSampling,
     pub envs: usize,
     /// `None`: the generalist (classes ~ Cat(alpha)); `Some(c)`: a specialist.
     pub terrain: Option<TerrainClass>,
@@ -69,6 +86,7 @@ impl TaskConfig {
     pub fn new(envs: usize, terrain: Option<TerrainClass>, rewards: RewardTable) -> Self {
         Self {
             curriculum_error: CurriculumError::default(),
+            command_sampling: CommandSampling::default(),
             envs,
             terrain,
             episode_s: 20.0,
@@ -167,7 +185,7 @@ impl LocomotionTask {
         if cfg.difficulty.enabled() {
             // The envs were built at full difficulty: rebuild each at its level.
             for i in 0..seeds.len() {
-                venv.env_mut(i).difficulty = difficulty.difficulty(i);
+                venv.env_mut(i).difficulty = difficulty.difficulties(i);
             }
             venv.reset_many(&seeds.iter().copied().enumerate().collect::<Vec<_>>())?;
         }
@@ -193,15 +211,28 @@ impl LocomotionTask {
         self.slots.is_empty()
     }
 
+    /// The class of env i's current patch.
+    pub fn patch_class(&self, i: usize) -> TerrainClass {
+        self.venv.env(i).current_params.map_or(TerrainClass::Flat, |p| p.class())
+    }
+
+    /// The classes of every env's current patch.
+    pub fn patch_classes(&self) -> Vec<TerrainClass> {
+        (0..self.len()).map(|i| self.patch_class(i)).collect()
+    }
+
     pub fn command(&self, i: usize) -> Command {
         self.slots[i].command
     }
 
     fn new_command(&mut self, i: usize) {
-        let (vx, wz) = match self.difficulty.climb_command(i) {
+        let (vx, wz) = match self.difficulty.climb_command(i, self.patch_class(i)) {
             // Below the top terrain level: walk at moderate speeds (the terrain is the lesson).
             Some([vx_max, wz_max]) => (self.rng.random_range(-vx_max..=vx_max), self.rng.random_range(-wz_max..=wz_max)),
-            None => self.curriculum.sample(&mut self.rng),
+            None => match self.cfg.command_sampling {
+                CommandSampling::BoundingBox => self.curriculum.sample(&mut self.rng),
+                CommandSampling::UnlockedCells => self.curriculum.sample_unlocked(&mut self.rng),
+            },
         };
         let s = &mut self.slots[i];
         s.command = Command { vx, wz };
@@ -231,7 +262,7 @@ impl LocomotionTask {
     /// Feed the finished command interval of env i to the curriculum.
     fn feed_curriculum(&mut self, i: usize) {
         let s = &self.slots[i];
-        if s.err_n as f32 * POLICY_DT >= 1.0 && self.difficulty.feeds_velocity_grid(i) {
+        if s.err_n as f32 * POLICY_DT >= 1.0 && self.difficulty.feeds_velocity_grid(i, self.patch_class(i)) {
             let n = s.err_n as f64;
             let e = match self.cfg.curriculum_error {
                 CurriculumError::MeanAbsolute => ((s.err_vx / n) as f32, (s.err_wz / n) as f32),
@@ -328,8 +359,8 @@ impl LocomotionTask {
                 let s = &self.slots[i];
                 result.ended.push(EpisodeEnd { ret: s.episode_return, length: s.episode_step, fell, term_sums: s.term_sums.clone() });
                 let outcome = EpisodeOutcome { fell, progress: s.progress as f32, commanded: s.commanded as f32 };
-                self.difficulty.on_episode_end(i, outcome);
-                self.venv.env_mut(i).difficulty = self.difficulty.difficulty(i);
+                self.difficulty.on_episode_end(i, self.patch_class(i), outcome);
+                self.venv.env_mut(i).difficulty = self.difficulty.difficulties(i);
                 to_reset.push((i, Self::env_seed(self.seed, self.resets)));
                 self.resets += 1;
             } else if self.slots[i].command_step >= resample {

@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use crate::checkpoint::{Checkpoint, Header};
 use crate::curriculum::GridCurriculum;
 use crate::normalizer::Normalizer;
-use crate::ppo::{Ppo, PpoConfig, Rollout, UpdateStats};
+use crate::ppo::{NormalizedMirror, Ppo, PpoConfig, Rollout, UpdateStats};
 use crate::task::{EpisodeEnd, LocomotionTask, TaskConfig};
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -253,7 +253,14 @@ impl Trainer {
         let t0 = Instant::now();
         let obs = self.observe(false);
         let last_values = self.ppo.values(&obs);
-        let stats = self.ppo.update(&self.rollout, &last_values, &mut self.rng);
+        let mirror = self.ppo.cfg.mirror_augmentation.then(|| {
+            // The rollout's rows were normalised as the normaliser stood at each step; it
+            // moves little within one rollout, so today's map mirrors them all.
+            let (offset, divisor) = self.normalizer.affine();
+            let (obs, act) = (loco_policy::symmetry::observation_mirror(), loco_policy::symmetry::action_mirror());
+            NormalizedMirror::new((&obs.source, &obs.sign), (&act.source, &act.sign), &offset, &divisor)
+        });
+        let stats = self.ppo.update(&self.rollout, &last_values, mirror.as_ref(), &mut self.rng);
         (stats, t0.elapsed().as_secs_f64())
     }
 
@@ -295,8 +302,8 @@ impl Trainer {
             vx_max: b.vx[1],
             wz_min: b.wz[0],
             wz_max: b.wz[1],
-            mean_difficulty: self.task.difficulty.mean_difficulty(),
-            full_difficulty_share: self.task.difficulty.share_at_top(),
+            mean_difficulty: self.task.difficulty.mean_difficulty(&self.task.patch_classes()),
+            full_difficulty_share: self.task.difficulty.share_at_top(&self.task.patch_classes()),
         })
     }
 }

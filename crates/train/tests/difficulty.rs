@@ -11,6 +11,8 @@ use loco_train::difficulty::DifficultyConfig;
 use loco_train::rewards::RewardTable;
 use loco_train::task::{LocomotionTask, TaskConfig};
 
+const S: TerrainClass = TerrainClass::SteppingStones;
+
 fn model() -> Arc<RobotModel> {
     Arc::new(RobotModel::anymal_d().expect("shipped URDF loads"))
 }
@@ -36,11 +38,12 @@ fn gap(task: &LocomotionTask, i: usize) -> f32 {
 fn each_patch_is_generated_at_its_envs_level() {
     let levels = [0u8, 1, 2, 3, 4, 4];
     let task = stones_task(Some(&levels));
-    assert_eq!(task.difficulty.levels, levels);
+    let saved: Vec<u8> = (0..6).map(|i| task.difficulty.level(i, S).unwrap()).collect();
+    assert_eq!(saved, levels, "one level per env (the format before per-class levels) restores into the class");
     let max_gap = task.cfg.ranges.stone_gap.max;
     for (i, &l) in levels.iter().enumerate() {
         let d = (l as f32 + 1.0) / 5.0;
-        assert_eq!(task.difficulty.difficulty(i), d);
+        assert_eq!(task.difficulty.difficulty(i, S), d);
         assert!(gap(&task, i) <= d * max_gap + 1e-6, "env {i} at level {l}: gap {} > {d} x {max_gap}", gap(&task, i));
         assert!(gap(&task, i) >= d * task.cfg.ranges.stone_gap.min - 1e-6, "env {i}: gap {}", gap(&task, i));
     }
@@ -59,10 +62,10 @@ fn standing_through_an_episode_moves_every_env_up_and_the_next_patch_follows() {
         assert!(r.ended.iter().all(|e| !e.fell), "standing on the spawn pad never falls");
     }
     assert!(ended >= task.len(), "every env timed out at least once ({ended} ends)");
-    let levels = &task.difficulty.levels;
+    let levels: Vec<u8> = (0..6).map(|i| task.difficulty.level(i, S).unwrap()).collect();
     assert!(levels.iter().zip([0u8, 1, 2, 3, 4, 4]).all(|(&now, was)| now > was || now == 4), "levels {levels:?}");
     for i in 0..task.len() {
-        let d = task.difficulty.difficulty(i);
+        let d = task.difficulty.difficulty(i, S);
         assert!(gap(&task, i) <= d * task.cfg.ranges.stone_gap.max + 1e-6, "env {i}: the new patch is at the new level");
     }
 }
