@@ -9,7 +9,7 @@ sim_node:
     publish_link_tf: true
     lockstep_warn_after_s: 5.0
     lockstep_republish_s: 0.5
-    targets_timeout_s: 0.5
+    targets_timeout_s: 0.2     # realtime: no valid targets for this long -> the standing pose
     terrain: ""               # a class name: a 40 m patch instead of the track
 terrain_estimator:
   ros__parameters:
@@ -19,6 +19,7 @@ selector:
     manifest: policies/manifest.toml
     dwell_s: 0.2
     republish_period_s: 1.0
+    estimate_timeout_s: 0.5   # robot time without /terrain/estimate -> the default policy
 controller:
   ros__parameters:
     manifest: policies/manifest.toml

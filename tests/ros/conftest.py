@@ -73,6 +73,13 @@ class Stack:
                 p.wait()
         log.close()
 
+    def kill(self, name):
+        """SIGKILL: the node gets no chance to clean up (a crash, the OOM killer)."""
+        p, log = self.procs.pop(name)
+        p.kill()
+        p.wait()
+        log.close()
+
     def stop_all(self):
         # The recorder last, so the bag holds everything the others said.
         for name in [n for n in self.procs if n != "bag_recorder"] + [n for n in self.procs if n == "bag_recorder"]:

@@ -51,7 +51,13 @@ pub struct BagRun {
     pub switches: u32,
     /// /joint_targets in the layout before `command_vx`, `command_wz`, `policy_name`.
     pub legacy_targets: bool,
+    /// The last split ended without its MCAP footer (a recorder killed mid-split): it was
+    /// read up to the cut. (file, messages read from it.)
+    pub truncated: Option<(PathBuf, u64)>,
 }
+
+/// The magic that opens and closes every complete MCAP file.
+const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
 
 /// `JointTargets` as recorded before it carried the command and policy.
 #[derive(serde::Deserialize)]
@@ -108,17 +114,37 @@ fn decode<T: DeserializeOwned>(topic: &str, data: &[u8]) -> Result<T, String> {
 /// Read the topics the track metrics need from a bag.
 pub fn read_bag(path: &Path) -> Result<BagRun, String> {
     let mut run = BagRun { files: bag_files(path)?, ..Default::default() };
+    let last_file = run.files.last().cloned();
     for f in run.files.clone() {
         let bytes = std::fs::read(&f).map_err(|e| format!("bag file {}: {e}", f.display()))?;
-        if !bytes.starts_with(b"\x89MCAP") {
+        if !bytes.starts_with(&MCAP_MAGIC[..5]) {
             return Err(format!(
                 "bag file {}: not a readable MCAP file (wrong magic bytes; bags in rosbag2's sqlite3 storage must be converted to MCAP)",
                 f.display()
             ));
         }
-        let stream = mcap::MessageStream::new(&bytes).map_err(|e| format!("bag file {}: not a readable MCAP file ({e})", f.display()))?;
+        // The split a killed recorder was writing has no footer: read it up to the cut (as
+        // rosbags does). Anywhere else a broken record is corruption, and an error.
+        let cut_short = Some(&f) == last_file.as_ref() && !bytes.ends_with(MCAP_MAGIC);
+        let mut read_here = 0u64;
+        let stream = match mcap::MessageStream::new(&bytes) {
+            Ok(s) => s,
+            Err(_) if cut_short => {
+                run.truncated = Some((f.clone(), 0));
+                break;
+            }
+            Err(e) => return Err(format!("bag file {}: not a readable MCAP file ({e})", f.display())),
+        };
         for msg in stream {
-            let msg = msg.map_err(|e| format!("bag file {}: corrupt MCAP data ({e})", f.display()))?;
+            let msg = match msg {
+                Ok(m) => m,
+                Err(_) if cut_short => {
+                    run.truncated = Some((f.clone(), read_here));
+                    break;
+                }
+                Err(e) => return Err(format!("bag file {}: corrupt MCAP data ({e})", f.display())),
+            };
+            read_here += 1;
             run.messages += 1;
             let topic = msg.channel.topic.as_str();
             match topic {

@@ -389,11 +389,15 @@ fn max_rel_diff(a: &TrialMetrics, b: &TrialMetrics) -> f64 {
 fn bag(a: BagArgs) -> Result<(), String> {
     let track = load_track(&a.track)?;
     let run = read_bag(&a.bag)?;
+    if let Some((f, n)) = &run.truncated {
+        eprintln!("warning: bag file {} ends early (a recorder killed mid-split): read its first {n} messages", f.display());
+    }
     let ep = run.episode(&track)?;
     let m = trial_metrics(&ep.trial, POLICY_DT as f64);
     let mut out = json!({
         "bag": a.bag, "files": run.files.len(), "messages": run.messages, "vx_cmd": ep.trial.vx_cmd,
         "first_step": ep.first_step, "steps": ep.trial.samples.len(), "switches": ep.switches, "metrics": m,
+        "truncated_file": run.truncated.as_ref().map(|(f, _)| f.display().to_string()),
     });
     if a.replay {
         let (manifest, model) = setup(&a.common)?;

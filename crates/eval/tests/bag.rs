@@ -113,11 +113,32 @@ fn unreadable_bags_are_clear_errors() {
     let corrupt = out_dir("bag_corrupt");
     std::fs::write(corrupt.join("run_0.mcap"), b"this is not an mcap file at all").unwrap();
     assert!(run(&corrupt).contains("not a readable MCAP file"), "{}", run(&corrupt));
-    // A bag cut short: the first half of a valid file.
-    let cut = out_dir("bag_cut");
+    // A split cut short that is not the last one: corruption, an error naming it.
+    let cut = out_dir("bag_cut_middle");
     write_bag(&cut, 1.0, 200, None);
     let bytes = std::fs::read(cut.join("run_0.mcap")).unwrap();
     std::fs::write(cut.join("run_0.mcap"), &bytes[..bytes.len() / 2]).unwrap();
+    std::fs::write(cut.join("run_1.mcap"), &bytes).unwrap();
     let e = run(&cut);
-    assert!(e.contains("run_0.mcap"), "{e}");
+    assert!(e.contains("run_0.mcap") && e.contains("corrupt"), "{e}");
+}
+
+#[test]
+fn a_last_split_cut_by_a_killed_recorder_is_read_up_to_the_cut() {
+    // SIGKILL leaves the split being written without its footer (bag_recorder.rs); the
+    // rest of the bag is complete. rosbags reads such a bag; so does `loco-eval bag`.
+    let d = out_dir("bag_killed");
+    write_bag(&d, 1.0, 800, Some(500));
+    let bytes = std::fs::read(d.join("run_0.mcap")).unwrap();
+    std::fs::write(d.join("run_0.mcap"), &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_loco-eval")).args(["bag", d.to_str().unwrap(), "--json"]).output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert!(stderr.contains("ends early") && stderr.contains("run_0.mcap"), "{stderr}");
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(v["truncated_file"].as_str().unwrap().ends_with("run_0.mcap"), "{v}");
+    // Two thirds of the file: the fall at step 500 is still in it, the rest is not.
+    let steps = v["messages"].as_u64().unwrap();
+    assert!((400..790).contains(&steps), "{v}");
+    assert_eq!(v["metrics"]["success"], false, "{v}");
 }

@@ -9,8 +9,11 @@ use crate::manifest::Manifest;
 pub struct Selection {
     pub policy_index: usize,
     pub policy_name: String,
-    pub terrain: TerrainClass,
-    /// True when the class has no specialist and the default policy was chosen.
+    /// The class the policy was chosen for; None when the estimate was lost
+    /// ([`Selector::estimate_lost`]).
+    pub terrain: Option<TerrainClass>,
+    /// True when the default policy was chosen because the class has no specialist or
+    /// the estimate was lost.
     pub fallback: bool,
     pub switch_count: u32,
 }
@@ -42,15 +45,21 @@ impl Selector {
         if let Some(p) = self.manifest.specialist_for(class) {
             return (self.manifest.index_of(&p.name).unwrap(), false);
         }
+        (self.default_index(), true)
+    }
+
+    /// The manifest's default policy, else its generalist, else its first.
+    fn default_index(&self) -> usize {
         let default = self.manifest.default_policy.as_deref().and_then(|d| self.manifest.index_of(d));
         let generalist = self.manifest.policies.iter().position(|p| p.is_generalist());
-        (default.or(generalist).unwrap_or(0), true)
+        default.or(generalist).unwrap_or(0)
     }
 
     /// Feed one estimate at time `t` (s). Returns the new selection when it changed.
     pub fn update(&mut self, class: TerrainClass, t: f64) -> Option<&Selection> {
-        let first = self.current.is_none();
-        if !first && self.current.as_ref().unwrap().terrain == class {
+        // Before the first estimate, and after a lost one, the first estimate decides at once.
+        let first = self.current.as_ref().is_none_or(|c| c.terrain.is_none());
+        if !first && self.current.as_ref().unwrap().terrain == Some(class) {
             self.candidate = None;
             return None;
         }
@@ -66,18 +75,36 @@ impl Selector {
         }
         self.candidate = None;
         let (index, fallback) = self.choose(class);
+        self.select(index, Some(class), fallback);
+        self.current.as_ref()
+    }
+
+    /// No estimate has arrived for too long (a dead or stalled estimator): the class under
+    /// the feet is unknown, so the default policy (the generalist) serves until estimates
+    /// return, when [`update`](Self::update) picks again (the first estimate switches at
+    /// once: the dwell guards against a noisy estimate, not against a returning one).
+    /// Returns the new selection when it changed.
+    pub fn estimate_lost(&mut self) -> Option<&Selection> {
+        if self.current.as_ref().is_some_and(|c| c.terrain.is_none()) {
+            return None;
+        }
+        self.candidate = None;
+        self.select(self.default_index(), None, true);
+        self.current.as_ref()
+    }
+
+    fn select(&mut self, index: usize, terrain: Option<TerrainClass>, fallback: bool) {
         let changed_policy = self.current.as_ref().map(|c| c.policy_index != index).unwrap_or(true);
-        if changed_policy && !first {
+        if changed_policy && self.current.is_some() {
             self.switches += 1;
         }
         self.current = Some(Selection {
             policy_index: index,
             policy_name: self.manifest.policies[index].name.clone(),
-            terrain: class,
+            terrain,
             fallback,
             switch_count: self.switches,
         });
-        self.current.as_ref()
     }
 }
 
@@ -112,5 +139,17 @@ mod tests {
         s.update(TerrainClass::Waves, 1.0);
         let sel = s.update(TerrainClass::Waves, 1.4).unwrap();
         assert_eq!((sel.policy_name.as_str(), sel.fallback, sel.switch_count), ("generalist", true, 2));
+    }
+
+    #[test]
+    fn a_lost_estimate_falls_back_to_the_default_and_the_next_estimate_picks_at_once() {
+        let mut s = Selector::new(manifest(), 0.3).unwrap();
+        assert_eq!(s.update(TerrainClass::FlatOil, 0.0).unwrap().policy_name, "oil");
+        let sel = s.estimate_lost().unwrap().clone();
+        assert_eq!((sel.policy_name.as_str(), sel.terrain, sel.fallback, sel.switch_count), ("generalist", None, true, 1));
+        assert!(s.estimate_lost().is_none(), "lost once, reported once");
+        // Estimates are back: no dwell, the specialist at once.
+        let sel = s.update(TerrainClass::FlatOil, 5.0).unwrap();
+        assert_eq!((sel.policy_name.as_str(), sel.terrain, sel.fallback, sel.switch_count), ("oil", Some(TerrainClass::FlatOil), false, 2));
     }
 }

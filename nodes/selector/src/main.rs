@@ -2,7 +2,13 @@
 //!
 //! The logic (class -> specialist, default-policy fallback, dwell time against
 //! chatter) is `loco_policy::selector`; this node publishes a selection when it
-//! changes and re-publishes it at 1 Hz, stamped with the estimate's (sim) time.
+//! changes and re-publishes it at 1 Hz, stamped with the robot's (sim) time.
+//!
+//! A silent estimator (dead, stalled, disconnected) must not leave a specialist in charge
+//! of ground it was not chosen for: when the robot's clock (the stamps of its
+//! `/joint_states`) runs `estimate_timeout_s` past the last estimate, the default policy
+//! (the generalist) takes over until estimates return. Robot time, not wall time, so a
+//! paused lockstep simulation is not a lost estimate.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -34,11 +40,13 @@ struct Params {
     /// A new class must persist this long (sim time) before the policy switches, s.
     dwell_s: f64,
     republish_period_s: f64,
+    /// Robot (sim) time without an estimate after which the default policy serves, s.
+    estimate_timeout_s: f64,
 }
 
 impl Default for Params {
     fn default() -> Self {
-        Self { manifest: "policies/manifest.toml".into(), dwell_s: 0.2, republish_period_s: 1.0 }
+        Self { manifest: "policies/manifest.toml".into(), dwell_s: 0.2, republish_period_s: 1.0, estimate_timeout_s: 0.5 }
     }
 }
 
@@ -60,23 +68,32 @@ fn run() -> Result<(), String> {
             loco_sim::repo_root().join(m)
         }
     };
+    for (name, v) in [("dwell_s", p.dwell_s), ("republish_period_s", p.republish_period_s), ("estimate_timeout_s", p.estimate_timeout_s)] {
+        if !(v.is_finite() && (0.0..=3600.0).contains(&v)) || (name != "dwell_s" && v == 0.0) {
+            return Err(format!("parameter {name} must be a duration in (0, 3600] s (dwell_s may be 0), got {v}"));
+        }
+    }
     let manifest = Manifest::load(&path).map_err(|e| e.to_string())?;
     let names: Vec<String> = manifest.policies.iter().map(|p| format!("{} ({})", p.name, p.terrain)).collect();
     let mut selector = Selector::new(manifest, p.dwell_s)?;
     let mut node = RosNode::new(NODE)?;
     let est = node.subscription::<m::TerrainEstimate>("/terrain/estimate", qos::reliable(10))?;
+    // The robot's clock: the newest /joint_states stamp.
+    let robot_clock = node.subscription::<m::JointState>("/joint_states", qos::best_effort(1))?;
     let out =
         node.publisher::<m::PolicySelection>("/selector/active_policy", qos::reliable(10).durability(qos::Durability::TransientLocal))?;
-    log!(NODE, "policies: {}; dwell {} s", names.join(", "), p.dwell_s);
+    log!(NODE, "policies: {}; dwell {} s; estimate timeout {} s", names.join(", "), p.dwell_s, p.estimate_timeout_s);
     let mut errors = 0;
     let mut last_pub = Instant::now();
     let mut last_stamp = m::Time::default();
+    // Robot time of the last estimate (or of the first /joint_states seen, before any).
+    let mut last_estimate_s: Option<f64> = None;
     let publish = |sel: &loco_policy::selector::Selection, stamp: m::Time| {
         let _ = out.publish(m::PolicySelection {
             header: m::Header { stamp, frame_id: String::new() },
             policy_name: sel.policy_name.clone(),
             policy_index: sel.policy_index as u32,
-            terrain: sel.terrain.name().into(),
+            terrain: sel.terrain.map_or("unknown", |c| c.name()).into(),
             fallback: sel.fallback,
             switch_count: sel.switch_count,
         });
@@ -87,6 +104,15 @@ fn run() -> Result<(), String> {
             loco_ros::linger(Duration::from_millis(500));
             return Ok(());
         }
+        for js in take_all(&robot_clock, &mut errors) {
+            let t = js.header.stamp.as_secs();
+            // The first clock reading, or the clock went back (the simulator restarted):
+            // the timeout counts from here.
+            if last_estimate_s.is_none_or(|e| t < e) {
+                last_estimate_s = Some(t);
+            }
+            last_stamp = js.header.stamp;
+        }
         let msgs = take_all(&est, &mut errors);
         for e in &msgs {
             let Some(class) = TerrainClass::from_id(e.class_id) else {
@@ -94,6 +120,7 @@ fn run() -> Result<(), String> {
                 continue;
             };
             last_stamp = e.header.stamp;
+            last_estimate_s = Some(e.header.stamp.as_secs());
             if let Some(sel) = selector.update(class, e.header.stamp.as_secs()).cloned() {
                 log!(
                     NODE,
@@ -104,6 +131,19 @@ fn run() -> Result<(), String> {
                     sel.switch_count
                 );
                 publish(&sel, e.header.stamp);
+                last_pub = Instant::now();
+            }
+        }
+        if last_estimate_s.is_some_and(|t| last_stamp.as_secs() - t > p.estimate_timeout_s) {
+            if let Some(sel) = selector.estimate_lost().cloned() {
+                log!(
+                    NODE,
+                    "no /terrain/estimate for {:.2} s of robot time: policy {} (default) until estimates return (switch {})",
+                    last_stamp.as_secs() - last_estimate_s.unwrap_or(0.0),
+                    sel.policy_name,
+                    sel.switch_count
+                );
+                publish(&sel, last_stamp);
                 last_pub = Instant::now();
             }
         }

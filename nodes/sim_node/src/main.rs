@@ -58,7 +58,8 @@ struct Params {
     /// Lockstep: re-publish the current state this often while waiting (a
     /// controller that joined late has missed it), s.
     lockstep_republish_s: f64,
-    /// Realtime: no valid targets for this long -> back to the standing pose, s.
+    /// Realtime: no valid targets for this long -> back to the standing pose, s (10
+    /// policy periods: a controller that died or stalled, not one late answer).
     targets_timeout_s: f64,
     /// See --terrain (empty: the track).
     terrain: String,
@@ -73,7 +74,7 @@ impl Default for Params {
             publish_link_tf: true,
             lockstep_warn_after_s: 5.0,
             lockstep_republish_s: 0.5,
-            targets_timeout_s: 0.5,
+            targets_timeout_s: 0.2,
             terrain: String::new(),
         }
     }

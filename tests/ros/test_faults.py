@@ -1,0 +1,107 @@
+"""Faults an operator meets: a node dies (SIGKILL) mid-walk, a node restarts, a node
+goes silent. The robot must be kept safe and the stack must pick up again."""
+import json
+import subprocess
+import time
+
+import rclpy
+from geometry_msgs.msg import Twist
+
+from conftest import BIN, MANIFEST, wait_until
+from test_stack import OdomWatch, cmd_pub, drive, read_bag, spin_for
+
+
+def walk(node, pub, odom, seconds, vx=0.8):
+    drive(node, pub, vx, seconds)
+    assert odom.upright(), "the robot fell while walking"
+
+
+def test_a_killed_controller_leaves_the_robot_standing_and_a_restarted_one_walks_at_once(stack, node):
+    stack.full()
+    odom = OdomWatch(node)
+    pub = cmd_pub(node)
+    wait_until(lambda: odom.last is not None, 30, "/odom", node)
+    walk(node, pub, odom, 3.0)
+    assert abs(odom.last.twist.twist.linear.x) > 0.3, "walking before the kill"
+    stack.kill("controller")
+    t_kill = time.time()
+    # The simulator's targets watchdog (0.2 s) puts the robot back in its standing pose.
+    wait_until(lambda: "back to the standing pose" in stack.log("sim_node"), 0.5, "the simulator to hold the standing pose within 0.5 s",
+               node, period=0.01)
+    hold_s = time.time() - t_kill
+    # Commands keep coming (nobody to obey them): the robot stands, upright.
+    drive(node, pub, 0.8, 3.0)
+    assert odom.upright(), "the robot fell after its controller died"
+    assert abs(odom.last.twist.twist.linear.x) < 0.2, f"still moving at {odom.last.twist.twist.linear.x:.2f} m/s"
+    # A new controller: walking again within 1 s of its first targets.
+    receiving = stack.log("sim_node").count("receiving /joint_targets")
+    stack.start("controller", "--manifest", MANIFEST, key="controller_restarted")
+    m = Twist()
+    m.linear.x = 0.8
+    wait_until(lambda: stack.log("sim_node").count("receiving /joint_targets") > receiving or pub.publish(m), 30,
+               "the restarted controller's first targets", node)
+    t_first = time.time()
+    wait_until(lambda: abs(odom.last.twist.twist.linear.x) > 0.3 or pub.publish(m), 1.0,
+               "walking within 1 s of the restarted controller's first targets", node)
+    resume_s = time.time() - t_first
+    walk(node, pub, odom, 2.0)
+    print(f"standing pose {hold_s:.2f} s after the kill; walking {resume_s:.2f} s after the new controller's first targets")
+
+
+def test_a_restarted_simulator_is_followed_by_the_controller(stack, node):
+    stack.full()
+    odom = OdomWatch(node)
+    pub = cmd_pub(node)
+    wait_until(lambda: odom.last is not None, 30, "/odom", node)
+    walk(node, pub, odom, 2.0)
+    stack.kill("sim_node")
+    spin_for(node, 0.5)
+    odom.last = None
+    stack.start("sim_node", key="sim_node_restarted")
+    wait_until(lambda: odom.last is not None, 30, "/odom from the restarted simulator", node)
+    x0 = odom.x()
+    walk(node, pub, odom, 3.0)
+    assert odom.x() - x0 > 1.0, f"the controller did not drive the restarted simulator: {odom.x() - x0:.2f} m in 3 s"
+    assert "went back from step" in stack.log("controller"), "the controller noticed the restart and reset its policy memory"
+
+
+def test_a_silent_estimator_hands_control_to_the_generalist_until_it_returns(stack, node, tmp_path):
+    bag = tmp_path / "silent"
+    stack.full(record=bag)
+    odom = OdomWatch(node)
+    pub = cmd_pub(node)
+    wait_until(lambda: odom.last is not None, 30, "/odom", node)
+    wait_until(lambda: "terrain flat -> policy flat" in stack.log("selector"), 30, "the flat specialist on the track's first segment", node)
+    walk(node, pub, odom, 1.0)
+    stack.kill("terrain_estimator")
+    wait_until(lambda: "no /terrain/estimate for" in stack.log("selector"), 5, "the selector to notice the silent estimator", node)
+    wait_until(lambda: "switching to policy 'generalist'" in stack.log("controller"), 5, "the controller on the generalist", node)
+    walk(node, pub, odom, 2.0)
+    stack.start("terrain_estimator", key="terrain_estimator_restarted")
+    wait_until(lambda: stack.log("selector").count("terrain flat -> policy flat") >= 2, 30, "the specialist again", node)
+    walk(node, pub, odom, 1.0)
+    stack.stop("sim_node")
+    spin_for(node, 1.0)
+    stack.stop_all()
+    sel = [(m.policy_name, m.terrain, m.fallback) for m in read_bag(bag, ["/selector/active_policy"])["/selector/active_policy"]]
+    assert ("generalist", "unknown", True) in sel, sorted(set(sel))
+    assert sel[-1] == ("flat", "flat", False), sel[-3:]
+
+
+def test_a_recorder_killed_mid_split_leaves_a_bag_loco_eval_scores(stack, node, tmp_path):
+    bag = tmp_path / "killed_walk"
+    stack.full(record=bag)
+    odom = OdomWatch(node)
+    pub = cmd_pub(node)
+    wait_until(lambda: odom.last is not None, 30, "/odom", node)
+    walk(node, pub, odom, 5.0)
+    stack.kill("bag_recorder")
+    odom_rosbags = len(read_bag(bag, ["/odom"])["/odom"])
+    assert odom_rosbags >= 100, odom_rosbags
+    r = subprocess.run([str(BIN / "loco-eval"), "bag", str(bag), "--json"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    v = json.loads(r.stdout)
+    # Everything rosbags reads (the finished splits), and the cut split up to the cut.
+    assert v["messages"] > 0 and v["steps"] > 0, v
+    if v["truncated_file"]:
+        assert "ends early" in r.stderr, r.stderr
