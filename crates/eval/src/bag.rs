@@ -126,7 +126,6 @@ pub fn read_bag(path: &Path) -> Result<BagRun, String> {
         // The split a killed recorder was writing has no footer: read it up to the cut (as
         // rosbags does). Anywhere else a broken record is corruption, and an error.
         let cut_short = Some(&f) == last_file.as_ref() && !bytes.ends_with(MCAP_MAGIC);
-        let mut read_here = 0u64;
         let stream = match mcap::MessageStream::new(&bytes) {
             Ok(s) => s,
             Err(_) if cut_short => {
@@ -135,16 +134,15 @@ pub fn read_bag(path: &Path) -> Result<BagRun, String> {
             }
             Err(e) => return Err(format!("bag file {}: not a readable MCAP file ({e})", f.display())),
         };
-        for msg in stream {
+        for (read_here, msg) in stream.enumerate() {
             let msg = match msg {
                 Ok(m) => m,
                 Err(_) if cut_short => {
-                    run.truncated = Some((f.clone(), read_here));
+                    run.truncated = Some((f.clone(), read_here as u64));
                     break;
                 }
                 Err(e) => return Err(format!("bag file {}: corrupt MCAP data ({e})", f.display())),
             };
-            read_here += 1;
             run.messages += 1;
             let topic = msg.channel.topic.as_str();
             match topic {
