@@ -208,6 +208,26 @@ fn apply_recipe(mut a: TrainArgs) -> Result<(TrainArgs, Option<Recipe>), String>
     Ok((a, Some(r)))
 }
 
+/// The settings (dotted paths) where two configurations differ, with both values.
+fn config_differences<T: serde::Serialize>(at: &str, old: &T, new: &T) -> Vec<String> {
+    fn walk(at: String, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
+        match (a, b) {
+            (serde_json::Value::Object(x), serde_json::Value::Object(y)) => {
+                let keys: std::collections::BTreeSet<&String> = x.keys().chain(y.keys()).collect();
+                for k in keys {
+                    let null = serde_json::Value::Null;
+                    walk(format!("{at}.{k}"), x.get(k).unwrap_or(&null), y.get(k).unwrap_or(&null), out);
+                }
+            }
+            _ if a != b => out.push(format!("{at} {a} -> {b}")),
+            _ => {}
+        }
+    }
+    let mut out = vec![];
+    walk(at.to_string(), &serde_json::to_value(old).unwrap_or_default(), &serde_json::to_value(new).unwrap_or_default(), &mut out);
+    out
+}
+
 fn train(a: TrainArgs) -> Result<(), String> {
     set_threads(a.threads);
     let (a, recipe) = apply_recipe(a)?;
@@ -226,6 +246,20 @@ fn train(a: TrainArgs) -> Result<(), String> {
                 ck.header.config.task.terrain.map(|c| c.name()),
                 want.map(|c| c.name())
             ));
+        }
+        if let Some(r) = &recipe {
+            // The recipe must still describe the run: a [task] or [ppo] edited since it
+            // started would otherwise be ignored without a word (the checkpoint's settings win).
+            let (task, ppo) = (r.task_config(&TaskConfig::new(a.envs, terrain, rewards.clone()))?, r.ppo_config(&PpoConfig::default())?);
+            let mut changed = config_differences("task", &ck.header.config.task, &task);
+            changed.extend(config_differences("ppo", &ck.header.config.ppo, &ppo));
+            if !changed.is_empty() {
+                return Err(format!(
+                    "--resume: the recipe no longer describes the run in {} (checkpoint -> recipe): {}; restore the recipe, or train the change as a new run (another --out)",
+                    out.display(),
+                    changed.join(", ")
+                ));
+            }
         }
         Trainer::resume(model, ck).map_err(|e| e.to_string())?
     } else {

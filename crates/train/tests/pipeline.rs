@@ -166,3 +166,36 @@ fn truncated_checkpoint_is_refused() {
     assert!(!ok && err.contains("truncated"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn resuming_with_an_edited_recipe_is_refused_with_what_changed() {
+    // A recipe is the run's record: a [task] or [ppo] edited after the run started would be
+    // silently ignored by --resume (the checkpoint's settings win), so it is refused.
+    let dir = tmp("recipe_resume");
+    let (recipe, out) = (dir.join("train.toml"), dir.join("run"));
+    let write = |extra: &str| {
+        std::fs::write(&recipe, format!("terrain = \"flat\"\nenvs = 4\nsteps = 8\niterations = 3\n{extra}")).unwrap();
+    };
+    let train = |resume: bool| {
+        let mut c = bin();
+        c.args(["train", "--config"]).arg(&recipe).arg("--out").arg(&out).arg("--no-progress");
+        if resume {
+            c.arg("--resume");
+        }
+        run(&mut c)
+    };
+    write("iterations_note = 1\n");
+    let (ok, _, err) = train(false);
+    assert!(!ok && err.contains("iterations_note"), "unknown keys are still refused: {err}");
+    write("[task]\ncommand_sampling = \"bounding_box\"\n");
+    let (ok, _, err) = train(false);
+    assert!(ok, "{err}");
+    // Unchanged (a default written out counts as unchanged): resumes.
+    let (ok, _, err) = train(true);
+    assert!(ok, "{err}");
+    write("[task]\ncommand_sampling = \"unlocked_cells\"\n[ppo]\nmirror_augmentation = true\n");
+    let (ok, _, err) = train(true);
+    assert!(!ok, "an edited recipe resumed");
+    assert!(err.contains("task.command_sampling \"bounding_box\" -> \"unlocked_cells\""), "{err}");
+    assert!(err.contains("ppo.mirror_augmentation false -> true"), "{err}");
+}
