@@ -9,7 +9,7 @@ sim_node:
     publish_link_tf: true
     lockstep_warn_after_s: 5.0
     lockstep_republish_s: 0.5
-    targets_timeout_s: 0.2     # realtime: no valid targets for this long -> the standing pose
+    targets_timeout_s: 0.1     # realtime: no valid targets for this long -> the safe crouch
     terrain: ""               # a class name: a 40 m patch instead of the track
 terrain_estimator:
   ros__parameters:
@@ -32,5 +32,5 @@ controller:
 bag_recorder:
   ros__parameters:
     topics: [/clock, /joint_states, /imu, /odom, /tf, /robot_description, /terrain/ground_truth,
-             /terrain/estimate, /selector/active_policy, /joint_targets, /cmd_vel]
+             /terrain/estimate, /selector/active_policy, /joint_targets, /cmd_vel, /diagnostics]
     split_period_s: 2.0

@@ -5,7 +5,8 @@
 //! Standard messages used: builtin_interfaces/Time, std_msgs/{Header, String},
 //! geometry_msgs/{Vector3, Quaternion, Point, Pose, PoseWithCovariance, Twist,
 //! TwistWithCovariance, Transform, TransformStamped}, sensor_msgs/{JointState, Imu},
-//! nav_msgs/Odometry, tf2_msgs/TFMessage, rosgraph_msgs/Clock.
+//! nav_msgs/Odometry, tf2_msgs/TFMessage, rosgraph_msgs/Clock,
+//! diagnostic_msgs/{DiagnosticArray, DiagnosticStatus, KeyValue}.
 //! Custom (`msg/*.msg`): TerrainEstimate, PolicySelection, JointTargets.
 
 use serde::de::{SeqAccess, Visitor};
@@ -302,6 +303,41 @@ pub struct JointTargets {
 ros_message!(JointTargets, "locomotion_msgs/msg/JointTargets", include_str!("../msg/JointTargets.msg"), ["std_msgs/msg/Header"]);
 
 /// (type name, definition, dependencies) of every message this crate knows.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct KeyValue {
+    pub key: String,
+    pub value: String,
+}
+ros_message!(KeyValue, "diagnostic_msgs/msg/KeyValue", "string key\nstring value\n", []);
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct DiagnosticStatus {
+    /// OK 0, WARN 1, ERROR 2, STALE 3.
+    pub level: u8,
+    pub name: String,
+    pub message: String,
+    pub hardware_id: String,
+    pub values: Vec<KeyValue>,
+}
+ros_message!(
+    DiagnosticStatus,
+    "diagnostic_msgs/msg/DiagnosticStatus",
+    "byte OK=0\nbyte WARN=1\nbyte ERROR=2\nbyte STALE=3\nbyte level\nstring name\nstring message\nstring hardware_id\ndiagnostic_msgs/KeyValue[] values\n",
+    ["diagnostic_msgs/msg/KeyValue"]
+);
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct DiagnosticArray {
+    pub header: Header,
+    pub status: Vec<DiagnosticStatus>,
+}
+ros_message!(
+    DiagnosticArray,
+    "diagnostic_msgs/msg/DiagnosticArray",
+    "std_msgs/Header header\ndiagnostic_msgs/DiagnosticStatus[] status\n",
+    ["std_msgs/msg/Header", "diagnostic_msgs/msg/DiagnosticStatus"]
+);
+
 pub fn registry() -> Vec<(&'static str, &'static str, &'static [&'static str])> {
     macro_rules! e {
         ($($t:ty),*) => { vec![$((<$t>::TYPE_NAME, <$t>::DEFINITION, <$t>::DEPENDENCIES)),*] };
@@ -324,6 +360,9 @@ pub fn registry() -> Vec<(&'static str, &'static str, &'static [&'static str])> 
         Imu,
         Odometry,
         Clock,
+        KeyValue,
+        DiagnosticStatus,
+        DiagnosticArray,
         TerrainEstimate,
         PolicySelection,
         JointTargets

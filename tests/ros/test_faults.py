@@ -11,12 +11,18 @@ from conftest import BIN, MANIFEST, wait_until
 from test_stack import OdomWatch, cmd_pub, drive, read_bag, spin_for
 
 
+def not_fallen(odom):
+    """The simulator's fall rule (`loco_sim::pose_fallen`): tilt under 60 deg, base over 0.2 m."""
+    q = odom.last.pose.pose.orientation
+    return 1 - 2 * (q.x * q.x + q.y * q.y) > 0.5 and odom.last.pose.pose.position.z > 0.2
+
+
 def walk(node, pub, odom, seconds, vx=0.8):
     drive(node, pub, vx, seconds)
     assert odom.upright(), "the robot fell while walking"
 
 
-def test_a_killed_controller_leaves_the_robot_standing_and_a_restarted_one_walks_at_once(stack, node):
+def test_a_killed_controller_leaves_the_robot_crouched_and_up_and_a_restarted_one_walks_again(stack, node):
     stack.full()
     odom = OdomWatch(node)
     pub = cmd_pub(node)
@@ -25,13 +31,16 @@ def test_a_killed_controller_leaves_the_robot_standing_and_a_restarted_one_walks
     assert abs(odom.last.twist.twist.linear.x) > 0.3, "walking before the kill"
     stack.kill("controller")
     t_kill = time.time()
-    # The simulator's targets watchdog (0.2 s) puts the robot back in its standing pose.
-    wait_until(lambda: "back to the standing pose" in stack.log("sim_node"), 0.5, "the simulator to hold the standing pose within 0.5 s",
+    # The simulator's targets watchdog (0.1 s) puts the robot in its safe crouch.
+    wait_until(lambda: "safe crouch" in stack.log("sim_node"), 0.5, "the simulator to take the safe crouch within 0.5 s",
                node, period=0.01)
     hold_s = time.time() - t_kill
-    # Commands keep coming (nobody to obey them): the robot stands, upright.
-    drive(node, pub, 0.8, 3.0)
-    assert odom.upright(), "the robot fell after its controller died"
+    # Commands keep coming (nobody to obey them): the robot crouches and stays up (the
+    # simulator's fall rule: tilt under 60 deg, base over 0.2 m; the crouch sags to ~0.25 m).
+    t_end = time.time() + 3.0
+    while time.time() < t_end:
+        drive(node, pub, 0.8, 0.1)
+        assert not_fallen(odom), f"the robot fell after its controller died (base at {odom.last.pose.pose.position.z:.2f} m)"
     assert abs(odom.last.twist.twist.linear.x) < 0.2, f"still moving at {odom.last.twist.twist.linear.x:.2f} m/s"
     # A new controller: walking again within 1 s of its first targets.
     receiving = stack.log("sim_node").count("receiving /joint_targets")
@@ -45,7 +54,7 @@ def test_a_killed_controller_leaves_the_robot_standing_and_a_restarted_one_walks
                "walking within 1 s of the restarted controller's first targets", node)
     resume_s = time.time() - t_first
     walk(node, pub, odom, 2.0)
-    print(f"standing pose {hold_s:.2f} s after the kill; walking {resume_s:.2f} s after the new controller's first targets")
+    print(f"safe crouch {hold_s:.2f} s after the kill; walking {resume_s:.2f} s after the new controller's first targets")
 
 
 def test_a_restarted_simulator_is_followed_by_the_controller(stack, node):

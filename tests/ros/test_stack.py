@@ -488,3 +488,47 @@ def test_two_stacks_share_a_domain_under_namespaces_and_are_driven_separately(st
     moved = {ns: last[ns].pose.pose.position.x - x0[ns] for ns in last}
     assert moved["robot1"] > 0.5, moved
     assert abs(moved["robot2"]) < 0.2, f"robot 2 must stand: {moved}"
+
+
+def test_every_node_reports_its_health_on_diagnostics(stack, node, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray
+    bag = tmp_path / "diag"
+    stack.full(record=bag)
+    latest = {}
+
+    def cb(msg):
+        for s in msg.status:
+            level = s.level if isinstance(s.level, int) else s.level[0]  # `byte` arrives as bytes
+            latest[s.name] = (level, s.message, {kv.key: kv.value for kv in s.values})
+
+    node.create_subscription(DiagnosticArray, "/diagnostics", cb, 50)
+    odom = OdomWatch(node)
+    pub = cmd_pub(node)
+    wait_until(lambda: odom.last is not None, 30, "/odom", node)
+    drive(node, pub, 0.6, 2.5)
+    expected = {
+        "/sim_node": ["mode", "step", "steps_per_s", "real_time_factor", "targets", "rejected_targets"],
+        "/controller": ["policy", "cmd_vel", "command_vx", "steps_per_s", "hold_pose_steps", "latency_p99_us"],
+        "/selector": ["policy", "terrain", "switches", "estimate_age_s"],
+        "/terrain_estimator": ["mode", "estimates_per_s", "class"],
+        "/bag_recorder": ["messages", "messages_per_s", "finished_splits"],
+    }
+    wait_until(lambda: all(n in latest for n in expected), 10, f"a status from every node (have {sorted(latest)})", node)
+    for name, keys in expected.items():
+        level, message, values = latest[name]
+        assert level == 0, (name, level, message)  # DiagnosticStatus.OK
+        for k in keys:
+            assert k in values, (name, k, values)
+    assert latest["/controller"][2]["cmd_vel"] == "live" and latest["/controller"][2]["policy"] == "flat", latest["/controller"]
+    assert float(latest["/sim_node"][2]["steps_per_s"]) > 40, latest["/sim_node"]
+    assert latest["/sim_node"][2]["targets"] == "controller"
+    # A silent estimator turns the selector's status to WARN.
+    stack.kill("terrain_estimator")
+    wait_until(lambda: latest["/selector"][0] == 1 or drive(node, pub, 0.6, 0.1), 5, "the selector's WARN", node)
+    assert "default policy" in latest["/selector"][1], latest["/selector"]
+    stack.stop("sim_node")
+    spin_for(node, 1.0)
+    stack.stop_all()
+    statuses = read_bag(bag, ["/diagnostics"])["/diagnostics"]
+    # Every node's status but the recorder's own (a DDS participant does not hear itself).
+    assert {s.name for m in statuses for s in m.status} >= set(expected) - {"/bag_recorder"}, "/diagnostics is in the bag"

@@ -16,6 +16,15 @@ pub const NUM_LEGS: usize = 4;
 /// HAA 0; HFE +0.4 front, -0.4 hind; KFE -0.8 front, +0.8 hind (X stance, knees in).
 pub const DEFAULT_JOINT_POS: [f32; NUM_JOINTS] = [0.0, 0.4, -0.8, 0.0, 0.4, -0.8, 0.0, -0.4, 0.8, 0.0, -0.4, 0.8];
 
+/// The pose the simulator drives when its controller falls silent (`sim_node`'s
+/// watchdog): a crouch, HFE +-0.7 and KFE -+1.4 rad (the standing pose's knees bent
+/// further), which lowers the base and widens the support as the feet slide out. A robot
+/// walking at 0.8 m/s whose targets freeze for 0.1 s and then become this pose fell in 0
+/// of 40 trials, against 13 of 40 with the standing pose (1.5 m/s: 11 against 36;
+/// `cargo run --release -p loco-train --example controller_loss`, docs/ros.md). Deeper
+/// crouches put the base on the ground.
+pub const SAFE_CROUCH_JOINT_POS: [f32; NUM_JOINTS] = [0.0, 0.7, -1.4, 0.0, 0.7, -1.4, 0.0, -0.7, 1.4, 0.0, -0.7, 1.4];
+
 /// The robot's left-right mirror (reflection through the base's x-z plane): in a
 /// mirrored configuration joint `j` takes `MIRROR_SIGN[j] * q[MIRROR_JOINT[j]]`. Left and
 /// right legs swap; HAA turns about the base x axis, whose rotations a reflection through
@@ -80,7 +89,8 @@ mod tests {
         }
         let q: [f32; NUM_JOINTS] = std::array::from_fn(|j| 0.1 * j as f32 - 0.3);
         assert_eq!(mirror_joints(&mirror_joints(&q)), q);
-        // The standing pose is its own mirror image.
+        // The standing pose and the safe crouch are their own mirror images.
         assert_eq!(mirror_joints(&DEFAULT_JOINT_POS), DEFAULT_JOINT_POS);
+        assert_eq!(mirror_joints(&SAFE_CROUCH_JOINT_POS), SAFE_CROUCH_JOINT_POS);
     }
 }

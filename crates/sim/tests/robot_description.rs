@@ -96,3 +96,29 @@ fn the_joint_mirror_is_the_urdf_kinematics_mirror() {
         }
     }
 }
+
+#[test]
+fn the_safe_crouch_is_inside_the_joint_limits_and_keeps_the_base_off_the_ground() {
+    use loco_sim::robot::Robot;
+    use loco_sim::spec::SAFE_CROUCH_JOINT_POS;
+    use rapier3d::math::Pose;
+    use rapier3d::prelude::PhysicsWorld;
+    use std::sync::Arc;
+    let model = Arc::new(RobotModel::anymal_d().unwrap());
+    for (&q, jt) in SAFE_CROUCH_JOINT_POS.iter().zip(&model.joints) {
+        assert!(jt.lower < q && q < jt.upper, "{}: {q} outside [{}, {}]", jt.name, jt.lower, jt.upper);
+    }
+    let mut world = PhysicsWorld::new();
+    let robot = Robot::spawn(&mut world, model.clone(), Pose::IDENTITY, &SAFE_CROUCH_JOINT_POS, 0.0, &ActuatorConfig::default());
+    // Feet on the ground: the ground is a foot radius below the lowest foot centre; the
+    // base's lowest collider point must clear it.
+    let ground = robot.foot_positions(&world).iter().map(|p| p.z).fold(f32::MAX, f32::min) - model.feet[0].radius;
+    let base_bottom = world
+        .colliders
+        .iter()
+        .filter(|(h, _)| robot.base_colliders.contains(h))
+        .map(|(_, c)| c.compute_aabb().mins.z)
+        .fold(f32::MAX, f32::min);
+    eprintln!("crouch: base origin {:.3} m above the ground, lowest base point {:.3} m", -ground, base_bottom - ground);
+    assert!(base_bottom - ground > 0.08, "base {base_bottom:.3} m, ground {ground:.3} m: under 8 cm of clearance");
+}

@@ -60,6 +60,7 @@ const STACK_TOPICS: &[(&str, &str)] = &[
     ("/selector/active_policy", m::PolicySelection::TYPE_NAME),
     ("/joint_targets", m::JointTargets::TYPE_NAME),
     ("/cmd_vel", m::Twist::TYPE_NAME),
+    ("/diagnostics", m::DiagnosticArray::TYPE_NAME),
 ];
 
 impl Default for Params {
@@ -130,7 +131,8 @@ fn tap(node: &mut RosNode, topic: &str, type_name: &str, q: QosProfile) -> Resul
         m::TerrainEstimate,
         m::PolicySelection,
         m::JointTargets,
-        m::Twist
+        m::Twist,
+        m::DiagnosticArray
     );
     Err(format!("{topic}: type {type_name} has no recorder"))
 }
@@ -302,7 +304,30 @@ fn run() -> Result<(), String> {
     let mut split_started = Instant::now();
     let mut errors = 0u64;
     let mut buf = Vec::new();
+    let mut diagnostics = loco_ros::Diagnostics::new(&mut node)?;
+    let (mut diag_t, mut diag_written) = (Instant::now(), 0u64);
     while !stop.load(Ordering::SeqCst) {
+        if diagnostics.due() {
+            let rate = diag_written as f64 / diag_t.elapsed().as_secs_f64().max(1e-6);
+            let (level, message) = if errors > 0 {
+                (loco_ros::Level::Warn, format!("{errors} messages could not be decoded or encoded"))
+            } else {
+                (loco_ros::Level::Ok, format!("recording to {}", cli.out.display()))
+            };
+            let total: u64 = bag.topics.iter().map(|t| t.count).sum();
+            diagnostics.publish(
+                m::Time::default(),
+                level,
+                &message,
+                &[
+                    ("messages", total.to_string()),
+                    ("messages_per_s", format!("{rate:.0}")),
+                    ("finished_splits", bag.files.len().to_string()),
+                    ("topics", bag.topics.len().to_string()),
+                ],
+            );
+            (diag_t, diag_written) = (Instant::now(), 0);
+        }
         let mut got = false;
         for i in 0..bag.topics.len() {
             buf.clear();
@@ -311,6 +336,7 @@ fn run() -> Result<(), String> {
             for data in &buf {
                 bag.write(i, t, data)?;
                 got = true;
+                diag_written += 1;
             }
         }
         if split_started.elapsed() >= split {

@@ -15,7 +15,7 @@
 use std::path::Path;
 use std::time::Duration;
 
-use locomotion_msgs::RosMessage;
+use locomotion_msgs::{self as m, RosMessage};
 use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions};
 use serde::de::DeserializeOwned;
 use serde::Serialize;
@@ -165,6 +165,54 @@ impl RosNode {
     }
 }
 
+/// `/diagnostics` (diagnostic_msgs/DiagnosticArray) as ROS's diagnostic_updater
+/// publishes it: one status per node, named by the node's full name, about once a second,
+/// with the node's health in key-value pairs (rates, watchdogs, counters). Read it with
+/// `rqt_robot_monitor`, Foxglove, or `ros2 topic echo /diagnostics`.
+pub struct Diagnostics {
+    publisher: Publisher<m::DiagnosticArray>,
+    name: String,
+    last: Option<std::time::Instant>,
+}
+
+/// Status levels of diagnostic_msgs/DiagnosticStatus.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Level {
+    Ok = 0,
+    Warn = 1,
+    Error = 2,
+}
+
+impl Diagnostics {
+    /// Period of the status, s.
+    pub const PERIOD_S: f64 = 1.0;
+
+    pub fn new(node: &mut RosNode) -> RosResult<Self> {
+        let publisher = node.publisher("/diagnostics", qos::reliable(10))?;
+        let ns = ros_args::current().namespace.clone().unwrap_or_else(|| "/".into());
+        let name = format!("{}/{}", ns.trim_end_matches('/'), node.name);
+        Ok(Self { publisher, name, last: None })
+    }
+
+    /// Whether a status is due (the first at once, then every [`Self::PERIOD_S`]).
+    pub fn due(&self) -> bool {
+        self.last.is_none_or(|t| t.elapsed().as_secs_f64() >= Self::PERIOD_S)
+    }
+
+    /// Publish this node's status, stamped `stamp` (the node's sim-time base).
+    pub fn publish(&mut self, stamp: m::Time, level: Level, message: &str, values: &[(&str, String)]) {
+        self.last = Some(std::time::Instant::now());
+        let status = m::DiagnosticStatus {
+            level: level as u8,
+            name: self.name.clone(),
+            message: message.to_string(),
+            hardware_id: "anymal_d (simulated)".into(),
+            values: values.iter().map(|(k, v)| m::KeyValue { key: k.to_string(), value: v.clone() }).collect(),
+        };
+        let _ = self.publisher.publish(m::DiagnosticArray { header: m::Header { stamp, frame_id: String::new() }, status: vec![status] });
+    }
+}
+
 pub mod ros_args {
     //! `--ros-args` as ROS 2 nodes take them, after the node's own arguments:
     //!
@@ -182,7 +230,7 @@ pub mod ros_args {
     //!
     //! The stack's topic names are resolved in the node's namespace as relative names (the
     //! stack writes them with a leading `/`): under `__ns:=/robot1`, `/cmd_vel` is
-    //! `/robot1/cmd_vel`, so two robots share a domain. `/clock` stays global, as in ROS.
+    //! `/robot1/cmd_vel`, so two robots share a domain. `/clock` and `/diagnostics` stay global, as in ROS.
     use super::RosResult;
     use std::path::PathBuf;
     use std::sync::OnceLock;
@@ -271,10 +319,16 @@ pub mod ros_args {
         Ok((own, ros))
     }
 
+    /// Topics that stay global under a namespace, as in ROS: the simulation clock, and
+    /// `/diagnostics` (diagnostic_updater publishes it absolute; statuses carry the
+    /// node's full name, so robots stay apart).
+    pub const GLOBAL_TOPICS: [&str; 2] = ["/clock", "/diagnostics"];
+
     impl RosArgs {
         /// The topic name node `node` uses for `topic` as the stack writes it: remapped
         /// (a remap names the topic with or without its leading `/`), then put in the
-        /// namespace unless the remap target is absolute or the topic is `/clock`.
+        /// namespace unless the remap target is absolute or the topic is global
+        /// ([`GLOBAL_TOPICS`]).
         pub fn resolve(&self, node: &str, topic: &str) -> String {
             let bare = topic.trim_start_matches('/');
             let remap = self
@@ -285,7 +339,7 @@ pub mod ros_args {
             let (name, absolute) = match remap {
                 Some((_, _, to)) if to.starts_with('/') => (to.clone(), true),
                 Some((_, _, to)) => (to.clone(), false),
-                None if topic == "/clock" => (topic.to_string(), true),
+                None if GLOBAL_TOPICS.contains(&topic) => (topic.to_string(), true),
                 None => (bare.to_string(), false),
             };
             if absolute {
@@ -319,6 +373,7 @@ pub mod ros_args {
             assert_eq!(r.resolve("sim_node", "/joint_states"), "/robot1/joint_states");
             assert_eq!(r.resolve("sim_node", "/cmd_vel"), "/teleop/cmd_vel", "an absolute target leaves the namespace");
             assert_eq!(r.resolve("sim_node", "/clock"), "/clock", "/clock is global");
+            assert_eq!(r.resolve("controller", "/diagnostics"), "/diagnostics", "/diagnostics is global");
             assert_eq!(r.resolve("controller", "/odom"), "/robot1/est", "a node-scoped remap, relative target");
             assert_eq!(r.resolve("sim_node", "/odom"), "/robot1/odom", "another node's remap does not apply");
             assert_eq!(RosArgs::default().resolve("x", "/cmd_vel"), "/cmd_vel", "no --ros-args: the names as written");

@@ -142,6 +142,14 @@ impl ControllerCore {
     pub fn prev_action(&self) -> &[f32; NUM_JOINTS] {
         self.policy_step.prev_action()
     }
+    /// Whether the /cmd_vel watchdog has zeroed the command (until the next valid one).
+    pub fn command_timed_out(&self) -> bool {
+        self.watchdog_tripped
+    }
+    /// Whether any valid /cmd_vel has arrived yet.
+    pub fn has_command(&self) -> bool {
+        self.last_cmd.is_some()
+    }
     pub fn pending_steps(&self) -> usize {
         self.sync.pending_len()
     }

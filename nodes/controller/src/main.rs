@@ -206,7 +206,47 @@ fn run() -> Result<(), String> {
     };
     let stop = loco_ros::shutdown_flag()?;
     let mut logs = Vec::new();
+    let mut diagnostics = loco_ros::Diagnostics::new(&mut node)?;
+    // Per diagnostics period: answered steps, hold-pose answers, latency; the last stamp.
+    let (mut diag_t, mut diag_steps, mut diag_holds, mut diag_lat) = (Instant::now(), 0u64, 0u64, Vec::<f64>::new());
+    let mut last_stamp = m::Time::default();
     loop {
+        if diagnostics.due() {
+            let rate = diag_steps as f64 / diag_t.elapsed().as_secs_f64().max(1e-6);
+            let cmd = core.command();
+            let (level, message) = if diag_holds > 0 {
+                (
+                    loco_ros::Level::Warn,
+                    format!("{diag_holds} steps answered with the hold pose (stale or invalid state, or a failed policy step)"),
+                )
+            } else if diag_steps == 0 {
+                (loco_ros::Level::Ok, "waiting for the simulator's state".to_string())
+            } else {
+                (loco_ros::Level::Ok, format!("running policy '{}'", core.active().name))
+            };
+            let cmd_vel = match (core.has_command(), core.command_timed_out()) {
+                (false, _) => "none yet",
+                (true, true) => "timed out: zero command",
+                (true, false) => "live",
+            };
+            diagnostics.publish(
+                last_stamp,
+                level,
+                &message,
+                &[
+                    ("policy", core.active().name.clone()),
+                    ("cmd_vel", cmd_vel.into()),
+                    ("command_vx", format!("{:.2}", cmd.vx)),
+                    ("command_wz", format!("{:.2}", cmd.wz)),
+                    ("steps_per_s", format!("{rate:.1}")),
+                    ("hold_pose_steps", diag_holds.to_string()),
+                    ("latency_p99_us", if diag_lat.is_empty() { "none".into() } else { format!("{:.0}", pct(&mut diag_lat, 0.99)) }),
+                    ("pending_steps", core.pending_steps().to_string()),
+                ],
+            );
+            (diag_t, diag_steps, diag_holds) = (Instant::now(), 0, 0);
+            diag_lat.clear();
+        }
         if stop.load(std::sync::atomic::Ordering::SeqCst) {
             loco_ros::linger(Duration::from_millis(500));
             return Ok(());
@@ -246,6 +286,10 @@ fn run() -> Result<(), String> {
         if let Some(a) = answer {
             publish(&a);
             lat_us.push(t_ready.elapsed().as_secs_f64() * 1e6);
+            diag_lat.push(t_ready.elapsed().as_secs_f64() * 1e6);
+            diag_steps += 1;
+            diag_holds += a.policy_name.is_empty() as u64;
+            last_stamp = a.stamp;
             inf_us.push(a.inference_us);
             if last_stats.elapsed() >= STATS_PERIOD {
                 log!(

@@ -98,8 +98,33 @@ fn run() -> Result<(), String> {
             switch_count: sel.switch_count,
         });
     };
+    let mut diagnostics = loco_ros::Diagnostics::new(&mut node)?;
     let stop = loco_ros::shutdown_flag()?;
     loop {
+        if diagnostics.due() {
+            let age = last_estimate_s.map(|t| last_stamp.as_secs() - t);
+            let lost = selector.current().is_some_and(|c| c.terrain.is_none());
+            let (level, message) = match selector.current() {
+                _ if lost => (loco_ros::Level::Warn, "no /terrain/estimate: the default policy serves".to_string()),
+                None => (loco_ros::Level::Ok, "waiting for /terrain/estimate".to_string()),
+                Some(c) if c.fallback => {
+                    (loco_ros::Level::Ok, format!("no specialist for {}: default policy", c.terrain.map_or("?", |t| t.name())))
+                }
+                Some(_) => (loco_ros::Level::Ok, "selecting".to_string()),
+            };
+            let current = selector.current();
+            diagnostics.publish(
+                last_stamp,
+                level,
+                &message,
+                &[
+                    ("policy", current.map_or("none".into(), |c| c.policy_name.clone())),
+                    ("terrain", current.and_then(|c| c.terrain).map_or("unknown".into(), |t| t.name().to_string())),
+                    ("switches", current.map_or(0, |c| c.switch_count).to_string()),
+                    ("estimate_age_s", age.map_or("none yet".into(), |a| format!("{a:.2}"))),
+                ],
+            );
+        }
         if stop.load(std::sync::atomic::Ordering::SeqCst) {
             loco_ros::linger(Duration::from_millis(500));
             return Ok(());

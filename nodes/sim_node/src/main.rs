@@ -58,8 +58,8 @@ struct Params {
     /// Lockstep: re-publish the current state this often while waiting (a
     /// controller that joined late has missed it), s.
     lockstep_republish_s: f64,
-    /// Realtime: no valid targets for this long -> back to the standing pose, s (10
-    /// policy periods: a controller that died or stalled, not one late answer).
+    /// Realtime: no valid targets for this long (sim time: steps x 0.02 s) -> the safe
+    /// crouch, s (5 policy periods: a controller that died or stalled, not one late answer).
     targets_timeout_s: f64,
     /// See --terrain (empty: the track).
     terrain: String,
@@ -74,7 +74,7 @@ impl Default for Params {
             publish_link_tf: true,
             lockstep_warn_after_s: 5.0,
             lockstep_republish_s: 0.5,
-            targets_timeout_s: 0.2,
+            targets_timeout_s: 0.1,
             terrain: String::new(),
         }
     }
@@ -204,6 +204,16 @@ fn run() -> Result<(), String> {
     if let Some(t) = cli.terrain {
         p.terrain = t;
     }
+    for (name, v) in [
+        ("targets_timeout_s", p.targets_timeout_s),
+        ("lockstep_warn_after_s", p.lockstep_warn_after_s),
+        ("lockstep_republish_s", p.lockstep_republish_s),
+    ] {
+        // A NaN or huge timeout would disable its watchdog without a word.
+        if !(v.is_finite() && v > 0.0 && v <= 3600.0) {
+            return Err(format!("parameter {name} must be a duration in (0, 3600] s, got {v}"));
+        }
+    }
     let mode = match p.mode.as_str() {
         "realtime" => Mode::Realtime,
         "lockstep" => Mode::Lockstep,
@@ -254,12 +264,52 @@ fn run() -> Result<(), String> {
     let mut waiting_since = Instant::now();
     let mut last_warn = Instant::now();
     let mut last_republish = Instant::now();
-    let mut last_valid_targets: Option<Instant> = None;
+    // The step at which the last valid targets arrived. The targets watchdog counts sim
+    // steps, not wall time: a simulator descheduled on a loaded machine would otherwise
+    // wake up to a "silent" controller that was only waiting for it.
+    let mut last_valid_targets: Option<u64> = None;
+    let timeout_steps = (p.targets_timeout_s / POLICY_DT as f64).round().max(1.0) as u64;
     let mut holding = true;
     let mut stats_t = Instant::now();
     let mut stats_steps = 0u64;
+    let mut diagnostics = loco_ros::Diagnostics::new(&mut node)?;
+    let (mut diag_t, mut diag_step) = (Instant::now(), step);
+    let mut watchdog_fired = false;
     let stop = loco_ros::shutdown_flag()?;
     loop {
+        if diagnostics.due() {
+            let wall = diag_t.elapsed().as_secs_f64().max(1e-6);
+            let rate = (step - diag_step) as f64 / wall;
+            let (level, message) = if watchdog_fired && holding {
+                (loco_ros::Level::Warn, format!("no valid /joint_targets for {} s: holding the safe crouch", p.targets_timeout_s))
+            } else if holding {
+                (loco_ros::Level::Ok, "waiting for /joint_targets (standing pose)".to_string())
+            } else {
+                (loco_ros::Level::Ok, "stepping on the controller's targets".to_string())
+            };
+            diagnostics.publish(
+                m::Time::from_secs(env.state().time as f64),
+                level,
+                &message,
+                &[
+                    ("mode", p.mode.clone()),
+                    ("step", step.to_string()),
+                    ("steps_per_s", format!("{rate:.1}")),
+                    ("real_time_factor", format!("{:.2}", rate * POLICY_DT as f64)),
+                    (
+                        "targets",
+                        match (holding, watchdog_fired) {
+                            (false, _) => "controller",
+                            (true, true) => "safe crouch",
+                            (true, false) => "standing pose",
+                        }
+                        .into(),
+                    ),
+                    ("rejected_targets", rejected.to_string()),
+                ],
+            );
+            (diag_t, diag_step) = (Instant::now(), step);
+        }
         if stop.load(std::sync::atomic::Ordering::SeqCst) {
             log!(NODE, "stopping at step {step}");
             loco_ros::linger(Duration::from_millis(500));
@@ -289,10 +339,11 @@ fn run() -> Result<(), String> {
             match validate(&msg, &env) {
                 Ok(t) => {
                     targets = t;
-                    last_valid_targets = Some(Instant::now());
+                    last_valid_targets = Some(step);
                     if holding {
                         log!(NODE, "receiving /joint_targets");
                         holding = false;
+                        watchdog_fired = false;
                     }
                     if msg.step == step {
                         answered = true;
@@ -304,10 +355,13 @@ fn run() -> Result<(), String> {
                 }
             }
         }
-        if mode == Mode::Realtime && !holding && last_valid_targets.is_some_and(|t| t.elapsed().as_secs_f64() > p.targets_timeout_s) {
-            log!(NODE, "no valid /joint_targets for {} s: back to the standing pose", p.targets_timeout_s);
-            targets = loco_sim::spec::DEFAULT_JOINT_POS;
+        if mode == Mode::Realtime && !holding && last_valid_targets.is_some_and(|s| step.saturating_sub(s) > timeout_steps) {
+            log!(NODE, "no valid /joint_targets for {} s: safe crouch", p.targets_timeout_s);
+            // Not the standing pose: a walking robot whose targets snap to it falls far more
+            // often (spec::SAFE_CROUCH_JOINT_POS; examples/controller_loss.rs).
+            targets = loco_sim::spec::SAFE_CROUCH_JOINT_POS;
             holding = true;
+            watchdog_fired = true;
         }
         let go = match mode {
             Mode::Realtime => Instant::now() >= next_tick,

@@ -6,7 +6,7 @@
 //! in as another implementation; asking for a mode that does not exist is an error.
 
 use std::path::PathBuf;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use clap::Parser;
 use loco_ros::{log, qos, take_all, RosNode};
@@ -77,8 +77,25 @@ fn run() -> Result<(), String> {
     let out = node.publisher::<m::TerrainEstimate>("/terrain/estimate", qos::reliable(100))?;
     log!(NODE, "mode {}, domain {}", p.mode, loco_ros::domain_id()?);
     let mut errors = 0;
+    let mut diagnostics = loco_ros::Diagnostics::new(&mut node)?;
+    let (mut published, mut diag_t) = (0u64, Instant::now());
+    let (mut last_stamp, mut last_class) = (m::Time::default(), String::from("none yet"));
     let stop = loco_ros::shutdown_flag()?;
     loop {
+        if diagnostics.due() {
+            let rate = published as f64 / diag_t.elapsed().as_secs_f64().max(1e-6);
+            let (level, message) = match published {
+                0 => (loco_ros::Level::Ok, "waiting for /terrain/ground_truth"),
+                _ => (loco_ros::Level::Ok, "estimating"),
+            };
+            diagnostics.publish(
+                last_stamp,
+                level,
+                message,
+                &[("mode", p.mode.clone()), ("estimates_per_s", format!("{rate:.1}")), ("class", last_class.clone())],
+            );
+            (published, diag_t) = (0, Instant::now());
+        }
         if stop.load(std::sync::atomic::Ordering::SeqCst) {
             loco_ros::linger(Duration::from_millis(500));
             return Ok(());
@@ -86,6 +103,8 @@ fn run() -> Result<(), String> {
         let msgs = take_all(&truth, &mut errors);
         for t in &msgs {
             if let Some(e) = est.on_ground_truth(t) {
+                (last_stamp, last_class) = (e.header.stamp, e.terrain.clone());
+                published += 1;
                 let _ = out.publish(e);
             }
         }
