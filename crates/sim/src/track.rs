@@ -53,19 +53,48 @@ impl Track {
     }
 
     pub fn from_toml_str(text: &str, path: &Path) -> SimResult<Self> {
+        const MAX_WIDTH_M: f32 = 50.0;
+        const MAX_LENGTH_M: f32 = 2000.0;
+        const MAX_CELLS: usize = 250_000;
         let err = |msg: String| SimError::Track { path: path.to_path_buf(), msg };
         let track: Track = toml::from_str(text).map_err(|e| err(e.to_string()))?;
         if track.segments.is_empty() {
             return Err(err("no [[segment]] entries".into()));
         }
-        if !(track.width.is_finite() && track.width >= 1.0) {
-            return Err(err(format!("width must be >= 1 m, got {}", track.width)));
+        // Bounds on size keep a mistyped number from building a ground that does not fit in
+        // memory (the fuzzer's first find: a 1e30 m segment asked for a 515 GB heightfield).
+        if !(track.width.is_finite() && (1.0..=MAX_WIDTH_M).contains(&track.width)) {
+            return Err(err(format!("width must be in [1, {MAX_WIDTH_M}] m, got {}", track.width)));
         }
         for (i, s) in track.segments.iter().enumerate() {
             if !(s.start.is_finite() && s.end.is_finite() && s.end > s.start) {
                 return Err(err(format!("segment {} ({}) must have start < end, got {} .. {}", i + 1, s.terrain.class(), s.start, s.end)));
             }
+            if !(s.start.abs() <= MAX_LENGTH_M && s.end.abs() <= MAX_LENGTH_M) {
+                return Err(err(format!(
+                    "segment {} ({}): start and end must be within +-{MAX_LENGTH_M} m, got {} .. {}",
+                    i + 1,
+                    s.terrain.class(),
+                    s.start,
+                    s.end
+                )));
+            }
             s.terrain.validate().map_err(|e| err(format!("segment {}: {e}", i + 1)))?;
+            let pitch = match s.terrain {
+                TerrainParams::SteppingStones { stone_size, gap, .. } => Some(stone_size + gap),
+                TerrainParams::Boxes { cell_size, .. } => Some(cell_size),
+                _ => None,
+            };
+            if let Some(p) = pitch {
+                let cells = ((s.end - s.start) / p).ceil() as f64 * (track.width / p).ceil() as f64;
+                if cells > MAX_CELLS as f64 {
+                    return Err(err(format!(
+                        "segment {} ({}): {cells:.0} stones or boxes, more than {MAX_CELLS} (a longer or wider pitch, or a shorter segment)",
+                        i + 1,
+                        s.terrain.class()
+                    )));
+                }
+            }
         }
         for (i, w) in track.segments.windows(2).enumerate() {
             let (a, b) = (&w[0], &w[1]);
@@ -189,6 +218,22 @@ terrain = { class = "flat_oil", friction = 0.2 }
         assert!(e.contains("segment 2") && e.contains("friction"), "{e}");
         let e = parse("name = 'x'\nwidth = 4.0\nsegment = []\n").unwrap_err().to_string();
         assert!(e.contains("no [[segment]]"), "{e}");
+    }
+
+    #[test]
+    fn sizes_that_would_not_fit_in_memory_are_refused() {
+        // Found by crates/fuzz: a segment ending at 1e30 m asked for a 515 GB heightfield.
+        let e = parse(&TWO.replace("end = 10.0", "end = 1e30")).unwrap_err().to_string();
+        assert!(e.contains("segment 2") && e.contains("within +-2000 m"), "{e}");
+        let e = parse(&TWO.replace("width = 4.0", "width = 1e9")).unwrap_err().to_string();
+        assert!(e.contains("width must be in [1, 50] m"), "{e}");
+        let stones = TWO.replace(
+            "terrain = { class = \"flat_oil\", friction = 0.2 }",
+            "terrain = { class = \"stepping_stones\", friction = 1.0, stone_size = 0.1, gap = 0.0, height_noise = 0.0, pit_depth = 0.5 }",
+        );
+        parse(&stones).unwrap();
+        let e = parse(&stones.replace("width = 4.0", "width = 50.0").replace("end = 10.0", "end = 1500.0")).unwrap_err().to_string();
+        assert!(e.contains("stones or boxes, more than 250000"), "{e}");
     }
 
     #[test]

@@ -288,10 +288,25 @@ impl RobotModel {
         }
         for (bi, b) in bodies.iter().enumerate() {
             if let Some(ji) = b.joint {
-                joints[ji].as_mut().unwrap().child_body = bi;
+                if let Some(j) = joints[ji].as_mut() {
+                    j.child_body = bi;
+                }
             }
         }
-        let joints: Vec<JointSpec> = joints.into_iter().map(|j| j.unwrap()).collect();
+        // A joint named in the file but not reached from the root (its parent link is not in
+        // the tree, or a link is listed twice) was never filled in (found by crates/fuzz).
+        let joints: Vec<JointSpec> = joints
+            .into_iter()
+            .enumerate()
+            .map(|(ji, j)| {
+                j.ok_or_else(|| {
+                    shape_err(format!(
+                        "joint '{}' is not reached from the root link (is its parent link connected to the base, and every link listed once?)",
+                        JOINT_NAMES[ji]
+                    ))
+                })
+            })
+            .collect::<SimResult<_>>()?;
         let mut feet_out = Vec::new();
         for (leg, f) in feet.into_iter().enumerate() {
             match f {

@@ -122,3 +122,29 @@ fn the_safe_crouch_is_inside_the_joint_limits_and_keeps_the_base_off_the_ground(
     eprintln!("crouch: base origin {:.3} m above the ground, lowest base point {:.3} m", -ground, base_bottom - ground);
     assert!(base_bottom - ground > 0.08, "base {base_bottom:.3} m, ground {ground:.3} m: under 8 cm of clearance");
 }
+
+#[test]
+fn a_joint_whose_parent_link_is_unknown_is_an_error_naming_both() {
+    let text = std::fs::read_to_string(loco_sim::urdf_model::default_urdf_path()).unwrap();
+    let cut = text.replacen("<parent link=\"LF_HIP\" />", "<parent link=\"NOWHERE\" />", 1);
+    assert_ne!(cut, text, "the shipped URDF names LF_HIP as a parent");
+    let e = RobotModel::from_urdf_str(&cut).unwrap_err().to_string();
+    assert!(e.contains("joint 'LF_HFE' names unknown parent link 'NOWHERE'"), "{e}");
+}
+
+#[test]
+fn a_leg_cut_off_from_the_base_by_a_loop_is_an_error_not_a_panic() {
+    // Found by crates/fuzz (two parent lines swapped): RH_HIP and RH_THIGH parent each
+    // other, so RH_HAA and RH_HFE hang in a loop no walk from the base reaches.
+    let text = std::fs::read_to_string(loco_sim::urdf_model::default_urdf_path()).unwrap();
+    let (haa, kfe) = (
+        "<joint name=\"RH_HAA\" type=\"revolute\">\n    <parent link=\"base\" />",
+        "<joint name=\"RH_KFE\" type=\"revolute\">\n    <parent link=\"RH_THIGH\" />",
+    );
+    assert!(text.contains(haa) && text.contains(kfe), "the shipped URDF's RH joints");
+    let looped = text
+        .replace(haa, "<joint name=\"RH_HAA\" type=\"revolute\">\n    <parent link=\"RH_THIGH\" />")
+        .replace(kfe, "<joint name=\"RH_KFE\" type=\"revolute\">\n    <parent link=\"base\" />");
+    let e = RobotModel::from_urdf_str(&looped).unwrap_err().to_string();
+    assert!(e.contains("is not reached from the root link"), "{e}");
+}
