@@ -12,7 +12,7 @@ use loco_eval::bag::read_bag;
 use loco_eval::metrics::{summarize, trial_metrics, SpeedSummary, TrialMetrics};
 use loco_eval::plot;
 use loco_eval::report;
-use loco_eval::sweep::{plan_for, run_sweep, SweepConfig, SweepResult};
+use loco_eval::sweep::{plan_for, run_sweep, Shard, SweepConfig, SweepResult};
 use loco_eval::track::{replay_episode, run_episode, Controller};
 use loco_policy::{Contract, Manifest};
 use loco_sim::spec::POLICY_DT;
@@ -37,6 +37,22 @@ enum Cmd {
     Bag(BagArgs),
     /// The full protocol for every shipped policy: docs/results.md, CSV, JSON, plots.
     Report(ReportArgs),
+    /// Combine the shards of a sweep (`sweep --shard K/N`, each on any machine) into the
+    /// files one run writes: the same CSV, JSON and heatmap, bit for bit but `wall_s`.
+    Merge(MergeArgs),
+}
+
+#[derive(clap::Args)]
+struct MergeArgs {
+    /// The shards' JSON files (`sweep_<terrain>_<policy>.shard-K-of-N.json`).
+    #[arg(required = true)]
+    shards: Vec<PathBuf>,
+    /// Output directory (default docs/results).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// One JSON summary line on stdout.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(clap::Args, Clone)]
@@ -71,6 +87,10 @@ struct SweepArgs {
     /// Policy name in the manifest.
     #[arg(long)]
     policy: String,
+    /// Run only shard K of N of the grid (blocks of commands, `loco-eval merge` combines
+    /// them): writes `sweep_<terrain>_<policy>.shard-K-of-N.json`.
+    #[arg(long)]
+    shard: Option<String>,
     #[command(flatten)]
     common: Common,
 }
@@ -126,6 +146,7 @@ fn main() {
     let cli = Cli::parse();
     let r = match cli.cmd {
         Cmd::Sweep(a) => sweep(a),
+        Cmd::Merge(a) => merge(a),
         Cmd::Track(a) => track(a),
         Cmd::Bag(a) => bag(a),
         Cmd::Report(a) => report_cmd(a),
@@ -191,6 +212,7 @@ fn run_one_sweep(
     policy: &str,
     terrain: TerrainClass,
     c: &Common,
+    shard: Option<Shard>,
 ) -> Result<SweepResult, String> {
     let entry = manifest.get(policy).ok_or_else(|| format!("unknown policy '{policy}': the manifest has {}", names(manifest)))?.clone();
     let cfg = if c.quick { SweepConfig::quick(terrain, c.seed) } else { SweepConfig::paper(terrain, c.seed) };
@@ -198,7 +220,7 @@ fn run_one_sweep(
     // The work if nothing falls: distinct clamped commands x trials x steps.
     let total = (plan.pairs.len() * cfg.trials * cfg.steps) as u64;
     let b = bar(c, total, &format!("sweep {policy} on {}", terrain.name()));
-    let r = run_sweep(model.clone(), &entry, &manifest.file_path(&entry), &cfg, &plan, &|n| b.inc(n));
+    let r = run_sweep(model.clone(), &entry, &manifest.file_path(&entry), &cfg, &plan, shard, &|n| b.inc(n));
     b.finish_and_clear();
     r
 }
@@ -229,11 +251,50 @@ fn sweep_summary(r: &SweepResult) -> serde_json::Value {
     })
 }
 
+fn merge(a: MergeArgs) -> Result<(), String> {
+    let mut parts = Vec::new();
+    for p in &a.shards {
+        let text = std::fs::read_to_string(p).map_err(|e| format!("shard {}: {e}", p.display()))?;
+        let r: SweepResult = serde_json::from_str(&text).map_err(|e| format!("shard {}: not a sweep shard ({e})", p.display()))?;
+        parts.push(r);
+    }
+    let r = loco_eval::sweep::merge(parts)?;
+    let dir = a.out.clone().unwrap_or_else(|| PathBuf::from("docs/results"));
+    std::fs::create_dir_all(&dir).map_err(|e| format!("--out {}: {e}", dir.display()))?;
+    write_sweep(&r, &dir)?;
+    let s = sweep_summary(&r);
+    if a.json {
+        println!("{s}");
+    } else {
+        println!(
+            "merged {} shards: {} on {}, {} commands -> {}",
+            a.shards.len(),
+            r.policy,
+            r.config.terrain.name(),
+            r.commands.len(),
+            dir.display()
+        );
+    }
+    Ok(())
+}
+
 fn sweep(a: SweepArgs) -> Result<(), String> {
     let terrain = parse_terrain(&a.terrain)?;
     let (manifest, model) = setup(&a.common)?;
-    let r = run_one_sweep(&model, &manifest, &a.policy, terrain, &a.common)?;
+    let shard = a.shard.as_deref().map(Shard::parse).transpose()?;
+    let r = run_one_sweep(&model, &manifest, &a.policy, terrain, &a.common, shard)?;
     let dir = out_dir(&a.common, "results")?;
+    if let Some(sh) = shard {
+        // A shard's full result (every command it scored), for `loco-eval merge`.
+        let path = dir.join(format!("sweep_{}_{}.shard-{}-of-{}.json", terrain.name(), r.policy, sh.index, sh.count));
+        write(&path, &serde_json::to_string(&r).map_err(|e| e.to_string())?)?;
+        if a.common.json {
+            println!("{}", json!({ "shard": path, "commands": r.commands.len(), "rollouts": r.rollouts, "wall_s": r.wall_s }));
+        } else {
+            println!("shard {}/{}: {} commands, {} rollouts -> {}", sh.index, sh.count, r.commands.len(), r.rollouts, path.display());
+        }
+        return Ok(());
+    }
     write_sweep(&r, &dir)?;
     let s = sweep_summary(&r);
     if a.common.json {
@@ -430,7 +491,7 @@ fn report_cmd(a: ReportArgs) -> Result<(), String> {
     let plan = report::plan(&manifest);
     let mut sweeps = Vec::new();
     for (policy, terrain) in &plan.sweeps {
-        let r = run_one_sweep(&model, &manifest, policy, *terrain, &a.common)?;
+        let r = run_one_sweep(&model, &manifest, policy, *terrain, &a.common, None)?;
         write_sweep(&r, &dir)?;
         eprintln!(
             "sweep {policy} on {}: {:.1}% / {:.1}% ({:.0} s)",

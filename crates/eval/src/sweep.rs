@@ -22,7 +22,7 @@ use loco_sim::{EnvConfig, RobotModel, Scenario, SimEnv, Terrain, TerrainClass, T
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Side of the square patch a trial walks on, m. The patch is centred on the path
 /// the command would trace (`path_center`), so 60 m holds 18 s at 2.75 m/s.
@@ -30,7 +30,7 @@ pub const PATCH_SIZE_M: f32 = 60.0;
 /// Thresholds of the paper's sweep table.
 pub const DELTAS: [f64; 2] = [0.25, 0.50];
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SweepConfig {
     pub terrain: TerrainClass,
     /// Grid points per axis (paper: 41).
@@ -135,8 +135,10 @@ pub fn trial_errors(r: &Rollout, cmd: (f64, f64), warmup: usize, steps: usize) -
     TrialError { lin: el / n, ang: ea / n, lin_of_mean: (cmd.0 - mv / n).abs(), ang_of_mean: (cmd.1 - mw / n).abs() }
 }
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CommandResult {
+    /// Position in the grid (row-major over (vx, wz)): merged shards restore this order.
+    pub index: usize,
     pub vx: f64,
     pub wz: f64,
     /// The command the policy was given (clamped to its range).
@@ -151,7 +153,7 @@ pub struct CommandResult {
     pub falls: usize,
 }
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Share {
     pub delta: f64,
     /// (tracked_lin + tracked_ang) / 2: the paper's Table.
@@ -163,7 +165,7 @@ pub struct Share {
 }
 
 /// The shares over one part of the command grid (commands with vx, wz inside `vx`, `wz`).
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RegionShares {
     /// "full grid", "curriculum space" or "trained range".
     pub region: String,
@@ -201,10 +203,13 @@ pub fn region_shares(commands: &[CommandResult], regions: &[(String, [f64; 2], [
         .collect()
 }
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SweepResult {
     pub policy: String,
     pub config: SweepConfig,
+    /// The part of the grid this result covers (None: all of it).
+    #[serde(default)]
+    pub shard: Option<Shard>,
     pub commands: Vec<CommandResult>,
     /// Over the whole grid (the paper's table).
     pub shares: Vec<Share>,
@@ -212,22 +217,102 @@ pub struct SweepResult {
     pub regions: Vec<RegionShares>,
     /// Rollouts simulated (distinct clamped commands x trials).
     pub rollouts: usize,
+    /// Rollouts that ended in a fall.
+    pub fell_rollouts: usize,
     pub policy_steps: u64,
     pub fall_rate: f64,
     pub wall_s: f64,
 }
 
-/// Score every command of the plan from the rollouts (`rollouts[pair][trial]`).
+/// Pairs (distinct clamped commands) per block. A block is the unit of work of a sweep:
+/// its envs (pairs x trials) always run together, with one batched inference per step,
+/// on one thread, in one shard. So a result does not depend on the thread count or the
+/// sharding, and shards merge into the single run bit for bit ([`merge`]).
+pub const BLOCK_PAIRS: usize = 8;
+
+/// Shard `index` of `count` (`--shard K/N`): the blocks `b` with `b % count == index`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    pub index: usize,
+    pub count: usize,
+}
+
+impl Shard {
+    /// "K/N" with 0 <= K < N.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        let bad = || format!("--shard '{s}': expected K/N with 0 <= K < N (e.g. 0/4 .. 3/4)");
+        let (k, n) = s.split_once('/').ok_or_else(bad)?;
+        let (index, count) = (k.trim().parse().map_err(|_| bad())?, n.trim().parse().map_err(|_| bad())?);
+        if count == 0 || index >= count {
+            return Err(bad());
+        }
+        Ok(Self { index, count })
+    }
+    pub fn owns_block(&self, block: usize) -> bool {
+        block % self.count == self.index
+    }
+}
+
+/// Combine the shards of one sweep into the result of the single run (equal to it but for
+/// `wall_s`, the shards' sum). Every shard must be there once, all of the same policy and
+/// configuration.
+pub fn merge(mut parts: Vec<SweepResult>) -> Result<SweepResult, String> {
+    let first = parts.first().ok_or("no shards to merge")?.clone();
+    let count = first.shard.ok_or(format!("{} on {}: not a shard (run with --shard K/N)", first.policy, first.config.terrain))?.count;
+    for p in &parts {
+        if p.policy != first.policy || p.config != first.config {
+            return Err(format!(
+                "shards of different sweeps: {} on {} (seed {}) and {} on {} (seed {})",
+                first.policy, first.config.terrain, first.config.seed, p.policy, p.config.terrain, p.config.seed
+            ));
+        }
+        if p.shard.map(|s| s.count) != Some(count) {
+            return Err(format!("shards of different counts: {:?} and {count}", p.shard.map(|s| s.count)));
+        }
+    }
+    let mut have: Vec<usize> = parts.iter().map(|p| p.shard.unwrap().index).collect();
+    have.sort();
+    if have != (0..count).collect::<Vec<_>>() {
+        return Err(format!("shards {have:?} of {count}: each of 0..{count} exactly once"));
+    }
+    let regions: Vec<(String, [f64; 2], [f64; 2])> = first.regions.iter().map(|r| (r.region.clone(), r.vx, r.wz)).collect();
+    let mut commands: Vec<CommandResult> = parts.iter_mut().flat_map(|p| std::mem::take(&mut p.commands)).collect();
+    commands.sort_by_key(|c| c.index);
+    let (rollouts, fell) = (parts.iter().map(|p| p.rollouts).sum::<usize>(), parts.iter().map(|p| p.fell_rollouts).sum::<usize>());
+    Ok(SweepResult {
+        policy: first.policy.clone(),
+        config: first.config.clone(),
+        shard: None,
+        shares: shares(&commands),
+        regions: region_shares(&commands, &regions),
+        commands,
+        rollouts,
+        fell_rollouts: fell,
+        policy_steps: parts.iter().map(|p| p.policy_steps).sum(),
+        fall_rate: fell as f64 / rollouts.max(1) as f64,
+        wall_s: parts.iter().map(|p| p.wall_s).sum(),
+    })
+}
+
+/// Score every command of the plan from the rollouts (`rollouts[pair][trial]`); with
+/// `owned`, only the commands whose pair it holds (a shard's).
 pub fn score(plan: &Plan, rollouts: &[Vec<Rollout>], warmup: usize, steps: usize) -> Vec<CommandResult> {
+    score_owned(plan, rollouts, warmup, steps, &|_| true)
+}
+
+fn score_owned(plan: &Plan, rollouts: &[Vec<Rollout>], warmup: usize, steps: usize, owned: &dyn Fn(usize) -> bool) -> Vec<CommandResult> {
     plan.commands
         .iter()
         .zip(&plan.of_command)
-        .map(|(&cmd, &pi)| {
+        .enumerate()
+        .filter(|(_, (_, &pi))| owned(pi))
+        .map(|(index, (&cmd, &pi))| {
             let trials = &rollouts[pi];
             let errs: Vec<TrialError> = trials.iter().map(|r| trial_errors(r, cmd, warmup, steps)).collect();
             let n = errs.len().max(1) as f64;
             let mean = |f: fn(&TrialError) -> f64| errs.iter().map(f).sum::<f64>() / n;
             CommandResult {
+                index,
                 vx: cmd.0,
                 wz: cmd.1,
                 vx_given: plan.pairs[pi].0,
@@ -292,18 +377,25 @@ pub fn run_sweep(
     policy_file: &std::path::Path,
     cfg: &SweepConfig,
     plan: &Plan,
+    shard: Option<Shard>,
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<SweepResult, String> {
     let t0 = std::time::Instant::now();
     let params = TerrainParams::nominal(cfg.terrain);
-    let jobs: Vec<(usize, usize)> = (0..plan.pairs.len()).flat_map(|p| (0..cfg.trials).map(move |k| (p, k))).collect();
-    // Chunks of envs stepped together with one batched inference per step; several
-    // chunks per thread keep both cores busy to the end.
-    let threads = rayon::current_num_threads().max(1);
-    let chunk = jobs.len().div_ceil(threads * 6).clamp(1, 48);
+    // Blocks of BLOCK_PAIRS pairs x all their trials, stepped together with one batched
+    // inference per step; many blocks per thread keep both cores busy to the end.
+    let owned = |pair: usize| shard.is_none_or(|s| s.owns_block(pair / BLOCK_PAIRS));
+    let blocks: Vec<Vec<(usize, usize)>> = (0..plan.pairs.len())
+        .collect::<Vec<_>>()
+        .chunks(BLOCK_PAIRS)
+        .enumerate()
+        .filter(|(b, _)| shard.is_none_or(|s| s.owns_block(*b)))
+        .map(|(_, pairs)| pairs.iter().flat_map(|&p| (0..cfg.trials).map(move |k| (p, k))).collect())
+        .collect();
+    let jobs: usize = blocks.iter().map(Vec::len).sum();
     let steps_done = AtomicU64::new(0);
-    let results: Vec<Vec<((usize, usize), Rollout)>> = jobs
-        .par_chunks(chunk)
+    let results: Vec<Vec<((usize, usize), Rollout)>> = blocks
+        .par_iter()
         .map(|batch| {
             let out = run_batch(&model, policy_file, &params, plan, batch, cfg, &|n| {
                 steps_done.fetch_add(n, Ordering::Relaxed);
@@ -313,20 +405,23 @@ pub fn run_sweep(
         })
         .collect::<Result<_, String>>()?;
     let mut rollouts: Vec<Vec<Rollout>> = vec![vec![Rollout::default(); cfg.trials]; plan.pairs.len()];
+    let mut fell = 0;
     for ((p, k), r) in results.into_iter().flatten() {
+        fell += r.fell_at.is_some() as usize;
         rollouts[p][k] = r;
     }
-    let commands = score(plan, &rollouts, cfg.warmup, cfg.steps);
-    let fell = rollouts.iter().flatten().filter(|r| r.fell_at.is_some()).count();
+    let commands = score_owned(plan, &rollouts, cfg.warmup, cfg.steps, &owned);
     Ok(SweepResult {
         policy: entry.name.clone(),
         config: cfg.clone(),
+        shard,
         shares: shares(&commands),
         regions: region_shares(&commands, &score_regions(entry, cfg)),
         commands,
-        rollouts: jobs.len(),
+        rollouts: jobs,
+        fell_rollouts: fell,
         policy_steps: steps_done.load(Ordering::Relaxed),
-        fall_rate: fell as f64 / jobs.len().max(1) as f64,
+        fall_rate: fell as f64 / jobs.max(1) as f64,
         wall_s: t0.elapsed().as_secs_f64(),
     })
 }
@@ -449,6 +544,16 @@ mod tests {
         // Linear: 2 of 4 under 0.25 and under 0.5 (0.5 is not < 0.5); angular: all.
         assert_eq!((s[0].tracked_lin, s[0].tracked_ang, s[1].tracked_lin), (0.5, 1.0, 0.5));
         assert_eq!((s[0].tracked, s[1].tracked), (0.75, 0.75));
+    }
+
+    #[test]
+    fn shards_parse_and_split_the_blocks() {
+        let s = Shard::parse("1/3").unwrap();
+        assert_eq!((s.index, s.count), (1, 3));
+        assert!(s.owns_block(1) && s.owns_block(4) && !s.owns_block(0));
+        for bad in ["3/3", "0/0", "a/2", "1", "-1/2", ""] {
+            assert!(Shard::parse(bad).unwrap_err().contains("expected K/N"), "{bad}");
+        }
     }
 
     #[test]

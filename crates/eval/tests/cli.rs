@@ -38,6 +38,41 @@ fn quick_track_run_writes_summary_csv_and_plots() {
 }
 
 #[test]
+fn sweep_shards_merge_into_the_single_run_bit_for_bit() {
+    // The single run on 2 threads; 3 shards on 1 thread each, run one after the other (as
+    // on 3 machines); merged: the same CSV and the same JSON but for the wall time.
+    let (single, shards, merged) = (out_dir("sweep_single"), out_dir("sweep_shards"), out_dir("sweep_merged"));
+    let base = ["sweep", "--terrain", "flat", "--policy", "flat", "--quick", "--json", "--no-progress"];
+    let o = eval(&[&base[..], &["--threads", "2", "--out", single.to_str().unwrap()]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut files = vec![];
+    for k in 0..3 {
+        let shard = format!("{k}/3");
+        let o = eval(&[&base[..], &["--threads", "1", "--shard", &shard, "--out", shards.to_str().unwrap()]].concat());
+        assert!(o.status.success(), "{}", stderr(&o));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        files.push(v["shard"].as_str().unwrap().to_string());
+    }
+    assert!(files[0].ends_with("sweep_flat_flat.shard-0-of-3.json"), "{files:?}");
+    // Missing a shard: refused, naming what is there.
+    let o = eval(&["merge", &files[0], &files[2], "--out", merged.to_str().unwrap()]);
+    assert!(!o.status.success() && stderr(&o).contains("shards [0, 2] of 3"), "{}", stderr(&o));
+    let o = eval(&["merge", &files[2], &files[0], &files[1], "--out", merged.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let read = |d: &Path, f: &str| std::fs::read_to_string(d.join(f)).unwrap();
+    assert_eq!(read(&merged, "sweep_flat_flat.csv"), read(&single, "sweep_flat_flat.csv"));
+    let json = |d: &Path| {
+        let mut v: serde_json::Value = serde_json::from_str(&read(d, "sweep_flat_flat.json")).unwrap();
+        v.as_object_mut().unwrap().remove("wall_s");
+        v
+    };
+    assert_eq!(json(&merged), json(&single));
+    assert!(merged.join("sweep_flat_flat.png").is_file());
+    let o = eval(&["sweep", "--terrain", "flat", "--policy", "flat", "--quick", "--shard", "3/3"]);
+    assert!(!o.status.success() && stderr(&o).contains("expected K/N"), "{}", stderr(&o));
+}
+
+#[test]
 fn quick_sweep_scores_every_grid_command() {
     let d = out_dir("sweep_quick");
     let o = eval(&["sweep", "--terrain", "flat", "--policy", "flat", "--quick", "--json", "--no-progress", "--out", d.to_str().unwrap()]);
