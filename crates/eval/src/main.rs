@@ -18,6 +18,7 @@ use loco_policy::{Contract, Manifest};
 use loco_sim::spec::POLICY_DT;
 use loco_sim::{ActuatorConfig, RobotModel, TerrainClass, Track};
 use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 use serde_json::json;
 
 #[derive(Parser)]
@@ -106,8 +107,28 @@ struct TrackArgs {
     speeds: Vec<f64>,
     #[arg(long, default_value_t = 25)]
     trials: usize,
+    /// Run only shard K of N of the trials (trial j of the speed x trial list when
+    /// j % N == K; `loco-eval merge` combines them): writes `track_<controller>.shard-K-of-N.json`.
+    #[arg(long)]
+    shard: Option<String>,
     #[command(flatten)]
     common: Common,
+}
+
+/// A shard of a track run: the trials it ran and what the merge checks.
+#[derive(Serialize, Deserialize)]
+struct TrackShard {
+    kind: String,
+    controller: String,
+    track: PathBuf,
+    speeds: Vec<f64>,
+    trials: usize,
+    seed: u64,
+    quick: bool,
+    shard: Shard,
+    /// (speed, trial, metrics, switches) in the order of the speed x trial list.
+    results: Vec<(f64, usize, TrialMetrics, u32)>,
+    wall_s: f64,
 }
 
 #[derive(clap::Args)]
@@ -252,10 +273,14 @@ fn sweep_summary(r: &SweepResult) -> serde_json::Value {
 }
 
 fn merge(a: MergeArgs) -> Result<(), String> {
+    let texts: Vec<String> =
+        a.shards.iter().map(|p| std::fs::read_to_string(p).map_err(|e| format!("shard {}: {e}", p.display()))).collect::<Result<_, _>>()?;
+    if texts.first().is_some_and(|t| t.contains("\"kind\":\"track_shard\"")) {
+        return merge_track(&a, &texts);
+    }
     let mut parts = Vec::new();
-    for p in &a.shards {
-        let text = std::fs::read_to_string(p).map_err(|e| format!("shard {}: {e}", p.display()))?;
-        let r: SweepResult = serde_json::from_str(&text).map_err(|e| format!("shard {}: not a sweep shard ({e})", p.display()))?;
+    for (p, text) in a.shards.iter().zip(&texts) {
+        let r: SweepResult = serde_json::from_str(text).map_err(|e| format!("shard {}: not a sweep shard ({e})", p.display()))?;
         parts.push(r);
     }
     let r = loco_eval::sweep::merge(parts)?;
@@ -272,6 +297,54 @@ fn merge(a: MergeArgs) -> Result<(), String> {
             r.policy,
             r.config.terrain.name(),
             r.commands.len(),
+            dir.display()
+        );
+    }
+    Ok(())
+}
+
+/// Track shards -> the files one `track` run writes (but `wall_s`, the shards' sum).
+fn merge_track(a: &MergeArgs, texts: &[String]) -> Result<(), String> {
+    let mut parts: Vec<TrackShard> = Vec::new();
+    for (p, text) in a.shards.iter().zip(texts) {
+        parts.push(serde_json::from_str(text).map_err(|e| format!("shard {}: not a track shard ({e})", p.display()))?);
+    }
+    let f = &parts[0];
+    for p in &parts {
+        if (&p.controller, &p.track, &p.speeds, p.trials, p.seed, p.quick, p.shard.count)
+            != (&f.controller, &f.track, &f.speeds, f.trials, f.seed, f.quick, f.shard.count)
+        {
+            return Err(format!(
+                "shards of different track runs: {} ({} trials at {:?}, seed {}) and {} ({} trials at {:?}, seed {})",
+                f.controller, f.trials, f.speeds, f.seed, p.controller, p.trials, p.speeds, p.seed
+            ));
+        }
+    }
+    let count = f.shard.count;
+    let mut have: Vec<usize> = parts.iter().map(|p| p.shard.index).collect();
+    have.sort();
+    if have != (0..count).collect::<Vec<_>>() {
+        return Err(format!("shards {have:?} of {count}: each of 0..{count} exactly once"));
+    }
+    let speeds = if f.quick { vec![f.speeds[0]] } else { f.speeds.clone() };
+    let pos = |v: f64| speeds.iter().position(|&s| s.to_bits() == v.to_bits()).unwrap_or(usize::MAX);
+    let mut trials: Vec<(f64, usize, TrialMetrics, u32)> = parts.iter().flat_map(|p| p.results.iter().copied()).collect();
+    trials.sort_by_key(|t| (pos(t.0), t.1));
+    let summaries = speeds.iter().map(|&v| summarize(v, &trials.iter().filter(|r| r.0 == v).map(|r| r.2).collect::<Vec<_>>())).collect();
+    let r = TrackResult { controller: f.controller.clone(), trials, speeds: summaries, wall_s: parts.iter().map(|p| p.wall_s).sum() };
+    let dir = a.out.clone().unwrap_or_else(|| PathBuf::from("docs/results"));
+    std::fs::create_dir_all(&dir).map_err(|e| format!("--out {}: {e}", dir.display()))?;
+    write_track(&r, &dir)?;
+    track_plots(&[(r.controller.as_str(), &r.speeds)], &dir, &format!("track_{}", r.controller));
+    if a.json {
+        println!("{}", json!({"track": f.track, "controller": r.controller, "speeds": r.speeds, "wall_s": r.wall_s}));
+    } else {
+        println!(
+            "merged {} shards: {} on {}, {} trials -> {}",
+            parts.len(),
+            r.controller,
+            f.track.display(),
+            r.trials.len(),
             dir.display()
         );
     }
@@ -350,10 +423,19 @@ fn run_track(
     speeds: &[f64],
     trials: usize,
     c: &Common,
+    shard: Option<Shard>,
 ) -> Result<TrackResult, String> {
     let controller = controller_of(manifest, name)?;
     let (speeds, trials) = if c.quick { (vec![speeds[0]], 2) } else { (speeds.to_vec(), trials) };
-    let jobs: Vec<(f64, usize)> = speeds.iter().flat_map(|&v| (0..trials).map(move |k| (v, k))).collect();
+    // Each trial is its own episode (own simulator, own policy sessions, its seed): a
+    // shard's trials are the single run's, bit for bit.
+    let jobs: Vec<(f64, usize)> = speeds
+        .iter()
+        .flat_map(|&v| (0..trials).map(move |k| (v, k)))
+        .enumerate()
+        .filter(|(j, _)| shard.is_none_or(|s| s.owns_block(*j)))
+        .map(|(_, job)| job)
+        .collect();
     let t0 = std::time::Instant::now();
     let b = bar(c, jobs.len() as u64, &format!("track {name}"));
     let results: Vec<(f64, usize, TrialMetrics, u32)> = jobs
@@ -401,8 +483,31 @@ fn track(a: TrackArgs) -> Result<(), String> {
     if a.speeds.is_empty() {
         return Err("--speeds is empty".into());
     }
-    let r = run_track(&model, &track, &manifest, &a.controller, &a.speeds, a.trials, &a.common)?;
+    let shard = a.shard.as_deref().map(Shard::parse).transpose()?;
+    let r = run_track(&model, &track, &manifest, &a.controller, &a.speeds, a.trials, &a.common, shard)?;
     let dir = out_dir(&a.common, "results")?;
+    if let Some(sh) = shard {
+        let path = dir.join(format!("track_{}.shard-{}-of-{}.json", r.controller, sh.index, sh.count));
+        let part = TrackShard {
+            kind: "track_shard".into(),
+            controller: r.controller.clone(),
+            track: a.track.clone(),
+            speeds: a.speeds.clone(),
+            trials: a.trials,
+            seed: a.common.seed,
+            quick: a.common.quick,
+            shard: sh,
+            results: r.trials.clone(),
+            wall_s: r.wall_s,
+        };
+        write(&path, &serde_json::to_string(&part).map_err(|e| e.to_string())?)?;
+        if a.common.json {
+            println!("{}", json!({ "shard": path, "trials": part.results.len(), "wall_s": part.wall_s }));
+        } else {
+            println!("shard {}/{}: {} trials -> {}", sh.index, sh.count, part.results.len(), path.display());
+        }
+        return Ok(());
+    }
     write_track(&r, &dir)?;
     track_plots(&[(r.controller.as_str(), &r.speeds)], &dir, &format!("track_{}", r.controller));
     let s = json!({"track": a.track, "controller": a.controller, "speeds": r.speeds, "wall_s": r.wall_s});
@@ -505,7 +610,7 @@ fn report_cmd(a: ReportArgs) -> Result<(), String> {
     let speeds = [0.5, 1.0, 1.5, 2.0, 2.5];
     let mut tracks = Vec::new();
     for name in &plan.track_controllers {
-        let r = run_track(&model, &track, &manifest, name, &speeds, a.trials, &a.common)?;
+        let r = run_track(&model, &track, &manifest, name, &speeds, a.trials, &a.common, None)?;
         write_track(&r, &dir)?;
         eprintln!("track {name}: {:.0} s", r.wall_s);
         tracks.push(r);

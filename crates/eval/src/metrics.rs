@@ -22,7 +22,7 @@ pub struct Trial {
     pub end_x: f64,
 }
 
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct TrialMetrics {
     pub success: bool,
     /// Mean |vx_cmd - vx| over the nominal duration; after a fall every remaining

@@ -73,6 +73,39 @@ fn sweep_shards_merge_into_the_single_run_bit_for_bit() {
 }
 
 #[test]
+fn track_shards_merge_into_the_single_run_bit_for_bit() {
+    let (single, shards, merged) = (out_dir("track_single"), out_dir("track_shards"), out_dir("track_merged"));
+    let base = ["track", "--quick", "--controller", "flat", "--speeds", "0.5", "--json", "--no-progress"];
+    let o = eval(&[&base[..], &["--out", single.to_str().unwrap()]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut files = vec![];
+    for k in 0..2 {
+        let shard = format!("{k}/2");
+        let o = eval(&[&base[..], &["--threads", "1", "--shard", &shard, "--out", shards.to_str().unwrap()]].concat());
+        assert!(o.status.success(), "{}", stderr(&o));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(v["trials"], 1, "{v}");
+        files.push(v["shard"].as_str().unwrap().to_string());
+    }
+    let o = eval(&["merge", &files[1], &files[0], "--out", merged.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let read = |d: &Path, f: &str| std::fs::read_to_string(d.join(f)).unwrap();
+    assert_eq!(read(&merged, "track_flat.csv"), read(&single, "track_flat.csv"));
+    let json = |d: &Path| {
+        let mut v: serde_json::Value = serde_json::from_str(&read(d, "track_flat.json")).unwrap();
+        v.as_object_mut().unwrap().remove("wall_s");
+        v
+    };
+    assert_eq!(json(&merged), json(&single));
+    // A shard of another run (another seed) is refused.
+    let other = out_dir("track_other");
+    let o = eval(&[&base[..], &["--seed", "5", "--shard", "0/2", "--out", other.to_str().unwrap()]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = eval(&["merge", &files[1], other.join("track_flat.shard-0-of-2.json").to_str().unwrap(), "--out", merged.to_str().unwrap()]);
+    assert!(!o.status.success() && stderr(&o).contains("shards of different track runs"), "{}", stderr(&o));
+}
+
+#[test]
 fn quick_sweep_scores_every_grid_command() {
     let d = out_dir("sweep_quick");
     let o = eval(&["sweep", "--terrain", "flat", "--policy", "flat", "--quick", "--json", "--no-progress", "--out", d.to_str().unwrap()]);
