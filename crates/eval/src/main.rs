@@ -415,18 +415,24 @@ fn controller_of(manifest: &Manifest, name: &str) -> Result<Controller, String> 
     }
 }
 
+/// The trials of a track run: `trials` per speed, or the part of them a shard owns.
+struct TrialPlan<'a> {
+    speeds: &'a [f64],
+    trials: usize,
+    shard: Option<Shard>,
+}
+
 fn run_track(
     model: &Arc<RobotModel>,
     track: &Track,
     manifest: &Manifest,
     name: &str,
-    speeds: &[f64],
-    trials: usize,
+    plan: &TrialPlan,
     c: &Common,
-    shard: Option<Shard>,
 ) -> Result<TrackResult, String> {
     let controller = controller_of(manifest, name)?;
-    let (speeds, trials) = if c.quick { (vec![speeds[0]], 2) } else { (speeds.to_vec(), trials) };
+    let shard = plan.shard;
+    let (speeds, trials) = if c.quick { (vec![plan.speeds[0]], 2) } else { (plan.speeds.to_vec(), plan.trials) };
     // Each trial is its own episode (own simulator, own policy sessions, its seed): a
     // shard's trials are the single run's, bit for bit.
     let jobs: Vec<(f64, usize)> = speeds
@@ -484,7 +490,7 @@ fn track(a: TrackArgs) -> Result<(), String> {
         return Err("--speeds is empty".into());
     }
     let shard = a.shard.as_deref().map(Shard::parse).transpose()?;
-    let r = run_track(&model, &track, &manifest, &a.controller, &a.speeds, a.trials, &a.common, shard)?;
+    let r = run_track(&model, &track, &manifest, &a.controller, &TrialPlan { speeds: &a.speeds, trials: a.trials, shard }, &a.common)?;
     let dir = out_dir(&a.common, "results")?;
     if let Some(sh) = shard {
         let path = dir.join(format!("track_{}.shard-{}-of-{}.json", r.controller, sh.index, sh.count));
@@ -610,7 +616,7 @@ fn report_cmd(a: ReportArgs) -> Result<(), String> {
     let speeds = [0.5, 1.0, 1.5, 2.0, 2.5];
     let mut tracks = Vec::new();
     for name in &plan.track_controllers {
-        let r = run_track(&model, &track, &manifest, name, &speeds, a.trials, &a.common, None)?;
+        let r = run_track(&model, &track, &manifest, name, &TrialPlan { speeds: &speeds, trials: a.trials, shard: None }, &a.common)?;
         write_track(&r, &dir)?;
         eprintln!("track {name}: {:.0} s", r.wall_s);
         tracks.push(r);
