@@ -5,7 +5,8 @@
 #      (cargo test; dependencies optimised even in test builds), the vendored rapier's check (published crate + patches/ == the tree) and its
 #      own multibody and joint tests on the patched source,
 #   3. the rclpy harness (tests/ros) against the release binaries, inside a
-#      loopback-only network namespace with its own ROS_DOMAIN_ID.
+#      loopback-only network namespace with its own ROS_DOMAIN_ID,
+#   4. a one-minute soak of the realtime stack (launch_scripts/soak.sh), in such a namespace too.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
@@ -24,3 +25,6 @@ CARGO_PROFILE_DEV_OPT_LEVEL=1 cargo test "${rapier_tests[@]}" --test 'multibody_
   --test issue_954_multibody_parallel_contact --test issue_968_multibody_weld_settle --test loop_closure_com_repro
 cargo build --release -p sim_node -p terrain_estimator -p selector -p controller -p bag_recorder -p loco-ros -p loco-train -p loco-eval
 tests/ros/run.sh
+# One minute of the soak (launch_scripts/soak.sh): no node dies, no step is missing from the bag.
+rm -rf target/soak-ci
+launch_scripts/in_netns.sh launch_scripts/soak.sh 1 --out target/soak-ci

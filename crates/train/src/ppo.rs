@@ -37,6 +37,12 @@ pub struct PpoConfig {
     /// (`loco_policy::symmetry`). Not in the paper; doubles the update's work.
     #[serde(default)]
     pub mirror_augmentation: bool,
+    /// Dual-clip PPO (Ye et al., 2020): for a negative advantage the loss of a sample is
+    /// capped at `dual_clip * |A|`, so a ratio far above 1 cannot blow the gradient up
+    /// (0: off, plain PPO). On-policy rows never get there; mirrored rows can (their action
+    /// was not drawn from the policy): stepping_stones_v4 diverged without it.
+    #[serde(default)]
+    pub dual_clip: f64,
 }
 
 impl Default for PpoConfig {
@@ -57,6 +63,7 @@ impl Default for PpoConfig {
             lr_min: 1e-5,
             lr_max: 1e-2,
             mirror_augmentation: false,
+            dual_clip: 0.0,
         }
     }
 }
@@ -170,13 +177,19 @@ pub fn ppo_loss<T: Real>(ac: &ActorCritic<T>, b: &Batch<T>, cfg: &PpoConfig) -> 
             for i in 0..n {
                 let (a, m) = (&b.actions[i * na..(i + 1) * na], &mu[i * na..(i + 1) * na]);
                 let lp = log_prob(a, m, &ac.log_std);
-                let ratio = (lp - b.old_log_prob[i]).exp();
+                // The log-ratio is bounded so that exp cannot overflow to inf (and inf * 0 to NaN).
+                let ratio = (lp - b.old_log_prob[i]).min(T::from_f64(40.0)).exp();
                 let adv = b.advantages[i];
                 let unclipped = -adv * ratio;
                 let clipped_r = ratio.max(T::one() - clip).min(T::one() + clip);
                 let clipped_v = -adv * clipped_r;
+                let dual_cap = cfg.dual_clip > 0.0 && adv < T::zero() && unclipped.max(clipped_v) > -adv * T::from_f64(cfg.dual_clip);
                 // Gradient flows only through the branch the max picks (ties: unclipped).
-                let d_lp = if unclipped >= clipped_v {
+                let d_lp = if dual_cap {
+                    surr += (-adv * T::from_f64(cfg.dual_clip)).to_f64();
+                    clipped += 1;
+                    T::zero()
+                } else if unclipped >= clipped_v {
                     surr += unclipped.to_f64();
                     // A vanishing ratio (an action the policy has all but ruled out) would
                     // send subnormal floats through the backward pass, which x86 computes

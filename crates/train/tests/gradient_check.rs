@@ -142,3 +142,29 @@ fn f32_gradient_agrees_with_f64() {
         .sqrt();
     assert!(diff / scale < 1e-4, "f32 gradient off by {}", diff / scale);
 }
+
+#[test]
+fn dual_clip_caps_a_negative_advantage_with_a_huge_ratio() {
+    // One sample whose action the old policy all but ruled out (old log-prob 30 below the
+    // current one: ratio e^30) and whose advantage is negative: plain PPO's loss and actor
+    // gradient grow with the ratio; dual-clip caps the loss at 3 |A| and drops its gradient.
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let ac: ActorCritic<f64> = ActorCritic::new(6, 3, &[8, 7, 5], 0.8, &mut rng);
+    let mut d = data(&ac, 1, &mut rng);
+    let mu = ac.actor.predict(&d.obs, 1);
+    d.old_lp[0] = log_prob(&d.actions, &mu, &ac.log_std) - 30.0;
+    d.adv[0] = -1.0;
+    let plain = ppo_loss(&ac, &batch(&d), &PpoConfig::default());
+    let dual = ppo_loss(&ac, &batch(&d), &PpoConfig { dual_clip: 3.0, ..PpoConfig::default() });
+    assert!(plain.0.surrogate > 1e12, "{}", plain.0.surrogate);
+    assert!(plain.1.actor.iter().map(|g| g.abs()).sum::<f64>() > 1e6);
+    assert!((dual.0.surrogate - 3.0).abs() < 1e-12, "{}", dual.0.surrogate);
+    assert!(dual.1.actor.iter().all(|&g| g == 0.0), "no actor gradient from the capped sample");
+    // Positive advantages are untouched (the ordinary clip already bounds them).
+    d.adv[0] = 1.0;
+    let (p, q) = (
+        ppo_loss(&ac, &batch(&d), &PpoConfig::default()),
+        ppo_loss(&ac, &batch(&d), &PpoConfig { dual_clip: 3.0, ..PpoConfig::default() }),
+    );
+    assert_eq!(p.0.surrogate, q.0.surrogate);
+}
