@@ -41,7 +41,7 @@ def pids():
             exe = os.readlink(p / "exe")
         except OSError:
             continue
-        name = Path(exe).name
+        name = Path(exe.removesuffix(" (deleted)")).name  # a rebuilt binary still runs
         if name in NODES and str(ROOT) in exe:
             out[name] = int(p.name)
     return out

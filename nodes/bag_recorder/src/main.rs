@@ -91,6 +91,8 @@ fn topic_qos(topic: &str) -> (QosProfile, String) {
 /// A typed subscription that hands out CDR bytes.
 trait Tap {
     fn drain(&mut self, out: &mut Vec<Vec<u8>>, errors: &mut u64);
+    /// Wake `waiter` when this topic has data.
+    fn watch(&mut self, waiter: &mut loco_ros::Waiter) -> Result<(), String>;
 }
 
 struct TypedTap<M> {
@@ -98,6 +100,10 @@ struct TypedTap<M> {
 }
 
 impl<M: Serialize + DeserializeOwned + 'static> Tap for TypedTap<M> {
+    fn watch(&mut self, waiter: &mut loco_ros::Waiter) -> Result<(), String> {
+        waiter.watch(&mut self.sub)
+    }
+
     fn drain(&mut self, out: &mut Vec<Vec<u8>>, errors: &mut u64) {
         for msg in loco_ros::take_all(&self.sub, errors) {
             // CDR little-endian with its encapsulation header, as on the wire.
@@ -306,6 +312,10 @@ fn run() -> Result<(), String> {
     let mut buf = Vec::new();
     let mut diagnostics = loco_ros::Diagnostics::new(&mut node)?;
     let (mut diag_t, mut diag_written) = (Instant::now(), 0u64);
+    let mut waiter = loco_ros::Waiter::new()?;
+    for t in &mut bag.topics {
+        t.tap.watch(&mut waiter)?;
+    }
     while !stop.load(Ordering::SeqCst) {
         if diagnostics.due() {
             let rate = diag_written as f64 / diag_t.elapsed().as_secs_f64().max(1e-6);
@@ -345,7 +355,8 @@ fn run() -> Result<(), String> {
             split_started = Instant::now();
         }
         if !got {
-            std::thread::sleep(Duration::from_micros(300));
+            // Until a message; at the latest in 50 ms for the split timer and the stop flag.
+            waiter.wait(Duration::from_millis(50));
         }
     }
     bag.close_split()?;

@@ -165,6 +165,40 @@ impl RosNode {
     }
 }
 
+/// Blocks a node's loop until one of its subscriptions has data or a timeout passes,
+/// instead of polling with short sleeps (each node spun every 50-500 us before: on 2 cores
+/// the five nodes' polling cost more than their work). mio readiness on every
+/// subscription; registrations are edge-triggered, so after a wake-up a node drains each
+/// subscription ([`take_all`] reads until empty).
+pub struct Waiter {
+    poll: ros2_client::dds::rustdds::mio1::Poll,
+    events: ros2_client::dds::rustdds::mio1::Events,
+    next_token: usize,
+}
+
+impl Waiter {
+    pub fn new() -> RosResult<Self> {
+        let poll = ros2_client::dds::rustdds::mio1::Poll::new().map_err(|e| format!("cannot create the event poll: {e}"))?;
+        Ok(Self { poll, events: ros2_client::dds::rustdds::mio1::Events::with_capacity(64), next_token: 0 })
+    }
+
+    /// Wake up when `sub` receives data.
+    pub fn watch<M: DeserializeOwned + 'static>(&mut self, sub: &mut Subscription<M>) -> RosResult<()> {
+        use ros2_client::dds::rustdds::mio1::{Interest, Token};
+        let token = Token(self.next_token);
+        self.next_token += 1;
+        self.poll.registry().register(sub, token, Interest::READABLE).map_err(|e| format!("cannot watch a subscription: {e}"))
+    }
+
+    /// Sleep until data arrives on a watched subscription or `timeout` passes.
+    pub fn wait(&mut self, timeout: Duration) {
+        if self.poll.poll(&mut self.events, Some(timeout)).is_err() {
+            // EINTR (a signal, e.g. Ctrl-C): the caller's loop checks its stop flag.
+            std::thread::sleep(Duration::from_micros(100));
+        }
+    }
+}
+
 /// `/diagnostics` (diagnostic_msgs/DiagnosticArray) as ROS's diagnostic_updater
 /// publishes it: one status per node, named by the node's full name, about once a second,
 /// with the node's health in key-value pairs (rates, watchdogs, counters). Read it with

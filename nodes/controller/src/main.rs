@@ -160,16 +160,23 @@ fn run() -> Result<(), String> {
     // Sensor data as ROS 2 subscribes it (SensorDataQoS: best effort), which matches
     // reliable publishers (sim_node) and best-effort drivers alike; a reliable
     // subscription never matches a best-effort driver.
-    let js_sub = node.subscription::<m::JointState>("/joint_states", qos::best_effort(10))?;
-    let imu_sub = node.subscription::<m::Imu>("/imu", qos::best_effort(10))?;
-    let odom_sub = node.subscription::<m::Odometry>("/odom", qos::best_effort(10))?;
+    let mut js_sub = node.subscription::<m::JointState>("/joint_states", qos::best_effort(10))?;
+    let mut imu_sub = node.subscription::<m::Imu>("/imu", qos::best_effort(10))?;
+    let mut odom_sub = node.subscription::<m::Odometry>("/odom", qos::best_effort(10))?;
     // Best effort accepts both reliable and best-effort /cmd_vel publishers.
-    let cmd_sub = node.subscription::<m::Twist>("/cmd_vel", qos::best_effort(10))?;
-    let sel_sub =
+    let mut cmd_sub = node.subscription::<m::Twist>("/cmd_vel", qos::best_effort(10))?;
+    let mut sel_sub =
         node.subscription::<m::PolicySelection>("/selector/active_policy", qos::reliable(10).durability(qos::Durability::TransientLocal))?;
     // The simulator's episode reset (the same message sim_node takes): a new episode
     // starts with an empty observation history and a zero previous action, as in training.
-    let reset_sub = node.subscription::<m::StringMsg>("/sim/reset", qos::reliable(10))?;
+    let mut reset_sub = node.subscription::<m::StringMsg>("/sim/reset", qos::reliable(10))?;
+    let mut waiter = loco_ros::Waiter::new()?;
+    waiter.watch(&mut js_sub)?;
+    waiter.watch(&mut imu_sub)?;
+    waiter.watch(&mut odom_sub)?;
+    waiter.watch(&mut cmd_sub)?;
+    waiter.watch(&mut sel_sub)?;
+    waiter.watch(&mut reset_sub)?;
     let out = node.publisher::<m::JointTargets>("/joint_targets", qos::reliable(100))?;
     log!(
         NODE,
@@ -313,7 +320,9 @@ fn run() -> Result<(), String> {
             errors = 0;
         }
         if !got {
-            std::thread::sleep(Duration::from_micros(50));
+            // Until a message; at the latest in 5 ms for the timers (the /cmd_vel watchdog,
+            // a step whose /imu or /odom is late, diagnostics).
+            waiter.wait(Duration::from_millis(5));
         }
     }
 }

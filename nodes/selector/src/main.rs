@@ -77,9 +77,12 @@ fn run() -> Result<(), String> {
     let names: Vec<String> = manifest.policies.iter().map(|p| format!("{} ({})", p.name, p.terrain)).collect();
     let mut selector = Selector::new(manifest, p.dwell_s)?;
     let mut node = RosNode::new(NODE)?;
-    let est = node.subscription::<m::TerrainEstimate>("/terrain/estimate", qos::reliable(10))?;
+    let mut est = node.subscription::<m::TerrainEstimate>("/terrain/estimate", qos::reliable(10))?;
     // The robot's clock: the newest /joint_states stamp.
-    let robot_clock = node.subscription::<m::JointState>("/joint_states", qos::best_effort(1))?;
+    let mut robot_clock = node.subscription::<m::JointState>("/joint_states", qos::best_effort(1))?;
+    let mut waiter = loco_ros::Waiter::new()?;
+    waiter.watch(&mut est)?;
+    waiter.watch(&mut robot_clock)?;
     let out =
         node.publisher::<m::PolicySelection>("/selector/active_policy", qos::reliable(10).durability(qos::Durability::TransientLocal))?;
     log!(NODE, "policies: {}; dwell {} s; estimate timeout {} s", names.join(", "), p.dwell_s, p.estimate_timeout_s);
@@ -179,7 +182,7 @@ fn run() -> Result<(), String> {
             last_pub = Instant::now();
         }
         if msgs.is_empty() {
-            std::thread::sleep(Duration::from_micros(500));
+            waiter.wait(Duration::from_millis(100));
         }
     }
 }

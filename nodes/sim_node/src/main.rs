@@ -249,8 +249,11 @@ fn run() -> Result<(), String> {
     };
     let description: loco_ros::Publisher<m::StringMsg> = node.publisher("/robot_description", qos::latched())?;
     description.publish(m::StringMsg { data: model.urdf_text.clone() }).map_err(|e| format!("{e:?}"))?;
-    let targets_sub = node.subscription::<m::JointTargets>("/joint_targets", qos::reliable(10))?;
-    let reset_sub = node.subscription::<m::StringMsg>("/sim/reset", qos::reliable(10))?;
+    let mut targets_sub = node.subscription::<m::JointTargets>("/joint_targets", qos::reliable(10))?;
+    let mut reset_sub = node.subscription::<m::StringMsg>("/sim/reset", qos::reliable(10))?;
+    let mut waiter = loco_ros::Waiter::new()?;
+    waiter.watch(&mut targets_sub)?;
+    waiter.watch(&mut reset_sub)?;
     log!(NODE, "{ground}, mode {}, domain {}; waiting for /joint_targets (holding the standing pose)", p.mode, loco_ros::domain_id()?);
 
     let mut step: u64 = 0;
@@ -391,11 +394,12 @@ fn run() -> Result<(), String> {
                 log!(NODE, "lockstep: waiting {:.0} s for /joint_targets answering step {step}", waiting_since.elapsed().as_secs_f64());
                 last_warn = Instant::now();
             }
-            let nap = match mode {
-                Mode::Realtime => next_tick.saturating_duration_since(Instant::now()).min(Duration::from_micros(500)),
-                Mode::Lockstep => Duration::from_micros(50),
-            };
-            std::thread::sleep(nap);
+            match mode {
+                // Targets are taken at the tick: sleep until it.
+                Mode::Realtime => std::thread::sleep(next_tick.saturating_duration_since(Instant::now())),
+                // Until the answer arrives; at the latest in 5 ms for the re-publish timer.
+                Mode::Lockstep => waiter.wait(Duration::from_millis(5)),
+            }
         }
         if errors > 0 {
             log!(NODE, "{errors} messages could not be decoded and were dropped");

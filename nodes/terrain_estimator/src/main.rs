@@ -73,7 +73,9 @@ fn run() -> Result<(), String> {
     }
     let mut est = estimator(&p.mode)?;
     let mut node = RosNode::new(NODE)?;
-    let truth = node.subscription::<m::TerrainEstimate>("/terrain/ground_truth", qos::reliable(10))?;
+    let mut truth = node.subscription::<m::TerrainEstimate>("/terrain/ground_truth", qos::reliable(10))?;
+    let mut waiter = loco_ros::Waiter::new()?;
+    waiter.watch(&mut truth)?;
     let out = node.publisher::<m::TerrainEstimate>("/terrain/estimate", qos::reliable(100))?;
     log!(NODE, "mode {}, domain {}", p.mode, loco_ros::domain_id()?);
     let mut errors = 0;
@@ -109,7 +111,8 @@ fn run() -> Result<(), String> {
             }
         }
         if msgs.is_empty() {
-            std::thread::sleep(Duration::from_micros(200));
+            // Until the next ground truth, or the next diagnostics (and the stop flag).
+            waiter.wait(Duration::from_millis(100));
         }
     }
 }
