@@ -126,61 +126,14 @@ pub fn read_bag(path: &Path) -> Result<BagRun, String> {
         // The split a killed recorder was writing has no footer: read it up to the cut (as
         // rosbags does). Anywhere else a broken record is corruption, and an error.
         let cut_short = Some(&f) == last_file.as_ref() && !bytes.ends_with(MCAP_MAGIC);
-        let stream = match mcap::MessageStream::new(&bytes) {
-            Ok(s) => s,
-            Err(_) if cut_short => {
-                run.truncated = Some((f.clone(), 0));
-                break;
-            }
-            Err(e) => return Err(format!("bag file {}: not a readable MCAP file ({e})", f.display())),
-        };
-        for (read_here, msg) in stream.enumerate() {
-            let msg = match msg {
-                Ok(m) => m,
-                Err(_) if cut_short => {
-                    run.truncated = Some((f.clone(), read_here as u64));
-                    break;
-                }
-                Err(e) => return Err(format!("bag file {}: corrupt MCAP data ({e})", f.display())),
-            };
-            run.messages += 1;
-            let topic = msg.channel.topic.as_str();
-            match topic {
-                "/odom" => {
-                    let o: m::Odometry = decode(topic, &msg.data)?;
-                    let (p, q, t) = (&o.pose.pose.position, &o.pose.pose.orientation, &o.twist.twist);
-                    run.odom.insert(
-                        step_of(&o.header.stamp),
-                        OdomStep {
-                            pos: [p.x as f32, p.y as f32, p.z as f32],
-                            quat: [q.x as f32, q.y as f32, q.z as f32, q.w as f32],
-                            vx: t.linear.x as f32,
-                            wz: t.angular.z as f32,
-                            log_time: msg.log_time,
-                        },
-                    );
-                }
-                "/cmd_vel" => {
-                    let c: m::Twist = decode(topic, &msg.data)?;
-                    run.cmd_vel.push((msg.log_time, c.linear.x, c.angular.z));
-                }
-                "/joint_targets" => match decode::<m::JointTargets>(topic, &msg.data) {
-                    Ok(j) => {
-                        run.inputs.insert(j.step, StepInput { vx: j.command_vx, wz: j.command_wz, policy: j.policy_name });
-                    }
-                    // Bags recorded before JointTargets said what the policy was given:
-                    // scored from /odom and /cmd_vel alone (no replay).
-                    Err(e) => {
-                        decode::<LegacyJointTargets>(topic, &msg.data).map_err(|_| e)?;
-                        run.legacy_targets = true;
-                    }
-                },
-                "/selector/active_policy" => {
-                    let s: m::PolicySelection = decode(topic, &msg.data)?;
-                    run.switches = run.switches.max(s.switch_count);
-                }
-                _ => {}
-            }
+        // The mcap crate can panic on a corrupt chunk (an integer underflow in its linear
+        // reader, found by crates/fuzz): a clear error instead of a crash.
+        let read = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| read_file(&mut run, &f, &bytes, cut_short)));
+        match read {
+            Ok(Ok(true)) => break,
+            Ok(Ok(false)) => {}
+            Ok(Err(e)) => return Err(e),
+            Err(_) => return Err(format!("bag file {}: corrupt MCAP data (the MCAP reader gave up on a broken record)", f.display())),
         }
     }
     if run.odom.is_empty() {
@@ -190,6 +143,68 @@ pub fn read_bag(path: &Path) -> Result<BagRun, String> {
         return Err(format!("bag {}: no /cmd_vel messages (record /cmd_vel to know the commanded speed)", path.display()));
     }
     Ok(run)
+}
+
+/// Read one split's messages into `run`. Ok(true): the split was cut short and read up to
+/// the cut (the caller stops: nothing can follow it).
+fn read_file(run: &mut BagRun, f: &Path, bytes: &[u8], cut_short: bool) -> Result<bool, String> {
+    let stream = match mcap::MessageStream::new(bytes) {
+        Ok(s) => s,
+        Err(_) if cut_short => {
+            run.truncated = Some((f.to_path_buf(), 0));
+            return Ok(true);
+        }
+        Err(e) => return Err(format!("bag file {}: not a readable MCAP file ({e})", f.display())),
+    };
+    for (read_here, msg) in stream.enumerate() {
+        let msg = match msg {
+            Ok(m) => m,
+            Err(_) if cut_short => {
+                run.truncated = Some((f.to_path_buf(), read_here as u64));
+                return Ok(true);
+            }
+            Err(e) => return Err(format!("bag file {}: corrupt MCAP data ({e})", f.display())),
+        };
+        run.messages += 1;
+        let topic = msg.channel.topic.as_str();
+        match topic {
+            "/odom" => {
+                let o: m::Odometry = decode(topic, &msg.data)?;
+                let (p, q, t) = (&o.pose.pose.position, &o.pose.pose.orientation, &o.twist.twist);
+                run.odom.insert(
+                    step_of(&o.header.stamp),
+                    OdomStep {
+                        pos: [p.x as f32, p.y as f32, p.z as f32],
+                        quat: [q.x as f32, q.y as f32, q.z as f32, q.w as f32],
+                        vx: t.linear.x as f32,
+                        wz: t.angular.z as f32,
+                        log_time: msg.log_time,
+                    },
+                );
+            }
+            "/cmd_vel" => {
+                let c: m::Twist = decode(topic, &msg.data)?;
+                run.cmd_vel.push((msg.log_time, c.linear.x, c.angular.z));
+            }
+            "/joint_targets" => match decode::<m::JointTargets>(topic, &msg.data) {
+                Ok(j) => {
+                    run.inputs.insert(j.step, StepInput { vx: j.command_vx, wz: j.command_wz, policy: j.policy_name });
+                }
+                // Bags recorded before JointTargets said what the policy was given:
+                // scored from /odom and /cmd_vel alone (no replay).
+                Err(e) => {
+                    decode::<LegacyJointTargets>(topic, &msg.data).map_err(|_| e)?;
+                    run.legacy_targets = true;
+                }
+            },
+            "/selector/active_policy" => {
+                let s: m::PolicySelection = decode(topic, &msg.data)?;
+                run.switches = run.switches.max(s.switch_count);
+            }
+            _ => {}
+        }
+    }
+    Ok(false)
 }
 
 /// One constant-speed track run found in a bag.
