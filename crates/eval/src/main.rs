@@ -321,11 +321,7 @@ fn merge_track(a: &MergeArgs, texts: &[String]) -> Result<(), String> {
         }
     }
     let count = f.shard.count;
-    let mut have: Vec<usize> = parts.iter().map(|p| p.shard.index).collect();
-    have.sort();
-    if have != (0..count).collect::<Vec<_>>() {
-        return Err(format!("shards {have:?} of {count}: each of 0..{count} exactly once"));
-    }
+    Shard::check_complete(parts.iter().map(|p| p.shard.index).collect(), count)?;
     let speeds = if f.quick { vec![f.speeds[0]] } else { f.speeds.clone() };
     let pos = |v: f64| speeds.iter().position(|&s| s.to_bits() == v.to_bits()).unwrap_or(usize::MAX);
     let mut trials: Vec<(f64, usize, TrialMetrics, u32)> = parts.iter().flat_map(|p| p.results.iter().copied()).collect();

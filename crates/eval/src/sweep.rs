@@ -251,6 +251,14 @@ impl Shard {
     pub fn owns_block(&self, block: usize) -> bool {
         block % self.count == self.index
     }
+    /// The merge's check: the given shard indices are each of `0..count` exactly once.
+    pub fn check_complete(mut indices: Vec<usize>, count: usize) -> Result<(), String> {
+        indices.sort();
+        if indices != (0..count).collect::<Vec<_>>() {
+            return Err(format!("shards {indices:?} of {count}: each of 0..{count} exactly once"));
+        }
+        Ok(())
+    }
 }
 
 /// Combine the shards of one sweep into the result of the single run (equal to it but for
@@ -270,11 +278,7 @@ pub fn merge(mut parts: Vec<SweepResult>) -> Result<SweepResult, String> {
             return Err(format!("shards of different counts: {:?} and {count}", p.shard.map(|s| s.count)));
         }
     }
-    let mut have: Vec<usize> = parts.iter().map(|p| p.shard.unwrap().index).collect();
-    have.sort();
-    if have != (0..count).collect::<Vec<_>>() {
-        return Err(format!("shards {have:?} of {count}: each of 0..{count} exactly once"));
-    }
+    Shard::check_complete(parts.iter().map(|p| p.shard.unwrap().index).collect(), count)?;
     let regions: Vec<(String, [f64; 2], [f64; 2])> = first.regions.iter().map(|r| (r.region.clone(), r.vx, r.wz)).collect();
     let mut commands: Vec<CommandResult> = parts.iter_mut().flat_map(|p| std::mem::take(&mut p.commands)).collect();
     commands.sort_by_key(|c| c.index);
