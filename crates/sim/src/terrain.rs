@@ -437,8 +437,15 @@ impl Region {
                 pad: keep_flat,
             },
             TerrainParams::SteppingStones { stone_size, gap, height_noise, pit_depth, .. } => {
+                // The grid covers the whole region, centred, and the stones at its edges are
+                // cut by it (each keeps at least half its width), so no pit along a border is
+                // wider than half a gap. With whole cells only (floor), the rest of the region
+                // was a border pit up to half a pitch plus half a gap wide (0.22 m on a 10 m
+                // field of 0.6 m stones and 4 cm gaps), a trench a blind robot walked into at
+                // the entry of every stone segment of the track and at every patch edge.
                 let pitch = stone_size + gap;
-                let (nx, ny) = ((rect.width() / pitch).floor().max(1.0) as usize, (rect.depth() / pitch).floor().max(1.0) as usize);
+                let cells = |len: f32| ((len / pitch - 1e-4).ceil().max(1.0)) as usize;
+                let (nx, ny) = (cells(rect.width()), cells(rect.depth()));
                 let tops = (0..nx * ny)
                     .map(|_| Some(if height_noise > 0.0 { rng.random_range(-height_noise..=height_noise) } else { 0.0 }))
                     .collect();

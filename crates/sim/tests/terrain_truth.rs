@@ -149,6 +149,88 @@ fn the_shipped_track_matches_height_at() {
     assert_all_truthful(check("multi_terrain track", &terrain, area, 0.02, 3).into_iter().collect(), 1);
 }
 
+/// The widest run of pit (ground below half the pit depth) along the lines of `area`
+/// that cross stones (a line along a gap row is all pit and is skipped), sampled every
+/// `step` along lines in x and in y `line_spacing` apart.
+fn widest_pit_between_footholds(terrain: &Terrain, area: Rect, pit_depth: f32, step: f32, line_spacing: f32) -> (f32, f32, f32) {
+    let is_pit = |x: f32, y: f32| terrain.height_at(x, y) < -0.5 * pit_depth;
+    let mut widest = (0.0, 0.0, 0.0);
+    let mut scan = |along_x: bool, fixed: f32, from: f32, to: f32| {
+        let n = ((to - from) / step) as usize;
+        let point = |k: usize| {
+            let t = from + k as f32 * step;
+            if along_x {
+                (t, fixed)
+            } else {
+                (fixed, t)
+            }
+        };
+        let pits = (0..=n).filter(|&k| is_pit(point(k).0, point(k).1)).count();
+        if pits * 2 > n {
+            return; // a gap row
+        }
+        let mut run_start = None;
+        for k in 0..=n {
+            let (x, y) = point(k);
+            match (is_pit(x, y), run_start) {
+                (true, None) => run_start = Some(k),
+                (false, Some(k0)) => {
+                    let width = (k - k0) as f32 * step;
+                    if width > widest.0 {
+                        widest = (width, point(k0).0, point(k0).1);
+                    }
+                    run_start = None;
+                }
+                _ => {}
+            }
+        }
+    };
+    let ny = (area.depth() / line_spacing) as usize;
+    for j in 0..=ny {
+        scan(true, area.y0 + j as f32 * line_spacing, area.x0, area.x1);
+    }
+    let nx = (area.width() / line_spacing) as usize;
+    for i in 0..=nx {
+        scan(false, area.x0 + i as f32 * line_spacing, area.y0, area.y1);
+    }
+    widest
+}
+
+/// A stone field's pits are its gaps: none, its borders included, is wider than the
+/// gap. (Before 2026-12-16 a field held whole cells only; the rest of the region was a
+/// border pit up to half a pitch plus half a gap wide: every stone segment of the
+/// track began with a 10-22 cm trench that felled or trapped every policy.)
+#[test]
+fn no_pit_of_a_stone_field_is_wider_than_its_gap() {
+    const STEP: f32 = 0.002;
+    let mut failures = Vec::new();
+    let mut check_field = |what: String, terrain: &Terrain, area: Rect, gap: f32, pit_depth: f32| {
+        let (widest, x, y) = widest_pit_between_footholds(terrain, area, pit_depth, STEP, 0.02);
+        if widest > gap + 2.0 * STEP {
+            failures.push(format!("{what}: a pit {widest:.3} m wide from ({x:.3}, {y:.3}), the gap is {gap:.3} m"));
+        }
+    };
+    let ranges = TerrainRanges::default();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
+    for draw in 0..4 {
+        let params = ranges.sample_params(TerrainClass::SteppingStones, &mut rng);
+        let TerrainParams::SteppingStones { gap, pit_depth, .. } = params else { unreachable!() };
+        // Training's patch size: its border is where a robot walks off onto the apron.
+        let terrain = Terrain::patch(&params, 16.0, &mut rng).unwrap();
+        let area = patch_area(&terrain);
+        check_field(format!("patch draw {draw} {params:?}"), &terrain, area, gap, pit_depth);
+    }
+    let track = Track::multi_terrain().unwrap();
+    let terrain = track.terrain();
+    for (i, s) in track.segments.iter().enumerate() {
+        if let TerrainParams::SteppingStones { gap, pit_depth, .. } = s.terrain {
+            let area = Rect { x0: s.start - 0.5, x1: s.end + 0.5, y0: -0.5 * track.width - 0.5, y1: 0.5 * track.width + 0.5 };
+            check_field(format!("track segment {}", i + 1), &terrain, area, gap, pit_depth);
+        }
+    }
+    assert!(failures.is_empty(), "{} stone fields have pits wider than their gaps:\n{}", failures.len(), failures.join("\n"));
+}
+
 /// Drop a ball of radius `r` at (x, y) onto `terrain`; its resting height after 1.5 s.
 fn drop_ball(terrain: &Terrain, x: f32, y: f32, r: f32) -> f32 {
     let mut world = PhysicsWorld::new();
