@@ -39,7 +39,7 @@ def build_model(friction=1.0, urdf=URDF):
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.impratio = 100
-    base = spec.body("base")
+    base = spec.body("base_link")
     base.add_freejoint()
     for g in spec.geoms:
         g.contype, g.conaffinity = 2, 1

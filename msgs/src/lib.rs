@@ -6,7 +6,9 @@
 //! geometry_msgs/{Vector3, Quaternion, Point, Pose, PoseWithCovariance, Twist,
 //! TwistWithCovariance, Transform, TransformStamped}, sensor_msgs/{JointState, Imu},
 //! nav_msgs/Odometry, tf2_msgs/TFMessage, rosgraph_msgs/Clock,
-//! diagnostic_msgs/{DiagnosticArray, DiagnosticStatus, KeyValue}.
+//! diagnostic_msgs/{DiagnosticArray, DiagnosticStatus, KeyValue},
+//! visualization_msgs/{MarkerArray, Marker, UVCoordinate, MeshFile} (with
+//! std_msgs/ColorRGBA, builtin_interfaces/Duration, sensor_msgs/CompressedImage).
 //! Custom (`msg/*.msg`): TerrainEstimate, PolicySelection, JointTargets.
 
 use serde::de::{SeqAccess, Visitor};
@@ -338,6 +340,104 @@ ros_message!(
     ["std_msgs/msg/Header", "diagnostic_msgs/msg/DiagnosticStatus"]
 );
 
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Duration {
+    pub sec: i32,
+    pub nanosec: u32,
+}
+ros_message!(Duration, "builtin_interfaces/msg/Duration", "int32 sec\nuint32 nanosec\n", []);
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ColorRGBA {
+    pub r: f32,
+    pub g: f32,
+    pub b: f32,
+    pub a: f32,
+}
+ros_message!(ColorRGBA, "std_msgs/msg/ColorRGBA", "float32 r\nfloat32 g\nfloat32 b\nfloat32 a\n", []);
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct CompressedImage {
+    pub header: Header,
+    pub format: String,
+    pub data: Vec<u8>,
+}
+ros_message!(
+    CompressedImage,
+    "sensor_msgs/msg/CompressedImage",
+    "std_msgs/Header header\nstring format\nuint8[] data\n",
+    ["std_msgs/msg/Header"]
+);
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct UVCoordinate {
+    pub u: f32,
+    pub v: f32,
+}
+ros_message!(UVCoordinate, "visualization_msgs/msg/UVCoordinate", "float32 u\nfloat32 v\n", []);
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct MeshFile {
+    pub filename: String,
+    pub data: Vec<u8>,
+}
+ros_message!(MeshFile, "visualization_msgs/msg/MeshFile", "string filename\nuint8[] data\n", []);
+
+/// visualization_msgs/Marker as ROS 2 Jazzy and later define it (texture, uv and
+/// mesh_file fields included: CDR needs every field in order).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Marker {
+    pub header: Header,
+    pub ns: String,
+    pub id: i32,
+    /// CUBE 1, TRIANGLE_LIST 11, ...
+    pub type_: i32,
+    /// ADD 0, DELETE 2, DELETEALL 3.
+    pub action: i32,
+    pub pose: Pose,
+    pub scale: Vector3,
+    pub color: ColorRGBA,
+    /// 0: forever.
+    pub lifetime: Duration,
+    pub frame_locked: bool,
+    pub points: Vec<Point>,
+    pub colors: Vec<ColorRGBA>,
+    pub texture_resource: String,
+    pub texture: CompressedImage,
+    pub uv_coordinates: Vec<UVCoordinate>,
+    pub text: String,
+    pub mesh_resource: String,
+    pub mesh_file: MeshFile,
+    pub mesh_use_embedded_materials: bool,
+}
+impl Marker {
+    pub const CUBE: i32 = 1;
+    pub const TRIANGLE_LIST: i32 = 11;
+    pub const ADD: i32 = 0;
+}
+ros_message!(
+    Marker,
+    "visualization_msgs/msg/Marker",
+    "int32 ARROW=0\nint32 CUBE=1\nint32 SPHERE=2\nint32 CYLINDER=3\nint32 LINE_STRIP=4\nint32 LINE_LIST=5\nint32 CUBE_LIST=6\nint32 SPHERE_LIST=7\nint32 POINTS=8\nint32 TEXT_VIEW_FACING=9\nint32 MESH_RESOURCE=10\nint32 TRIANGLE_LIST=11\nint32 ARROW_STRIP=12\nint32 ADD=0\nint32 MODIFY=0\nint32 DELETE=2\nint32 DELETEALL=3\nstd_msgs/Header header\nstring ns\nint32 id\nint32 type\nint32 action\ngeometry_msgs/Pose pose\ngeometry_msgs/Vector3 scale\nstd_msgs/ColorRGBA color\nbuiltin_interfaces/Duration lifetime\nbool frame_locked\ngeometry_msgs/Point[] points\nstd_msgs/ColorRGBA[] colors\nstring texture_resource\nsensor_msgs/CompressedImage texture\nUVCoordinate[] uv_coordinates\nstring text\nstring mesh_resource\nMeshFile mesh_file\nbool mesh_use_embedded_materials\n",
+    [
+        "std_msgs/msg/Header",
+        "geometry_msgs/msg/Pose",
+        "geometry_msgs/msg/Vector3",
+        "std_msgs/msg/ColorRGBA",
+        "builtin_interfaces/msg/Duration",
+        "geometry_msgs/msg/Point",
+        "sensor_msgs/msg/CompressedImage",
+        "visualization_msgs/msg/UVCoordinate",
+        "visualization_msgs/msg/MeshFile"
+    ]
+);
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct MarkerArray {
+    pub markers: Vec<Marker>,
+}
+ros_message!(MarkerArray, "visualization_msgs/msg/MarkerArray", "Marker[] markers\n", ["visualization_msgs/msg/Marker"]);
+
 pub fn registry() -> Vec<(&'static str, &'static str, &'static [&'static str])> {
     macro_rules! e {
         ($($t:ty),*) => { vec![$((<$t>::TYPE_NAME, <$t>::DEFINITION, <$t>::DEPENDENCIES)),*] };
@@ -363,6 +463,13 @@ pub fn registry() -> Vec<(&'static str, &'static str, &'static [&'static str])> 
         KeyValue,
         DiagnosticStatus,
         DiagnosticArray,
+        Duration,
+        ColorRGBA,
+        CompressedImage,
+        UVCoordinate,
+        MeshFile,
+        Marker,
+        MarkerArray,
         TerrainEstimate,
         PolicySelection,
         JointTargets

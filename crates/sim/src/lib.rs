@@ -16,6 +16,7 @@ pub mod physics;
 pub mod robot;
 pub mod spec;
 pub mod terrain;
+pub mod terrain_visual;
 pub mod track;
 pub mod urdf_model;
 pub mod vec_env;

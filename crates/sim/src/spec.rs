@@ -40,6 +40,9 @@ pub fn mirror_joints(q: &[f32; NUM_JOINTS]) -> [f32; NUM_JOINTS] {
     std::array::from_fn(|j| MIRROR_SIGN[j] * q[MIRROR_JOINT[j]])
 }
 
+/// The world-fixed frame of odometry (REP 105); the base frame is the URDF's root link
+/// ([`crate::RobotModel::base_frame`], `base_link`).
+pub const ODOM_FRAME: &str = "odom";
 /// Physics step, s.
 pub const PHYSICS_DT: f32 = 0.005;
 /// Physics steps per policy step (policy at 50 Hz).

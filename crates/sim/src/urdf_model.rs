@@ -58,6 +58,9 @@ pub struct BodySpec {
     /// Inertia about the COM, expressed in the body frame (symmetric 3x3, row-major).
     pub inertia: [[f32; 3]; 3],
     pub colliders: Vec<ColliderSpec>,
+    /// The links lumped into this body (its fixed subtree, e.g. `LF_FOOT` in `LF_SHANK`),
+    /// each with its pose in the body frame: their frames go on /tf_static.
+    pub fixed_links: Vec<(String, Pose)>,
 }
 
 #[derive(Clone, Debug)]
@@ -105,6 +108,24 @@ impl RobotModel {
     /// The shipped simplified ANYmal-D, `assets/anymal_d/anymal_d.urdf`.
     pub fn anymal_d() -> SimResult<Self> {
         Self::from_file(default_urdf_path())
+    }
+
+    /// The frame of the floating base: the URDF's root link (`base_link`, REP 105).
+    pub fn base_frame(&self) -> &str {
+        &self.bodies[0].name
+    }
+
+    /// (parent frame, child frame, translation, rotation xyzw) of every link lumped into
+    /// a moving body (the feet): constant, published once on /tf_static.
+    pub fn fixed_link_transforms(&self) -> Vec<(String, String, [f32; 3], [f32; 4])> {
+        self.bodies
+            .iter()
+            .flat_map(|b| {
+                b.fixed_links
+                    .iter()
+                    .map(move |(child, pose)| (b.name.clone(), child.clone(), pose.translation.to_array(), pose.rotation.to_array()))
+            })
+            .collect()
     }
 
     pub fn total_mass(&self) -> f32 {
@@ -243,6 +264,7 @@ impl RobotModel {
                 com: Vector::new(com.x as f32, com.y as f32, com.z as f32),
                 inertia: inertia_rows,
                 colliders,
+                fixed_links: subtree.iter().skip(1).cloned().collect(),
             });
 
             // Moving joints below this body's fixed subtree.

@@ -13,6 +13,25 @@ fn shipped_model_has_the_anymal_shape_and_mass() {
     assert!(m.feet.iter().all(|f| (f.radius - 0.031455).abs() < 1e-6));
 }
 
+/// REP 105 and /tf_static: the base frame is `base_link`, and the four feet (fixed in
+/// their shanks, lumped into them by the loader) are the fixed frames, at the sphere
+/// centres the simulator uses.
+#[test]
+fn the_base_frame_is_base_link_and_the_feet_are_the_fixed_frames() {
+    let m = RobotModel::anymal_d().unwrap();
+    assert_eq!(m.base_frame(), "base_link");
+    let fixed = m.fixed_link_transforms();
+    let mut names: Vec<(&str, &str)> = fixed.iter().map(|(p, c, _, _)| (p.as_str(), c.as_str())).collect();
+    names.sort();
+    assert_eq!(names, [("LF_SHANK", "LF_FOOT"), ("LH_SHANK", "LH_FOOT"), ("RF_SHANK", "RF_FOOT"), ("RH_SHANK", "RH_FOOT")]);
+    for (parent, child, t, q) in &fixed {
+        let foot = m.feet.iter().find(|f| m.bodies[f.body].name == *parent).unwrap_or_else(|| panic!("{child}: no foot in {parent}"));
+        let c = foot.center;
+        assert!((t[0] - c.x).abs() < 1e-6 && (t[1] - c.y).abs() < 1e-6 && (t[2] - c.z).abs() < 1e-6, "{t:?} vs {c:?}");
+        assert!((q[3].abs() - 1.0).abs() < 1e-6, "{q:?}");
+    }
+}
+
 #[test]
 fn the_full_reference_description_loads_too() {
     // Same shape, 44 colliders, payload joints revolute (treated as fixed), many fixed links.
@@ -138,13 +157,13 @@ fn a_leg_cut_off_from_the_base_by_a_loop_is_an_error_not_a_panic() {
     // other, so RH_HAA and RH_HFE hang in a loop no walk from the base reaches.
     let text = std::fs::read_to_string(loco_sim::urdf_model::default_urdf_path()).unwrap();
     let (haa, kfe) = (
-        "<joint name=\"RH_HAA\" type=\"revolute\">\n    <parent link=\"base\" />",
+        "<joint name=\"RH_HAA\" type=\"revolute\">\n    <parent link=\"base_link\" />",
         "<joint name=\"RH_KFE\" type=\"revolute\">\n    <parent link=\"RH_THIGH\" />",
     );
     assert!(text.contains(haa) && text.contains(kfe), "the shipped URDF's RH joints");
     let looped = text
         .replace(haa, "<joint name=\"RH_HAA\" type=\"revolute\">\n    <parent link=\"RH_THIGH\" />")
-        .replace(kfe, "<joint name=\"RH_KFE\" type=\"revolute\">\n    <parent link=\"base\" />");
+        .replace(kfe, "<joint name=\"RH_KFE\" type=\"revolute\">\n    <parent link=\"base_link\" />");
     let e = RobotModel::from_urdf_str(&looped).unwrap_err().to_string();
     assert!(e.contains("is not reached from the root link"), "{e}");
 }

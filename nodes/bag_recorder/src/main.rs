@@ -54,7 +54,9 @@ const STACK_TOPICS: &[(&str, &str)] = &[
     ("/imu", m::Imu::TYPE_NAME),
     ("/odom", m::Odometry::TYPE_NAME),
     ("/tf", m::TFMessage::TYPE_NAME),
+    ("/tf_static", m::TFMessage::TYPE_NAME),
     ("/robot_description", m::StringMsg::TYPE_NAME),
+    ("/terrain/markers", m::MarkerArray::TYPE_NAME),
     ("/terrain/ground_truth", m::TerrainEstimate::TYPE_NAME),
     ("/terrain/estimate", m::TerrainEstimate::TYPE_NAME),
     ("/selector/active_policy", m::PolicySelection::TYPE_NAME),
@@ -73,11 +75,16 @@ fn now_ns() -> u64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0)
 }
 
+/// Transient-local topics published once (depth 1). Their last message is written again
+/// at the start of every split (as rosbag2's `--repeat-latched`), so each split file is a
+/// self-contained recording that Foxglove or RViz can open: robot, frames and ground.
+const LATCHED_TOPICS: &[&str] = &["/robot_description", "/tf_static", "/terrain/markers"];
+
 /// The QoS a topic is subscribed with, and its rosbag2 YAML description.
 fn topic_qos(topic: &str) -> (QosProfile, String) {
     let (q, reliability, durability, depth) = match topic {
         "/cmd_vel" | "/clock" => (qos::best_effort(100), 2, 2, 100),
-        "/robot_description" => (qos::latched(), 1, 1, 1),
+        t if LATCHED_TOPICS.contains(&t) => (qos::latched(), 1, 1, 1),
         "/selector/active_policy" => (qos::reliable(100).durability(qos::Durability::TransientLocal), 1, 1, 100),
         _ => (qos::reliable(1000), 1, 2, 1000),
     };
@@ -138,7 +145,8 @@ fn tap(node: &mut RosNode, topic: &str, type_name: &str, q: QosProfile) -> Resul
         m::PolicySelection,
         m::JointTargets,
         m::Twist,
-        m::DiagnosticArray
+        m::DiagnosticArray,
+        m::MarkerArray
     );
     Err(format!("{topic}: type {type_name} has no recorder"))
 }
@@ -149,6 +157,8 @@ struct TopicRec {
     qos_yaml: String,
     count: u64,
     tap: Box<dyn Tap>,
+    /// The last message of a latched topic (repeated at each split's start).
+    latched: Option<Vec<u8>>,
 }
 
 struct FileInfo {
@@ -290,7 +300,7 @@ fn run() -> Result<(), String> {
         })?;
         let (q, qos_yaml) = topic_qos(name);
         let tap = tap(&mut node, name, type_name, q)?;
-        topics.push(TopicRec { name: name.clone(), type_name: type_name.into(), qos_yaml, count: 0, tap });
+        topics.push(TopicRec { name: name.clone(), type_name: type_name.into(), qos_yaml, count: 0, tap, latched: None });
     }
     let mut bag = Bag {
         dir: cli.out.clone(),
@@ -348,10 +358,19 @@ fn run() -> Result<(), String> {
                 got = true;
                 diag_written += 1;
             }
+            if let Some(last) = buf.last().filter(|_| LATCHED_TOPICS.contains(&bag.topics[i].name.as_str())) {
+                bag.topics[i].latched = Some(last.clone());
+            }
         }
         if split_started.elapsed() >= split {
             bag.close_split()?;
             bag.open_split()?;
+            let t = now_ns();
+            for i in 0..bag.topics.len() {
+                if let Some(data) = bag.topics[i].latched.clone() {
+                    bag.write(i, t, &data)?;
+                }
+            }
             split_started = Instant::now();
         }
         if !got {

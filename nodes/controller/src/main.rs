@@ -195,7 +195,8 @@ fn run() -> Result<(), String> {
     let names: Vec<String> = JOINT_NAMES.iter().map(|s| s.to_string()).collect();
     let publish = |a: &Answer| {
         let _ = out.publish(m::JointTargets {
-            header: m::Header { stamp: a.stamp, frame_id: "base".into() },
+            // Joint-space targets have no spatial frame (as /joint_states).
+            header: m::Header { stamp: a.stamp, frame_id: String::new() },
             name: names.clone(),
             position: a.targets.iter().map(|&t| t as f64).collect(),
             kp: vec![actuator.kp as f64; a.targets.len()],

@@ -1,7 +1,12 @@
 //! `sim_node`: the simulated ANYmal-D on a track, as a ROS 2 node.
 //!
-//! Publishes /clock, /joint_states, /imu, /odom, /tf, /robot_description (latched)
-//! and /terrain/ground_truth after every policy step (50 Hz of sim time); applies
+//! Publishes /clock, /joint_states, /imu, /odom, /tf and /terrain/ground_truth after
+//! every policy step (50 Hz of sim time), and latched (transient local, once):
+//! /robot_description, /tf_static (the feet, fixed in their shanks) and
+//! /terrain/markers (the ground as visualization_msgs/MarkerArray). Frames follow
+//! REP 105: `odom` -> `base_link` (the URDF's root link) -> the URDF's links. Every stamp
+//! is sim time, the /clock time base: a viewer or node joining the graph sets
+//! `use_sim_time: true` (docs/ros.md). Applies
 //! /joint_targets through the simulator's PD actuators; /sim/reset (std_msgs/String,
 //! optional seed) restarts the episode.
 //!
@@ -17,7 +22,7 @@ use std::time::{Duration, Instant};
 
 use clap::Parser;
 use loco_ros::{log, qos, take_all, RosNode};
-use loco_sim::spec::{JOINT_NAMES, NUM_JOINTS, POLICY_DT};
+use loco_sim::spec::{JOINT_NAMES, NUM_JOINTS, ODOM_FRAME, POLICY_DT};
 use loco_sim::{EnvConfig, RobotModel, RobotState, Scenario, SimEnv, TerrainClass, Track};
 use locomotion_msgs as m;
 use serde::{Deserialize, Serialize};
@@ -98,6 +103,58 @@ fn header(step: u64, frame: &str) -> m::Header {
     m::Header { stamp: stamp(step), frame_id: frame.into() }
 }
 
+fn transform(parent: &str, child: &str, t: [f32; 3], q: [f32; 4], step: u64) -> m::TransformStamped {
+    m::TransformStamped {
+        header: header(step, parent),
+        child_frame_id: child.into(),
+        transform: m::Transform {
+            translation: m::Vector3 { x: t[0] as f64, y: t[1] as f64, z: t[2] as f64 },
+            rotation: m::Quaternion { x: q[0] as f64, y: q[1] as f64, z: q[2] as f64, w: q[3] as f64 },
+        },
+    }
+}
+
+/// The ground as RViz / Foxglove markers in `odom`: one CUBE per flat piece, pit floor,
+/// stone and box, one TRIANGLE_LIST per wave region; namespace and colour by class.
+fn terrain_markers(terrain: &loco_sim::Terrain) -> m::MarkerArray {
+    use loco_sim::terrain_visual::{class_colour, terrain_visual};
+    let visual = terrain_visual(terrain);
+    let colour = |c: [f32; 4]| m::ColorRGBA { r: c[0], g: c[1], b: c[2], a: c[3] };
+    let identity = m::Quaternion { w: 1.0, ..Default::default() };
+    let mut markers = Vec::with_capacity(visual.boxes.len() + visual.meshes.len());
+    for b in &visual.boxes {
+        markers.push(m::Marker {
+            header: header(0, ODOM_FRAME),
+            ns: if b.floor { format!("{}/floor", b.class.name()) } else { b.class.name().into() },
+            id: markers.len() as i32,
+            type_: m::Marker::CUBE,
+            action: m::Marker::ADD,
+            pose: m::Pose {
+                position: m::Point { x: b.center[0] as f64, y: b.center[1] as f64, z: b.center[2] as f64 },
+                orientation: identity,
+            },
+            scale: m::Vector3 { x: b.size[0] as f64, y: b.size[1] as f64, z: b.size[2] as f64 },
+            color: colour(class_colour(b.class, b.floor)),
+            ..Default::default()
+        });
+    }
+    for mesh in &visual.meshes {
+        markers.push(m::Marker {
+            header: header(0, ODOM_FRAME),
+            ns: mesh.class.name().into(),
+            id: markers.len() as i32,
+            type_: m::Marker::TRIANGLE_LIST,
+            action: m::Marker::ADD,
+            pose: m::Pose { orientation: identity, ..Default::default() },
+            scale: m::Vector3 { x: 1.0, y: 1.0, z: 1.0 },
+            color: colour(class_colour(mesh.class, false)),
+            points: mesh.triangles.iter().flatten().map(|p| m::Point { x: p[0] as f64, y: p[1] as f64, z: p[2] as f64 }).collect(),
+            ..Default::default()
+        });
+    }
+    m::MarkerArray { markers }
+}
+
 /// Validate a JointTargets message against the sim: names (any order, all 12),
 /// lengths, finiteness, gains, limits. Returns targets in canonical order.
 fn validate(msg: &m::JointTargets, env: &SimEnv) -> Result<[f32; NUM_JOINTS], String> {
@@ -126,6 +183,7 @@ struct Pubs {
 
 fn publish_state(p: &Pubs, env: &SimEnv, step: u64, prev_vel_world: [f32; 3], link_tf: bool) {
     let s: &RobotState = env.state();
+    let base = env.model().base_frame();
     let v3 = |a: [f32; 3]| m::Vector3 { x: a[0] as f64, y: a[1] as f64, z: a[2] as f64 };
     let quat = m::Quaternion { x: s.base_quat[0] as f64, y: s.base_quat[1] as f64, z: s.base_quat[2] as f64, w: s.base_quat[3] as f64 };
     // Specific force in the base frame, as an accelerometer measures it: R^T (a - g).
@@ -134,15 +192,15 @@ fn publish_state(p: &Pubs, env: &SimEnv, step: u64, prev_vel_world: [f32; 3], li
     let acc_body = loco_sim::to_base_frame(s.base_quat, f_world);
     let _ = p.clock.publish(m::Clock { clock: stamp(step) });
     let _ = p.imu.publish(m::Imu {
-        header: header(step, "base"),
+        header: header(step, base),
         orientation: quat,
         angular_velocity: v3(s.base_ang_vel),
         linear_acceleration: v3(acc_body),
         ..Default::default()
     });
     let _ = p.odom.publish(m::Odometry {
-        header: header(step, "odom"),
-        child_frame_id: "base".into(),
+        header: header(step, ODOM_FRAME),
+        child_frame_id: base.into(),
         pose: m::PoseWithCovariance {
             pose: m::Pose {
                 position: m::Point { x: s.base_pos[0] as f64, y: s.base_pos[1] as f64, z: s.base_pos[2] as f64 },
@@ -152,27 +210,16 @@ fn publish_state(p: &Pubs, env: &SimEnv, step: u64, prev_vel_world: [f32; 3], li
         },
         twist: m::TwistWithCovariance { twist: m::Twist { linear: v3(s.base_lin_vel), angular: v3(s.base_ang_vel) }, ..Default::default() },
     });
-    let mut tfs = vec![m::TransformStamped {
-        header: header(step, "odom"),
-        child_frame_id: "base".into(),
-        transform: m::Transform { translation: v3(s.base_pos), rotation: quat },
-    }];
+    let mut tfs = vec![transform(ODOM_FRAME, base, s.base_pos, s.base_quat, step)];
     if link_tf {
         for (parent, child, t, q) in env.link_transforms() {
-            tfs.push(m::TransformStamped {
-                header: header(step, &parent),
-                child_frame_id: child,
-                transform: m::Transform {
-                    translation: v3(t),
-                    rotation: m::Quaternion { x: q[0] as f64, y: q[1] as f64, z: q[2] as f64, w: q[3] as f64 },
-                },
-            });
+            tfs.push(transform(&parent, &child, t, q, step));
         }
     }
     let _ = p.tf.publish(m::TFMessage { transforms: tfs });
     let class = s.terrain_class;
     let _ = p.truth.publish(m::TerrainEstimate {
-        header: header(step, "odom"),
+        header: header(step, ODOM_FRAME),
         terrain: class.name().into(),
         class_id: class.id(),
         confidence: 1.0,
@@ -181,7 +228,8 @@ fn publish_state(p: &Pubs, env: &SimEnv, step: u64, prev_vel_world: [f32; 3], li
     });
     // Joint states last: the controller answers a step once its joint state is in.
     let _ = p.joints.publish(m::JointState {
-        header: header(step, "base"),
+        // Joint space: no spatial frame.
+        header: header(step, ""),
         name: JOINT_NAMES.iter().map(|s| s.to_string()).collect(),
         position: s.joint_pos.iter().map(|&v| v as f64).collect(),
         velocity: s.joint_vel.iter().map(|&v| v as f64).collect(),
@@ -249,6 +297,11 @@ fn run() -> Result<(), String> {
     };
     let description: loco_ros::Publisher<m::StringMsg> = node.publisher("/robot_description", qos::latched())?;
     description.publish(m::StringMsg { data: model.urdf_text.clone() }).map_err(|e| format!("{e:?}"))?;
+    let tf_static: loco_ros::Publisher<m::TFMessage> = node.publisher("/tf_static", qos::latched())?;
+    let fixed = model.fixed_link_transforms().into_iter().map(|(parent, child, t, q)| transform(&parent, &child, t, q, 0)).collect();
+    tf_static.publish(m::TFMessage { transforms: fixed }).map_err(|e| format!("{e:?}"))?;
+    let markers_pub: loco_ros::Publisher<m::MarkerArray> = node.publisher("/terrain/markers", qos::latched())?;
+    markers_pub.publish(terrain_markers(env.terrain())).map_err(|e| format!("{e:?}"))?;
     let mut targets_sub = node.subscription::<m::JointTargets>("/joint_targets", qos::reliable(10))?;
     let mut reset_sub = node.subscription::<m::StringMsg>("/sim/reset", qos::reliable(10))?;
     let mut waiter = loco_ros::Waiter::new()?;
@@ -334,6 +387,8 @@ fn run() -> Result<(), String> {
         for r in take_all(&reset_sub, &mut errors) {
             let seed = r.data.trim().parse().unwrap_or(p.seed);
             env.reset(seed).map_err(|e| e.to_string())?;
+            // A reset may rebuild the ground (a patch's layout follows the seed).
+            let _ = markers_pub.publish(terrain_markers(env.terrain()));
             targets = *env.targets();
             log!(NODE, "reset at step {step} with seed {seed}");
         }
