@@ -12,6 +12,7 @@ if [ -z "${ROS_AUTOMATIC_DISCOVERY_RANGE:-}" ] && [ -z "${ROS_LOCALHOST_ONLY:-}"
   export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 fi
 launch_scripts/setup_venv.sh
+launch_scripts/setup_viewer.sh
 cargo build --release -q -p sim_node -p terrain_estimator -p selector -p controller -p bag_recorder -p loco-eval
 mkdir -p runs
 bag="runs/demo_$(date +%Y%m%d_%H%M%S)"
@@ -25,3 +26,5 @@ trap - EXIT
 .venv/bin/python launch_scripts/bag_summary.py "$bag"
 # The paper's track metrics of this run, computed from the bag.
 target/release/loco-eval bag "$bag"
+# The run as a replay page: open it in any browser, offline.
+target/release/loco-eval view "$bag" --out "$bag.html"

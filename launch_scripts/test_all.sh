@@ -6,11 +6,14 @@
 #      own multibody and joint tests on the patched source,
 #   3. the rclpy harness (tests/ros) against the release binaries, inside a
 #      loopback-only network namespace with its own ROS_DOMAIN_ID,
-#   4. a one-minute soak of the realtime stack (launch_scripts/soak.sh), in such a namespace too.
+#   4. the replay viewer's browser test (headless Chromium, in tests/ros/test_visualization.py;
+#      launch_scripts/setup_viewer.sh installs three.js, playwright-core, Chromium and ffmpeg),
+#   5. a one-minute soak of the realtime stack (launch_scripts/soak.sh), in such a namespace too.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
 launch_scripts/setup_venv.sh
+launch_scripts/setup_viewer.sh --browser
 cargo fmt --all --check
 cargo clippy --workspace --all-targets -- -D warnings
 cargo test --workspace --all-targets

@@ -31,6 +31,7 @@ controller:
     inference_threads: 1
 bag_recorder:
   ros__parameters:
-    topics: [/clock, /joint_states, /imu, /odom, /tf, /robot_description, /terrain/ground_truth,
-             /terrain/estimate, /selector/active_policy, /joint_targets, /cmd_vel, /diagnostics]
+    topics: [/clock, /joint_states, /imu, /odom, /tf, /tf_static, /robot_description, /terrain/markers,
+             /terrain/ground_truth, /terrain/estimate, /selector/active_policy, /joint_targets, /cmd_vel,
+             /diagnostics]
     split_period_s: 2.0

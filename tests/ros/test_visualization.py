@@ -110,3 +110,74 @@ def test_a_late_viewer_gets_the_robot_the_frames_and_the_ground(stack, node, tmp
     assert splits >= 2
     for t in LATCHED:
         assert len(msgs[t]) >= splits, f"{t}: {len(msgs[t])} messages in {splits} splits"
+
+
+def drive_across_first_boundary(node, x_goal=6.5):
+    """Lockstep drive at 1 m/s along the centre line from x = 0.5 across flat -> waves."""
+    from test_stack import OdomWatch, cmd_pub
+    from geometry_msgs.msg import Twist
+    import math
+    odom = OdomWatch(node)
+    pub = cmd_pub(node)
+    wait_until(lambda: odom.last is not None, 30, "/odom", node)
+    t0 = time.time()
+    m = Twist()
+    m.linear.x = 1.0
+    while odom.x() < x_goal:
+        q = odom.last.pose.pose.orientation
+        yaw = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
+        m.angular.z = max(-1.0, min(1.0, -1.5 * yaw - 0.8 * odom.last.pose.pose.position.y))
+        pub.publish(m)
+        rclpy.spin_once(node, timeout_sec=0.02)
+        assert time.time() - t0 < 120, f"did not reach x = {x_goal} m (at {odom.x():.2f})"
+        assert odom.upright(), "the robot fell"
+
+
+def test_the_replay_page_shows_the_run_in_a_real_browser(stack, node, tmp_path):
+    """`loco-eval view` on a recorded run, opened from file:// in headless Chromium: no
+    console errors, a canvas that is not blank, the robot's pixels move from start to end,
+    and the timeline's policy bands are the policy switches in the bag."""
+    import json
+    import shutil
+    import subprocess
+    import pytest
+    chromium = shutil.which("chromium")
+    if chromium is None or not (ROOT / "viewer/node_modules/playwright-core").exists():
+        pytest.skip("Chromium or viewer/node_modules is not installed (launch_scripts/setup_viewer.sh installs them; needs root for apt)")
+    bag = tmp_path / "replay"
+    stack.full(mode="lockstep", record=bag)
+    wait_until(lambda: (bag / "metadata.yaml").exists(), 30, "the recorder to start")
+    drive_across_first_boundary(node)
+    stack.stop("sim_node")
+    spin_for(node, 1.0)
+    stack.stop_all()
+    page = tmp_path / "replay.html"
+    out = subprocess.run([str(ROOT / "target/release/loco-eval"), "view", str(bag), "--out", str(page), "--json"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    summary = json.loads(out.stdout)
+    assert summary["warnings"] == [], summary["warnings"]
+    assert summary["ground_boxes"] > 100 and summary["ground_meshes"] >= 1, summary
+    seen = subprocess.run(["node", str(ROOT / "viewer/check_view.mjs"), str(page), str(tmp_path)],
+                          capture_output=True, text=True, timeout=180, cwd=ROOT)
+    assert seen.returncode == 0, seen.stderr
+    v = json.loads(seen.stdout)
+    assert v["console_errors"] == [], v["console_errors"]
+    assert v["distinct_colours"] > 20, f"a blank canvas: {v['distinct_colours']} colours"
+    assert v["red_pixels_start"] > 50 and v["red_pixels_end"] > 50, v
+    (x0, y0), (x1, y1) = v["red_centroid_start"], v["red_centroid_end"]
+    assert x1 - x0 > 100, f"the robot's pixels moved from {x0:.0f} to {x1:.0f} px (it walked ~6 m to the right)"
+    # The bands are the policy that ran, step by step, as /joint_targets recorded it.
+    steps = read_bag(bag, ["/joint_targets"])["/joint_targets"]
+    def runs(names):  # the sequence of policies, hold-pose steps left out
+        out = []
+        for n in names:
+            if n and (not out or out[-1] != n):
+                out.append(n)
+        return out
+    ran = runs(m.policy_name for m in sorted(steps, key=lambda m: m.step))
+    drawn = runs(b["policy"] for b in v["bands"])
+    assert drawn == ran and ran[-2:] == ["flat", "waves"], (drawn, ran)
+    for b in v["bands"]:
+        if b["width_px"] >= 3:
+            assert b["drawn"] == b["expected"], b

@@ -71,7 +71,8 @@ struct LegacyJointTargets {
     step: u64,
 }
 
-fn step_of(t: &m::Time) -> u64 {
+/// The policy step a sim-time stamp is (0.02 s a step).
+pub fn step_of(t: &m::Time) -> u64 {
     ((t.sec as f64 + t.nanosec as f64 * 1e-9) / POLICY_DT as f64).round().max(0.0) as u64
 }
 
@@ -98,7 +99,8 @@ pub fn bag_files(path: &Path) -> Result<Vec<PathBuf>, String> {
     Ok(files)
 }
 
-fn decode<T: DeserializeOwned>(topic: &str, data: &[u8]) -> Result<T, String> {
+/// Decode one CDR message (with its encapsulation header) of the expected type.
+pub fn decode<T: DeserializeOwned>(topic: &str, data: &[u8]) -> Result<T, String> {
     let bad = |msg: String| format!("{topic}: {msg}");
     if data.len() < 4 {
         return Err(bad(format!("message of {} bytes has no CDR header", data.len())));
@@ -111,11 +113,23 @@ fn decode<T: DeserializeOwned>(topic: &str, data: &[u8]) -> Result<T, String> {
     r.map(|(v, _)| v).map_err(|e| bad(format!("not a valid message of the expected type ({e})")))
 }
 
-/// Read the topics the track metrics need from a bag.
-pub fn read_bag(path: &Path) -> Result<BagRun, String> {
-    let mut run = BagRun { files: bag_files(path)?, ..Default::default() };
-    let last_file = run.files.last().cloned();
-    for f in run.files.clone() {
+/// What [`visit_messages`] read.
+#[derive(Clone, Debug, Default)]
+pub struct Visit {
+    pub files: Vec<PathBuf>,
+    pub messages: u64,
+    /// The last split ended without its MCAP footer (a recorder killed mid-split): it was
+    /// read up to the cut. (file, messages read from it.)
+    pub truncated: Option<(PathBuf, u64)>,
+}
+
+/// Hand every message of a bag, split by split in order, to `visit(topic, log time ns,
+/// CDR bytes)`. The split a killed recorder left without its footer is read up to the
+/// cut; anywhere else a broken record is corruption, and an error.
+pub fn visit_messages(path: &Path, mut visit: impl FnMut(&str, u64, &[u8]) -> Result<(), String>) -> Result<Visit, String> {
+    let mut out = Visit { files: bag_files(path)?, ..Default::default() };
+    let last_file = out.files.last().cloned();
+    for f in out.files.clone() {
         let bytes = std::fs::read(&f).map_err(|e| format!("bag file {}: {e}", f.display()))?;
         if !bytes.starts_with(&MCAP_MAGIC[..5]) {
             return Err(format!(
@@ -123,12 +137,10 @@ pub fn read_bag(path: &Path) -> Result<BagRun, String> {
                 f.display()
             ));
         }
-        // The split a killed recorder was writing has no footer: read it up to the cut (as
-        // rosbags does). Anywhere else a broken record is corruption, and an error.
         let cut_short = Some(&f) == last_file.as_ref() && !bytes.ends_with(MCAP_MAGIC);
         // The mcap crate can panic on a corrupt chunk (an integer underflow in its linear
         // reader, found by crates/fuzz): a clear error instead of a crash.
-        let read = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| read_file(&mut run, &f, &bytes, cut_short)));
+        let read = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| read_file(&mut out, &f, &bytes, cut_short, &mut visit)));
         match read {
             Ok(Ok(true)) => break,
             Ok(Ok(false)) => {}
@@ -136,22 +148,22 @@ pub fn read_bag(path: &Path) -> Result<BagRun, String> {
             Err(_) => return Err(format!("bag file {}: corrupt MCAP data (the MCAP reader gave up on a broken record)", f.display())),
         }
     }
-    if run.odom.is_empty() {
-        return Err(format!("bag {}: no /odom messages (record /odom to score a run)", path.display()));
-    }
-    if run.cmd_vel.is_empty() {
-        return Err(format!("bag {}: no /cmd_vel messages (record /cmd_vel to know the commanded speed)", path.display()));
-    }
-    Ok(run)
+    Ok(out)
 }
 
-/// Read one split's messages into `run`. Ok(true): the split was cut short and read up to
-/// the cut (the caller stops: nothing can follow it).
-fn read_file(run: &mut BagRun, f: &Path, bytes: &[u8], cut_short: bool) -> Result<bool, String> {
+/// Read one split. Ok(true): the split was cut short and read up to the cut (the caller
+/// stops: nothing can follow it).
+fn read_file(
+    out: &mut Visit,
+    f: &Path,
+    bytes: &[u8],
+    cut_short: bool,
+    visit: &mut impl FnMut(&str, u64, &[u8]) -> Result<(), String>,
+) -> Result<bool, String> {
     let stream = match mcap::MessageStream::new(bytes) {
         Ok(s) => s,
         Err(_) if cut_short => {
-            run.truncated = Some((f.to_path_buf(), 0));
+            out.truncated = Some((f.to_path_buf(), 0));
             return Ok(true);
         }
         Err(e) => return Err(format!("bag file {}: not a readable MCAP file ({e})", f.display())),
@@ -160,16 +172,24 @@ fn read_file(run: &mut BagRun, f: &Path, bytes: &[u8], cut_short: bool) -> Resul
         let msg = match msg {
             Ok(m) => m,
             Err(_) if cut_short => {
-                run.truncated = Some((f.to_path_buf(), read_here as u64));
+                out.truncated = Some((f.to_path_buf(), read_here as u64));
                 return Ok(true);
             }
             Err(e) => return Err(format!("bag file {}: corrupt MCAP data ({e})", f.display())),
         };
-        run.messages += 1;
-        let topic = msg.channel.topic.as_str();
+        out.messages += 1;
+        visit(msg.channel.topic.as_str(), msg.log_time, &msg.data)?;
+    }
+    Ok(false)
+}
+
+/// Read the topics the track metrics need from a bag.
+pub fn read_bag(path: &Path) -> Result<BagRun, String> {
+    let mut run = BagRun::default();
+    let visit = visit_messages(path, |topic, log_time, data| {
         match topic {
             "/odom" => {
-                let o: m::Odometry = decode(topic, &msg.data)?;
+                let o: m::Odometry = decode(topic, data)?;
                 let (p, q, t) = (&o.pose.pose.position, &o.pose.pose.orientation, &o.twist.twist);
                 run.odom.insert(
                     step_of(&o.header.stamp),
@@ -178,33 +198,41 @@ fn read_file(run: &mut BagRun, f: &Path, bytes: &[u8], cut_short: bool) -> Resul
                         quat: [q.x as f32, q.y as f32, q.z as f32, q.w as f32],
                         vx: t.linear.x as f32,
                         wz: t.angular.z as f32,
-                        log_time: msg.log_time,
+                        log_time,
                     },
                 );
             }
             "/cmd_vel" => {
-                let c: m::Twist = decode(topic, &msg.data)?;
-                run.cmd_vel.push((msg.log_time, c.linear.x, c.angular.z));
+                let c: m::Twist = decode(topic, data)?;
+                run.cmd_vel.push((log_time, c.linear.x, c.angular.z));
             }
-            "/joint_targets" => match decode::<m::JointTargets>(topic, &msg.data) {
+            "/joint_targets" => match decode::<m::JointTargets>(topic, data) {
                 Ok(j) => {
                     run.inputs.insert(j.step, StepInput { vx: j.command_vx, wz: j.command_wz, policy: j.policy_name });
                 }
                 // Bags recorded before JointTargets said what the policy was given:
                 // scored from /odom and /cmd_vel alone (no replay).
                 Err(e) => {
-                    decode::<LegacyJointTargets>(topic, &msg.data).map_err(|_| e)?;
+                    decode::<LegacyJointTargets>(topic, data).map_err(|_| e)?;
                     run.legacy_targets = true;
                 }
             },
             "/selector/active_policy" => {
-                let s: m::PolicySelection = decode(topic, &msg.data)?;
+                let s: m::PolicySelection = decode(topic, data)?;
                 run.switches = run.switches.max(s.switch_count);
             }
             _ => {}
         }
+        Ok(())
+    })?;
+    (run.files, run.messages, run.truncated) = (visit.files, visit.messages, visit.truncated);
+    if run.odom.is_empty() {
+        return Err(format!("bag {}: no /odom messages (record /odom to score a run)", path.display()));
     }
-    Ok(false)
+    if run.cmd_vel.is_empty() {
+        return Err(format!("bag {}: no /cmd_vel messages (record /cmd_vel to know the commanded speed)", path.display()));
+    }
+    Ok(run)
 }
 
 /// One constant-speed track run found in a bag.

@@ -36,6 +36,8 @@ enum Cmd {
     Track(TrackArgs),
     /// Track metrics of one run recorded to a rosbag2 (MCAP) bag.
     Bag(BagArgs),
+    /// A recorded run as one self-contained HTML replay (robot, ground, timeline), offline.
+    View(ViewArgs),
     /// The full protocol for every shipped policy: docs/results.md, CSV, JSON, plots.
     Report(ReportArgs),
     /// Combine the shards of a sweep (`sweep --shard K/N`, each on any machine) into the
@@ -132,6 +134,34 @@ struct TrackShard {
 }
 
 #[derive(clap::Args)]
+struct ViewArgs {
+    /// rosbag2 directory (or one .mcap file) with /robot_description, /tf, /tf_static,
+    /// /terrain/markers, /odom and /joint_targets (what `bag_recorder` records by default).
+    bag: PathBuf,
+    /// The HTML file to write (default: BAG.html beside the bag).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Also render the replay to this video (.mp4, or .gif), headless: Chromium frames to
+    /// ffmpeg (launch_scripts/setup_viewer.sh --browser installs both).
+    #[arg(long)]
+    video: Option<PathBuf>,
+    /// Video frames per second of replay time.
+    #[arg(long, default_value_t = 20.0)]
+    fps: f64,
+    /// Video: first and last second of the run to render (default: all of it).
+    #[arg(long)]
+    from: Option<f64>,
+    #[arg(long)]
+    to: Option<f64>,
+    /// Video: `follow` (the robot) or `fixed` (an overview of its whole path).
+    #[arg(long, default_value = "follow")]
+    camera: String,
+    /// One JSON summary line on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args)]
 struct BagArgs {
     /// rosbag2 directory (or one .mcap file) of one run.
     bag: PathBuf,
@@ -170,12 +200,73 @@ fn main() {
         Cmd::Merge(a) => merge(a),
         Cmd::Track(a) => track(a),
         Cmd::Bag(a) => bag(a),
+        Cmd::View(a) => view(a),
         Cmd::Report(a) => report_cmd(a),
     };
     if let Err(e) = r {
         eprintln!("error: {e}");
         std::process::exit(1);
     }
+}
+
+fn view(a: ViewArgs) -> Result<(), String> {
+    let data = loco_eval::view::view_from_bag(&a.bag)?;
+    let html = loco_eval::view::render_html(&data)?;
+    let out = a.out.unwrap_or_else(|| {
+        let name = a.bag.file_name().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "bag".into());
+        a.bag.with_file_name(format!("{name}.html"))
+    });
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    }
+    // Write beside and rename: a failed write never leaves half a page where one was.
+    let tmp = out.with_extension("html.part");
+    std::fs::write(&tmp, &html).map_err(|e| format!("{}: {e}", tmp.display()))?;
+    std::fs::rename(&tmp, &out).map_err(|e| format!("{}: {e}", out.display()))?;
+    for w in &data.warnings {
+        eprintln!("warning: {w}");
+    }
+    if let Some(video) = &a.video {
+        if !(a.fps.is_finite() && a.fps > 0.0 && a.fps <= 120.0) {
+            return Err(format!("--fps must be in (0, 120], got {}", a.fps));
+        }
+        if !matches!(a.camera.as_str(), "follow" | "fixed") {
+            return Err(format!("--camera '{}': expected follow or fixed", a.camera));
+        }
+        let script = loco_sim::repo_root().join("viewer/render_video.mjs");
+        let mut cmd = std::process::Command::new("node");
+        cmd.arg(&script).arg(&out).arg(video).args(["--fps", &a.fps.to_string(), "--camera", &a.camera]);
+        for (flag, v) in [("--from", a.from), ("--to", a.to)] {
+            if let Some(v) = v {
+                cmd.args([flag, &v.to_string()]);
+            }
+        }
+        let status = cmd
+            .stdout(std::process::Stdio::null())
+            .status()
+            .map_err(|e| format!("--video needs Node.js and viewer/node_modules (launch_scripts/setup_viewer.sh --browser): {e}"))?;
+        if !status.success() {
+            return Err(format!("rendering {} failed ({status}): see the messages above", video.display()));
+        }
+        eprintln!("{}: video of the replay", video.display());
+    }
+    let end = data.frame_t.last().copied().unwrap_or(0.0);
+    eprintln!(
+        "{}: {:.1} s, {} frames, {} ground boxes, {} meshes, {:.1} MB",
+        out.display(),
+        end,
+        data.frames.len(),
+        data.ground.boxes.len(),
+        data.ground.meshes.len(),
+        html.len() as f64 / 1e6
+    );
+    if a.json {
+        println!(
+            "{}",
+            json!({"html": out, "frames": data.frames.len(), "duration_s": end, "links": data.links.len(), "ground_boxes": data.ground.boxes.len(), "ground_meshes": data.ground.meshes.len(), "policies": data.timeline.policies, "bytes": html.len(), "warnings": data.warnings})
+        );
+    }
+    Ok(())
 }
 
 fn abs(p: &Path) -> PathBuf {

@@ -142,3 +142,74 @@ fn a_last_split_cut_by_a_killed_recorder_is_read_up_to_the_cut() {
     assert!((400..790).contains(&steps), "{v}");
     assert_eq!(v["metrics"]["success"], false, "{v}");
 }
+
+/// `loco-eval view` on crafted bags: one without the robot is a clear error that writes
+/// nothing; one with the robot and its frames but no ground is a page that says so.
+#[test]
+fn view_needs_the_robot_and_says_what_else_is_missing() {
+    let view = |bag: &Path, out: &Path| {
+        Command::new(env!("CARGO_BIN_EXE_loco-eval"))
+            .args(["view", bag.to_str().unwrap(), "--out", out.to_str().unwrap(), "--json"])
+            .output()
+            .unwrap()
+    };
+    let d = out_dir("view_no_robot");
+    write_bag(&d, 1.0, 50, None);
+    let page = d.with_extension("html");
+    let o = view(&d, &page);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no /robot_description"), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!page.exists());
+
+    // The robot (the shipped URDF) and its base frame walking along x.
+    let d = out_dir("view_robot");
+    let f = std::fs::File::create(d.join("run_0.mcap")).unwrap();
+    let mut w = mcap::Writer::new(std::io::BufWriter::new(f)).unwrap();
+    let channel = |w: &mut mcap::Writer<_>, topic: &str, ty: &str| {
+        let sid = w.add_schema(ty, "ros2msg", m::schema_text(ty).unwrap().as_bytes()).unwrap();
+        w.add_channel(sid, topic, "cdr", &Default::default()).unwrap()
+    };
+    let (cd, ct, co) = (
+        channel(&mut w, "/robot_description", "std_msgs/msg/String"),
+        channel(&mut w, "/tf", "tf2_msgs/msg/TFMessage"),
+        channel(&mut w, "/odom", "nav_msgs/msg/Odometry"),
+    );
+    let mut seq = 0;
+    let mut put = |w: &mut mcap::Writer<_>, ch: u16, t: u64, data: Vec<u8>| {
+        seq += 1;
+        w.write_to_known_channel(&mcap::records::MessageHeader { channel_id: ch, sequence: seq, log_time: t, publish_time: t }, &data)
+            .unwrap();
+    };
+    let urdf = std::fs::read_to_string(loco_sim::urdf_model::default_urdf_path()).unwrap();
+    put(&mut w, cd, 0, cdr(&m::StringMsg { data: urdf }));
+    for k in 0..100u64 {
+        let x = 0.5 + 0.02 * k as f64;
+        let tf = m::TransformStamped {
+            header: m::Header { stamp: stamp(k), frame_id: "odom".into() },
+            child_frame_id: "base_link".into(),
+            transform: m::Transform {
+                translation: m::Vector3 { x, y: 0.0, z: 0.55 },
+                rotation: m::Quaternion { w: 1.0, ..Default::default() },
+            },
+        };
+        put(&mut w, ct, k * 20_000_000, cdr(&m::TFMessage { transforms: vec![tf] }));
+        put(&mut w, co, k * 20_000_000, cdr(&odom(k, x, 1.0, false)));
+    }
+    w.finish().unwrap();
+    let page = d.with_extension("html");
+    let o = view(&d, &page);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    if stderr.contains("built without three.js") {
+        eprintln!("skipped: {stderr}");
+        return;
+    }
+    assert!(o.status.success(), "{stderr}");
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["frames"], 100);
+    let warnings = v["warnings"].to_string();
+    for missing in ["/terrain/markers", "/joint_targets", "LF_HIP"] {
+        assert!(warnings.contains(missing), "{missing} not named in {warnings}");
+    }
+    let html = std::fs::read_to_string(&page).unwrap();
+    assert!(html.contains("three.js r171") && html.contains("\"base_link\""));
+}

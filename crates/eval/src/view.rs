@@ -1,0 +1,402 @@
+//! `loco-eval view`: a recorded run as one self-contained HTML file that replays it in
+//! a browser, offline from `file://`: the ground (the bag's `/terrain/markers`), the
+//! robot (the bag's `/robot_description` visuals, posed by `/tf` and `/tf_static`), a
+//! camera that follows, play / pause / scrub, and under it a timeline of commanded and
+//! measured vx and wz, the policy that ran as coloured bands, and the terrain estimate.
+//!
+//! The page is `assets/view.html` with three.js (the npm package pinned in
+//! `viewer/package.json`, inlined at build time by `build.rs`) and the run's data
+//! (JSON) spliced in. `window.loco` exposes the data and `seek(t)` to tests.
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+use locomotion_msgs as m;
+use serde::Serialize;
+
+use crate::bag::{decode, step_of, visit_messages};
+
+/// three.js, inlined at build time (empty when `viewer/node_modules` was not installed).
+const THREE_JS: &str = include_str!(concat!(env!("OUT_DIR"), "/three.cjs"));
+const TEMPLATE: &str = include_str!("../assets/view.html");
+
+/// A rigid transform: translation and unit quaternion (x, y, z, w).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Transform {
+    pub t: [f64; 3],
+    pub q: [f64; 4],
+}
+
+impl Transform {
+    pub const IDENTITY: Transform = Transform { t: [0.0; 3], q: [0.0, 0.0, 0.0, 1.0] };
+
+    fn rotate(&self, v: [f64; 3]) -> [f64; 3] {
+        let [x, y, z, w] = self.q;
+        let u = [x, y, z];
+        let cross = |a: [f64; 3], b: [f64; 3]| [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+        let uv = cross(u, v);
+        let uuv = cross(u, uv);
+        [v[0] + 2.0 * (w * uv[0] + uuv[0]), v[1] + 2.0 * (w * uv[1] + uuv[1]), v[2] + 2.0 * (w * uv[2] + uuv[2])]
+    }
+
+    /// `self * other`: `other` expressed in the frame `self` maps from.
+    pub fn then(&self, other: &Transform) -> Transform {
+        let r = self.rotate(other.t);
+        let [ax, ay, az, aw] = self.q;
+        let [bx, by, bz, bw] = other.q;
+        Transform {
+            t: [self.t[0] + r[0], self.t[1] + r[1], self.t[2] + r[2]],
+            q: [
+                aw * bx + ax * bw + ay * bz - az * by,
+                aw * by - ax * bz + ay * bw + az * bx,
+                aw * bz + ax * by - ay * bx + az * bw,
+                aw * bw - ax * bx - ay * by - az * bz,
+            ],
+        }
+    }
+
+    fn from_msg(t: &m::Transform) -> Transform {
+        Transform { t: [t.translation.x, t.translation.y, t.translation.z], q: [t.rotation.x, t.rotation.y, t.rotation.z, t.rotation.w] }
+    }
+
+    fn from_rpy(xyz: [f64; 3], rpy: [f64; 3]) -> Transform {
+        let (hr, hp, hy) = (0.5 * rpy[0], 0.5 * rpy[1], 0.5 * rpy[2]);
+        let (sr, cr, sp, cp, sy, cy) = (hr.sin(), hr.cos(), hp.sin(), hp.cos(), hy.sin(), hy.cos());
+        // URDF: R = Rz(yaw) Ry(pitch) Rx(roll)
+        Transform {
+            t: xyz,
+            q: [sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy],
+        }
+    }
+}
+
+/// One primitive of a link, in the link frame.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Visual {
+    /// `box` (size), `cylinder` (radius, length; along z), `sphere` (radius).
+    pub shape: &'static str,
+    pub size: [f64; 3],
+    pub radius: f64,
+    pub length: f64,
+    /// Origin in the link frame: x, y, z, qx, qy, qz, qw.
+    pub origin: [f64; 7],
+    pub rgba: [f64; 4],
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct LinkView {
+    pub name: String,
+    pub visuals: Vec<Visual>,
+}
+
+/// The ground: boxes [cx, cy, cz, sx, sy, sz, r, g, b] and triangle meshes.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct GroundView {
+    pub boxes: Vec<[f32; 9]>,
+    pub meshes: Vec<MeshView>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct MeshView {
+    pub rgb: [f32; 3],
+    /// x, y, z of every vertex, three per triangle.
+    pub positions: Vec<f32>,
+}
+
+/// The timeline: one row per recorded step.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Timeline {
+    pub t: Vec<f32>,
+    pub cmd_vx: Vec<f32>,
+    pub cmd_wz: Vec<f32>,
+    pub vx: Vec<f32>,
+    pub wz: Vec<f32>,
+    /// Index into `policies` of the policy that ran at the step (-1: hold pose / none).
+    pub policy: Vec<i32>,
+    pub policies: Vec<String>,
+    /// Index into `terrains` of the terrain estimate at the step (-1: none yet).
+    pub terrain: Vec<i32>,
+    pub terrains: Vec<String>,
+}
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct ViewData {
+    pub title: String,
+    pub dt: f32,
+    pub links: Vec<LinkView>,
+    /// Per frame, the world pose of every link of `links`: 7 values each, in order.
+    pub frames: Vec<Vec<f32>>,
+    /// Sim time of each frame, s.
+    pub frame_t: Vec<f32>,
+    pub ground: GroundView,
+    pub timeline: Timeline,
+    /// What the page should say is missing (no markers, no /joint_targets, ...).
+    pub warnings: Vec<String>,
+    /// RGB of each terrain class, as the markers colour the ground
+    /// (`loco_sim::terrain_visual::class_colour`): the timeline's terrain strip and the
+    /// bands of the specialists use them too.
+    pub class_colours: BTreeMap<String, [f32; 3]>,
+}
+
+fn class_colours() -> BTreeMap<String, [f32; 3]> {
+    loco_sim::TerrainClass::ALL
+        .iter()
+        .map(|c| {
+            let [r, g, b, _] = loco_sim::terrain_visual::class_colour(*c, false);
+            (c.name().to_string(), [r, g, b])
+        })
+        .collect()
+}
+
+/// The visual primitives of every link of a URDF (materials by name or inline colour).
+pub fn urdf_links(urdf: &str) -> Result<Vec<LinkView>, String> {
+    let robot = urdf_rs::read_from_string(urdf).map_err(|e| format!("robot_description: not a readable URDF ({e})"))?;
+    let named: HashMap<&str, [f64; 4]> =
+        robot.materials.iter().filter_map(|mat| mat.color.as_ref().map(|c| (mat.name.as_str(), *c.rgba))).collect();
+    let mut links = Vec::new();
+    for l in &robot.links {
+        let mut visuals = Vec::new();
+        for v in &l.visual {
+            let rgba = v
+                .material
+                .as_ref()
+                .and_then(|mat| mat.color.as_ref().map(|c| *c.rgba).or_else(|| named.get(mat.name.as_str()).copied()))
+                .unwrap_or([0.6, 0.6, 0.6, 1.0]);
+            let o = Transform::from_rpy(*v.origin.xyz, *v.origin.rpy);
+            let origin = [o.t[0], o.t[1], o.t[2], o.q[0], o.q[1], o.q[2], o.q[3]];
+            let base = Visual { shape: "box", size: [0.0; 3], radius: 0.0, length: 0.0, origin, rgba };
+            visuals.push(match &v.geometry {
+                urdf_rs::Geometry::Box { size } => Visual { size: **size, ..base },
+                urdf_rs::Geometry::Cylinder { radius, length } | urdf_rs::Geometry::Capsule { radius, length } => {
+                    Visual { shape: "cylinder", radius: *radius, length: *length, ..base }
+                }
+                urdf_rs::Geometry::Sphere { radius } => Visual { shape: "sphere", radius: *radius, ..base },
+                // A mesh file cannot travel inside the page: drawn as nothing.
+                urdf_rs::Geometry::Mesh { .. } => continue,
+            });
+        }
+        links.push(LinkView { name: l.name.clone(), visuals });
+    }
+    Ok(links)
+}
+
+/// World pose (in `root`) of `frame` through the tree `parent[child] = (parent, pose)`.
+fn world_pose(frame: &str, root: &str, tree: &HashMap<String, (String, Transform)>) -> Option<Transform> {
+    let mut chain = Vec::new();
+    let mut f = frame;
+    while f != root {
+        let (p, t) = tree.get(f)?;
+        chain.push(*t);
+        f = p;
+        if chain.len() > 64 {
+            return None;
+        }
+    }
+    Some(chain.iter().rev().fold(Transform::IDENTITY, |acc, t| acc.then(t)))
+}
+
+fn intern(names: &mut Vec<String>, name: &str) -> i32 {
+    if name.is_empty() {
+        return -1;
+    }
+    match names.iter().position(|n| n == name) {
+        Some(i) => i as i32,
+        None => {
+            names.push(name.to_string());
+            names.len() as i32 - 1
+        }
+    }
+}
+
+/// Everything the replay shows, from a recorded bag.
+pub fn view_from_bag(path: &Path) -> Result<ViewData, String> {
+    let mut urdf = None;
+    let mut markers: Option<m::MarkerArray> = None;
+    let mut statics: HashMap<String, (String, Transform)> = HashMap::new();
+    let mut tf: BTreeMap<u64, Vec<m::TransformStamped>> = BTreeMap::new();
+    let mut odom: BTreeMap<u64, (f32, f32)> = BTreeMap::new();
+    let mut targets: BTreeMap<u64, m::JointTargets> = BTreeMap::new();
+    let mut estimates: BTreeMap<u64, String> = BTreeMap::new();
+    let visit = visit_messages(path, |topic, _, data| {
+        match topic {
+            "/robot_description" => urdf = Some(decode::<m::StringMsg>(topic, data)?.data),
+            "/terrain/markers" => markers = Some(decode(topic, data)?),
+            "/tf_static" => {
+                for t in decode::<m::TFMessage>(topic, data)?.transforms {
+                    statics.insert(t.child_frame_id.clone(), (t.header.frame_id.clone(), Transform::from_msg(&t.transform)));
+                }
+            }
+            "/tf" => {
+                let msg: m::TFMessage = decode(topic, data)?;
+                if let Some(first) = msg.transforms.first() {
+                    tf.entry(step_of(&first.header.stamp)).or_default().extend(msg.transforms);
+                }
+            }
+            "/odom" => {
+                let o: m::Odometry = decode(topic, data)?;
+                odom.insert(step_of(&o.header.stamp), (o.twist.twist.linear.x as f32, o.twist.twist.angular.z as f32));
+            }
+            "/joint_targets" => {
+                // Bags from before JointTargets carried command and policy: no timeline rows.
+                if let Ok(j) = decode::<m::JointTargets>(topic, data) {
+                    targets.insert(j.step, j);
+                }
+            }
+            "/terrain/estimate" => {
+                let e: m::TerrainEstimate = decode(topic, data)?;
+                estimates.insert(step_of(&e.header.stamp), e.terrain);
+            }
+            _ => {}
+        }
+        Ok(())
+    })?;
+    let mut warnings = Vec::new();
+    if let Some((f, n)) = &visit.truncated {
+        warnings.push(format!("the last split {} was cut short (a killed recorder): read up to message {n}", f.display()));
+    }
+    let urdf = urdf.ok_or_else(|| {
+        format!("bag {}: no /robot_description (record it: the viewer draws the robot from the bag's URDF)", path.display())
+    })?;
+    let links = urdf_links(&urdf)?;
+    if tf.is_empty() {
+        return Err(format!("bag {}: no /tf messages (record /tf: the viewer poses the robot from it)", path.display()));
+    }
+    let root = "odom";
+    let mut tree = statics.clone();
+    let mut frames = Vec::with_capacity(tf.len());
+    let mut frame_t = Vec::with_capacity(tf.len());
+    let mut unposed: Vec<String> = Vec::new();
+    for (step, transforms) in &tf {
+        for t in transforms {
+            tree.insert(t.child_frame_id.clone(), (t.header.frame_id.clone(), Transform::from_msg(&t.transform)));
+        }
+        let mut poses = Vec::with_capacity(7 * links.len());
+        for l in &links {
+            let p = world_pose(&l.name, root, &tree).unwrap_or_else(|| {
+                if !unposed.contains(&l.name) {
+                    unposed.push(l.name.clone());
+                }
+                Transform::IDENTITY
+            });
+            poses.extend([p.t[0], p.t[1], p.t[2], p.q[0], p.q[1], p.q[2], p.q[3]].map(|v| v as f32));
+        }
+        frames.push(poses);
+        frame_t.push(*step as f32 * loco_sim::spec::POLICY_DT);
+    }
+    if !unposed.is_empty() {
+        warnings.push(format!("no transform from odom to {} in the bag (drawn at the origin)", unposed.join(", ")));
+    }
+    let ground = match &markers {
+        Some(ma) => ground_from_markers(ma),
+        None => {
+            warnings.push("no /terrain/markers in the bag: the ground is not drawn".into());
+            GroundView::default()
+        }
+    };
+    let mut tl = Timeline::default();
+    let mut last_estimate = -1;
+    for (step, (vx, wz)) in &odom {
+        tl.t.push(*step as f32 * loco_sim::spec::POLICY_DT);
+        tl.vx.push(*vx);
+        tl.wz.push(*wz);
+        // The targets answering this step carry the command and the policy that ran.
+        let (cvx, cwz, pol) = match targets.get(step) {
+            Some(j) => (j.command_vx, j.command_wz, intern(&mut tl.policies, &j.policy_name)),
+            None => (f32::NAN, f32::NAN, -1),
+        };
+        tl.cmd_vx.push(cvx);
+        tl.cmd_wz.push(cwz);
+        tl.policy.push(pol);
+        if let Some(e) = estimates.get(step) {
+            last_estimate = intern(&mut tl.terrains, e);
+        }
+        tl.terrain.push(last_estimate);
+    }
+    if targets.is_empty() {
+        warnings.push("no /joint_targets with command and policy in the bag: no command or policy on the timeline".into());
+    }
+    Ok(ViewData {
+        title: path.file_name().map(|s| s.to_string_lossy().to_string()).unwrap_or_default(),
+        dt: loco_sim::spec::POLICY_DT,
+        links,
+        frames,
+        frame_t,
+        ground,
+        timeline: tl,
+        warnings,
+        class_colours: class_colours(),
+    })
+}
+
+/// Boxes from CUBE markers, meshes from TRIANGLE_LIST markers (other types are skipped).
+pub fn ground_from_markers(ma: &m::MarkerArray) -> GroundView {
+    let mut g = GroundView::default();
+    for mk in &ma.markers {
+        let c = [mk.color.r, mk.color.g, mk.color.b];
+        let p = &mk.pose.position;
+        if mk.type_ == m::Marker::CUBE {
+            let s = &mk.scale;
+            g.boxes.push([p.x, p.y, p.z, s.x, s.y, s.z].map(|v| v as f32).into_iter().chain(c).collect::<Vec<_>>().try_into().unwrap());
+        } else if mk.type_ == m::Marker::TRIANGLE_LIST {
+            let positions = mk.points.iter().flat_map(|q| [q.x + p.x, q.y + p.y, q.z + p.z].map(|v| v as f32)).collect();
+            g.meshes.push(MeshView { rgb: c, positions });
+        }
+    }
+    g
+}
+
+/// The self-contained page: the template with three.js and the data inlined.
+pub fn render_html(data: &ViewData) -> Result<String, String> {
+    if THREE_JS.is_empty() {
+        return Err(
+            "loco-eval was built without three.js: run `npm ci --prefix viewer` (launch_scripts/setup_viewer.sh) and rebuild".into()
+        );
+    }
+    let json = serde_json::to_string(data).map_err(|e| e.to_string())?;
+    // Inside <script>, "</" would end the element: JSON allows "<\/" for it.
+    let json = json.replace("</", "<\\/");
+    let three = format!(
+        "<script>\n// three.js r{} (MIT), CommonJS build inlined\nvar module = {{ exports: {{}} }};\n(function (module, exports) {{\n{}\n}})(module, module.exports);\nvar THREE = module.exports;\n</script>",
+        three_revision(),
+        THREE_JS.replace("</script", "<\\/script")
+    );
+    let title = data.title.replace('&', "&amp;").replace('<', "&lt;");
+    Ok(TEMPLATE
+        .replace("<!--TITLE-->", &title)
+        .replace("<!--THREE-->", &three)
+        .replace("<!--DATA-->", &format!("<script id=\"run-data\" type=\"application/json\">{json}</script>")))
+}
+
+fn three_revision() -> &'static str {
+    THREE_JS.split("const REVISION = '").nth(1).and_then(|s| s.split('\'').next()).unwrap_or("?")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn transforms_compose_like_rotations_do() {
+        let yaw90 = Transform::from_rpy([1.0, 0.0, 0.0], [0.0, 0.0, std::f64::consts::FRAC_PI_2]);
+        let child = Transform { t: [1.0, 0.0, 0.0], q: [0.0, 0.0, 0.0, 1.0] };
+        let w = yaw90.then(&child);
+        assert!((w.t[0] - 1.0).abs() < 1e-12 && (w.t[1] - 1.0).abs() < 1e-12, "{:?}", w.t);
+        let back = w.then(&Transform::from_rpy([0.0; 3], [0.0, 0.0, -std::f64::consts::FRAC_PI_2]));
+        assert!((back.q[3].abs() - 1.0).abs() < 1e-12, "{:?}", back.q);
+    }
+
+    #[test]
+    fn the_shipped_urdf_gives_every_collider_link_a_visual() {
+        let text = std::fs::read_to_string(loco_sim::urdf_model::default_urdf_path()).unwrap();
+        let links = urdf_links(&text).unwrap();
+        let visual = |n: &str| links.iter().find(|l| l.name == n).map(|l| l.visuals.len()).unwrap_or(0);
+        assert_eq!(visual("base_link"), 1);
+        for leg in ["LF", "RF", "LH", "RH"] {
+            for part in ["THIGH", "SHANK", "FOOT"] {
+                assert_eq!(visual(&format!("{leg}_{part}")), 1, "{leg}_{part}");
+            }
+        }
+        let foot = &links.iter().find(|l| l.name == "LF_FOOT").unwrap().visuals[0];
+        assert_eq!(foot.shape, "sphere");
+        assert!((foot.radius - 0.031455).abs() < 1e-9 && foot.rgba[0] < 0.2);
+    }
+}
