@@ -113,6 +113,10 @@ struct TrackArgs {
     /// j % N == K; `loco-eval merge` combines them): writes `track_<controller>.shard-K-of-N.json`.
     #[arg(long)]
     shard: Option<String>,
+    /// Also write each trial as a replay page (`loco-eval view`'s HTML, from the
+    /// simulator's own state): DIR/track_<controller>_v<speed>_<trial>.html, 4-13 MB each.
+    #[arg(long)]
+    record_view: Option<PathBuf>,
     #[command(flatten)]
     common: Common,
 }
@@ -507,6 +511,8 @@ struct TrialPlan<'a> {
     speeds: &'a [f64],
     trials: usize,
     shard: Option<Shard>,
+    /// Write each trial's replay page into this directory.
+    record_view: Option<&'a Path>,
 }
 
 fn run_track(
@@ -536,7 +542,14 @@ fn run_track(
         .map(|&(v, k)| {
             // Trial variety: a start offset of up to +-10 cm and +-0.1 rad per trial.
             let u = |i: u64| ((((c.seed * 1000 + k as u64 * 7 + i) * 2654435761) % 1000) as f32 / 1000.0) - 0.5;
-            let ep = run_episode(model.clone(), track, manifest, &controller, v, (0.2 * u(1), 0.2 * u(2)), c.seed + k as u64)?;
+            let mut view = plan.record_view.map(|_| loco_eval::view::ViewRecorder::new(model)).transpose()?;
+            let ep =
+                run_episode(model.clone(), track, manifest, &controller, v, (0.2 * u(1), 0.2 * u(2)), c.seed + k as u64, view.as_mut())?;
+            if let (Some(dir), Some(view)) = (plan.record_view, view) {
+                let title = format!("track {} {name} {v} m/s trial {k}", track.name);
+                let html = loco_eval::view::render_html(&view.finish(&track.terrain(), title))?;
+                write(&dir.join(format!("track_{name}_v{v}_{k}.html")), &html)?;
+            }
             b.inc(1);
             Ok((v, k, trial_metrics(&ep.trial, POLICY_DT as f64), ep.switches))
         })
@@ -577,7 +590,13 @@ fn track(a: TrackArgs) -> Result<(), String> {
         return Err("--speeds is empty".into());
     }
     let shard = a.shard.as_deref().map(Shard::parse).transpose()?;
-    let r = run_track(&model, &track, &manifest, &a.controller, &TrialPlan { speeds: &a.speeds, trials: a.trials, shard }, &a.common)?;
+    if let Some(dir) = &a.record_view {
+        std::fs::create_dir_all(dir).map_err(|e| format!("--record-view {}: {e}", dir.display()))?;
+        // Fail before the trials, not after them, when the pages cannot be made.
+        loco_eval::view::render_html(&Default::default())?;
+    }
+    let plan = TrialPlan { speeds: &a.speeds, trials: a.trials, shard, record_view: a.record_view.as_deref() };
+    let r = run_track(&model, &track, &manifest, &a.controller, &plan, &a.common)?;
     let dir = out_dir(&a.common, "results")?;
     if let Some(sh) = shard {
         let path = dir.join(format!("track_{}.shard-{}-of-{}.json", r.controller, sh.index, sh.count));
@@ -703,7 +722,14 @@ fn report_cmd(a: ReportArgs) -> Result<(), String> {
     let speeds = [0.5, 1.0, 1.5, 2.0, 2.5];
     let mut tracks = Vec::new();
     for name in &plan.track_controllers {
-        let r = run_track(&model, &track, &manifest, name, &TrialPlan { speeds: &speeds, trials: a.trials, shard: None }, &a.common)?;
+        let r = run_track(
+            &model,
+            &track,
+            &manifest,
+            name,
+            &TrialPlan { speeds: &speeds, trials: a.trials, shard: None, record_view: None },
+            &a.common,
+        )?;
         write_track(&r, &dir)?;
         eprintln!("track {name}: {:.0} s", r.wall_s);
         tracks.push(r);

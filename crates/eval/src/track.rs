@@ -96,7 +96,8 @@ fn record(trial: &mut Trial, s: &RobotState, t: f64) -> bool {
 
 /// Run one closed-loop trial at constant `vx_cmd`. `spawn_offset` = (dy, dyaw)
 /// perturbs the start (per-trial variety). A fall is judged from the pose alone
-/// (`loco_sim::pose_fallen`), as from a bag.
+/// (`loco_sim::pose_fallen`), as from a bag. `view` records every step for a replay page.
+#[allow(clippy::too_many_arguments)]
 pub fn run_episode(
     model: Arc<RobotModel>,
     track: &Track,
@@ -105,6 +106,7 @@ pub fn run_episode(
     vx_cmd: f64,
     spawn_offset: (f32, f32),
     seed: u64,
+    mut view: Option<&mut crate::view::ViewRecorder>,
 ) -> Result<Episode, String> {
     let fixed = match controller {
         Controller::Fixed(name) => Some(manifest.index_of(name).ok_or_else(|| format!("policy '{name}' is not in the manifest"))?),
@@ -129,7 +131,12 @@ pub fn run_episode(
         let wz = heading_command(s);
         let (vx, wz) = manifest.policies[active].clamp_command(vx_cmd as f32, wz as f32);
         let s = run.step(Some(active), Command { vx, wz })?;
-        if record(&mut trial, s, (k + 1) as f64 * POLICY_DT as f64) {
+        let t = (k + 1) as f64 * POLICY_DT as f64;
+        let done = record(&mut trial, s, t);
+        if let Some(v) = view.as_deref_mut() {
+            v.record(&run.env, t as f32, (vx, wz), &manifest.policies[active].name);
+        }
+        if done {
             break;
         }
     }

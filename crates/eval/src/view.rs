@@ -327,6 +327,91 @@ pub fn view_from_bag(path: &Path) -> Result<ViewData, String> {
     })
 }
 
+/// Records an in-process run (`loco-eval track --record-view`) step by step: what the
+/// bag would have held, taken straight from the simulator.
+pub struct ViewRecorder {
+    links: Vec<LinkView>,
+    statics: HashMap<String, (String, Transform)>,
+    base_frame: String,
+    frames: Vec<Vec<f32>>,
+    frame_t: Vec<f32>,
+    timeline: Timeline,
+}
+
+impl ViewRecorder {
+    pub fn new(model: &loco_sim::RobotModel) -> Result<Self, String> {
+        let tf = |t: [f32; 3], q: [f32; 4]| Transform { t: t.map(f64::from), q: q.map(f64::from) };
+        let statics = model.fixed_link_transforms().into_iter().map(|(p, c, t, q)| (c, (p, tf(t, q)))).collect();
+        Ok(Self {
+            links: urdf_links(&model.urdf_text)?,
+            statics,
+            base_frame: model.base_frame().to_string(),
+            frames: vec![],
+            frame_t: vec![],
+            timeline: Timeline::default(),
+        })
+    }
+
+    /// The state after a step at sim time `t`, the command given and the policy that ran.
+    pub fn record(&mut self, env: &loco_sim::SimEnv, t: f32, command: (f32, f32), policy: &str) {
+        let s = env.state();
+        let tf = |t: [f32; 3], q: [f32; 4]| Transform { t: t.map(f64::from), q: q.map(f64::from) };
+        let mut tree = self.statics.clone();
+        tree.insert(self.base_frame.clone(), ("odom".into(), tf(s.base_pos, s.base_quat)));
+        for (p, c, t, q) in env.link_transforms() {
+            tree.insert(c, (p, tf(t, q)));
+        }
+        let mut poses = Vec::with_capacity(7 * self.links.len());
+        for l in &self.links {
+            let p = world_pose(&l.name, "odom", &tree).unwrap_or(Transform::IDENTITY);
+            poses.extend([p.t[0], p.t[1], p.t[2], p.q[0], p.q[1], p.q[2], p.q[3]].map(|v| v as f32));
+        }
+        self.frames.push(poses);
+        self.frame_t.push(t);
+        let tl = &mut self.timeline;
+        tl.t.push(t);
+        tl.cmd_vx.push(command.0);
+        tl.cmd_wz.push(command.1);
+        tl.vx.push(s.base_lin_vel[0]);
+        tl.wz.push(s.base_ang_vel[2]);
+        let pi = intern(&mut tl.policies, policy);
+        tl.policy.push(pi);
+        let ti = intern(&mut tl.terrains, s.terrain_class.name());
+        tl.terrain.push(ti);
+    }
+
+    /// The page data, with the ground drawn from the simulator's own terrain.
+    pub fn finish(self, terrain: &loco_sim::Terrain, title: String) -> ViewData {
+        ViewData {
+            title,
+            dt: loco_sim::spec::POLICY_DT,
+            links: self.links,
+            frames: self.frames,
+            frame_t: self.frame_t,
+            ground: ground_from_terrain(terrain),
+            timeline: self.timeline,
+            warnings: vec![],
+            class_colours: class_colours(),
+        }
+    }
+}
+
+/// The ground of a terrain as the markers would carry it (`terrain_visual`).
+pub fn ground_from_terrain(terrain: &loco_sim::Terrain) -> GroundView {
+    use loco_sim::terrain_visual::{class_colour, terrain_visual};
+    let v = terrain_visual(terrain);
+    let mut g = GroundView::default();
+    for b in &v.boxes {
+        let [r, gg, bb, _] = class_colour(b.class, b.floor);
+        g.boxes.push([b.center[0], b.center[1], b.center[2], b.size[0], b.size[1], b.size[2], r, gg, bb]);
+    }
+    for mesh in &v.meshes {
+        let [r, gg, bb, _] = class_colour(mesh.class, false);
+        g.meshes.push(MeshView { rgb: [r, gg, bb], positions: mesh.triangles.iter().flatten().flatten().copied().collect() });
+    }
+    g
+}
+
 /// Boxes from CUBE markers, meshes from TRIANGLE_LIST markers (other types are skipped).
 pub fn ground_from_markers(ma: &m::MarkerArray) -> GroundView {
     let mut g = GroundView::default();

@@ -37,6 +37,47 @@ fn quick_track_run_writes_summary_csv_and_plots() {
     }
 }
 
+/// `track --record-view`: one replay page per trial, with the run's frames, the track's
+/// ground and the policy that ran (the page itself is checked in a browser by
+/// tests/ros/test_visualization.py).
+#[test]
+fn quick_track_run_records_a_replay_page_per_trial() {
+    let d = out_dir("track_view");
+    let pages = d.join("pages");
+    let o = eval(&[
+        "track",
+        "--quick",
+        "--controller",
+        "flat",
+        "--speeds",
+        "0.5",
+        "--no-progress",
+        "--out",
+        d.to_str().unwrap(),
+        "--record-view",
+        pages.to_str().unwrap(),
+    ]);
+    let err = stderr(&o);
+    if err.contains("built without three.js") {
+        eprintln!("skipped: {err}");
+        return;
+    }
+    assert!(o.status.success(), "{err}");
+    for k in 0..2 {
+        let html = std::fs::read_to_string(pages.join(format!("track_flat_v0.5_{k}.html"))).unwrap();
+        let data = html.split("<script id=\"run-data\" type=\"application/json\">").nth(1).unwrap().split("</script>").next().unwrap();
+        let v: serde_json::Value = serde_json::from_str(&data.replace("<\\/", "</")).unwrap();
+        let frames = v["frames"].as_array().unwrap();
+        assert!(frames.len() > 100, "{} frames", frames.len());
+        assert_eq!(frames[0].as_array().unwrap().len(), 7 * v["links"].as_array().unwrap().len());
+        assert_eq!(v["timeline"]["policies"], serde_json::json!(["flat"]));
+        assert!(v["ground"]["boxes"].as_array().unwrap().len() > 100 && !v["ground"]["meshes"].as_array().unwrap().is_empty());
+        // The base walks forward: its x at the end is past its x at the start.
+        let x = |f: &serde_json::Value| f[0].as_f64().unwrap();
+        assert!(x(frames.last().unwrap()) > x(&frames[0]) + 1.0);
+    }
+}
+
 #[test]
 fn sweep_shards_merge_into_the_single_run_bit_for_bit() {
     // The single run on 2 threads; 3 shards on 1 thread each, run one after the other (as
