@@ -14,7 +14,22 @@ use loco_sim::spec::NUM_JOINTS;
 use serde::Serialize;
 
 use crate::checkpoint::Checkpoint;
+use crate::curriculum::Bounds;
+use crate::difficulty::DifficultyConfig;
 use crate::onnx::export_actor;
+
+/// The commands a run trained on: the velocity grid's unlocked range, and with the
+/// difficulty curriculum's `grid_at_top_level` also the box its envs below the top level
+/// walk (`climb_command`). A stones run whose grid never left (0, 0) still walked +-1 m/s
+/// on easier stones; exporting the grid alone made the controller clamp every command to
+/// zero.
+pub fn trained_command_range(grid: &Bounds, d: &DifficultyConfig) -> Bounds {
+    if !(d.levels > 0 && d.grid_at_top_level) {
+        return *grid;
+    }
+    let [cvx, cwz] = d.climb_command;
+    Bounds { vx: [grid.vx[0].min(-cvx), grid.vx[1].max(cvx)], wz: [grid.wz[0].min(-cwz), grid.wz[1].max(cwz)] }
+}
 
 /// Largest allowed |ONNX - training network| over the recorded observations.
 pub const EXPORT_TOLERANCE: f32 = 1e-5;
@@ -77,7 +92,7 @@ pub fn export(checkpoint: &Path, policies_dir: &Path, name: &str, terrain: Optio
         return Err(format!("{}: the checkpoint holds no recorded observations to check the export on", checkpoint.display()));
     }
     let (offset, divisor) = h.normalizer.affine();
-    let bounds = h.curriculum.bounds();
+    let bounds = trained_command_range(&h.curriculum.bounds(), &h.config.task.difficulty);
     let meta = vec![
         ("policy_name".to_string(), name.to_string()),
         ("terrain".to_string(), terrain.clone()),
@@ -141,4 +156,20 @@ pub fn export(checkpoint: &Path, policies_dir: &Path, name: &str, terrain: Optio
         wz_range: bounds.wz,
         iteration: h.iteration,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_difficulty_run_trained_the_climb_box_too() {
+        let grid = Bounds { vx: [0.0, 0.0], wz: [0.0, 0.0] };
+        let off = DifficultyConfig::default();
+        assert_eq!(trained_command_range(&grid, &off), grid, "no difficulty curriculum: the grid");
+        let on = DifficultyConfig { levels: 10, ..Default::default() };
+        assert_eq!(trained_command_range(&grid, &on), Bounds { vx: [-1.0, 1.0], wz: [-1.0, 1.0] });
+        let wide = Bounds { vx: [-2.5, 2.75], wz: [-0.5, 3.0] };
+        assert_eq!(trained_command_range(&wide, &on), Bounds { vx: [-2.5, 2.75], wz: [-1.0, 3.0] });
+    }
 }
