@@ -113,6 +113,10 @@ struct TrackArgs {
     /// j % N == K; `loco-eval merge` combines them): writes `track_<controller>.shard-K-of-N.json`.
     #[arg(long)]
     shard: Option<String>,
+    /// Selector only: choose by the privileged class this far ahead of the base along its
+    /// heading, m (0: under the base, the paper's rule).
+    #[arg(long, default_value_t = 0.0)]
+    lookahead: f32,
     /// Also write each trial as a replay page (`loco-eval view`'s HTML, from the
     /// simulator's own state): DIR/track_<controller>_v<speed>_<trial>.html, 4-13 MB each.
     #[arg(long)]
@@ -500,7 +504,7 @@ pub struct TrackResult {
 
 fn controller_of(manifest: &Manifest, name: &str) -> Result<Controller, String> {
     match name {
-        "selector" => Ok(Controller::Selector),
+        "selector" => Ok(Controller::Selector { lookahead_m: 0.0 }),
         n if manifest.get(n).is_some() => Ok(Controller::Fixed(n.to_string())),
         n => Err(format!("unknown controller '{n}': 'selector' or a policy of the manifest ({})", names(manifest))),
     }
@@ -513,6 +517,8 @@ struct TrialPlan<'a> {
     shard: Option<Shard>,
     /// Write each trial's replay page into this directory.
     record_view: Option<&'a Path>,
+    /// The selector's look-ahead, m.
+    lookahead_m: f32,
 }
 
 fn run_track(
@@ -523,7 +529,10 @@ fn run_track(
     plan: &TrialPlan,
     c: &Common,
 ) -> Result<TrackResult, String> {
-    let controller = controller_of(manifest, name)?;
+    let controller = match controller_of(manifest, name)? {
+        Controller::Selector { .. } => Controller::Selector { lookahead_m: plan.lookahead_m },
+        fixed => fixed,
+    };
     let shard = plan.shard;
     let (speeds, trials) = if c.quick { (vec![plan.speeds[0]], 2) } else { (plan.speeds.to_vec(), plan.trials) };
     // Each trial is its own episode (own simulator, own policy sessions, its seed): a
@@ -595,7 +604,10 @@ fn track(a: TrackArgs) -> Result<(), String> {
         // Fail before the trials, not after them, when the pages cannot be made.
         loco_eval::view::render_html(&Default::default())?;
     }
-    let plan = TrialPlan { speeds: &a.speeds, trials: a.trials, shard, record_view: a.record_view.as_deref() };
+    if !(a.lookahead.is_finite() && (0.0..=5.0).contains(&a.lookahead)) {
+        return Err(format!("--lookahead must be in [0, 5] m, got {}", a.lookahead));
+    }
+    let plan = TrialPlan { speeds: &a.speeds, trials: a.trials, shard, record_view: a.record_view.as_deref(), lookahead_m: a.lookahead };
     let r = run_track(&model, &track, &manifest, &a.controller, &plan, &a.common)?;
     let dir = out_dir(&a.common, "results")?;
     if let Some(sh) = shard {
@@ -727,7 +739,7 @@ fn report_cmd(a: ReportArgs) -> Result<(), String> {
             &track,
             &manifest,
             name,
-            &TrialPlan { speeds: &speeds, trials: a.trials, shard: None, record_view: None },
+            &TrialPlan { speeds: &speeds, trials: a.trials, shard: None, record_view: None, lookahead_m: 0.0 },
             &a.common,
         )?;
         write_track(&r, &dir)?;

@@ -22,7 +22,11 @@ pub const MAX_WZ: f64 = 1.0;
 pub const DWELL_S: f64 = 0.2;
 
 pub enum Controller {
-    Selector,
+    /// The specialist of the privileged class `lookahead_m` ahead of the base along its
+    /// heading (0: under the base, the paper's rule).
+    Selector {
+        lookahead_m: f32,
+    },
     Fixed(String),
 }
 
@@ -110,7 +114,11 @@ pub fn run_episode(
 ) -> Result<Episode, String> {
     let fixed = match controller {
         Controller::Fixed(name) => Some(manifest.index_of(name).ok_or_else(|| format!("policy '{name}' is not in the manifest"))?),
-        Controller::Selector => None,
+        Controller::Selector { .. } => None,
+    };
+    let lookahead = match controller {
+        Controller::Selector { lookahead_m } => *lookahead_m,
+        Controller::Fixed(_) => 0.0,
     };
     let mut selector = Selector::new(manifest.clone(), DWELL_S)?;
     let mut run = TrackRun::new(model, track, manifest, spawn_offset, seed)?;
@@ -124,7 +132,14 @@ pub fn run_episode(
         let active = match fixed {
             Some(i) => i,
             None => {
-                selector.update(s.terrain_class, k as f64 * POLICY_DT as f64);
+                let class = if lookahead == 0.0 {
+                    s.terrain_class
+                } else {
+                    let yaw = yaw_of(s.base_quat) as f32;
+                    let (x, y) = (s.base_pos[0] + lookahead * yaw.cos(), s.base_pos[1] + lookahead * yaw.sin());
+                    run.env.terrain().class_at(x, y)
+                };
+                selector.update(class, k as f64 * POLICY_DT as f64);
                 selector.current().map(|c| c.policy_index).unwrap_or(0)
             }
         };

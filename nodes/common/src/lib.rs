@@ -96,6 +96,14 @@ mod discovery_tests {
         let e = discovery_range_from(Some("LAN"), None).unwrap_err();
         assert!(e.contains("ROS_AUTOMATIC_DISCOVERY_RANGE='LAN'") && e.contains("LOCALHOST"), "{e}");
     }
+
+    #[test]
+    fn only_the_localhost_no_locators_warning_is_left_out_of_the_log() {
+        assert!(is_benign_dds_warning("send_message_to_readers: No locators for RtpsReaderProxy { remote_reader_guid: .. }"));
+        for kept in ["Requested incompatible QoS", "send_message_to_readers: socket error", "No locators for RtpsReaderProxy"] {
+            assert!(!is_benign_dds_warning(kept), "{kept}");
+        }
+    }
 }
 
 pub mod qos {
@@ -617,23 +625,41 @@ macro_rules! log {
     };
 }
 
+/// RustDDS warnings that say nothing is wrong, left out of the log (`LOCO_DDS_LOG=all`
+/// shows them): with localhost-only discovery every remote reader is announced with
+/// loopback locators only, and RustDDS warns "No locators" (a 2 kB line, about ten per
+/// node at start) before it sends to them by its loopback fallback, which works.
+const BENIGN_DDS_WARNINGS: &[&str] = &["send_message_to_readers: No locators for RtpsReaderProxy"];
+
+/// Whether a DDS log line is one of [`BENIGN_DDS_WARNINGS`].
+pub fn is_benign_dds_warning(line: &str) -> bool {
+    BENIGN_DDS_WARNINGS.iter().any(|b| line.starts_with(b))
+}
+
 /// A `log` backend for the DDS layer (RustDDS, ros2-client): its warnings and errors
 /// (a QoS mismatch, a dropped sample) on stderr; without one they are lost.
 pub fn init_dds_log() {
-    struct DdsLog;
+    struct DdsLog {
+        all: bool,
+    }
     impl log::Log for DdsLog {
         fn enabled(&self, m: &log::Metadata) -> bool {
             m.level() <= log::Level::Warn
         }
         fn log(&self, r: &log::Record) {
-            if self.enabled(r.metadata()) {
-                eprintln!("dds {} ({}): {}", r.level().as_str().to_ascii_lowercase(), r.target(), r.args());
+            if !self.enabled(r.metadata()) {
+                return;
+            }
+            let line = r.args().to_string();
+            if self.all || !is_benign_dds_warning(&line) {
+                eprintln!("dds {} ({}): {line}", r.level().as_str().to_ascii_lowercase(), r.target());
             }
         }
         fn flush(&self) {}
     }
-    static LOGGER: DdsLog = DdsLog;
-    if log::set_logger(&LOGGER).is_ok() {
+    static LOGGER: std::sync::OnceLock<DdsLog> = std::sync::OnceLock::new();
+    let logger = LOGGER.get_or_init(|| DdsLog { all: std::env::var("LOCO_DDS_LOG").is_ok_and(|v| v == "all") });
+    if log::set_logger(logger).is_ok() {
         log::set_max_level(log::LevelFilter::Warn);
     }
 }
