@@ -189,6 +189,9 @@ fn unknown_inputs_are_clear_errors() {
         (&["sweep", "--terrain", "lava", "--policy", "flat", "--quick"], "unknown terrain 'lava'"),
         (&["sweep", "--terrain", "flat", "--policy", "nope", "--quick"], "unknown policy 'nope'"),
         (&["track", "--manifest", "/no/manifest.toml", "--quick"], "/no/manifest.toml"),
+        (&["track", "--lookahead", "NaN", "--quick"], "--lookahead must be in [0, 5] m, got NaN"),
+        (&["track", "--lookahead=-1", "--quick"], "--lookahead must be in [0, 5] m, got -1"),
+        (&["view", "/no/such/bag"], "/no/such/bag"),
     ];
     for (args, want) in cases {
         let o = eval(args);
