@@ -21,13 +21,16 @@ ip netns exec "$ns" env ROS_DOMAIN_ID=$(( ($$ % 200) + 20 )) bash -c "
     [ \$mode = realtime ] && rec=\"--record $out/bag\"
     LOCO_NO_BUILD=1 launch_scripts/run_stack.sh --\$mode --terrain flat --manifest $manifest \$rec > $out/\$mode.log 2>&1 &
     pid=\$!
-    secs=20; [ \$mode = realtime ] && secs=10
-    timeout \$((secs + 60)) .venv/bin/python launch_scripts/drive_track.py --speed 1.0 --timeout 1000 --wall-timeout \$secs > $out/\$mode.json || true
+    # Lockstep: 0.3 m/s for 90 s of sim time (27 m: the 40 m patch and its apron end at
+    # 30 m; at 1 m/s the robot walked off the world in 2-3 s of wall time, before the
+    # nodes' first 2 s stats window). Realtime: 10 s at 1 m/s.
+    if [ \$mode = lockstep ]; then speed=0.3; sim_s=90; secs=20; else speed=1.0; sim_s=1000; secs=10; fi
+    timeout \$((secs + 60)) .venv/bin/python launch_scripts/drive_track.py --speed \$speed --timeout \$sim_s --wall-timeout \$secs > $out/\$mode.json || true
     kill -TERM \$pid; wait \$pid || true
   done
 "
 echo "== lockstep =="
-grep -h "stats:" "$out/lockstep.log" | tail -4
+grep -h "stats:" "$out/lockstep.log" | tail -4 || echo "(no stats line: the lockstep run ended within its first 2 s; see $out/lockstep.log)"
 echo "== realtime =="
 grep -h "stats:" "$out/realtime.log" | tail -2
 .venv/bin/python - "$out/bag" <<'PY'
