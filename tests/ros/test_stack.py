@@ -187,26 +187,31 @@ def test_wrong_length_messages_are_rejected_without_a_crash(stack, node):
     assert odom.upright()
 
 
-def test_crossing_a_segment_changes_estimate_and_selection_in_the_bag(stack, node, tmp_path):
-    bag = tmp_path / "cross"
-    stack.full(mode="lockstep", record=bag)
-    wait_until(lambda: (bag / "metadata.yaml").exists(), 30, "the recorder to start")
+def drive_along_centre_line(node, x_goal, vx=1.0, wall_limit_s=120):
+    """Drive at `vx` until the base passes `x_goal`, staying on the centre line of the 4 m
+    track (P control on heading and y), as drive_track.py does; fails on a fall."""
     odom = OdomWatch(node)
     pub = cmd_pub(node)
     wait_until(lambda: odom.last is not None, 30, "/odom", node)
-    # The first boundary (flat -> waves) is at x = 5 m; the robot starts at 0.5 m.
     t0 = time.time()
     m = Twist()
-    m.linear.x = 1.0
-    while odom.x() < 6.5:
-        # Stay on the centre line (the track is 4 m wide): P control on heading and y.
+    m.linear.x = vx
+    while odom.x() < x_goal:
         q = odom.last.pose.pose.orientation
         yaw = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
         m.angular.z = max(-1.0, min(1.0, -1.5 * yaw - 0.8 * odom.last.pose.pose.position.y))
         pub.publish(m)
         rclpy.spin_once(node, timeout_sec=0.02)
-        assert time.time() - t0 < 120, f"did not reach x = 6.5 m (at {odom.x():.2f})"
+        assert time.time() - t0 < wall_limit_s, f"did not reach x = {x_goal} m (at {odom.x():.2f})"
         assert odom.upright(), "the robot fell"
+
+
+def test_crossing_a_segment_changes_estimate_and_selection_in_the_bag(stack, node, tmp_path):
+    bag = tmp_path / "cross"
+    stack.full(mode="lockstep", record=bag)
+    wait_until(lambda: (bag / "metadata.yaml").exists(), 30, "the recorder to start")
+    # The first boundary (flat -> waves) is at x = 5 m; the robot starts at 0.5 m.
+    drive_along_centre_line(node, 6.5)
     # Stop the sim first and give the recorder a moment to drain what it queued.
     stack.stop("sim_node")
     spin_for(node, 1.0)

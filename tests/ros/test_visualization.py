@@ -6,13 +6,12 @@ import tomllib
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-import rclpy
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from conftest import ROOT, wait_until
-from test_stack import read_bag, spin_for
+from test_stack import drive_along_centre_line, read_bag, spin_for
 
 LATCHED = {
     "/robot_description": "std_msgs/msg/String",
@@ -112,27 +111,6 @@ def test_a_late_viewer_gets_the_robot_the_frames_and_the_ground(stack, node, tmp
         assert len(msgs[t]) >= splits, f"{t}: {len(msgs[t])} messages in {splits} splits"
 
 
-def drive_across_first_boundary(node, x_goal=6.5):
-    """Lockstep drive at 1 m/s along the centre line from x = 0.5 across flat -> waves."""
-    from test_stack import OdomWatch, cmd_pub
-    from geometry_msgs.msg import Twist
-    import math
-    odom = OdomWatch(node)
-    pub = cmd_pub(node)
-    wait_until(lambda: odom.last is not None, 30, "/odom", node)
-    t0 = time.time()
-    m = Twist()
-    m.linear.x = 1.0
-    while odom.x() < x_goal:
-        q = odom.last.pose.pose.orientation
-        yaw = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
-        m.angular.z = max(-1.0, min(1.0, -1.5 * yaw - 0.8 * odom.last.pose.pose.position.y))
-        pub.publish(m)
-        rclpy.spin_once(node, timeout_sec=0.02)
-        assert time.time() - t0 < 120, f"did not reach x = {x_goal} m (at {odom.x():.2f})"
-        assert odom.upright(), "the robot fell"
-
-
 def test_the_replay_page_shows_the_run_in_a_real_browser(stack, node, tmp_path):
     """`loco-eval view` on a recorded run, opened from file:// in headless Chromium: no
     console errors, a canvas that is not blank, the robot's pixels move from start to end,
@@ -147,7 +125,7 @@ def test_the_replay_page_shows_the_run_in_a_real_browser(stack, node, tmp_path):
     bag = tmp_path / "replay"
     stack.full(mode="lockstep", record=bag)
     wait_until(lambda: (bag / "metadata.yaml").exists(), 30, "the recorder to start")
-    drive_across_first_boundary(node)
+    drive_along_centre_line(node, 6.5)  # across flat -> waves at x = 5 m
     stack.stop("sim_node")
     spin_for(node, 1.0)
     stack.stop_all()
