@@ -7,8 +7,7 @@
 // the page drew ([start s, end s, index]) with the colour found on the timeline at each
 // band's middle and the colour it should have (a specialist's: its terrain's, as the
 // ground is drawn).
-import { chromium } from "playwright-core";
-import { pathToFileURL } from "node:url";
+import { launchChromium, pageUrl } from "./browser.mjs";
 import path from "node:path";
 
 const [page_path, shots] = process.argv.slice(2);
@@ -16,19 +15,13 @@ if (!page_path) {
   console.error("usage: node viewer/check_view.mjs PAGE.html [SCREENSHOT_DIR]");
   process.exit(2);
 }
-const executablePath = process.env.CHROMIUM || "/usr/bin/chromium";
-const browser = await chromium.launch({
-  executablePath,
-  headless: true,
-  // Software WebGL: the test machines have no GPU.
-  args: ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist"],
-});
+const browser = await launchChromium();
 const errors = [];
 try {
   const page = await browser.newPage({ viewport: { width: 1000, height: 700 } });
   page.on("console", (m) => { if (m.type() === "error") errors.push(m.text()); });
   page.on("pageerror", (e) => errors.push(String(e)));
-  await page.goto(pathToFileURL(path.resolve(page_path)).href + "#paused&camera=fixed");
+  await page.goto(pageUrl(page_path, "#paused&camera=fixed"));
   await page.waitForFunction(() => window.loco !== undefined, null, { timeout: 60000 });
 
   const look = () => page.evaluate(() => {

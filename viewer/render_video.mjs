@@ -3,10 +3,8 @@
 //   node viewer/render_video.mjs PAGE.html OUT.mp4 [--fps 25] [--speed 1] [--from S] [--to S]
 //     [--width 960] [--height 640] [--camera follow|fixed]
 // OUT ending in .gif writes a GIF (palette pass) instead of H.264 MP4.
-import { chromium } from "playwright-core";
 import { spawn } from "node:child_process";
-import { pathToFileURL } from "node:url";
-import path from "node:path";
+import { launchChromium, pageUrl } from "./browser.mjs";
 
 const args = process.argv.slice(2);
 const opt = (name, dflt) => {
@@ -28,17 +26,13 @@ const ffmpeg = spawn("ffmpeg", ["-y", "-loglevel", "error", "-f", "image2pipe", 
   { stdio: ["pipe", "inherit", "inherit"] });
 const ffmpegDone = new Promise((ok, fail) => ffmpeg.on("close", (c) => (c === 0 ? ok() : fail(new Error(`ffmpeg exited with ${c}`)))));
 
-const browser = await chromium.launch({
-  executablePath: process.env.CHROMIUM || "/usr/bin/chromium",
-  headless: true,
-  args: ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist"],
-});
+const browser = await launchChromium();
 let frames = 0;
 try {
   const page = await browser.newPage({ viewport: { width, height } });
   const errors = [];
   page.on("pageerror", (e) => errors.push(String(e)));
-  await page.goto(pathToFileURL(path.resolve(page_path)).href + `#paused&camera=${opt("camera", "follow")}`);
+  await page.goto(pageUrl(page_path, `#paused&camera=${opt("camera", "follow")}`));
   await page.waitForFunction(() => window.loco !== undefined, null, { timeout: 60000 });
   if (errors.length) throw new Error(`the page failed: ${errors.join("; ")}`);
   const [t0, t1] = await page.evaluate(() => [window.loco.T0, window.loco.T_END]);

@@ -13,60 +13,30 @@ use std::path::Path;
 use locomotion_msgs as m;
 use serde::Serialize;
 
+use loco_sim::spec::ODOM_FRAME;
+use rapier3d::math::{Pose, Rotation, Vector};
+
 use crate::bag::{decode, step_of, visit_messages};
 
 /// three.js, inlined at build time (empty when `viewer/node_modules` was not installed).
 const THREE_JS: &str = include_str!(concat!(env!("OUT_DIR"), "/three.cjs"));
 const TEMPLATE: &str = include_str!("../assets/view.html");
 
-/// A rigid transform: translation and unit quaternion (x, y, z, w).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Transform {
-    pub t: [f64; 3],
-    pub q: [f64; 4],
+/// A pose from a ROS transform message.
+fn pose_of_msg(t: &m::Transform) -> Pose {
+    let (v, q) = (&t.translation, &t.rotation);
+    Pose::from_parts(Vector::new(v.x as f32, v.y as f32, v.z as f32), Rotation::from_array([q.x, q.y, q.z, q.w].map(|c| c as f32)))
 }
 
-impl Transform {
-    pub const IDENTITY: Transform = Transform { t: [0.0; 3], q: [0.0, 0.0, 0.0, 1.0] };
+/// A pose from the simulator's translation and quaternion `[x, y, z, w]`.
+fn pose_of_parts(t: [f32; 3], q: [f32; 4]) -> Pose {
+    Pose::from_parts(Vector::from_array(t), Rotation::from_array(q))
+}
 
-    fn rotate(&self, v: [f64; 3]) -> [f64; 3] {
-        let [x, y, z, w] = self.q;
-        let u = [x, y, z];
-        let cross = |a: [f64; 3], b: [f64; 3]| [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
-        let uv = cross(u, v);
-        let uuv = cross(u, uv);
-        [v[0] + 2.0 * (w * uv[0] + uuv[0]), v[1] + 2.0 * (w * uv[1] + uuv[1]), v[2] + 2.0 * (w * uv[2] + uuv[2])]
-    }
-
-    /// `self * other`: `other` expressed in the frame `self` maps from.
-    pub fn then(&self, other: &Transform) -> Transform {
-        let r = self.rotate(other.t);
-        let [ax, ay, az, aw] = self.q;
-        let [bx, by, bz, bw] = other.q;
-        Transform {
-            t: [self.t[0] + r[0], self.t[1] + r[1], self.t[2] + r[2]],
-            q: [
-                aw * bx + ax * bw + ay * bz - az * by,
-                aw * by - ax * bz + ay * bw + az * bx,
-                aw * bz + ax * by - ay * bx + az * bw,
-                aw * bw - ax * bx - ay * by - az * bz,
-            ],
-        }
-    }
-
-    fn from_msg(t: &m::Transform) -> Transform {
-        Transform { t: [t.translation.x, t.translation.y, t.translation.z], q: [t.rotation.x, t.rotation.y, t.rotation.z, t.rotation.w] }
-    }
-
-    fn from_rpy(xyz: [f64; 3], rpy: [f64; 3]) -> Transform {
-        let (hr, hp, hy) = (0.5 * rpy[0], 0.5 * rpy[1], 0.5 * rpy[2]);
-        let (sr, cr, sp, cp, sy, cy) = (hr.sin(), hr.cos(), hp.sin(), hp.cos(), hy.sin(), hy.cos());
-        // URDF: R = Rz(yaw) Ry(pitch) Rx(roll)
-        Transform {
-            t: xyz,
-            q: [sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy],
-        }
-    }
+/// x, y, z, qx, qy, qz, qw: how the page takes a pose.
+fn pose_values(p: &Pose) -> [f32; 7] {
+    let ([x, y, z], [qx, qy, qz, qw]) = (p.translation.to_array(), p.rotation.to_array());
+    [x, y, z, qx, qy, qz, qw]
 }
 
 /// One primitive of a link, in the link frame.
@@ -161,8 +131,7 @@ pub fn urdf_links(urdf: &str) -> Result<Vec<LinkView>, String> {
                 .as_ref()
                 .and_then(|mat| mat.color.as_ref().map(|c| *c.rgba).or_else(|| named.get(mat.name.as_str()).copied()))
                 .unwrap_or([0.6, 0.6, 0.6, 1.0]);
-            let o = Transform::from_rpy(*v.origin.xyz, *v.origin.rpy);
-            let origin = [o.t[0], o.t[1], o.t[2], o.q[0], o.q[1], o.q[2], o.q[3]];
+            let origin = pose_values(&loco_sim::urdf_model::urdf_pose(&v.origin)).map(f64::from);
             let base = Visual { shape: "box", size: [0.0; 3], radius: 0.0, length: 0.0, origin, rgba };
             visuals.push(match &v.geometry {
                 urdf_rs::Geometry::Box { size } => Visual { size: **size, ..base },
@@ -180,7 +149,7 @@ pub fn urdf_links(urdf: &str) -> Result<Vec<LinkView>, String> {
 }
 
 /// World pose (in `root`) of `frame` through the tree `parent[child] = (parent, pose)`.
-fn world_pose(frame: &str, root: &str, tree: &HashMap<String, (String, Transform)>) -> Option<Transform> {
+fn world_pose(frame: &str, root: &str, tree: &HashMap<String, (String, Pose)>) -> Option<Pose> {
     let mut chain = Vec::new();
     let mut f = frame;
     while f != root {
@@ -191,7 +160,7 @@ fn world_pose(frame: &str, root: &str, tree: &HashMap<String, (String, Transform
             return None;
         }
     }
-    Some(chain.iter().rev().fold(Transform::IDENTITY, |acc, t| acc.then(t)))
+    Some(chain.iter().rev().fold(Pose::IDENTITY, |acc, t| acc * *t))
 }
 
 fn intern(names: &mut Vec<String>, name: &str) -> i32 {
@@ -211,7 +180,7 @@ fn intern(names: &mut Vec<String>, name: &str) -> i32 {
 pub fn view_from_bag(path: &Path) -> Result<ViewData, String> {
     let mut urdf = None;
     let mut markers: Option<m::MarkerArray> = None;
-    let mut statics: HashMap<String, (String, Transform)> = HashMap::new();
+    let mut statics: HashMap<String, (String, Pose)> = HashMap::new();
     let mut tf: BTreeMap<u64, Vec<m::TransformStamped>> = BTreeMap::new();
     let mut odom: BTreeMap<u64, (f32, f32)> = BTreeMap::new();
     let mut targets: BTreeMap<u64, m::JointTargets> = BTreeMap::new();
@@ -222,7 +191,7 @@ pub fn view_from_bag(path: &Path) -> Result<ViewData, String> {
             "/terrain/markers" => markers = Some(decode(topic, data)?),
             "/tf_static" => {
                 for t in decode::<m::TFMessage>(topic, data)?.transforms {
-                    statics.insert(t.child_frame_id.clone(), (t.header.frame_id.clone(), Transform::from_msg(&t.transform)));
+                    statics.insert(t.child_frame_id.clone(), (t.header.frame_id.clone(), pose_of_msg(&t.transform)));
                 }
             }
             "/tf" => {
@@ -260,14 +229,14 @@ pub fn view_from_bag(path: &Path) -> Result<ViewData, String> {
     if tf.is_empty() {
         return Err(format!("bag {}: no /tf messages (record /tf: the viewer poses the robot from it)", path.display()));
     }
-    let root = "odom";
+    let root = ODOM_FRAME;
     let mut tree = statics.clone();
     let mut frames = Vec::with_capacity(tf.len());
     let mut frame_t = Vec::with_capacity(tf.len());
     let mut unposed: Vec<String> = Vec::new();
     for (step, transforms) in &tf {
         for t in transforms {
-            tree.insert(t.child_frame_id.clone(), (t.header.frame_id.clone(), Transform::from_msg(&t.transform)));
+            tree.insert(t.child_frame_id.clone(), (t.header.frame_id.clone(), pose_of_msg(&t.transform)));
         }
         let mut poses = Vec::with_capacity(7 * links.len());
         for l in &links {
@@ -275,9 +244,9 @@ pub fn view_from_bag(path: &Path) -> Result<ViewData, String> {
                 if !unposed.contains(&l.name) {
                     unposed.push(l.name.clone());
                 }
-                Transform::IDENTITY
+                Pose::IDENTITY
             });
-            poses.extend([p.t[0], p.t[1], p.t[2], p.q[0], p.q[1], p.q[2], p.q[3]].map(|v| v as f32));
+            poses.extend(pose_values(&p));
         }
         frames.push(poses);
         frame_t.push(*step as f32 * loco_sim::spec::POLICY_DT);
@@ -331,7 +300,7 @@ pub fn view_from_bag(path: &Path) -> Result<ViewData, String> {
 /// bag would have held, taken straight from the simulator.
 pub struct ViewRecorder {
     links: Vec<LinkView>,
-    statics: HashMap<String, (String, Transform)>,
+    statics: HashMap<String, (String, Pose)>,
     base_frame: String,
     frames: Vec<Vec<f32>>,
     frame_t: Vec<f32>,
@@ -340,8 +309,7 @@ pub struct ViewRecorder {
 
 impl ViewRecorder {
     pub fn new(model: &loco_sim::RobotModel) -> Result<Self, String> {
-        let tf = |t: [f32; 3], q: [f32; 4]| Transform { t: t.map(f64::from), q: q.map(f64::from) };
-        let statics = model.fixed_link_transforms().into_iter().map(|(p, c, t, q)| (c, (p, tf(t, q)))).collect();
+        let statics = model.fixed_link_transforms().into_iter().map(|(p, c, t, q)| (c, (p, pose_of_parts(t, q)))).collect();
         Ok(Self {
             links: urdf_links(&model.urdf_text)?,
             statics,
@@ -355,16 +323,14 @@ impl ViewRecorder {
     /// The state after a step at sim time `t`, the command given and the policy that ran.
     pub fn record(&mut self, env: &loco_sim::SimEnv, t: f32, command: (f32, f32), policy: &str) {
         let s = env.state();
-        let tf = |t: [f32; 3], q: [f32; 4]| Transform { t: t.map(f64::from), q: q.map(f64::from) };
         let mut tree = self.statics.clone();
-        tree.insert(self.base_frame.clone(), ("odom".into(), tf(s.base_pos, s.base_quat)));
+        tree.insert(self.base_frame.clone(), (ODOM_FRAME.into(), pose_of_parts(s.base_pos, s.base_quat)));
         for (p, c, t, q) in env.link_transforms() {
-            tree.insert(c, (p, tf(t, q)));
+            tree.insert(c, (p, pose_of_parts(t, q)));
         }
         let mut poses = Vec::with_capacity(7 * self.links.len());
         for l in &self.links {
-            let p = world_pose(&l.name, "odom", &tree).unwrap_or(Transform::IDENTITY);
-            poses.extend([p.t[0], p.t[1], p.t[2], p.q[0], p.q[1], p.q[2], p.q[3]].map(|v| v as f32));
+            poses.extend(pose_values(&world_pose(&l.name, ODOM_FRAME, &tree).unwrap_or(Pose::IDENTITY)));
         }
         self.frames.push(poses);
         self.frame_t.push(t);
@@ -420,7 +386,8 @@ pub fn ground_from_markers(ma: &m::MarkerArray) -> GroundView {
         let p = &mk.pose.position;
         if mk.type_ == m::Marker::CUBE {
             let s = &mk.scale;
-            g.boxes.push([p.x, p.y, p.z, s.x, s.y, s.z].map(|v| v as f32).into_iter().chain(c).collect::<Vec<_>>().try_into().unwrap());
+            let [r, gg, b] = c;
+            g.boxes.push([p.x as f32, p.y as f32, p.z as f32, s.x as f32, s.y as f32, s.z as f32, r, gg, b]);
         } else if mk.type_ == m::Marker::TRIANGLE_LIST {
             let positions = mk.points.iter().flat_map(|q| [q.x + p.x, q.y + p.y, q.z + p.z].map(|v| v as f32)).collect();
             g.meshes.push(MeshView { rgb: c, positions });
@@ -460,13 +427,19 @@ mod tests {
     use super::*;
 
     #[test]
-    fn transforms_compose_like_rotations_do() {
-        let yaw90 = Transform::from_rpy([1.0, 0.0, 0.0], [0.0, 0.0, std::f64::consts::FRAC_PI_2]);
-        let child = Transform { t: [1.0, 0.0, 0.0], q: [0.0, 0.0, 0.0, 1.0] };
-        let w = yaw90.then(&child);
-        assert!((w.t[0] - 1.0).abs() < 1e-12 && (w.t[1] - 1.0).abs() < 1e-12, "{:?}", w.t);
-        let back = w.then(&Transform::from_rpy([0.0; 3], [0.0, 0.0, -std::f64::consts::FRAC_PI_2]));
-        assert!((back.q[3].abs() - 1.0).abs() < 1e-12, "{:?}", back.q);
+    fn world_poses_compose_down_the_frame_tree() {
+        // base 1 m along x and turned 90 degrees about z; its child 1 m along the base's x.
+        let yaw90 = Pose::from_parts(Vector::new(1.0, 0.0, 0.0), Rotation::from_axis_angle(Vector::Z, std::f32::consts::FRAC_PI_2));
+        let child = Pose::from_parts(Vector::new(1.0, 0.0, 0.0), Rotation::IDENTITY);
+        let back = Pose::from_parts(Vector::ZERO, Rotation::from_axis_angle(Vector::Z, -std::f32::consts::FRAC_PI_2));
+        let tree: HashMap<String, (String, Pose)> = [("base", ("odom", yaw90)), ("leg", ("base", child)), ("foot", ("leg", back))]
+            .map(|(c, (p, t))| (c.to_string(), (p.to_string(), t)))
+            .into();
+        let w = world_pose("leg", ODOM_FRAME, &tree).unwrap().translation;
+        assert!((w.x - 1.0).abs() < 1e-6 && (w.y - 1.0).abs() < 1e-6, "{w:?}");
+        let foot = world_pose("foot", ODOM_FRAME, &tree).unwrap();
+        assert!((foot.rotation.w.abs() - 1.0).abs() < 1e-6, "{:?}", foot.rotation);
+        assert!(world_pose("nowhere", ODOM_FRAME, &tree).is_none());
     }
 
     #[test]

@@ -444,8 +444,7 @@ impl Region {
                 // field of 0.6 m stones and 4 cm gaps), a trench a blind robot walked into at
                 // the entry of every stone segment of the track and at every patch edge.
                 let pitch = stone_size + gap;
-                let cells = |len: f32| ((len / pitch - 1e-4).ceil().max(1.0)) as usize;
-                let (nx, ny) = (cells(rect.width()), cells(rect.depth()));
+                let (nx, ny) = grid_covering(&rect, pitch);
                 let tops = (0..nx * ny)
                     .map(|_| Some(if height_noise > 0.0 { rng.random_range(-height_noise..=height_noise) } else { 0.0 }))
                     .collect();
@@ -454,9 +453,7 @@ impl Region {
             TerrainParams::Boxes { cell_size, max_height, .. } => {
                 // The grid covers the whole region (cells at its edges are cut by it), so
                 // no strip of floor is left between a box field and its neighbours.
-                // (1e-4 keeps a region of exactly n cells from growing an (n+1)th sliver.)
-                let cells = |len: f32| ((len / cell_size - 1e-4).ceil().max(1.0)) as usize;
-                let (nx, ny) = (cells(rect.width()), cells(rect.depth()));
+                let (nx, ny) = grid_covering(&rect, cell_size);
                 let tops = (0..nx * ny)
                     .map(|_| Some(if max_height > 0.0 { rng.random_range(-0.5 * max_height..=0.5 * max_height) } else { 0.0 }))
                     .collect();
@@ -519,6 +516,13 @@ impl Region {
 
 /// Lower-left corner of the pillar grid: the grid is centred in the region (a grid
 /// larger than the region, as box fields are, starts outside it).
+/// Cells of `pitch` along x and y that cover `rect` when centred on it (the edge cells cut
+/// by it). The 1e-4 keeps a region of exactly n cells from growing an (n+1)th sliver.
+fn grid_covering(rect: &Rect, pitch: f32) -> (usize, usize) {
+    let cells = |len: f32| ((len / pitch - 1e-4).ceil().max(1.0)) as usize;
+    (cells(rect.width()), cells(rect.depth()))
+}
+
 pub(crate) fn pillar_origin(rect: &Rect, pitch: f32, nx: usize, ny: usize) -> (f32, f32) {
     let ox = rect.x0 + 0.5 * (rect.width() - nx as f32 * pitch);
     let oy = rect.y0 + 0.5 * (rect.depth() - ny as f32 * pitch);

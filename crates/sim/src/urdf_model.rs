@@ -198,7 +198,7 @@ impl RobotModel {
                     return Err(shape_err(format!("link '{name}' has invalid mass {m}")));
                 }
                 if m > 0.0 {
-                    let t_in = *t * pose_of(&inertial.origin);
+                    let t_in = *t * urdf_pose(&inertial.origin);
                     let r = quat_to_na(t_in.rotation);
                     let i = &inertial.inertia;
                     let tensor = na::Matrix3::new(i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz);
@@ -212,7 +212,7 @@ impl RobotModel {
                 }
                 let leg_of_foot = LEG_NAMES.iter().position(|l| *name == format!("{l}_FOOT"));
                 for (ci, c) in link.collision.iter().enumerate() {
-                    let pose = *t * pose_of(&c.origin);
+                    let pose = *t * urdf_pose(&c.origin);
                     let shape = match &c.geometry {
                         urdf_rs::Geometry::Box { size } => {
                             ShapeSpec::Cuboid { half_extents: Vector::new(size[0] as f32, size[1] as f32, size[2] as f32) * 0.5 }
@@ -297,7 +297,7 @@ impl RobotModel {
                         name: j.name.clone(),
                         parent_body: body_idx,
                         child_body: usize::MAX, // set when the child is visited
-                        origin: *t * pose_of(&j.origin),
+                        origin: *t * urdf_pose(&j.origin),
                         axis: axis.normalize(),
                         lower,
                         upper,
@@ -370,12 +370,13 @@ fn collect_fixed(
         if is_moving(j) {
             continue;
         }
-        collect_fixed(&j.child.link, t * pose_of(&j.origin), children, is_moving, out, depth + 1)?;
+        collect_fixed(&j.child.link, t * urdf_pose(&j.origin), children, is_moving, out, depth + 1)?;
     }
     Ok(())
 }
 
-fn pose_of(o: &urdf_rs::Pose) -> Pose {
+/// A URDF `<origin xyz rpy>` as a pose (the one place of URDF's rpy convention).
+pub fn urdf_pose(o: &urdf_rs::Pose) -> Pose {
     let (r, p, y) = (o.rpy[0] as f32, o.rpy[1] as f32, o.rpy[2] as f32);
     // URDF rpy: R = Rz(yaw) * Ry(pitch) * Rx(roll)
     let rot = rapier3d::math::Rotation::from_axis_angle(Vector::Z, y)
