@@ -166,7 +166,24 @@ fn set_threads(t: Option<usize>) {
     }
 }
 
+/// The PPO update allocates and frees tens of MB per minibatch (activations of 3,072
+/// rows per layer, both networks). glibc gives such blocks back to the kernel when
+/// they are freed (thread arenas are trimmed), so the next minibatch faults every page
+/// in again: 6% of an iteration was spent in the kernel's page-fault path (`perf` on
+/// `loco-train bench`, 2026-12-16), and end to end went 5,021 -> 5,509 and 5,071 ->
+/// 5,925 samples/s with the same settings as glibc tunables. The working set is the
+/// same every minibatch, so keeping it costs no memory that is not used again.
+fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes glibc's thresholds; called before any thread starts.
+    unsafe {
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+    }
+}
+
 fn main() {
+    keep_freed_memory();
     let cli = Cli::parse();
     let r = match cli.cmd {
         Cmd::Train(a) => train(a),

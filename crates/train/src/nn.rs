@@ -35,6 +35,20 @@ pub trait Real:
     fn exp(self) -> Self;
     fn ln(self) -> Self;
     fn sqrt(self) -> Self;
+    /// ELU in place (`x` for x > 0, `exp(x) - 1` otherwise). The default is exact;
+    /// f32 overrides it with a vectorised kernel ([`elu_f32_in_place`]).
+    fn elu_in_place(v: &mut [Self]) {
+        for x in v {
+            *x = elu(*x);
+        }
+    }
+    /// Back through ELU given its outputs `y`: `d *= 1` where y > 0, else `y + 1`
+    /// (the derivative `exp(z)` written with the output). Branch-free, so it vectorises.
+    fn elu_grad_in_place(d: &mut [Self], y: &[Self]) {
+        for (d, &y) in d.iter_mut().zip(y) {
+            *d = if y > Self::zero() { *d } else { *d * (y + Self::one()) };
+        }
+    }
     fn zero() -> Self {
         Self::from_f64(0.0)
     }
@@ -72,6 +86,9 @@ impl Real for f32 {
     }
     fn sqrt(self) -> Self {
         f32::sqrt(self)
+    }
+    fn elu_in_place(v: &mut [Self]) {
+        elu_f32_in_place(v)
     }
 }
 
@@ -150,6 +167,69 @@ fn elu<T: Real>(x: T) -> T {
     }
 }
 
+/// ELU over f32 slices without a call per element. libm's `expf` is a scalar call
+/// with a branch on the sign; on the PPO update's activations (3,072 x 256 per layer)
+/// it was 8% of an iteration, and the branchy backward loop another 7%
+/// (`perf`, `loco-train bench`, 2026-12-16). This kernel is straight-line code the
+/// compiler vectorises: an AVX-512 or AVX2 build is picked at run time, SSE2 otherwise.
+/// Both compute the same operations in the same order (no FMA contraction in Rust),
+/// so results do not depend on the machine.
+pub fn elu_f32_in_place(v: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU has AVX-512F (checked just above).
+        unsafe { elu_f32_avx512(v) };
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        unsafe { elu_f32_avx2(v) };
+        return;
+    }
+    elu_f32_kernel(v)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn elu_f32_avx512(v: &mut [f32]) {
+    elu_f32_kernel(v)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn elu_f32_avx2(v: &mut [f32]) {
+    elu_f32_kernel(v)
+}
+
+#[inline(always)]
+fn elu_f32_kernel(v: &mut [f32]) {
+    for x in v {
+        let e = exp_nonpositive_f32(*x);
+        // `x <= 0` false for NaN: a NaN passes through unchanged, as with libm.
+        *x = if *x <= 0.0 { e - 1.0 } else { *x };
+    }
+}
+
+/// `exp(min(x, 0))` to ~1 ulp in straight-line f32 arithmetic (Cephes' `expf`:
+/// Cody-Waite reduction by ln 2, degree-6 polynomial, the power of two built in the
+/// exponent bits). Below -87 the result is 2^-126-ish, and ELU's `exp - 1` is -1 to
+/// f32 precision anyway.
+#[inline(always)]
+fn exp_nonpositive_f32(x: f32) -> f32 {
+    // Adding 1.5 * 2^23 rounds to an integer that lands in the low mantissa bits.
+    const ROUND: f32 = 12_582_912.0;
+    let x = x.clamp(-87.0, 0.0);
+    let t = x * std::f32::consts::LOG2_E + ROUND;
+    let n = t - ROUND;
+    let r = x - n * 0.693_359_4 - n * -2.121_944_4e-4;
+    let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r + 1.666_666_5e-1) * r + 0.5;
+    let poly = p * r * r + r + 1.0;
+    // 2^n: n + 127 in the exponent field (n >= -126 for x >= -87).
+    let scale = f32::from_bits(t.to_bits().wrapping_sub(ROUND.to_bits()).wrapping_add(127) << 23);
+    poly * scale
+}
+
 /// Multi-layer perceptron: `dims = [in, h1, ..., out]`, ELU after every hidden layer.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Mlp<T: Real> {
@@ -157,11 +237,24 @@ pub struct Mlp<T: Real> {
     pub params: Vec<T>,
 }
 
-/// Activations kept by the forward pass for the backward pass.
-pub struct MlpCache<T> {
-    /// `acts[l]`: input of layer l (acts[0] is the network input), [n, dims[l]].
-    acts: Vec<Vec<T>>,
+/// Activations kept by the forward pass for the backward pass. The network input is
+/// borrowed, not copied (a minibatch's observations are 6 MB).
+pub struct MlpCache<'x, T> {
+    input: &'x [T],
+    /// `hidden[l]`: output of hidden layer l (the input of layer l + 1), [n, dims[l + 1]].
+    hidden: Vec<Vec<T>>,
     rows: usize,
+}
+
+impl<T> MlpCache<'_, T> {
+    /// The input of layer l, [n, dims[l]].
+    fn layer_input(&self, l: usize) -> &[T] {
+        if l == 0 {
+            self.input
+        } else {
+            &self.hidden[l - 1]
+        }
+    }
 }
 
 impl<T: Real> Mlp<T> {
@@ -205,9 +298,9 @@ impl<T: Real> Mlp<T> {
     }
 
     /// Forward pass on `n` rows of `x` ([n, in]); returns [n, out] and the cache.
-    pub fn forward(&self, x: &[T], n: usize) -> (Vec<T>, MlpCache<T>) {
+    pub fn forward<'x>(&self, x: &'x [T], n: usize) -> (Vec<T>, MlpCache<'x, T>) {
         assert_eq!(x.len(), n * self.dims[0], "input must be [{n}, {}]", self.dims[0]);
-        let mut acts = vec![x.to_vec()];
+        let mut hidden: Vec<Vec<T>> = Vec::with_capacity(self.layers());
         let last = self.layers() - 1;
         for l in 0..self.layers() {
             let (din, dout) = (self.dims[l], self.dims[l + 1]);
@@ -216,17 +309,16 @@ impl<T: Real> Mlp<T> {
             for _ in 0..n {
                 z.extend_from_slice(b);
             }
+            let input = hidden.last().map_or(x, |h| h.as_slice());
             // z[n, out] += x[n, in] * W^T  (W^T element (i, o) = W[o, i] at o*in + i)
-            matmul(n, dout, din, &mut z, true, &acts[l], din, 1, w, 1, din);
+            matmul(n, dout, din, &mut z, true, input, din, 1, w, 1, din);
             if l < last {
-                for v in &mut z {
-                    *v = elu(*v);
-                }
+                T::elu_in_place(&mut z);
             }
-            acts.push(z);
+            hidden.push(z);
         }
-        let out = acts.pop().unwrap();
-        (out, MlpCache { acts, rows: n })
+        let out = hidden.pop().unwrap();
+        (out, MlpCache { input: x, hidden, rows: n })
     }
 
     /// Forward without keeping activations (rollouts, evaluation).
@@ -243,7 +335,7 @@ impl<T: Real> Mlp<T> {
         for l in (0..self.layers()).rev() {
             let (din, dout) = (self.dims[l], self.dims[l + 1]);
             let (wo, bo) = self.offsets(l);
-            let x = &cache.acts[l];
+            let x = cache.layer_input(l);
             // dW[out, in] += dZ^T[out, n] * X[n, in]
             matmul(dout, din, n, &mut grad[wo..bo], true, &dz, 1, dout, x, din, 1);
             // db[out] += sum over rows of dZ
@@ -261,11 +353,7 @@ impl<T: Real> Mlp<T> {
             let w = &self.params[wo..bo];
             let mut dx = vec![T::zero(); n * din];
             matmul(n, din, dout, &mut dx, false, &dz, dout, 1, w, din, 1);
-            for (d, &y) in dx.iter_mut().zip(x) {
-                if y <= T::zero() {
-                    *d = *d * (y + T::one());
-                }
-            }
+            T::elu_grad_in_place(&mut dx, x);
             dz = dx;
         }
     }
@@ -328,6 +416,34 @@ mod tests {
                 assert!((y[r * 2 + o] - expect).abs() < 1e-12);
             }
         }
+    }
+
+    #[test]
+    fn vectorised_elu_matches_libm() {
+        // Every 1/64 from -100 to 10, plus the edges, against libm's `exp(x) - 1`:
+        // equal for x > 0, within 2 f32 epsilons (absolute: the outputs lie in [-1, 0])
+        // otherwise, which is the cancellation error of `exp - 1` itself.
+        let mut xs: Vec<f32> = (-6400..=640).map(|i| i as f32 / 64.0).collect();
+        xs.extend([-0.0, 1e-30, -1e-30, -87.5, -1e6, f32::MIN, f32::MAX, f32::NEG_INFINITY]);
+        let mut got = xs.clone();
+        elu_f32_in_place(&mut got);
+        let mut portable = xs.clone();
+        elu_f32_kernel(&mut portable);
+        assert_eq!(got, portable, "the run-time-picked and the portable builds must agree bit for bit");
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            let mut avx2 = xs.clone();
+            // SAFETY: the CPU has AVX2 (checked just above).
+            unsafe { elu_f32_avx2(&mut avx2) };
+            assert_eq!(avx2, portable, "the AVX2 and the portable builds must agree bit for bit");
+        }
+        for (&x, &y) in xs.iter().zip(&got) {
+            let libm = elu(x);
+            assert!((y - libm).abs() <= 2.0 * f32::EPSILON, "elu({x}) = {y}, libm {libm}");
+        }
+        let mut nan = [f32::NAN];
+        elu_f32_in_place(&mut nan);
+        assert!(nan[0].is_nan());
     }
 
     #[test]
