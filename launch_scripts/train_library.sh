@@ -10,8 +10,8 @@
 # normaliser, curriculum, counters: `loco-train train --resume`); a new one starts as its
 # recipe says. Runs that reached their recipe's iteration target are skipped; the next
 # ones in the priority list below start. N runs go side by side, one core
-# each (default N = number of cores), each for at most M minutes in this invocation
-# (default 60). --runs trains only the named runs, in the order given (default: the
+# each (default N = number of cores), for at most M minutes in all (default 60); when one
+# reaches its target, the next pending run starts on its core. --runs trains only the named runs, in the order given (default: the
 # whole library in priority order). Invocations side by side train different runs (each run holds the lock
 # policies/training/<name>/.lock while it trains). Export a finished run with
 #   target/release/loco-train export --checkpoint policies/training/<name>/checkpoint.bin
@@ -19,6 +19,9 @@
 # Priority: the classes whose ground the terrain-truth fix changed (2026-12-16: stone
 # pits, box voids and wave troughs were filled at -1 cm, waves spawned the feet inside
 # the heightfield) come first; flat and flat_oil were trained on ground that did not change.
+# flat_oil is retrained because the physics moved to explicit Coriolis terms (2026-12-16,
+# docs/sim.md "Solver settings"), under which the shipped one slides more; flat v2 tracks
+# the same under both.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
@@ -34,7 +37,7 @@ while [ $# -gt 0 ]; do
   esac
 done
 
-library="waves stepping_stones boxes generalist"
+library="waves stepping_stones boxes generalist flat_oil"
 if [ -n "${runs:-}" ]; then
   for name in $runs; do
     [ -f "policies/training/$name/train.toml" ] || { echo "--runs: no run '$name' (no policies/training/$name/train.toml; runs: $library)" >&2; exit 2; }
@@ -75,22 +78,38 @@ if [ ${#pending[@]} -eq 0 ]; then
   exit 0
 fi
 
-pids=()
-for name in "${pending[@]:0:$parallel}"; do
-  dir="policies/training/$name"
+# N slots: when a run reaches its target (or fails), the next pending run takes its
+# core for what is left of the M minutes, so the cores stay busy to the end.
+deadline=$(( $(date +%s) + minutes * 60 ))
+start_run() {
+  local name="$1" dir="policies/training/$1" left resume=()
+  left=$(( (deadline - $(date +%s)) / 60 ))
+  if [ "$left" -lt 2 ]; then
+    echo "$name: not started (less than 2 of the $minutes minutes left)" >&2
+    return 1
+  fi
   if [ -f "$dir/checkpoint.bin" ]; then
     resume=(--resume)
-    echo "$name: resuming at iteration $(last_iteration "$dir") of $(target_iterations "$dir")" >&2
+    echo "$name: resuming at iteration $(last_iteration "$dir") of $(target_iterations "$dir") for up to $left minutes" >&2
   else
-    resume=()
-    echo "$name: starting as $dir/train.toml says" >&2
+    echo "$name: starting as $dir/train.toml says, for up to $left minutes" >&2
   fi
-  flock -n "$dir/.lock" target/release/loco-train train --config "$dir/train.toml" --out "$dir" --minutes "$minutes" \
+  flock -n "$dir/.lock" target/release/loco-train train --config "$dir/train.toml" --out "$dir" --minutes "$left" \
     --threads 1 --no-progress "${resume[@]}" >> "$dir/train.out" 2>&1 &
-  pids+=($!)
-done
+}
 status=0
-for pid in "${pids[@]}"; do
-  wait "$pid" || status=$?
+running=0
+next=0
+while [ "$next" -lt ${#pending[@]} ] && [ "$running" -lt "$parallel" ]; do
+  start_run "${pending[$next]}" && running=$((running + 1))
+  next=$((next + 1))
+done
+while [ "$running" -gt 0 ]; do
+  wait -n || status=$?
+  running=$((running - 1))
+  while [ "$next" -lt ${#pending[@]} ] && [ "$running" -lt "$parallel" ]; do
+    start_run "${pending[$next]}" && running=$((running + 1))
+    next=$((next + 1))
+  done
 done
 exit $status

@@ -41,9 +41,11 @@ pub struct SolverSettings {
     /// The multibody's Coriolis and gyroscopic forces semi-implicit (rapier's default: a
     /// second, non-symmetric mass matrix built and factorised every step, plus an energy
     /// guard) or explicit (false), as MuJoCo's `Euler` and `implicitfast` integrators do.
-    /// On in `fast`. Explicit is ~20% less time per step, but the shipped policies (trained
-    /// semi-implicit) track 40-60% worse in vx with it on flat and oil (docs/sim.md, "Solver
-    /// settings"): an option for a library trained with it, not a free speed-up.
+    /// Explicit in `fast` since 2026-12-16: 1.2x more robot-steps per second (with the
+    /// composite-inertia mass matrix it allows, docs/benchmarks.md), and the shipped
+    /// policies, trained semi-implicit, track as well with it on flat and within 0.01-0.06
+    /// m/s on the other classes (`loco-train play`, docs/sim.md "Solver settings"); the
+    /// library trains on explicit from then on.
     /// (Serde default true: what configurations saved before the setting existed ran.)
     #[serde(default = "implicit_coriolis_default")]
     pub implicit_coriolis: bool,
@@ -80,7 +82,7 @@ impl SolverSettings {
             prediction_distance: 0.002,
             ccd: false,
             broad_phase_margin: 0.01,
-            implicit_coriolis: true,
+            implicit_coriolis: false,
         }
     }
 

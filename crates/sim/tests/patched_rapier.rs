@@ -1,7 +1,9 @@
 //! The vendored rapier (crates/vendor/rapier3d/PATCHES.md) computes the multibody's body
-//! Jacobians and mass matrices over each link's chain of DoFs only, factorises them with its
-//! own LU, and skips the solves of joint limits that are not violated. These tests hold the
-//! patched computation to upstream's dense one on the robot in motion, check its LU against
+//! Jacobians and mass matrices over each link's chain of DoFs only (or, with explicit
+//! Coriolis terms, the mass matrix by composite inertias), factorises them by blocks or with
+//! its own LU, and skips the solves of joint limits that are not violated. These tests hold
+//! the patched computation to upstream's dense one on the robot in motion on every terrain
+//! class (its contacts' `M^-1 J^T` go through the same solves), check its LU against
 //! nalgebra's, check that a violated limit still stops the joint, and that the tighter
 //! broad-phase margin of the fast settings finds contacts at the same step.
 mod common;
@@ -15,15 +17,18 @@ use rapier3d::math::Vector;
 use rapier3d::prelude::*;
 
 #[test]
-fn sparse_mass_matrices_equal_upstream_dense_ones_on_a_trotting_robot() {
-    // Both ways of treating the Coriolis terms: the augmented matrix is built only when implicit.
-    for implicit_coriolis in [true, false] {
-        patched_matrices_equal_upstream(SolverSettings { implicit_coriolis, ..SolverSettings::fast() });
+fn patched_mass_matrices_equal_upstream_dense_ones_on_a_trotting_robot_on_every_terrain() {
+    // Both ways of treating the Coriolis terms: semi-implicit builds the augmented matrix
+    // (sparse-mass-matrix), explicit builds only M (composite-inertia).
+    for class in TerrainClass::ALL {
+        for implicit_coriolis in [true, false] {
+            patched_matrices_equal_upstream(class, SolverSettings { implicit_coriolis, ..SolverSettings::fast() });
+        }
     }
 }
 
-fn patched_matrices_equal_upstream(solver: SolverSettings) {
-    let mut env = patch_env(TerrainParams::nominal(TerrainClass::Flat), solver, 3);
+fn patched_matrices_equal_upstream(class: TerrainClass, solver: SolverSettings) {
+    let mut env = patch_env(TerrainParams::nominal(class), solver, 3);
     let mut worst = (0.0f32, 0.0f32, 0.0f32);
     let mut worst_solve = 0.0f32;
     for k in 0..120 {
@@ -39,7 +44,7 @@ fn patched_matrices_equal_upstream(solver: SolverSettings) {
             assert!(e.arrow, "ANYmal (a free base with four 3-DoF legs) must take the arrow factorisation");
         }
     }
-    eprintln!("worst relative errors {worst:?}, solves {worst_solve:e}");
+    eprintln!("{class:?}, implicit Coriolis {}: worst relative errors {worst:?}, solves {worst_solve:e}", solver.implicit_coriolis);
     // f32 round-off of a different summation order: ~1e-7 relative; anything structural
     // (a dropped column, a missing Coriolis term) is O(1).
     assert!(worst.0 < 1e-5, "body Jacobians differ from upstream by {:.2e} (relative)", worst.0);

@@ -48,10 +48,10 @@ struct Args {
     /// Turn rapier's continuous collision detection on (off in the fast settings).
     #[arg(long)]
     ccd: bool,
-    /// Treat the multibody's Coriolis and gyroscopic forces explicitly (semi-implicit in the
-    /// fast settings, as in rapier)
+    /// Treat the multibody's Coriolis and gyroscopic forces semi-implicitly, as upstream
+    /// rapier does (explicit in the fast settings, as in MuJoCo)
     #[arg(long)]
-    explicit_coriolis: bool,
+    implicit_coriolis: bool,
     /// Robot URDF (default: assets/anymal_d/anymal_d.urdf).
     #[arg(long)]
     urdf: Option<std::path::PathBuf>,
@@ -80,8 +80,8 @@ fn run(args: Args) -> Result<(), Box<dyn std::error::Error>> {
     if let Some(p) = args.pgs {
         solver.internal_pgs_iterations = p;
     }
-    if args.explicit_coriolis {
-        solver.implicit_coriolis = false;
+    if args.implicit_coriolis {
+        solver.implicit_coriolis = true;
     }
     if args.ccd {
         solver.ccd = true;
