@@ -225,6 +225,33 @@ fn apply_recipe(mut a: TrainArgs) -> Result<(TrainArgs, Option<Recipe>), String>
     Ok((a, Some(r)))
 }
 
+/// Where the recipe's settings for the next iteration differ from the trainer's (a
+/// `[[phase]]` ends here), the trainer goes on with them exactly as a resume from a
+/// checkpoint taken now would: the same `Trainer::resume` on the same state with the new
+/// settings, so a run that crossed the boundary in one invocation equals one stopped
+/// there and resumed. The boundary's checkpoint is saved with the new settings.
+fn enter_phase(
+    trainer: Trainer,
+    model: &Arc<RobotModel>,
+    recipe: &Recipe,
+    base_task: &TaskConfig,
+    files: &RunFiles,
+) -> Result<Trainer, String> {
+    let task = recipe.task_config_at(base_task, trainer.iteration)?;
+    let ppo = recipe.ppo_config_at(&PpoConfig::default(), trainer.iteration)?;
+    let mut changed = config_differences("task", &trainer.cfg.task, &task);
+    changed.extend(config_differences("ppo", &trainer.cfg.ppo, &ppo));
+    if changed.is_empty() {
+        return Ok(trainer);
+    }
+    eprintln!("iteration {}: a phase of the recipe ends; from here: {}", trainer.iteration, changed.join(", "));
+    let mut ck = trainer.checkpoint();
+    ck.header.config.task = task;
+    ck.header.config.ppo = ppo;
+    ck.save(&files.checkpoint()).map_err(|e| e.to_string())?;
+    Trainer::resume(model.clone(), ck).map_err(|e| e.to_string())
+}
+
 /// The settings (dotted paths) where two configurations differ, with both values.
 fn config_differences<T: serde::Serialize>(at: &str, old: &T, new: &T) -> Vec<String> {
     fn walk(at: String, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
@@ -267,9 +294,21 @@ fn train(a: TrainArgs) -> Result<(), String> {
         if let Some(r) = &recipe {
             // The recipe must still describe the run: a [task] or [ppo] edited since it
             // started would otherwise be ignored without a word (the checkpoint's settings win).
-            let (task, ppo) = (r.task_config(&TaskConfig::new(a.envs, terrain, rewards.clone()))?, r.ppo_config(&PpoConfig::default())?);
-            let mut changed = config_differences("task", &ck.header.config.task, &task);
-            changed.extend(config_differences("ppo", &ck.header.config.ppo, &ppo));
+            // Compared with the settings the checkpoint's last iteration ran with; a phase
+            // that ends here is entered below.
+            // A checkpoint taken at a phase's end may already carry the next settings.
+            let base_task = TaskConfig::new(a.envs, terrain, rewards.clone());
+            let differences = |at: u64| -> Result<Vec<String>, String> {
+                let (task, ppo) = (r.task_config_at(&base_task, at)?, r.ppo_config_at(&PpoConfig::default(), at)?);
+                let mut changed = config_differences("task", &ck.header.config.task, &task);
+                changed.extend(config_differences("ppo", &ck.header.config.ppo, &ppo));
+                Ok(changed)
+            };
+            let done = ck.header.iteration;
+            let mut changed = differences(done.saturating_sub(1))?;
+            if !changed.is_empty() && r.phase_ends_at(done) && differences(done)?.is_empty() {
+                changed.clear();
+            }
             if !changed.is_empty() {
                 return Err(format!(
                     "--resume: the recipe no longer describes the run in {} (checkpoint -> recipe): {}; restore the recipe, or train the change as a new run (another --out)",
@@ -278,15 +317,19 @@ fn train(a: TrainArgs) -> Result<(), String> {
                 ));
             }
         }
-        Trainer::resume(model, ck).map_err(|e| e.to_string())?
+        let trainer = Trainer::resume(model.clone(), ck).map_err(|e| e.to_string())?;
+        match &recipe {
+            Some(r) => enter_phase(trainer, &model, r, &TaskConfig::new(a.envs, terrain, rewards.clone()), &files)?,
+            None => trainer,
+        }
     } else {
         if files.checkpoint().exists() {
             return Err(format!("{} already holds a run; pass --resume to continue it or --out for a new directory", out.display()));
         }
-        let (mut task, mut ppo) = (TaskConfig::new(a.envs, terrain, rewards), PpoConfig::default());
+        let (mut task, mut ppo) = (TaskConfig::new(a.envs, terrain, rewards.clone()), PpoConfig::default());
         if let Some(r) = &recipe {
-            task = r.task_config(&task)?;
-            ppo = r.ppo_config(&ppo)?;
+            task = r.task_config_at(&task, 0)?;
+            ppo = r.ppo_config_at(&ppo, 0)?;
         }
         let cfg = TrainConfig {
             name: name.clone(),
@@ -302,9 +345,9 @@ fn train(a: TrainArgs) -> Result<(), String> {
         match &a.init_from {
             Some(p) => {
                 let base = Checkpoint::load(p).map_err(|e| format!("--init-from: {e}"))?;
-                Trainer::from_base(model, cfg, &base, p).map_err(|e| e.to_string())?
+                Trainer::from_base(model.clone(), cfg, &base, p).map_err(|e| e.to_string())?
             }
-            None => Trainer::new(model, cfg).map_err(|e| e.to_string())?,
+            None => Trainer::new(model.clone(), cfg).map_err(|e| e.to_string())?,
         }
     };
     std::fs::create_dir_all(&out).map_err(|e| format!("{}: {e}", out.display()))?;
@@ -326,6 +369,8 @@ fn train(a: TrainArgs) -> Result<(), String> {
         trainer.ppo.ac.num_params(),
         out.display()
     );
+    // What the recipe's overrides apply to (its phases change settings mid-run).
+    let base_task = TaskConfig::new(a.envs, terrain, rewards.clone());
     while trainer.iteration < total {
         if a.minutes.is_some_and(|m| start.elapsed().as_secs_f64() > m * 60.0) {
             eprintln!("wall-clock budget of {} min reached", a.minutes.unwrap());
@@ -361,6 +406,14 @@ fn train(a: TrainArgs) -> Result<(), String> {
         if trainer.iteration % trainer.cfg.checkpoint_every == 0 || trainer.iteration == total {
             trainer.checkpoint().save(&files.checkpoint()).map_err(|e| e.to_string())?;
             write_plots(&files, &trainer);
+        }
+        if let Some(r) = recipe.as_ref().filter(|r| r.phase_ends_at(trainer.iteration)) {
+            let terms = trainer.term_names.clone();
+            trainer = enter_phase(trainer, &model, r, &base_task, &files)?;
+            if trainer.term_names != terms {
+                log = CsvLog::open(&files.log(), &trainer.term_names, Some(trainer.iteration))
+                    .map_err(|e| format!("{}: {e}", files.log().display()))?;
+            }
         }
     }
     trainer.checkpoint().save(&files.checkpoint()).map_err(|e| e.to_string())?;

@@ -12,8 +12,18 @@
 //! max = 0.12
 //! [ppo]                                      # PpoConfig fields that differ
 //! entropy_coef = 0.003
+//! [[phase]]                                  # settings of the iterations before 2125 only
+//! until_iteration = 2125
+//! [phase.task.env.solver]
+//! implicit_coriolis = true
 //! ```
 //! Unknown keys, at any depth, are errors naming the key and what is known there.
+//!
+//! A `[[phase]]` records a change of settings in the middle of a run (the physics default
+//! changed under a run in progress): its overrides apply, on top of `[task]` and `[ppo]`,
+//! to the iterations before `until_iteration`. At that iteration the trainer goes on with
+//! the new settings exactly as a resume from a checkpoint taken there would, so the recipe
+//! still reproduces the run.
 
 use std::path::{Path, PathBuf};
 
@@ -44,6 +54,21 @@ pub struct Recipe {
     /// Overrides of [`PpoConfig`] fields.
     #[serde(default)]
     pub ppo: toml::Table,
+    /// `[[phase]]`: overrides for the iterations before a given one.
+    #[serde(default)]
+    pub phase: Vec<Phase>,
+}
+
+/// Settings that held for the first iterations of a run only.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Phase {
+    /// The overrides apply while fewer than this many iterations are done.
+    pub until_iteration: u64,
+    #[serde(default)]
+    pub task: toml::Table,
+    #[serde(default)]
+    pub ppo: toml::Table,
 }
 
 impl Recipe {
@@ -52,14 +77,33 @@ impl Recipe {
         toml::from_str(&text).map_err(|e| format!("recipe {}: {e}", path.display()))
     }
 
-    /// `task` with the recipe's `[task]` overrides.
-    pub fn task_config(&self, task: &TaskConfig) -> Result<TaskConfig, String> {
-        overridden(task, &self.task, "task")
+    /// `task` with the recipe's `[task]` overrides and those of every phase that holds
+    /// when `iteration` iterations are done (the settings the next iteration runs with).
+    pub fn task_config_at(&self, task: &TaskConfig, iteration: u64) -> Result<TaskConfig, String> {
+        let mut t = overridden(task, &self.task, "task")?;
+        for (k, p) in self.phase.iter().enumerate() {
+            if iteration < p.until_iteration {
+                t = overridden(&t, &p.task, &format!("phase[{k}].task"))?;
+            }
+        }
+        Ok(t)
     }
 
-    /// `ppo` with the recipe's `[ppo]` overrides.
-    pub fn ppo_config(&self, ppo: &PpoConfig) -> Result<PpoConfig, String> {
-        overridden(ppo, &self.ppo, "ppo")
+    /// `ppo` with the recipe's `[ppo]` overrides and those of the phases holding at
+    /// `iteration` (see [`Self::task_config_at`]).
+    pub fn ppo_config_at(&self, ppo: &PpoConfig, iteration: u64) -> Result<PpoConfig, String> {
+        let mut c = overridden(ppo, &self.ppo, "ppo")?;
+        for (k, p) in self.phase.iter().enumerate() {
+            if iteration < p.until_iteration {
+                c = overridden(&c, &p.ppo, &format!("phase[{k}].ppo"))?;
+            }
+        }
+        Ok(c)
+    }
+
+    /// Whether a phase ends when `iteration` iterations are done.
+    pub fn phase_ends_at(&self, iteration: u64) -> bool {
+        self.phase.iter().any(|p| p.until_iteration == iteration)
     }
 }
 
@@ -99,12 +143,12 @@ mod tests {
         let r =
             parse("terrain = 'waves'\n[task]\nepisode_s = 12.5\n[task.ranges.waves_amplitude]\nmax = 0.1\n[ppo]\nentropy_coef = 0.003\n");
         let base = TaskConfig::new(64, None, RewardTable::paper());
-        let task = r.task_config(&base).unwrap();
+        let task = r.task_config_at(&base, 0).unwrap();
         assert_eq!(task.episode_s, 12.5);
         assert_eq!(task.ranges.waves_amplitude.max, 0.1);
         assert_eq!(task.ranges.waves_amplitude.min, base.ranges.waves_amplitude.min);
         assert_eq!(task.patch_size, base.patch_size);
-        let ppo = r.ppo_config(&PpoConfig::default()).unwrap();
+        let ppo = r.ppo_config_at(&PpoConfig::default(), 0).unwrap();
         assert_eq!(ppo.entropy_coef, 0.003);
         assert_eq!(PpoConfig { entropy_coef: PpoConfig::default().entropy_coef, ..ppo }, PpoConfig::default());
     }
@@ -112,13 +156,39 @@ mod tests {
     #[test]
     fn unknown_and_mistyped_settings_are_errors_naming_them() {
         let base = TaskConfig::new(64, None, RewardTable::paper());
-        let e = parse("terrain = 'waves'\n[task]\nepisode_sec = 12.5\n").task_config(&base).unwrap_err();
+        let e = parse("terrain = 'waves'\n[task]\nepisode_sec = 12.5\n").task_config_at(&base, 0).unwrap_err();
         assert!(e.contains("task.episode_sec") && e.contains("episode_s"), "{e}");
-        let e = parse("terrain = 'waves'\n[task.ranges]\nwaves_amp = 1\n").task_config(&base).unwrap_err();
+        let e = parse("terrain = 'waves'\n[task.ranges]\nwaves_amp = 1\n").task_config_at(&base, 0).unwrap_err();
         assert!(e.contains("task.ranges.waves_amp"), "{e}");
-        let e = parse("terrain = 'waves'\n[ppo]\nclip = 'wide'\n").ppo_config(&PpoConfig::default()).unwrap_err();
+        let e = parse("terrain = 'waves'\n[ppo]\nclip = 'wide'\n").ppo_config_at(&PpoConfig::default(), 0).unwrap_err();
         assert!(e.contains("ppo"), "{e}");
         let e = toml::from_str::<Recipe>("terrain = 'waves'\nenvz = 3\n").unwrap_err().to_string();
         assert!(e.contains("envz"), "{e}");
+    }
+
+    #[test]
+    fn a_phase_holds_before_its_iteration_only() {
+        let r = parse(
+            "terrain = 'flat'\n[task]\nepisode_s = 12.5\n[[phase]]\nuntil_iteration = 10\n[phase.task.env.solver]\nimplicit_coriolis = true\n[phase.ppo]\nentropy_coef = 0.01\n",
+        );
+        let base = TaskConfig::new(64, None, RewardTable::paper());
+        for (it, implicit, entropy) in [
+            (0, true, 0.01),
+            (9, true, 0.01),
+            (10, false, PpoConfig::default().entropy_coef),
+            (11, false, PpoConfig::default().entropy_coef),
+        ] {
+            let task = r.task_config_at(&base, it).unwrap();
+            assert_eq!(task.env.solver.implicit_coriolis, implicit, "iteration {it}");
+            assert_eq!(task.episode_s, 12.5, "the recipe's own overrides hold throughout");
+            assert_eq!(r.ppo_config_at(&PpoConfig::default(), it).unwrap().entropy_coef, entropy);
+        }
+        assert!(r.phase_ends_at(10) && !r.phase_ends_at(9));
+        let e = parse("terrain = 'flat'\n[[phase]]\nuntil_iteration = 3\n[phase.task]\nepisode_sec = 1\n")
+            .task_config_at(&base, 0)
+            .unwrap_err();
+        assert!(e.contains("phase[0].task.episode_sec"), "{e}");
+        let e = toml::from_str::<Recipe>("terrain = 'flat'\n[[phase]]\nuntil = 3\n").unwrap_err().to_string();
+        assert!(e.contains("until"), "{e}");
     }
 }

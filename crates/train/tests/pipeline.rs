@@ -199,3 +199,61 @@ fn resuming_with_an_edited_recipe_is_refused_with_what_changed() {
     assert!(err.contains("task.command_sampling \"bounding_box\" -> \"unlocked_cells\""), "{err}");
     assert!(err.contains("ppo.mirror_augmentation false -> true"), "{err}");
 }
+
+#[test]
+fn a_phase_boundary_crossed_in_one_run_equals_a_stop_and_resume_there() {
+    // [[phase]] is how a recipe records settings that changed mid-run (the physics default
+    // under a run in progress). Crossing the boundary inside one invocation must give the
+    // same run, bit for bit, as stopping there and resuming with the recipe.
+    let dir = tmp("phase");
+    let recipe = |iterations: u64, settings: &str| {
+        let path = dir.join(format!("train_{iterations}_{}.toml", settings.len()));
+        std::fs::write(
+            &path,
+            format!("terrain = \"flat\"\nenvs = 4\nsteps = 8\ncheckpoint_every = 1\niterations = {iterations}\n{settings}"),
+        )
+        .unwrap();
+        path
+    };
+    let phase = "[[phase]]\nuntil_iteration = 1\n[phase.task.env.solver]\nimplicit_coriolis = true\n";
+    // How a run in progress is migrated: its recipe said so for the whole run, and gains
+    // the phase when the default changes.
+    let before = "[task.env.solver]\nimplicit_coriolis = true\n";
+    let train = |recipe: &Path, out: &Path, resume: bool| {
+        let mut c = bin();
+        c.args(["train", "--config"]).arg(recipe).arg("--out").arg(out).arg("--no-progress");
+        if resume {
+            c.arg("--resume");
+        }
+        run(&mut c)
+    };
+    let once = dir.join("once");
+    let (ok, _, err) = train(&recipe(2, phase), &once, false);
+    assert!(ok, "{err}");
+    assert!(err.contains("iteration 1: a phase of the recipe ends; from here: task.env.solver.implicit_coriolis true -> false"), "{err}");
+    let a = Checkpoint::load(&once.join("checkpoint.bin")).unwrap();
+    assert_eq!(a.header.iteration, 2);
+    assert!(!a.header.config.task.env.solver.implicit_coriolis);
+    let json = |t: &loco_train::task::TaskConfig| serde_json::to_string(t).unwrap();
+    // Stopped at the boundary by the recipe with the phase, or by the recipe from before it.
+    for (k, first) in [recipe(1, phase), recipe(1, before)].into_iter().enumerate() {
+        let out = dir.join(format!("stopped_{k}"));
+        let (ok, _, err) = train(&first, &out, false);
+        assert!(ok, "{err}");
+        let (ok, _, err) = train(&recipe(2, phase), &out, true);
+        assert!(ok, "{err}");
+        let b = Checkpoint::load(&out.join("checkpoint.bin")).unwrap();
+        assert_eq!(b.header.iteration, 2);
+        assert_eq!(json(&a.header.config.task), json(&b.header.config.task));
+        assert_eq!(a.header.curriculum, b.header.curriculum);
+        assert_eq!(a.header.normalizer, b.header.normalizer);
+        assert_eq!(a.ppo.ac, b.ppo.ac, "the networks differ after the boundary (stopped by recipe {k})");
+        assert_eq!(a.ppo.adam_actor, b.ppo.adam_actor);
+    }
+    // Without the phase, the recipe does not describe a run stopped before the change.
+    let out = dir.join("no_phase");
+    let (ok, _, err) = train(&recipe(1, before), &out, false);
+    assert!(ok, "{err}");
+    let (ok, _, err) = train(&recipe(3, ""), &out, true);
+    assert!(!ok && err.contains("implicit_coriolis true -> false"), "{err}");
+}
