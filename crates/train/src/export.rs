@@ -140,7 +140,22 @@ pub fn export(checkpoint: &Path, policies_dir: &Path, name: &str, terrain: Optio
     for f in ["train_log.csv", "return.png", "curriculum.png"] {
         let src = run_dir.join(f);
         if src.exists() && src.canonicalize().ok() != report_dir.join(f).canonicalize().ok() {
-            std::fs::copy(&src, report_dir.join(f)).map_err(|e| format!("{}: {e}", src.display()))?;
+            if f == "train_log.csv" {
+                // A run still training has logged past its checkpoint: ship the rows of
+                // the exported iterations only.
+                let text = std::fs::read_to_string(&src).map_err(|e| format!("{}: {e}", src.display()))?;
+                let kept: Vec<&str> = text
+                    .lines()
+                    .enumerate()
+                    .filter(|(i, line)| {
+                        *i == 0 || line.split(',').next().and_then(|v| v.parse::<u64>().ok()).is_some_and(|it| it <= h.iteration)
+                    })
+                    .map(|(_, line)| line)
+                    .collect();
+                std::fs::write(report_dir.join(f), kept.join("\n") + "\n").map_err(|e| e.to_string())?;
+            } else {
+                std::fs::copy(&src, report_dir.join(f)).map_err(|e| format!("{}: {e}", src.display()))?;
+            }
         }
     }
     if checkpoint.canonicalize().ok() != report_dir.join("checkpoint.bin").canonicalize().ok() {

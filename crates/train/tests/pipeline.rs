@@ -73,7 +73,13 @@ fn smoke_train_resume_export_play() {
     let iters: Vec<&str> = log.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
     assert_eq!(iters, ["1", "2", "3"]);
 
-    // Export: ONNX + manifest + the run's evidence; checked through ort.
+    // Export: ONNX + manifest + the run's evidence; checked through ort. A run that goes
+    // on training logs past its checkpoint: the shipped log stops at the exported iteration.
+    let mut log_past = std::fs::read_to_string(out.join("train_log.csv")).unwrap();
+    let last_row = log_past.lines().last().unwrap().to_string();
+    log_past.push_str(&last_row.replacen("3,", "4,", 1));
+    log_past.push('\n');
+    std::fs::write(out.join("train_log.csv"), log_past).unwrap();
     let policies = dir.join("policies");
     let (ok, stdout, err) = run(bin().args(["export", "--checkpoint"]).arg(out.join("checkpoint.bin")).arg("--policies").arg(&policies));
     assert!(ok, "export failed: {err}");
@@ -81,6 +87,9 @@ fn smoke_train_resume_export_play() {
     assert!(rep["max_abs_diff"].as_f64().unwrap() <= 1e-5);
     assert_eq!(rep["checked_observations"].as_u64().unwrap(), 4);
     assert!(policies.join("flat.onnx").is_file() && policies.join("flat/train_log.csv").is_file());
+    let shipped = std::fs::read_to_string(policies.join("flat/train_log.csv")).unwrap();
+    let shipped_iters: Vec<&str> = shipped.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
+    assert_eq!(shipped_iters, ["1", "2", "3"], "the shipped log must end at the checkpoint's iteration");
     // The equality check does catch a network that differs from the file.
     let mut other = Checkpoint::load(&out.join("checkpoint.bin")).unwrap();
     assert!(loco_train::export::max_abs_diff(&policies.join("flat.onnx"), &other).unwrap() <= 1e-5);
