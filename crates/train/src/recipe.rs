@@ -80,25 +80,30 @@ impl Recipe {
     /// `task` with the recipe's `[task]` overrides and those of every phase that holds
     /// when `iteration` iterations are done (the settings the next iteration runs with).
     pub fn task_config_at(&self, task: &TaskConfig, iteration: u64) -> Result<TaskConfig, String> {
-        let mut t = overridden(task, &self.task, "task")?;
-        for (k, p) in self.phase.iter().enumerate() {
-            if iteration < p.until_iteration {
-                t = overridden(&t, &p.task, &format!("phase[{k}].task"))?;
-            }
-        }
-        Ok(t)
+        self.config_at(task, iteration, "task", &self.task, |p| &p.task)
     }
 
     /// `ppo` with the recipe's `[ppo]` overrides and those of the phases holding at
     /// `iteration` (see [`Self::task_config_at`]).
     pub fn ppo_config_at(&self, ppo: &PpoConfig, iteration: u64) -> Result<PpoConfig, String> {
-        let mut c = overridden(ppo, &self.ppo, "ppo")?;
+        self.config_at(ppo, iteration, "ppo", &self.ppo, |p| &p.ppo)
+    }
+
+    fn config_at<T: Serialize + for<'de> Deserialize<'de>>(
+        &self,
+        base: &T,
+        iteration: u64,
+        table: &str,
+        own: &toml::Table,
+        of_phase: impl Fn(&Phase) -> &toml::Table,
+    ) -> Result<T, String> {
+        let mut config = overridden(base, own, table)?;
         for (k, p) in self.phase.iter().enumerate() {
             if iteration < p.until_iteration {
-                c = overridden(&c, &p.ppo, &format!("phase[{k}].ppo"))?;
+                config = overridden(&config, of_phase(p), &format!("phase[{k}].{table}"))?;
             }
         }
-        Ok(c)
+        Ok(config)
     }
 
     /// Whether a phase ends when `iteration` iterations are done.

@@ -100,6 +100,7 @@ mod discovery_tests {
     #[test]
     fn only_the_localhost_no_locators_warning_is_left_out_of_the_log() {
         assert!(is_benign_dds_warning("send_message_to_readers: No locators for RtpsReaderProxy { remote_reader_guid: .. }"));
+        assert!(is_benign_dds_warning("send_to_locator: Message size = 65364"));
         for kept in ["Requested incompatible QoS", "send_message_to_readers: socket error", "No locators for RtpsReaderProxy"] {
             assert!(!is_benign_dds_warning(kept), "{kept}");
         }
@@ -628,8 +629,12 @@ macro_rules! log {
 /// RustDDS warnings that say nothing is wrong, left out of the log (`LOCO_DDS_LOG=all`
 /// shows them): with localhost-only discovery every remote reader is announced with
 /// loopback locators only, and RustDDS warns "No locators" (a 2 kB line, about ten per
-/// node at start) before it sends to them by its loopback fallback, which works.
-const BENIGN_DDS_WARNINGS: &[&str] = &["send_message_to_readers: No locators for RtpsReaderProxy"];
+/// node at start) before it sends to them by its loopback fallback, which works. And
+/// RustDDS notes every control-path datagram over 1,500 bytes ("Message size = N",
+/// before it sends it; 36 lines in a demo run, from every node that sends a sample over
+/// 1.5 kB, sim_node's latched /robot_description and /terrain/markers the largest): a
+/// size, not a failure (a failed send is its own warning, which is kept).
+const BENIGN_DDS_WARNINGS: &[&str] = &["send_message_to_readers: No locators for RtpsReaderProxy", "send_to_locator: Message size = "];
 
 /// Whether a DDS log line is one of [`BENIGN_DDS_WARNINGS`].
 pub fn is_benign_dds_warning(line: &str) -> bool {
