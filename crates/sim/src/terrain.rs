@@ -235,7 +235,10 @@ impl Default for TerrainRanges {
             waves_amplitude: Range::new(0.02, 0.15),
             waves_wavelength: Range::new(1.5, 3.0),
             stone_size: Range::new(0.4, 0.7),
-            stone_gap: Range::new(0.05, 0.2),
+            // At most about the foot's 6.3 cm: a blind policy cannot avoid a gap its foot
+            // fits into (0 of 16 crossings at 6 cm, docs/evaluation.md "Stone fields"), so
+            // wider gaps trained falls, not walking. 0.05-0.20 m until 2026-12-16.
+            stone_gap: Range::new(0.02, 0.06),
             stone_height_noise: 0.02,
             stone_pit_depth: 0.5,
             box_cell_size: Range::new(0.4, 0.8),

@@ -247,7 +247,13 @@ fn drop_ball(terrain: &Terrain, x: f32, y: f32, r: f32) -> f32 {
 
 #[test]
 fn a_ball_dropped_into_a_stone_gap_rests_on_the_pit_floor() {
-    let params = TerrainParams::nominal(TerrainClass::SteppingStones);
+    // Gaps wider than the training range's, so that a ball fits into one with room.
+    let params = match TerrainParams::nominal(TerrainClass::SteppingStones) {
+        TerrainParams::SteppingStones { friction, stone_size, height_noise, pit_depth, .. } => {
+            TerrainParams::SteppingStones { friction, stone_size, gap: 0.125, height_noise, pit_depth }
+        }
+        _ => unreachable!(),
+    };
     let TerrainParams::SteppingStones { gap, pit_depth, .. } = params else { unreachable!() };
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
     let terrain = Terrain::patch(&params, PATCH_SIZE, &mut rng).unwrap();
@@ -260,7 +266,7 @@ fn a_ball_dropped_into_a_stone_gap_rests_on_the_pit_floor() {
     let (x, y) = (0..400 * 400)
         .map(|k| (1.0 + (k % 400) as f32 * 0.005, 1.0 + (k / 400) as f32 * 0.005))
         .find(|&(x, y)| in_pit(x, y) && around.iter().all(|(dx, dy)| in_pit(x + dx, y + dy)))
-        .expect("the nominal stone field has gaps wider than the ball");
+        .expect("the stone field has gaps wider than the ball");
     let rest = drop_ball(&terrain, x, y, r);
     let floor = terrain.height_at(x, y);
     assert!(
