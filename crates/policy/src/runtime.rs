@@ -104,7 +104,7 @@ impl OnnxPolicy {
 
     /// Actions for a batch of observations (row-major [N, 509]) -> [N, 12].
     pub fn run(&mut self, obs: &[f32]) -> PolicyResult<Vec<f32>> {
-        if obs.is_empty() || obs.len() % OBS_DIM != 0 {
+        if obs.is_empty() || !obs.len().is_multiple_of(OBS_DIM) {
             return Err(PolicyError::InvalidObservation(format!("expected a multiple of {OBS_DIM} observation values, got {}", obs.len())));
         }
         let n = obs.len() / OBS_DIM;
