@@ -225,6 +225,21 @@ fn apply_recipe(mut a: TrainArgs) -> Result<(TrainArgs, Option<Recipe>), String>
     Ok((a, Some(r)))
 }
 
+/// The recipe's settings for the next iteration when `iteration` are done, and where
+/// `task` and `ppo` differ from them (dotted paths, both values).
+fn recipe_settings_at(
+    recipe: &Recipe,
+    base_task: &TaskConfig,
+    iteration: u64,
+    task: &TaskConfig,
+    ppo: &PpoConfig,
+) -> Result<(TaskConfig, PpoConfig, Vec<String>), String> {
+    let (want_task, want_ppo) = (recipe.task_config_at(base_task, iteration)?, recipe.ppo_config_at(&PpoConfig::default(), iteration)?);
+    let mut changed = config_differences("task", task, &want_task);
+    changed.extend(config_differences("ppo", ppo, &want_ppo));
+    Ok((want_task, want_ppo, changed))
+}
+
 /// Where the recipe's settings for the next iteration differ from the trainer's (a
 /// `[[phase]]` ends here), the trainer goes on with them exactly as a resume from a
 /// checkpoint taken now would: the same `Trainer::resume` on the same state with the new
@@ -237,10 +252,7 @@ fn enter_phase(
     base_task: &TaskConfig,
     files: &RunFiles,
 ) -> Result<Trainer, String> {
-    let task = recipe.task_config_at(base_task, trainer.iteration)?;
-    let ppo = recipe.ppo_config_at(&PpoConfig::default(), trainer.iteration)?;
-    let mut changed = config_differences("task", &trainer.cfg.task, &task);
-    changed.extend(config_differences("ppo", &trainer.cfg.ppo, &ppo));
+    let (task, ppo, changed) = recipe_settings_at(recipe, base_task, trainer.iteration, &trainer.cfg.task, &trainer.cfg.ppo)?;
     if changed.is_empty() {
         return Ok(trainer);
     }
@@ -281,6 +293,8 @@ fn train(a: TrainArgs) -> Result<(), String> {
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(&name));
     let files = RunFiles { dir: out.clone() };
     let model = load_model()?;
+    // What the recipe's overrides apply to (its phases change settings mid-run).
+    let base_task = TaskConfig::new(a.envs, terrain, rewards);
     let mut trainer = if a.resume {
         let ck = Checkpoint::load(&files.checkpoint()).map_err(|e| format!("--resume: {e}"))?;
         let want = terrain;
@@ -294,17 +308,10 @@ fn train(a: TrainArgs) -> Result<(), String> {
         if let Some(r) = &recipe {
             // The recipe must still describe the run: a [task] or [ppo] edited since it
             // started would otherwise be ignored without a word (the checkpoint's settings win).
-            // Compared with the settings the checkpoint's last iteration ran with; a phase
-            // that ends here is entered below.
-            // A checkpoint taken at a phase's end may already carry the next settings.
-            let base_task = TaskConfig::new(a.envs, terrain, rewards.clone());
-            let differences = |at: u64| -> Result<Vec<String>, String> {
-                let (task, ppo) = (r.task_config_at(&base_task, at)?, r.ppo_config_at(&PpoConfig::default(), at)?);
-                let mut changed = config_differences("task", &ck.header.config.task, &task);
-                changed.extend(config_differences("ppo", &ck.header.config.ppo, &ppo));
-                Ok(changed)
-            };
+            // Compared with the settings the checkpoint's last iteration ran with, or, for a
+            // checkpoint taken where a phase ends, with the next ones (entered below).
             let done = ck.header.iteration;
+            let differences = |at: u64| recipe_settings_at(r, &base_task, at, &ck.header.config.task, &ck.header.config.ppo).map(|d| d.2);
             let mut changed = differences(done.saturating_sub(1))?;
             if !changed.is_empty() && r.phase_ends_at(done) && differences(done)?.is_empty() {
                 changed.clear();
@@ -319,14 +326,14 @@ fn train(a: TrainArgs) -> Result<(), String> {
         }
         let trainer = Trainer::resume(model.clone(), ck).map_err(|e| e.to_string())?;
         match &recipe {
-            Some(r) => enter_phase(trainer, &model, r, &TaskConfig::new(a.envs, terrain, rewards.clone()), &files)?,
+            Some(r) => enter_phase(trainer, &model, r, &base_task, &files)?,
             None => trainer,
         }
     } else {
         if files.checkpoint().exists() {
             return Err(format!("{} already holds a run; pass --resume to continue it or --out for a new directory", out.display()));
         }
-        let (mut task, mut ppo) = (TaskConfig::new(a.envs, terrain, rewards.clone()), PpoConfig::default());
+        let (mut task, mut ppo) = (base_task.clone(), PpoConfig::default());
         if let Some(r) = &recipe {
             task = r.task_config_at(&task, 0)?;
             ppo = r.ppo_config_at(&ppo, 0)?;
@@ -369,8 +376,6 @@ fn train(a: TrainArgs) -> Result<(), String> {
         trainer.ppo.ac.num_params(),
         out.display()
     );
-    // What the recipe's overrides apply to (its phases change settings mid-run).
-    let base_task = TaskConfig::new(a.envs, terrain, rewards.clone());
     while trainer.iteration < total {
         if a.minutes.is_some_and(|m| start.elapsed().as_secs_f64() > m * 60.0) {
             eprintln!("wall-clock budget of {} min reached", a.minutes.unwrap());

@@ -172,7 +172,7 @@ fn elu<T: Real>(x: T) -> T {
 /// it was 8% of an iteration, and the branchy backward loop another 7%
 /// (`perf`, `loco-train bench`, 2026-12-16). This kernel is straight-line code the
 /// compiler vectorises: an AVX-512 or AVX2 build is picked at run time, SSE2 otherwise.
-/// Both compute the same operations in the same order (no FMA contraction in Rust),
+/// Every build computes the same operations in the same order (no FMA contraction in Rust),
 /// so results do not depend on the machine.
 pub fn elu_f32_in_place(v: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
