@@ -279,7 +279,8 @@ impl BagRun {
 
     /// The run as a track trial: samples from the step after the first driven one
     /// until the fall (judged from the pose and the track's ground height, as
-    /// in-process), the end of the track, or the last driven step.
+    /// in-process) or the base leaving the course sideways, the end of the track, or the
+    /// last driven step.
     pub fn episode(&self, track: &Track) -> Result<BagEpisode, String> {
         let vx_cmd = self.commanded_vx()?;
         let s0 = self.first_driven_step()?;
@@ -294,7 +295,7 @@ impl BagRun {
         let terrain = track.terrain();
         let end_x = track.end_x() as f64;
         let dt = POLICY_DT as f64;
-        let mut trial = Trial { vx_cmd, samples: vec![], fell_at: None, end_x };
+        let mut trial = Trial { vx_cmd, end_x, ..Trial::default() };
         for k in s0 + 1..=last {
             let Some(o) = self.odom.get(&k) else {
                 return Err(format!("/odom has no message for step {k} (sim time {:.2} s): the bag misses messages", k as f64 * dt));
@@ -304,6 +305,11 @@ impl BagRun {
             let ground = terrain.height_at(o.pos[0], o.pos[1]);
             if loco_sim::pose_fallen(o.quat, o.pos[2], ground) || !o.pos.iter().all(|v| v.is_finite()) {
                 trial.fell_at = Some(t);
+                break;
+            }
+            if !track.on_course(o.pos[1]) {
+                trial.fell_at = Some(t);
+                trial.left_course = true;
                 break;
             }
             if o.pos[0] as f64 >= end_x {

@@ -570,10 +570,10 @@ fn run_track(
 
 fn write_track(r: &TrackResult, dir: &Path) -> Result<(), String> {
     let stem = format!("track_{}", r.controller);
-    let mut csv = String::from("vx_cmd,trial,success,tracking_error,distance_m,fail_distance_m,switches\n");
+    let mut csv = String::from("vx_cmd,trial,success,tracking_error,distance_m,fail_distance_m,left_course,switches\n");
     for (v, k, m, sw) in &r.trials {
         let fd = m.fail_distance_m.map(|d| format!("{d:.3}")).unwrap_or_default();
-        csv += &format!("{v},{k},{},{:.5},{:.3},{fd},{sw}\n", m.success, m.tracking_error, m.distance_m);
+        csv += &format!("{v},{k},{},{:.5},{:.3},{fd},{},{sw}\n", m.success, m.tracking_error, m.distance_m, m.left_course);
     }
     write(&dir.join(format!("{stem}.csv")), &csv)?;
     write(&dir.join(format!("{stem}.json")), &track_summary(r).to_string())?;
@@ -640,13 +640,14 @@ fn track(a: TrackArgs) -> Result<(), String> {
     } else {
         for x in &r.speeds {
             println!(
-                "vx {:.1}: success {:.0}%  tracking error {:.3} +- {:.3}  distance {:.1} m  fail distance {}",
+                "vx {:.1}: success {:.0}%  tracking error {:.3} +- {:.3}  distance {:.1} m  fail distance {}  left the course {}",
                 x.vx_cmd,
                 100.0 * x.success_rate,
                 x.tracking_error_mean,
                 x.tracking_error_std,
                 x.distance_mean_m,
-                x.fail_distance_mean_m.map(|d| format!("{d:.1} m")).unwrap_or("-".into())
+                x.fail_distance_mean_m.map(|d| format!("{d:.1} m")).unwrap_or("-".into()),
+                x.left_course
             );
         }
         println!("{:.1} s; files in {}", r.wall_s, dir.display());
@@ -668,7 +669,7 @@ fn max_rel_diff(a: &TrialMetrics, b: &TrialMetrics) -> f64 {
         }
     };
     let mut m = rel(a.tracking_error, b.tracking_error).max(rel(a.distance_m, b.distance_m));
-    m = m.max(if a.success == b.success { 0.0 } else { 1.0 });
+    m = m.max(if a.success == b.success && a.left_course == b.left_course { 0.0 } else { 1.0 });
     m.max(match (a.fail_distance_m, b.fail_distance_m) {
         (None, None) => 0.0,
         (Some(x), Some(y)) => rel(x, y),

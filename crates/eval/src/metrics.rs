@@ -16,8 +16,10 @@ pub struct Sample {
 pub struct Trial {
     pub vx_cmd: f64,
     pub samples: Vec<Sample>,
-    /// Time of the fall, if it fell.
+    /// Time the trial failed: a fall, or the base leaving the course sideways.
     pub fell_at: Option<f64>,
+    /// The failure was leaving the course (the base past its edge), not a fall.
+    pub left_course: bool,
     /// x where the track ends (success = reached it without falling).
     pub end_x: f64,
 }
@@ -29,8 +31,11 @@ pub struct TrialMetrics {
     /// sample counts as the full command error |vx_cmd|.
     pub tracking_error: f64,
     pub distance_m: f64,
-    /// x travelled when it fell (None when it did not).
+    /// x travelled when it failed (None when it did not).
     pub fail_distance_m: Option<f64>,
+    /// It failed by leaving the course sideways (walking beside the terrain is no traversal).
+    #[serde(default)]
+    pub left_course: bool,
 }
 
 /// Metrics of one trial. The nominal duration is the time the commanded speed
@@ -40,7 +45,13 @@ pub struct TrialMetrics {
 /// as full command errors").
 pub fn trial_metrics(tr: &Trial, dt: f64) -> TrialMetrics {
     let Some(first) = tr.samples.first() else {
-        return TrialMetrics { success: false, tracking_error: tr.vx_cmd.abs(), distance_m: 0.0, fail_distance_m: Some(0.0) };
+        return TrialMetrics {
+            success: false,
+            tracking_error: tr.vx_cmd.abs(),
+            distance_m: 0.0,
+            fail_distance_m: Some(0.0),
+            left_course: false,
+        };
     };
     let last = tr.samples.last().unwrap();
     let distance = last.x - first.x;
@@ -54,7 +65,13 @@ pub fn trial_metrics(tr: &Trial, dt: f64) -> TrialMetrics {
         err_sum += (nominal_steps - n) as f64 * tr.vx_cmd.abs();
         n = nominal_steps;
     }
-    TrialMetrics { success, tracking_error: err_sum / n.max(1) as f64, distance_m: distance, fail_distance_m: tr.fell_at.map(|_| distance) }
+    TrialMetrics {
+        success,
+        tracking_error: err_sum / n.max(1) as f64,
+        distance_m: distance,
+        fail_distance_m: tr.fell_at.map(|_| distance),
+        left_course: tr.fell_at.is_some() && tr.left_course,
+    }
 }
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
@@ -69,6 +86,9 @@ pub struct SpeedSummary {
     /// Mean and standard deviation over the failed trials (None: no failure).
     pub fail_distance_mean_m: Option<f64>,
     pub fail_distance_std_m: Option<f64>,
+    /// Failed trials that left the course sideways (the others fell).
+    #[serde(default)]
+    pub left_course: usize,
 }
 
 fn mean_std(x: &[f64]) -> (f64, f64) {
@@ -93,6 +113,7 @@ pub fn summarize(vx_cmd: f64, m: &[TrialMetrics]) -> SpeedSummary {
         distance_std_m: dist_std,
         fail_distance_mean_m: (!fails.is_empty()).then_some(fail),
         fail_distance_std_m: (!fails.is_empty()).then_some(fail_std),
+        left_course: m.iter().filter(|t| t.left_course).count(),
     }
 }
 
@@ -118,7 +139,7 @@ mod tests {
         let dt = 0.02;
         let n = fall_after.unwrap_or(steps);
         let samples = (0..n).map(|k| Sample { t: k as f64 * dt, x: k as f64 * dt * vx, vx, wz: 0.0 }).collect();
-        Trial { vx_cmd, samples, fell_at: fall_after.map(|k| k as f64 * dt), end_x }
+        Trial { vx_cmd, samples, fell_at: fall_after.map(|k| k as f64 * dt), left_course: false, end_x }
     }
 
     #[test]
@@ -144,8 +165,8 @@ mod tests {
 
     #[test]
     fn summary_and_sweep_thresholds() {
-        let a = TrialMetrics { success: true, tracking_error: 0.1, distance_m: 10.0, fail_distance_m: None };
-        let b = TrialMetrics { success: false, tracking_error: 0.5, distance_m: 4.0, fail_distance_m: Some(4.0) };
+        let a = TrialMetrics { success: true, tracking_error: 0.1, distance_m: 10.0, fail_distance_m: None, left_course: false };
+        let b = TrialMetrics { success: false, tracking_error: 0.5, distance_m: 4.0, fail_distance_m: Some(4.0), left_course: false };
         let s = summarize(1.0, &[a, b]);
         assert_eq!((s.trials, s.success_rate), (2, 0.5));
         assert!((s.tracking_error_mean - 0.3).abs() < 1e-12 && (s.tracking_error_std - 0.2).abs() < 1e-12);

@@ -87,12 +87,17 @@ impl TrackRun {
     }
 }
 
-/// Append the state after a step to the trial; true when the trial is over (fall,
-/// or the end of the track reached).
-fn record(trial: &mut Trial, s: &RobotState, t: f64) -> bool {
+/// Append the state after a step to the trial; true when the trial is over (a fall,
+/// the base off the course sideways, or the end of the track reached).
+fn record(trial: &mut Trial, track: &Track, s: &RobotState, t: f64) -> bool {
     trial.samples.push(Sample { t, x: s.base_pos[0] as f64, vx: s.base_lin_vel[0] as f64, wz: s.base_ang_vel[2] as f64 });
     if s.pose_fallen() || !s.is_finite() {
         trial.fell_at = Some(t);
+        return true;
+    }
+    if !track.on_course(s.base_pos[1]) {
+        trial.fell_at = Some(t);
+        trial.left_course = true;
         return true;
     }
     s.base_pos[0] as f64 >= trial.end_x
@@ -126,7 +131,7 @@ pub fn run_episode(
     let x0 = run.env.state().base_pos[0] as f64;
     let limit_s = (end_x - x0) / vx_cmd.abs().max(0.1) * 2.0 + 10.0;
     let steps = (limit_s / POLICY_DT as f64) as usize;
-    let mut trial = Trial { vx_cmd, samples: vec![], fell_at: None, end_x };
+    let mut trial = Trial { vx_cmd, end_x, ..Trial::default() };
     for k in 0..steps {
         let s = run.env.state();
         let active = match fixed {
@@ -147,7 +152,7 @@ pub fn run_episode(
         let (vx, wz) = manifest.policies[active].clamp_command(vx_cmd as f32, wz as f32);
         let s = run.step(Some(active), Command { vx, wz })?;
         let t = (k + 1) as f64 * POLICY_DT as f64;
-        let done = record(&mut trial, s, t);
+        let done = record(&mut trial, track, s, t);
         if let Some(v) = view.as_deref_mut() {
             v.record(&run.env, t as f32, (vx, wz), &manifest.policies[active].name);
         }
@@ -171,7 +176,7 @@ pub fn replay_episode(
     seed: u64,
 ) -> Result<Episode, String> {
     let mut run = TrackRun::new(model, track, manifest, (0.0, 0.0), seed)?;
-    let mut trial = Trial { vx_cmd, samples: vec![], fell_at: None, end_x: track.end_x() as f64 };
+    let mut trial = Trial { vx_cmd, end_x: track.end_x() as f64, ..Trial::default() };
     let mut switches = 0;
     for (k, input) in inputs.iter().enumerate() {
         let policy = if input.policy.is_empty() {
@@ -187,7 +192,7 @@ pub fn replay_episode(
             switches += 1;
         }
         let s = run.step(policy, Command { vx: input.vx, wz: input.wz })?;
-        if k >= first_step && record(&mut trial, s, (k + 1 - first_step) as f64 * POLICY_DT as f64) {
+        if k >= first_step && record(&mut trial, track, s, (k + 1 - first_step) as f64 * POLICY_DT as f64) {
             break;
         }
     }

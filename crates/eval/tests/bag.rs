@@ -26,9 +26,14 @@ fn stamp(step: u64) -> m::Time {
 }
 
 fn odom(step: u64, x: f64, vx: f64, tilted: bool) -> m::Odometry {
+    odom_at(step, x, 0.0, vx, tilted)
+}
+
+fn odom_at(step: u64, x: f64, y: f64, vx: f64, tilted: bool) -> m::Odometry {
     let mut o = m::Odometry::default();
     o.header.stamp = stamp(step);
     o.pose.pose.position.x = x;
+    o.pose.pose.position.y = y;
     o.pose.pose.position.z = 0.55;
     // Upright, or rolled 90 degrees (a fall).
     let s = std::f64::consts::FRAC_1_SQRT_2;
@@ -41,6 +46,11 @@ fn odom(step: u64, x: f64, vx: f64, tilted: bool) -> m::Odometry {
 /// A bag on the multi-terrain track (starts at x = 0.5): walking at `vx` from
 /// step 1, commanded 1.0 m/s; tilted from step `fall` on.
 fn write_bag(dir: &Path, vx: f64, steps: u64, fall: Option<u64>) {
+    write_drifting_bag(dir, vx, 0.0, steps, fall)
+}
+
+/// As `write_bag`, drifting sideways at `vy` m/s from y = 0.
+fn write_drifting_bag(dir: &Path, vx: f64, vy: f64, steps: u64, fall: Option<u64>) {
     let f = std::fs::File::create(dir.join("run_0.mcap")).unwrap();
     let mut w = mcap::Writer::new(std::io::BufWriter::new(f)).unwrap();
     let channel = |w: &mut mcap::Writer<_>, topic: &str, ty: &str| {
@@ -60,7 +70,8 @@ fn write_bag(dir: &Path, vx: f64, steps: u64, fall: Option<u64>) {
     put(&mut w, cc, 0, cdr(&tw));
     for k in 0..=steps {
         let x = 0.5 + vx * k as f64 * 0.02;
-        put(&mut w, co, k * 20_000_000, cdr(&odom(k, x, if k == 0 { 0.0 } else { vx }, fall.is_some_and(|f| k >= f))));
+        let y = vy * k as f64 * 0.02;
+        put(&mut w, co, k * 20_000_000, cdr(&odom_at(k, x, y, if k == 0 { 0.0 } else { vx }, fall.is_some_and(|f| k >= f))));
     }
     w.finish().unwrap();
 }
@@ -98,6 +109,27 @@ fn a_fall_counts_full_command_error_for_the_rest_of_the_course() {
     assert!((fd - 9.98).abs() < 1e-6, "{v}");
     let want = (3224.0 - 500.0) / 3224.0;
     assert!((mm["tracking_error"].as_f64().unwrap() - want).abs() < 1e-9, "{v} want {want}");
+}
+
+#[test]
+fn walking_off_the_side_of_the_course_is_a_failure_where_the_base_crosses_the_edge() {
+    // Upright all the way, 1 m/s forwards and 0.21 m/s sideways: the base centre crosses
+    // the 4 m track's edge (y = 2) between steps 476 and 477 (y = 0.0042 k), beside the
+    // terrain from then on. Walking on past the finish beside the course is no traversal.
+    let d = out_dir("bag_off_course");
+    write_drifting_bag(&d, 1.0, 0.21, 3400, None);
+    let v = bag_json(&d);
+    let mm = &v["metrics"];
+    assert_eq!(mm["success"], false, "{v}");
+    assert_eq!(mm["left_course"], true, "{v}");
+    // It ends at the first sample past the edge, step 477: 476 steps of 2 cm after the
+    // first sample (step 1).
+    assert!((mm["fail_distance_m"].as_f64().unwrap() - 9.52).abs() < 1e-4, "{v}");
+    // The same run on the course is a success.
+    let d = out_dir("bag_on_course");
+    write_drifting_bag(&d, 1.0, 0.0, 3400, None);
+    assert_eq!(bag_json(&d)["metrics"]["left_course"], false);
+    assert_eq!(bag_json(&d)["metrics"]["success"], true);
 }
 
 #[test]

@@ -126,6 +126,14 @@ impl Track {
         self.end_x() - self.start_x()
     }
 
+    /// Whether a base at lateral offset `y` is still on the course: its centre within the
+    /// track's width. A robot that drifts past the edge walks on the flat apron beside the
+    /// terrain, so the evaluation ends its trial there as a failure (docs/evaluation.md,
+    /// "Leaving the course").
+    pub fn on_course(&self, y: f32) -> bool {
+        y.abs() <= 0.5 * self.width
+    }
+
     /// The segment containing x (None before the start or after the end).
     pub fn segment_at(&self, x: f32) -> Option<(usize, &Segment)> {
         self.segments.iter().enumerate().find(|(_, s)| x >= s.start && x < s.end)
