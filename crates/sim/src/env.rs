@@ -210,7 +210,7 @@ impl SimEnv {
         let mut world = PhysicsWorld::new();
         world.gravity = Vector::new(0.0, 0.0, -GRAVITY);
         config.solver.apply_to(&mut world);
-        build_ground(&mut world, &terrain);
+        build_ground(&mut world, &terrain, config.solver.analytic_wave_feet);
         let ground_z = terrain.height_at(spawn[0], spawn[1]);
         let base_pose = Pose::from_parts(
             Vector::new(spawn[0], spawn[1], ground_z + NOMINAL_BASE_HEIGHT),

@@ -3,8 +3,9 @@
 use rapier3d::math::{Pose, Rotation, Vector};
 use rapier3d::prelude::*;
 
-use crate::physics::ground_groups;
+use crate::physics::{ground_groups, wave_heightfield_groups, wave_surface_groups};
 use crate::terrain::{pillar_rect, Rect, Region, Surface, Terrain};
+use crate::wave_contact::WaveSurface;
 
 /// Coarsest heightfield resolution of wave regions, m.
 pub const WAVES_CELL: f32 = 0.1;
@@ -22,14 +23,17 @@ pub const APRON_TAG: u128 = 0;
 /// The colliders are the analytic terrain ([`Terrain::height_at`]) everywhere, which
 /// `crates/sim/tests/terrain_truth.rs` checks by ray casts: the apron (level at 0) lies
 /// only outside the regions, so it never fills a pit, a low box or a wave trough.
-pub fn build_ground(world: &mut PhysicsWorld, terrain: &Terrain) -> usize {
+///
+/// With `analytic_wave_feet`, each waves region also gets a [`WaveSurface`] collider that
+/// only the feet meet, and its heightfield is then for the other links only.
+pub fn build_ground(world: &mut PhysicsWorld, terrain: &Terrain, analytic_wave_feet: bool) -> usize {
     let mut count = 0;
     let holes: Vec<Rect> = terrain.regions.iter().map(|r| r.rect).collect();
     for piece in terrain.apron.minus(&holes) {
         count += insert_box(world, slab(&piece, 0.0), terrain.apron_friction, APRON_TAG);
     }
     for (ri, r) in terrain.regions.iter().enumerate() {
-        count += build_region(world, r, ri as u128 + 1);
+        count += build_region(world, r, ri as u128 + 1, analytic_wave_feet);
     }
     count
 }
@@ -50,11 +54,11 @@ fn insert_box(world: &mut PhysicsWorld, (center, half): (Vector, Vector), fricti
     1
 }
 
-fn build_region(world: &mut PhysicsWorld, r: &Region, tag: u128) -> usize {
+fn build_region(world: &mut PhysicsWorld, r: &Region, tag: u128, analytic_wave_feet: bool) -> usize {
     let rect = r.rect;
     match &r.surface {
         Surface::Flat { z } => insert_box(world, slab(&rect, *z), r.friction, tag),
-        Surface::Waves { amplitude, wavelength, taper, .. } => {
+        Surface::Waves { amplitude, wavelength, phase_x, phase_y, taper, pad } => {
             let cell = waves_cell(*amplitude, *wavelength, *taper);
             let nx = ((rect.width() / cell).ceil() as usize).max(1) + 1;
             let ny = ((rect.depth() / cell).ceil() as usize).max(1) + 1;
@@ -77,11 +81,30 @@ fn build_region(world: &mut PhysicsWorld, r: &Region, tag: u128) -> usize {
                 .position(pose)
                 .friction(r.friction)
                 .friction_combine_rule(CoefficientCombineRule::Multiply)
-                .collision_groups(ground_groups())
+                .collision_groups(wave_heightfield_groups(!analytic_wave_feet))
                 .user_data(tag);
             world.insert_collider(c, None);
+            let mut n = 1;
+            if analytic_wave_feet {
+                let surface = WaveSurface {
+                    rect,
+                    amplitude: *amplitude,
+                    wavelength: *wavelength,
+                    phase_x: *phase_x,
+                    phase_y: *phase_y,
+                    taper: *taper,
+                    pad: *pad,
+                };
+                let c = ColliderBuilder::new(SharedShape::new(surface))
+                    .friction(r.friction)
+                    .friction_combine_rule(CoefficientCombineRule::Multiply)
+                    .collision_groups(wave_surface_groups())
+                    .user_data(tag);
+                world.insert_collider(c, None);
+                n += 1;
+            }
             // A slab under the waves' lowest point catches anything that slips through.
-            1 + insert_box(world, slab(&rect, -amplitude - 0.05), r.friction, tag)
+            n + insert_box(world, slab(&rect, -amplitude - 0.05), r.friction, tag)
         }
         Surface::Pillars { cell, pitch, nx, ny, tops, floor_z } => {
             let mut n = insert_box(world, slab(&rect, *floor_z), r.friction, tag);

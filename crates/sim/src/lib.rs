@@ -6,6 +6,7 @@
 //! - [`physics`]: solver settings (fast vs rapier default) and collision groups.
 //! - [`terrain`], [`ground`], [`track`]: terrain classes, generators, class map, tracks.
 //! - [`robot`], [`env`], [`vec_env`]: the multibody robot, one env, N envs on all cores.
+//! - [`wave_contact`]: the feet's one analytic contact on waves.
 
 pub mod actuator;
 pub mod env;
@@ -20,6 +21,7 @@ pub mod terrain_visual;
 pub mod track;
 pub mod urdf_model;
 pub mod vec_env;
+pub mod wave_contact;
 
 pub use actuator::ActuatorConfig;
 pub use env::{pose_fallen, projected_gravity, to_base_frame, EnvConfig, RobotState, Scenario, SimEnv};

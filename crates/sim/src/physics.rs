@@ -5,13 +5,36 @@ use serde::{Deserialize, Serialize};
 
 use crate::spec::PHYSICS_DT;
 
-/// Ground colliders are in group 1, robot colliders in group 2; robots collide with
-/// the ground only (one robot per world, no self-collision: as in Isaac Lab's default).
+// Collision groups. Robots collide with the ground only (one robot per world, no
+// self-collision: as in Isaac Lab's default). The ground is solid for every link, except
+// over waves with the analytic foot contact on (`SolverSettings::analytic_wave_feet`):
+// there the feet meet the analytic surface and the other links the heightfield.
+const GROUND: Group = Group::GROUP_1;
+const LINK: Group = Group::GROUP_2;
+const FOOT: Group = Group::GROUP_3;
+const WAVE_HEIGHTFIELD: Group = Group::GROUP_4;
+const WAVE_SURFACE: Group = Group::GROUP_5;
+
+/// Ground colliders that every robot link meets.
 pub fn ground_groups() -> InteractionGroups {
-    InteractionGroups::new(Group::GROUP_1, Group::GROUP_2, InteractionTestMode::And)
+    InteractionGroups::new(GROUND, LINK.union(FOOT), InteractionTestMode::And)
 }
+/// A waves heightfield: every link, or every link but the feet when they have the
+/// analytic surface instead.
+pub fn wave_heightfield_groups(feet_too: bool) -> InteractionGroups {
+    InteractionGroups::new(WAVE_HEIGHTFIELD, if feet_too { LINK.union(FOOT) } else { LINK }, InteractionTestMode::And)
+}
+/// The analytic wave surface (`crate::wave_contact`): the feet only.
+pub fn wave_surface_groups() -> InteractionGroups {
+    InteractionGroups::new(WAVE_SURFACE, FOOT, InteractionTestMode::And)
+}
+/// A robot link other than a foot.
 pub fn robot_groups() -> InteractionGroups {
-    InteractionGroups::new(Group::GROUP_2, Group::GROUP_1, InteractionTestMode::And)
+    InteractionGroups::new(LINK, GROUND.union(WAVE_HEIGHTFIELD), InteractionTestMode::And)
+}
+/// A foot sphere.
+pub fn foot_groups() -> InteractionGroups {
+    InteractionGroups::new(FOOT, GROUND.union(WAVE_HEIGHTFIELD).union(WAVE_SURFACE), InteractionTestMode::And)
 }
 
 /// Contact solver configuration.
@@ -49,6 +72,14 @@ pub struct SolverSettings {
     /// (Serde default true: what configurations saved before the setting existed ran.)
     #[serde(default = "implicit_coriolis_default")]
     pub implicit_coriolis: bool,
+    /// Feet meet waves at one analytic contact, the closest point of the sine surface
+    /// (`crate::wave_contact`), instead of the heightfield's triangles, of which a foot in a
+    /// trough touches 2-3 (28 solver contacts per step on waves against 8.5 on flat). The
+    /// other links still meet the heightfield. On in `fast` since 2026-12-16 (docs/sim.md,
+    /// "Analytic wave contact").
+    /// (Serde default false: what configurations saved before the setting existed ran.)
+    #[serde(default)]
+    pub analytic_wave_feet: bool,
 }
 
 fn implicit_coriolis_default() -> bool {
@@ -83,6 +114,7 @@ impl SolverSettings {
             ccd: false,
             broad_phase_margin: 0.01,
             implicit_coriolis: false,
+            analytic_wave_feet: true,
         }
     }
 
@@ -99,6 +131,7 @@ impl SolverSettings {
             ccd: d.max_ccd_substeps > 0,
             broad_phase_margin: RAPIER_BROAD_PHASE_MARGIN,
             implicit_coriolis: Multibody::new().implicit_coriolis(),
+            analytic_wave_feet: false,
         }
     }
 
@@ -110,10 +143,14 @@ impl SolverSettings {
         }
     }
 
-    /// Applies these settings to a world: its integration parameters and broad phase.
+    /// Applies these settings to a world: its integration parameters, broad phase and
+    /// narrow phase (which knows the analytic wave contact; `build_ground` decides whether
+    /// the feet get it).
     pub fn apply_to(&self, world: &mut PhysicsWorld) {
         world.integration_parameters = self.integration_parameters();
         world.broad_phase.change_detection_margin = Some(self.broad_phase_margin);
+        use rapier3d::parry::query::{DefaultQueryDispatcher, QueryDispatcher};
+        world.narrow_phase = NarrowPhase::with_query_dispatcher(crate::wave_contact::WaveContactDispatcher.chain(DefaultQueryDispatcher));
     }
 
     fn integration_parameters(&self) -> IntegrationParameters {

@@ -12,7 +12,7 @@ use rapier3d::math::{Pose, Rotation, Vector};
 use rapier3d::prelude::*;
 
 use crate::actuator::ActuatorConfig;
-use crate::physics::robot_groups;
+use crate::physics::{foot_groups, robot_groups};
 use crate::spec::{DEFAULT_JOINT_POS, NUM_JOINTS, NUM_LEGS, PHYSICS_DT};
 use crate::urdf_model::{RobotModel, ShapeSpec};
 
@@ -103,7 +103,7 @@ impl Robot {
                     .friction(1.0)
                     .friction_combine_rule(CoefficientCombineRule::Multiply)
                     .restitution(0.0)
-                    .collision_groups(robot_groups());
+                    .collision_groups(if c.foot_of.is_some() { foot_groups() } else { robot_groups() });
                 let ch = world.insert_collider(col, Some(h));
                 if let Some(leg) = c.foot_of {
                     foot_colliders[leg] = ch;

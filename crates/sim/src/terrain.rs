@@ -545,25 +545,56 @@ pub fn pillar_rect(rect: &Rect, cell: f32, pitch: f32, nx: usize, ny: usize, i: 
 /// within `taper` of the region's x edges and of the spawn pad (0 on the pad).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn waves_height(rect: &Rect, a: f32, l: f32, px: f32, py: f32, taper: f32, pad: Option<&Rect>, x: f32, y: f32) -> f32 {
+    waves_height_and_slope(rect, a, l, px, py, taper, pad, x, y).0
+}
+
+/// The waves' height and its gradient (dh/dx, dh/dy) at (x, y): the one formula of the
+/// wave surface, which the heightfield samples and the feet's analytic contact
+/// ([`crate::wave_contact`]) follows. The height is computed by the same operations in
+/// the same order whether or not the slope is wanted, so both agree bit for bit.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn waves_height_and_slope(
+    rect: &Rect,
+    a: f32,
+    l: f32,
+    px: f32,
+    py: f32,
+    taper: f32,
+    pad: Option<&Rect>,
+    x: f32,
+    y: f32,
+) -> (f32, f32, f32) {
     let k = std::f32::consts::TAU / l;
-    let raw = 0.5 * a * ((k * x + px).sin() + (k * y + py).sin());
-    // smoothstep keeps the slope continuous where the fade begins and ends
-    let fade = |d: f32| {
+    let (sx, cx) = (k * x + px).sin_cos();
+    let (sy, cy) = (k * y + py).sin_cos();
+    let raw = 0.5 * a * (sx + sy);
+    let (raw_x, raw_y) = (0.5 * a * k * cx, 0.5 * a * k * cy);
+    // smoothstep keeps the slope continuous where the fade begins and ends; (value, d/dd)
+    let fade = |d: f32| -> (f32, f32) {
         if taper <= 0.0 {
-            return if d > 0.0 { 1.0 } else { 0.0 };
+            return (if d > 0.0 { 1.0 } else { 0.0 }, 0.0);
         }
         let w = (d / taper).clamp(0.0, 1.0);
-        w * w * (3.0 - 2.0 * w)
+        let slope = if d > 0.0 && d < taper { 6.0 * w * (1.0 - w) / taper } else { 0.0 };
+        (w * w * (3.0 - 2.0 * w), slope)
     };
-    let edge = fade((x - rect.x0).min(rect.x1 - x));
+    // Distance to the nearer x edge, and its derivative along x.
+    let (to_edge, to_edge_x) = if x - rect.x0 <= rect.x1 - x { (x - rect.x0, 1.0) } else { (rect.x1 - x, -1.0) };
+    let (edge, edge_d) = fade(to_edge);
+    let edge_x = edge_d * to_edge_x;
     // Around the pad: 0 on it, 1 once `taper` away along x or y (a product of two
     // smoothsteps of the distance outside the pad along each axis: smooth everywhere).
-    let around_pad = pad.map_or(1.0, |p| {
-        let dx = (p.x0 - x).max(x - p.x1).max(0.0);
-        let dy = (p.y0 - y).max(y - p.y1).max(0.0);
-        1.0 - (1.0 - fade(dx)) * (1.0 - fade(dy))
+    let (around_pad, pad_x, pad_y) = pad.map_or((1.0, 0.0, 0.0), |p| {
+        let (dx, dx_x) = if p.x0 - x >= x - p.x1 { (p.x0 - x, -1.0) } else { (x - p.x1, 1.0) };
+        let (dy, dy_y) = if p.y0 - y >= y - p.y1 { (p.y0 - y, -1.0) } else { (y - p.y1, 1.0) };
+        let ((fx, fx_d), (fy, fy_d)) = (fade(dx.max(0.0)), fade(dy.max(0.0)));
+        let (gx, gy) = (if dx > 0.0 { fx_d * dx_x } else { 0.0 }, if dy > 0.0 { fy_d * dy_y } else { 0.0 });
+        (1.0 - (1.0 - fx) * (1.0 - fy), gx * (1.0 - fy), gy * (1.0 - fx))
     });
-    raw * edge * around_pad
+    let h = raw * edge * around_pad;
+    let h_x = raw_x * edge * around_pad + raw * edge_x * around_pad + raw * edge * pad_x;
+    let h_y = raw_y * edge * around_pad + raw * edge * pad_y;
+    (h, h_x, h_y)
 }
 
 /// The whole ground: regions (later ones win where they overlap, so a track can lay

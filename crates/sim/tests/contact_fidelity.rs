@@ -21,7 +21,7 @@ fn world_with_body(mu: f32, solver: &SolverSettings, shape: ColliderBuilder, mas
     solver.apply_to(&mut world);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     let terrain = Terrain::patch(&TerrainParams::Flat { friction: mu }, 20.0, &mut rng).unwrap();
-    build_ground(&mut world, &terrain);
+    build_ground(&mut world, &terrain, solver.analytic_wave_feet);
     let rb = world.insert_body(RigidBodyBuilder::dynamic().translation(Vector::new(0.0, 0.0, z)).can_sleep(false));
     world.insert_collider(
         shape.mass(mass).friction(1.0).friction_combine_rule(CoefficientCombineRule::Multiply).collision_groups(robot_groups()),

@@ -21,9 +21,13 @@ const TOLERANCE: f32 = 0.002;
 const EDGE_RADIUS: f32 = 0.01;
 const RAY_TOP: f32 = 5.0;
 
+/// The ground as the simulator builds it by default: on waves, the heightfield and the
+/// feet's analytic surface (`loco_sim::wave_contact`) both, so rays meet whichever is
+/// higher and both must be the terrain.
 fn ground_world(terrain: &Terrain) -> PhysicsWorld {
     let mut world = PhysicsWorld::new();
-    build_ground(&mut world, terrain);
+    SolverSettings::fast().apply_to(&mut world);
+    build_ground(&mut world, terrain, SolverSettings::fast().analytic_wave_feet);
     // One collision pass builds the broad phase that ray casts query.
     world.detect_collisions(&(), &());
     world
@@ -233,16 +237,54 @@ fn no_pit_of_a_stone_field_is_wider_than_its_gap() {
 
 /// Drop a ball of radius `r` at (x, y) onto `terrain`; its resting height after 1.5 s.
 fn drop_ball(terrain: &Terrain, x: f32, y: f32, r: f32) -> f32 {
+    drop_ball_as(terrain, x, y, r, loco_sim::physics::robot_groups(), true).z
+}
+
+/// Drop a ball of radius `r` at (x, y) onto `terrain` as a link of the given collision
+/// groups (a foot or another link), with or without the feet's analytic wave contact;
+/// its centre after 1.5 s.
+fn drop_ball_as(terrain: &Terrain, x: f32, y: f32, r: f32, groups: InteractionGroups, analytic_wave_feet: bool) -> Vector {
     let mut world = PhysicsWorld::new();
     world.gravity = Vector::new(0.0, 0.0, -loco_sim::spec::GRAVITY);
     SolverSettings::fast().apply_to(&mut world);
-    build_ground(&mut world, terrain);
+    build_ground(&mut world, terrain, analytic_wave_feet);
     let body = world.insert_body(RigidBodyBuilder::dynamic().translation(Vector::new(x, y, 0.3)));
-    world.insert_collider(ColliderBuilder::ball(r).collision_groups(loco_sim::physics::robot_groups()).friction(1.0), Some(body));
+    world.insert_collider(ColliderBuilder::ball(r).collision_groups(groups).friction(1.0), Some(body));
     for _ in 0..(1.5 / loco_sim::spec::PHYSICS_DT) as usize {
         world.step();
     }
-    world.bodies[body].translation().z
+    world.bodies[body].translation()
+}
+
+/// A foot on waves meets the analytic surface (one contact at its closest point), any
+/// other link the heightfield, and with the analytic contact off the foot meets the
+/// heightfield too: in every case the ball comes to rest (it may roll down a slope first)
+/// touching the true surface, its centre one radius from it.
+#[test]
+fn a_ball_dropped_onto_waves_rests_one_radius_from_the_true_surface() {
+    use loco_sim::physics::{foot_groups, robot_groups};
+    use loco_sim::wave_contact::WaveSurface;
+    let params = TerrainParams::Waves { friction: 1.0, amplitude: 0.15, wavelength: 2.5 };
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let terrain = Terrain::patch(&params, PATCH_SIZE, &mut rng).unwrap();
+    let region = terrain.regions.iter().find(|r| r.class == TerrainClass::Waves).unwrap();
+    let Surface::Waves { amplitude, wavelength, phase_x, phase_y, taper, pad } = region.surface.clone() else { unreachable!() };
+    let surface = WaveSurface { rect: region.rect, amplitude, wavelength, phase_x, phase_y, taper, pad };
+    let r = 0.03;
+    for (what, groups, analytic, tolerance) in [
+        ("foot, analytic contact", foot_groups(), true, 0.001),
+        ("other link, heightfield", robot_groups(), true, TOLERANCE),
+        ("foot, analytic contact off", foot_groups(), false, TOLERANCE),
+    ] {
+        for (x, y) in [(2.0, 1.5), (-2.1, 1.4), (1.2, -1.9)] {
+            let c = drop_ball_as(&terrain, x, y, r, groups, analytic);
+            let (_, _, dist) = surface.closest_point(c);
+            assert!(
+                (dist - r).abs() < tolerance,
+                "{what}: ball dropped at ({x}, {y}) rests at {c:?}, {dist:.4} m from the surface (radius {r})"
+            );
+        }
+    }
 }
 
 #[test]

@@ -52,6 +52,10 @@ struct Args {
     /// rapier does (explicit in the fast settings, as in MuJoCo)
     #[arg(long)]
     implicit_coriolis: bool,
+    /// Feet meet waves on the heightfield's triangles, as every link does, instead of at
+    /// one analytic contact (the fast settings' `analytic_wave_feet`)
+    #[arg(long)]
+    heightfield_feet: bool,
     /// Robot URDF (default: assets/anymal_d/anymal_d.urdf).
     #[arg(long)]
     urdf: Option<std::path::PathBuf>,
@@ -82,6 +86,9 @@ fn run(args: Args) -> Result<(), Box<dyn std::error::Error>> {
     }
     if args.implicit_coriolis {
         solver.implicit_coriolis = true;
+    }
+    if args.heightfield_feet {
+        solver.analytic_wave_feet = false;
     }
     if args.ccd {
         solver.ccd = true;
