@@ -198,3 +198,34 @@ pub fn replay_episode(
     }
     Ok(Episode { trial, switches })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn upright_at(x: f32, y: f32) -> RobotState {
+        RobotState { base_pos: [x, y, 0.55], base_quat: [0.0, 0.0, 0.0, 1.0], ..RobotState::default() }
+    }
+
+    /// The in-process rule of a trial's end, the same as from a bag (crates/eval/tests/bag.rs):
+    /// upright on the course goes on, past the side edge is a failure that says so, the
+    /// finish ends it as it was.
+    #[test]
+    fn a_trial_ends_when_the_base_leaves_the_course_sideways() {
+        let track = Track::multi_terrain().unwrap();
+        let half = 0.5 * track.width;
+        let mut trial = Trial { vx_cmd: 1.0, end_x: track.end_x() as f64, ..Trial::default() };
+        assert!(!record(&mut trial, &track, &upright_at(10.0, half - 0.01), 0.02));
+        assert!(trial.fell_at.is_none() && !trial.left_course);
+        assert!(record(&mut trial, &track, &upright_at(10.1, -(half + 0.01)), 0.04));
+        assert_eq!((trial.fell_at, trial.left_course), (Some(0.04), true));
+        let m = crate::metrics::trial_metrics(&trial, 0.02);
+        assert!(!m.success && m.left_course && m.fail_distance_m.is_some());
+        // A fall is a fall, not leaving the course.
+        let mut fallen = Trial { vx_cmd: 1.0, end_x: track.end_x() as f64, ..Trial::default() };
+        let mut s = upright_at(10.0, 0.0);
+        s.base_pos[2] = 0.1;
+        assert!(record(&mut fallen, &track, &s, 0.02));
+        assert!(fallen.fell_at.is_some() && !fallen.left_course);
+    }
+}
