@@ -41,6 +41,9 @@ pub struct Header {
     #[serde(default)]
     pub difficulty_levels: Option<Vec<u8>>,
     pub normalizer: Normalizer,
+    /// The privileged rows' normaliser of an asymmetric critic (`[ppo] privileged_critic`).
+    #[serde(default)]
+    pub privileged_normalizer: Option<Normalizer>,
     pub actor_dims: Vec<usize>,
     pub critic_dims: Vec<usize>,
     pub adam_steps: [u64; 3],
@@ -143,6 +146,16 @@ impl Checkpoint {
             adams.push(take(name, len)?);
         }
         let obs_sample = take("obs_sample", usize::MAX)?;
+        let privileged = header.config.ppo.privileged_critic;
+        let want = crate::trainer::critic_dim(&header.config.ppo);
+        if header.critic_dims.first() != Some(&want) || privileged != header.privileged_normalizer.is_some() {
+            return Err(bad(format!(
+                "the critic has {:?} inputs and {} privileged normaliser, where `privileged_critic = {privileged}` needs {want} and {}",
+                header.critic_dims.first(),
+                if header.privileged_normalizer.is_some() { "a" } else { "no" },
+                if privileged { "one" } else { "none" }
+            )));
+        }
         if let Some(i) = actor.iter().chain(&critic).chain(&log_std).position(|v| !v.is_finite()) {
             return Err(bad(format!("network parameter {i} is not finite")));
         }

@@ -6,6 +6,7 @@
 //! - [`curriculum`]: the paper's grid velocity curriculum (Algorithm 1).
 //! - [`difficulty`]: the terrain difficulty curriculum (levels per env; recipes opt in).
 //! - [`task`]: N robots on randomised terrain: commands, observations, rewards, resets.
+//! - [`privileged`]: what the critic may know and the robot cannot sense (asymmetric critic).
 //! - [`trainer`]: the loop (collect, update, log), [`checkpoint`], [`normalizer`].
 //! - [`onnx`], [`export`]: ONNX export checked through ONNX Runtime.
 //! - [`play`]: run an exported policy in-process and measure tracking and gait.
@@ -22,6 +23,7 @@ pub mod onnx;
 pub mod play;
 pub mod plot;
 pub mod ppo;
+pub mod privileged;
 pub mod recipe;
 pub mod rewards;
 pub mod task;

@@ -43,6 +43,12 @@ pub struct PpoConfig {
     /// was not drawn from the policy): stepping_stones_v4 diverged without it.
     #[serde(default)]
     pub dual_clip: f64,
+    /// Asymmetric actor-critic: the critic also sees the privileged row of every env
+    /// (`crate::privileged`: ground friction, class, heights around the feet, contacts;
+    /// normalised by its own running statistics). The actor, the only part exported, keeps
+    /// the paper's 509 inputs. Not in the paper.
+    #[serde(default)]
+    pub privileged_critic: bool,
 }
 
 impl Default for PpoConfig {
@@ -64,6 +70,7 @@ impl Default for PpoConfig {
             lr_max: 1e-2,
             mirror_augmentation: false,
             dual_clip: 0.0,
+            privileged_critic: false,
         }
     }
 }
@@ -77,16 +84,39 @@ pub struct ActorCritic<T: Real> {
 }
 
 impl<T: Real> ActorCritic<T> {
+    /// Actor and critic on the same `obs_dim` inputs.
     pub fn new(obs_dim: usize, act_dim: usize, hidden: &[usize], init_std: f64, rng: &mut impl Rng) -> Self {
-        let dims = |out: usize| [&[obs_dim][..], hidden, &[out]].concat();
+        Self::asymmetric(obs_dim, obs_dim, act_dim, hidden, init_std, rng)
+    }
+    /// The critic on `critic_dim` inputs (the actor's `obs_dim`, then privileged ones).
+    pub fn asymmetric(obs_dim: usize, critic_dim: usize, act_dim: usize, hidden: &[usize], init_std: f64, rng: &mut impl Rng) -> Self {
+        let dims = |input: usize, out: usize| [&[input][..], hidden, &[out]].concat();
         Self {
-            actor: Mlp::new(&dims(act_dim), 0.01, rng),
-            critic: Mlp::new(&dims(1), 1.0, rng),
+            actor: Mlp::new(&dims(obs_dim, act_dim), 0.01, rng),
+            critic: Mlp::new(&dims(critic_dim, 1), 1.0, rng),
             log_std: vec![T::from_f64(init_std.ln()); act_dim],
         }
     }
     pub fn obs_dim(&self) -> usize {
         self.actor.dims[0]
+    }
+    pub fn critic_dim(&self) -> usize {
+        self.critic.dims[0]
+    }
+    /// The critic given `extra` more inputs after its present ones, with zero weights on
+    /// them: it computes the same values until training moves those weights (a base run's
+    /// critic carried into an asymmetric one).
+    pub fn with_wider_critic(mut self, extra: usize) -> Self {
+        let (din, dout) = (self.critic.dims[0], self.critic.dims[1]);
+        let mut params = Vec::with_capacity(self.critic.params.len() + extra * dout);
+        for o in 0..dout {
+            params.extend_from_slice(&self.critic.params[o * din..(o + 1) * din]);
+            params.extend(std::iter::repeat_n(T::zero(), extra));
+        }
+        params.extend_from_slice(&self.critic.params[din * dout..]);
+        self.critic.dims[0] = din + extra;
+        self.critic.params = params;
+        self
     }
     pub fn act_dim(&self) -> usize {
         self.log_std.len()
@@ -125,6 +155,8 @@ impl<T: Real> Grads<T> {
 /// One minibatch as the loss sees it (row-major, `n` rows).
 pub struct Batch<'a, T> {
     pub obs: &'a [T],
+    /// The critic's inputs: `obs` itself, or `obs` then the privileged row.
+    pub critic_obs: &'a [T],
     pub actions: &'a [T],
     pub old_log_prob: &'a [T],
     pub old_values: &'a [T],
@@ -226,7 +258,7 @@ pub fn ppo_loss<T: Real>(ac: &ActorCritic<T>, b: &Batch<T>, cfg: &PpoConfig) -> 
             (surr / n as f64, kl / n as f64, clipped as f64 / n as f64, entropy, g_actor, d_ls)
         },
         || {
-            let (v, cache) = ac.critic.forward(b.obs, n);
+            let (v, cache) = ac.critic.forward(b.critic_obs, n);
             let mut d_v = vec![T::zero(); n];
             let mut vloss = 0.0;
             let cv = T::from_f64(cfg.value_coef);
@@ -298,6 +330,10 @@ pub struct Rollout {
     pub obs_dim: usize,
     pub act_dim: usize,
     pub obs: Vec<f32>,
+    /// The critic's inputs per row, [rows, critic_dim], for an asymmetric critic (empty:
+    /// the critic sees `obs`).
+    pub critic_obs: Vec<f32>,
+    pub critic_dim: usize,
     pub actions: Vec<f32>,
     pub log_prob: Vec<f32>,
     pub values: Vec<f32>,
@@ -309,10 +345,23 @@ pub struct Rollout {
 
 impl Rollout {
     pub fn new(envs: usize, obs_dim: usize, act_dim: usize) -> Self {
-        Self { envs, obs_dim, act_dim, ..Default::default() }
+        Self { envs, obs_dim, act_dim, critic_dim: obs_dim, ..Default::default() }
+    }
+    /// Storage for an asymmetric critic on `critic_dim` inputs.
+    pub fn asymmetric(envs: usize, obs_dim: usize, critic_dim: usize, act_dim: usize) -> Self {
+        Self { envs, obs_dim, act_dim, critic_dim, ..Default::default() }
+    }
+    /// The critic's inputs of every row.
+    pub fn critic_inputs(&self) -> &[f32] {
+        if self.critic_obs.is_empty() {
+            &self.obs
+        } else {
+            &self.critic_obs
+        }
     }
     pub fn clear(&mut self) {
         self.obs.clear();
+        self.critic_obs.clear();
         self.actions.clear();
         self.log_prob.clear();
         self.values.clear();
@@ -370,9 +419,18 @@ impl NormalizedMirror {
     }
 }
 
+/// The mirrors an update needs: of the policy inputs, and of the critic's when it has
+/// privileged ones (None: the critic sees the policy inputs).
+pub struct Mirrors<'a> {
+    pub obs: &'a NormalizedMirror,
+    pub critic: Option<&'a NormalizedMirror>,
+}
+
 /// [`Ppo::mirror_rollout`]: the mirrored rows, laid out like [`Rollout`].
 struct MirroredRollout {
     obs: Vec<f32>,
+    /// Empty when the critic sees `obs`.
+    critic_obs: Vec<f32>,
     actions: Vec<f32>,
     mean: Vec<f32>,
     values: Vec<f32>,
@@ -409,8 +467,10 @@ pub struct UpdateStats {
 }
 
 impl Ppo {
-    pub fn new(cfg: PpoConfig, obs_dim: usize, act_dim: usize, rng: &mut impl Rng) -> Self {
-        let ac = ActorCritic::new(obs_dim, act_dim, &cfg.hidden, cfg.init_std, rng);
+    /// A fresh actor-critic; the critic on `critic_dim` inputs (= `obs_dim` unless it
+    /// has privileged ones).
+    pub fn new(cfg: PpoConfig, obs_dim: usize, critic_dim: usize, act_dim: usize, rng: &mut impl Rng) -> Self {
+        let ac = ActorCritic::asymmetric(obs_dim, critic_dim, act_dim, &cfg.hidden, cfg.init_std, rng);
         Self {
             adam_actor: Adam::new(ac.actor.params.len()),
             adam_critic: Adam::new(ac.critic.params.len()),
@@ -421,23 +481,14 @@ impl Ppo {
         }
     }
 
-    /// Sample actions for `n` normalised observations; also the values, means and
+    /// Sample actions for `n` normalised observations; also the values (of
+    /// `critic_obs`, the critic's inputs, when they are not the observations), means and
     /// log-probs the update needs. Rows are split across cores.
-    pub fn act(&self, obs: &[f32], n: usize, rng: &mut impl Rng) -> Acted {
-        let (od, na) = (self.ac.obs_dim(), self.ac.act_dim());
-        let chunks: Vec<(Vec<f32>, Vec<f32>)> = obs
-            .par_chunks(ACT_CHUNK * od)
-            .map(|x| {
-                let rows = x.len() / od;
-                (self.ac.actor.predict(x, rows), self.ac.critic.predict(x, rows))
-            })
-            .collect();
-        let mut mean = Vec::with_capacity(n * na);
-        let mut values = Vec::with_capacity(n);
-        for (m, v) in chunks {
-            mean.extend(m);
-            values.extend(v);
-        }
+    pub fn act(&self, obs: &[f32], critic_obs: Option<&[f32]>, n: usize, rng: &mut impl Rng) -> Acted {
+        let na = self.ac.act_dim();
+        let mean = self.act_mean(obs);
+        let values = self.values(critic_obs.unwrap_or(obs));
+        debug_assert_eq!((mean.len(), values.len()), (n * na, n));
         let std: Vec<f32> = self.ac.log_std.iter().map(|l| l.exp()).collect();
         let mut actions = mean.clone();
         for (i, a) in actions.iter_mut().enumerate() {
@@ -454,9 +505,10 @@ impl Ppo {
         obs.par_chunks(ACT_CHUNK * od).flat_map_iter(|x| self.ac.actor.predict(x, x.len() / od)).collect()
     }
 
-    pub fn values(&self, obs: &[f32]) -> Vec<f32> {
-        let od = self.ac.obs_dim();
-        obs.par_chunks(ACT_CHUNK * od).flat_map_iter(|x| self.ac.critic.predict(x, x.len() / od)).collect()
+    /// Values of rows of the critic's inputs.
+    pub fn values(&self, critic_obs: &[f32]) -> Vec<f32> {
+        let cd = self.ac.critic_dim();
+        critic_obs.par_chunks(ACT_CHUNK * cd).flat_map_iter(|x| self.ac.critic.predict(x, x.len() / cd)).collect()
     }
 
     /// The mirror image of every rollout row and what the rollout's policy (the current
@@ -466,16 +518,25 @@ impl Ppo {
     /// probability pi_old(M a | M o) (rsl_rl reuses pi_old(a | o), which equals it only for
     /// a policy that is already symmetric: fine-tuned from an asymmetric one, most mirrored
     /// rows would start far outside the clip range and teach nothing).
-    fn mirror_rollout(&self, ro: &Rollout, m: &NormalizedMirror) -> MirroredRollout {
+    fn mirror_rollout(&self, ro: &Rollout, m: &Mirrors) -> MirroredRollout {
         let (od, na, n) = (ro.obs_dim, ro.act_dim, ro.len());
         let (mut obs, mut actions) = (Vec::with_capacity(ro.obs.len()), Vec::with_capacity(ro.actions.len()));
         for i in 0..n {
-            m.extend_obs(&ro.obs[i * od..(i + 1) * od], &mut obs);
-            m.extend_action(&ro.actions[i * na..(i + 1) * na], &mut actions);
+            m.obs.extend_obs(&ro.obs[i * od..(i + 1) * od], &mut obs);
+            m.obs.extend_action(&ro.actions[i * na..(i + 1) * na], &mut actions);
         }
-        let (mean, values) = (self.act_mean(&obs), self.values(&obs));
+        let mut critic_obs = Vec::new();
+        if let (Some(mc), false) = (m.critic, ro.critic_obs.is_empty()) {
+            let cd = ro.critic_dim;
+            critic_obs.reserve(ro.critic_obs.len());
+            for i in 0..n {
+                mc.extend_obs(&ro.critic_obs[i * cd..(i + 1) * cd], &mut critic_obs);
+            }
+        }
+        let mean = self.act_mean(&obs);
+        let values = self.values(if critic_obs.is_empty() { &obs } else { &critic_obs });
         let log_prob = (0..n).map(|i| log_prob(&actions[i * na..(i + 1) * na], &mean[i * na..(i + 1) * na], &self.ac.log_std)).collect();
-        MirroredRollout { obs, actions, mean, values, log_prob }
+        MirroredRollout { obs, critic_obs, actions, mean, values, log_prob }
     }
 
     /// The update: GAE, batch-normalised advantages, `epochs` x `minibatches`
@@ -483,8 +544,10 @@ impl Ppo {
     /// KL > 2 target -> lr / 1.5, KL < target / 2 -> lr * 1.5, within bounds),
     /// global gradient-norm clipping, Adam. With `mirror` (and `cfg.mirror_augmentation`)
     /// every minibatch is followed by its mirror image in the same gradient step.
-    pub fn update(&mut self, ro: &Rollout, last_values: &[f32], mirror: Option<&NormalizedMirror>, rng: &mut impl Rng) -> UpdateStats {
+    pub fn update(&mut self, ro: &Rollout, last_values: &[f32], mirror: Option<&Mirrors>, rng: &mut impl Rng) -> UpdateStats {
         let (od, na, n) = (ro.obs_dim, ro.act_dim, ro.len());
+        let (asymmetric, cd) = (!ro.critic_obs.is_empty(), ro.critic_dim);
+        assert!(!asymmetric || mirror.is_none_or(|m| m.critic.is_some()), "an asymmetric critic's rows need the critic's mirror");
         let (mut adv, returns) =
             compute_gae(&ro.rewards, &ro.dones, &ro.values, last_values, ro.envs, self.cfg.gamma as f32, self.cfg.lambda as f32);
         let mean_adv = adv.iter().map(|&a| a as f64).sum::<f64>() / n as f64;
@@ -499,6 +562,7 @@ impl Ppo {
         // Gather buffers reused across minibatches.
         let (mut g_obs, mut g_act, mut g_lp, mut g_val, mut g_adv, mut g_ret, mut g_mu, mut g_std) =
             (vec![], vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
+        let mut g_cobs: Vec<f32> = vec![];
         for _ in 0..self.cfg.epochs {
             let mut perm: Vec<usize> = (0..n).collect();
             for i in (1..n).rev() {
@@ -506,6 +570,7 @@ impl Ppo {
             }
             for chunk in perm.chunks(mb).take(self.cfg.minibatches) {
                 g_obs.clear();
+                g_cobs.clear();
                 g_act.clear();
                 g_lp.clear();
                 g_val.clear();
@@ -515,6 +580,9 @@ impl Ppo {
                 g_std.clear();
                 for &i in chunk {
                     g_obs.extend_from_slice(&ro.obs[i * od..(i + 1) * od]);
+                    if asymmetric {
+                        g_cobs.extend_from_slice(&ro.critic_obs[i * cd..(i + 1) * cd]);
+                    }
                     g_act.extend_from_slice(&ro.actions[i * na..(i + 1) * na]);
                     g_mu.extend_from_slice(&ro.mean[i * na..(i + 1) * na]);
                     g_std.extend_from_slice(&ro.std[i * na..(i + 1) * na]);
@@ -526,6 +594,9 @@ impl Ppo {
                 if let Some(mi) = &mirrored {
                     for &i in chunk {
                         g_obs.extend_from_slice(&mi.obs[i * od..(i + 1) * od]);
+                        if asymmetric {
+                            g_cobs.extend_from_slice(&mi.critic_obs[i * cd..(i + 1) * cd]);
+                        }
                         g_act.extend_from_slice(&mi.actions[i * na..(i + 1) * na]);
                         g_mu.extend_from_slice(&mi.mean[i * na..(i + 1) * na]);
                         g_std.extend_from_slice(&ro.std[i * na..(i + 1) * na]);
@@ -537,6 +608,7 @@ impl Ppo {
                 }
                 let batch = Batch {
                     obs: &g_obs,
+                    critic_obs: if asymmetric { &g_cobs } else { &g_obs },
                     actions: &g_act,
                     old_log_prob: &g_lp,
                     old_values: &g_val,

@@ -274,6 +274,13 @@ impl LocomotionTask {
         }
     }
 
+    /// Write the [N, PRIVILEGED_DIM] privileged rows (`crate::privileged`), raw.
+    pub fn privileged(&self, out: &mut Vec<f32>) {
+        use crate::privileged::{privileged_row, PRIVILEGED_DIM};
+        out.resize(self.slots.len() * PRIVILEGED_DIM, 0.0);
+        out.par_chunks_mut(PRIVILEGED_DIM).enumerate().for_each(|(i, o)| privileged_row(self.venv.env(i), o));
+    }
+
     /// Write the [N, 509] raw policy inputs.
     pub fn observations(&self, out: &mut Vec<f32>) {
         out.resize(self.slots.len() * OBS_DIM, 0.0);

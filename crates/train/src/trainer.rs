@@ -16,7 +16,8 @@ use serde::{Deserialize, Serialize};
 use crate::checkpoint::{Checkpoint, Header};
 use crate::curriculum::GridCurriculum;
 use crate::normalizer::Normalizer;
-use crate::ppo::{NormalizedMirror, Ppo, PpoConfig, Rollout, UpdateStats};
+use crate::ppo::{Mirrors, NormalizedMirror, Ppo, PpoConfig, Rollout, UpdateStats};
+use crate::privileged::{critic_input_mirror, PRIVILEGED_DIM};
 use crate::task::{EpisodeEnd, LocomotionTask, TaskConfig};
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -90,6 +91,8 @@ pub struct Trainer {
     pub task: LocomotionTask,
     pub ppo: Ppo,
     pub normalizer: Normalizer,
+    /// The privileged rows' normaliser (an asymmetric critic only).
+    pub privileged_normalizer: Option<Normalizer>,
     pub iteration: u64,
     pub samples: u64,
     pub wall_clock_s: f64,
@@ -107,9 +110,10 @@ pub struct Trainer {
 impl Trainer {
     pub fn new(model: Arc<RobotModel>, cfg: TrainConfig) -> loco_sim::SimResult<Self> {
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-        let ppo = Ppo::new(cfg.ppo.clone(), OBS_DIM, NUM_JOINTS, &mut rng);
+        let ppo = Ppo::new(cfg.ppo.clone(), OBS_DIM, critic_dim(&cfg.ppo), NUM_JOINTS, &mut rng);
         let task = LocomotionTask::new(model, cfg.task.clone(), GridCurriculum::paper(), None, cfg.seed)?;
-        Ok(Self::assemble(cfg, task, ppo, Normalizer::new(OBS_DIM), 0, 0, 0.0, vec![], rng))
+        let privileged = cfg.ppo.privileged_critic.then(|| Normalizer::new(PRIVILEGED_DIM));
+        Ok(Self::assemble(cfg, task, ppo, Normalizer::new(OBS_DIM), privileged, 0, 0, 0.0, vec![], rng))
     }
 
     /// Continue from a checkpoint: same network, optimiser state, learning rate,
@@ -122,7 +126,18 @@ impl Trainer {
         let seed = cfg.seed ^ h.iteration.wrapping_mul(0x2545_f491_4f6c_dd1d);
         let task = LocomotionTask::new(model, cfg.task.clone(), h.curriculum.clone(), h.difficulty_levels.as_deref(), seed)?;
         let rng = ChaCha8Rng::seed_from_u64(seed);
-        Ok(Self::assemble(cfg, task, ck.ppo, h.normalizer, h.iteration, h.samples, h.wall_clock_s, ck.obs_sample, rng))
+        Ok(Self::assemble(
+            cfg,
+            task,
+            ck.ppo,
+            h.normalizer,
+            h.privileged_normalizer,
+            h.iteration,
+            h.samples,
+            h.wall_clock_s,
+            ck.obs_sample,
+            rng,
+        ))
     }
 
     /// Start a new run (new terrain, fresh curriculum and optimiser moments) from the
@@ -139,9 +154,21 @@ impl Trainer {
             wall_clock_s: b.wall_clock_s + b.config.init_from.as_ref().map_or(0.0, |r| r.wall_clock_s),
         });
         let mut t = Self::new(model, cfg)?;
-        t.ppo.ac = base.ppo.ac.clone();
+        let (want, has) = (t.ppo.ac.critic_dim(), base.ppo.ac.critic_dim());
+        t.ppo.ac = if want == has {
+            base.ppo.ac.clone()
+        } else if want == has + PRIVILEGED_DIM {
+            // A base without privileged inputs: its critic, given zero weights on them.
+            base.ppo.ac.clone().with_wider_critic(PRIVILEGED_DIM)
+        } else {
+            // A privileged base fine-tuned without: the base's actor, a fresh critic.
+            crate::ppo::ActorCritic { critic: t.ppo.ac.critic.clone(), ..base.ppo.ac.clone() }
+        };
         t.ppo.learning_rate = base.ppo.learning_rate;
         t.normalizer = b.normalizer.clone();
+        if t.privileged_normalizer.is_some() && b.privileged_normalizer.is_some() {
+            t.privileged_normalizer = b.privileged_normalizer.clone();
+        }
         Ok(t)
     }
 
@@ -151,6 +178,7 @@ impl Trainer {
         task: LocomotionTask,
         ppo: Ppo,
         normalizer: Normalizer,
+        privileged_normalizer: Option<Normalizer>,
         iteration: u64,
         samples: u64,
         wall_clock_s: f64,
@@ -161,11 +189,12 @@ impl Trainer {
         Self {
             term_names: cfg.task.rewards.names(),
             last_terms: vec![],
-            rollout: Rollout::new(n, OBS_DIM, NUM_JOINTS),
+            rollout: Rollout::asymmetric(n, OBS_DIM, critic_dim(&cfg.ppo), NUM_JOINTS),
             cfg,
             task,
             ppo,
             normalizer,
+            privileged_normalizer,
             iteration,
             samples,
             wall_clock_s,
@@ -187,6 +216,7 @@ impl Trainer {
                 curriculum: self.task.curriculum.clone(),
                 difficulty_levels: self.task.cfg.difficulty.enabled().then(|| self.task.difficulty.levels.clone()),
                 normalizer: self.normalizer.clone(),
+                privileged_normalizer: self.privileged_normalizer.clone(),
                 actor_dims: vec![],
                 critic_dims: vec![],
                 adam_steps: [0; 3],
@@ -198,8 +228,10 @@ impl Trainer {
         }
     }
 
-    /// Normalised observations of the current step (updating the normaliser).
-    fn observe(&mut self, update_normalizer: bool) -> Vec<f32> {
+    /// Normalised observations of the current step (updating the normalisers), and for an
+    /// asymmetric critic its normalised inputs: each row's observation, then its
+    /// privileged row.
+    fn observe(&mut self, update_normalizer: bool) -> (Vec<f32>, Option<Vec<f32>>) {
         self.task.observations(&mut self.obs_raw);
         let n = self.task.len();
         if update_normalizer {
@@ -207,7 +239,21 @@ impl Trainer {
         }
         let mut obs = self.obs_raw.clone();
         self.normalizer.apply(&mut obs);
-        obs
+        let critic = self.privileged_normalizer.as_mut().map(|pn| {
+            let mut p = Vec::new();
+            self.task.privileged(&mut p);
+            if update_normalizer {
+                pn.update(&p, n);
+            }
+            pn.apply(&mut p);
+            let mut c = Vec::with_capacity(n * (OBS_DIM + PRIVILEGED_DIM));
+            for i in 0..n {
+                c.extend_from_slice(&obs[i * OBS_DIM..(i + 1) * OBS_DIM]);
+                c.extend_from_slice(&p[i * PRIVILEGED_DIM..(i + 1) * PRIVILEGED_DIM]);
+            }
+            c
+        });
+        (obs, critic)
     }
 
     /// Collect one rollout. Returns the wall time spent.
@@ -217,12 +263,15 @@ impl Trainer {
         self.rollout.clear();
         let std: Vec<f32> = self.ppo.ac.log_std.iter().map(|l| l.exp()).collect();
         for step in 0..self.cfg.steps_per_env {
-            let obs = self.observe(true);
+            let (obs, critic_obs) = self.observe(true);
             if step + 1 == self.cfg.steps_per_env {
                 let rows = OBS_SAMPLE_ROWS.min(n);
                 self.obs_sample = self.obs_raw[..rows * OBS_DIM].to_vec();
             }
-            let acted = self.ppo.act(&obs, n, &mut self.rng);
+            let acted = self.ppo.act(&obs, critic_obs.as_deref(), n, &mut self.rng);
+            if let Some(c) = &critic_obs {
+                self.rollout.critic_obs.extend_from_slice(c);
+            }
             let res = self.task.step(&acted.actions)?;
             let gamma = self.cfg.ppo.gamma as f32;
             for i in 0..n {
@@ -251,16 +300,27 @@ impl Trainer {
     /// One PPO update on the collected rollout. Returns stats and wall time.
     pub fn update(&mut self) -> (UpdateStats, f64) {
         let t0 = Instant::now();
-        let obs = self.observe(false);
-        let last_values = self.ppo.values(&obs);
-        let mirror = self.ppo.cfg.mirror_augmentation.then(|| {
-            // The rollout's rows were normalised as the normaliser stood at each step; it
-            // moves little within one rollout, so today's map mirrors them all.
+        let (obs, critic_obs) = self.observe(false);
+        let last_values = self.ppo.values(critic_obs.as_deref().unwrap_or(&obs));
+        let (obs_mirror, critic_mirror) = if self.ppo.cfg.mirror_augmentation {
+            // The rollout's rows were normalised as the normalisers stood at each step; they
+            // move little within one rollout, so today's maps mirror them all.
+            let act = loco_policy::symmetry::action_mirror();
             let (offset, divisor) = self.normalizer.affine();
-            let (obs, act) = (loco_policy::symmetry::observation_mirror(), loco_policy::symmetry::action_mirror());
-            NormalizedMirror::new((&obs.source, &obs.sign), (&act.source, &act.sign), &offset, &divisor)
-        });
-        let stats = self.ppo.update(&self.rollout, &last_values, mirror.as_ref(), &mut self.rng);
+            let om = loco_policy::symmetry::observation_mirror();
+            let obs_mirror = NormalizedMirror::new((&om.source, &om.sign), (&act.source, &act.sign), &offset, &divisor);
+            let critic_mirror = self.privileged_normalizer.as_ref().map(|pn| {
+                let (po, pd) = pn.affine();
+                let cm = critic_input_mirror();
+                let (offset, divisor) = ([offset.clone(), po].concat(), [divisor.clone(), pd].concat());
+                NormalizedMirror::new((&cm.source, &cm.sign), (&act.source, &act.sign), &offset, &divisor)
+            });
+            (Some(obs_mirror), critic_mirror)
+        } else {
+            (None, None)
+        };
+        let mirrors = obs_mirror.as_ref().map(|obs| Mirrors { obs, critic: critic_mirror.as_ref() });
+        let stats = self.ppo.update(&self.rollout, &last_values, mirrors.as_ref(), &mut self.rng);
         (stats, t0.elapsed().as_secs_f64())
     }
 
@@ -306,6 +366,11 @@ impl Trainer {
             full_difficulty_share: self.task.difficulty.share_at_top(&self.task.patch_classes()),
         })
     }
+}
+
+/// The critic's input width: the policy inputs, and the privileged row if it has one.
+pub fn critic_dim(ppo: &PpoConfig) -> usize {
+    OBS_DIM + if ppo.privileged_critic { PRIVILEGED_DIM } else { 0 }
 }
 
 /// Per-term mean episode sums of the finished episodes.

@@ -9,6 +9,8 @@ use rand_chacha::ChaCha8Rng;
 
 struct Data {
     obs: Vec<f64>,
+    /// The critic's inputs: `obs`, or `obs` then extra (privileged) columns.
+    critic_obs: Vec<f64>,
     actions: Vec<f64>,
     old_lp: Vec<f64>,
     old_v: Vec<f64>,
@@ -22,8 +24,14 @@ struct Data {
 fn data(ac: &ActorCritic<f64>, n: usize, rng: &mut ChaCha8Rng) -> Data {
     let (od, na) = (ac.obs_dim(), ac.act_dim());
     let obs: Vec<f64> = (0..n * od).map(|_| rng.random_range(-2.0..2.0)).collect();
+    let extra = ac.critic_dim() - od;
+    let mut critic_obs = Vec::with_capacity(n * ac.critic_dim());
+    for i in 0..n {
+        critic_obs.extend_from_slice(&obs[i * od..(i + 1) * od]);
+        critic_obs.extend((0..extra).map(|_| rng.random_range(-2.0..2.0)));
+    }
     let mu = ac.actor.predict(&obs, n);
-    let v = ac.critic.predict(&obs, n);
+    let v = ac.critic.predict(&critic_obs, n);
     let std: Vec<f64> = ac.log_std.iter().map(|l| l.exp()).collect();
     let actions: Vec<f64> = (0..n * na).map(|i| mu[i] + std[i % na] * rng.random_range(-1.5..1.5)).collect();
     // Old log-probs shifted per sample so ratios land inside and outside [0.8, 1.2].
@@ -36,7 +44,7 @@ fn data(ac: &ActorCritic<f64>, n: usize, rng: &mut ChaCha8Rng) -> Data {
     let ret: Vec<f64> = v.iter().map(|x| x + rng.random_range(-1.0..1.0)).collect();
     let old_mu = mu.iter().map(|m| m + rng.random_range(-0.1..0.1)).collect();
     let old_std = (0..n * na).map(|i| std[i % na] * 1.1).collect();
-    Data { obs, actions, old_lp, old_v, adv, ret, old_mu, old_std, n }
+    Data { obs, critic_obs, actions, old_lp, old_v, adv, ret, old_mu, old_std, n }
 }
 
 fn loss(ac: &ActorCritic<f64>, d: &Data, cfg: &PpoConfig) -> f64 {
@@ -46,6 +54,7 @@ fn loss(ac: &ActorCritic<f64>, d: &Data, cfg: &PpoConfig) -> f64 {
 fn batch(d: &Data) -> Batch<'_, f64> {
     Batch {
         obs: &d.obs,
+        critic_obs: &d.critic_obs,
         actions: &d.actions,
         old_log_prob: &d.old_lp,
         old_values: &d.old_v,
@@ -61,12 +70,38 @@ fn batch(d: &Data) -> Batch<'_, f64> {
 fn ppo_loss_gradient_matches_finite_differences() {
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let cfg = PpoConfig::default();
-    let mut ac: ActorCritic<f64> = ActorCritic::new(6, 3, &[8, 7, 5], 0.8, &mut rng);
+    let ac: ActorCritic<f64> = ActorCritic::new(6, 3, &[8, 7, 5], 0.8, &mut rng);
+    finite_difference_check(ac, &cfg, &mut rng);
+}
+
+/// The critic on the actor's 6 inputs and 4 privileged ones (`[ppo] privileged_critic`):
+/// each network differentiates through its own inputs.
+#[test]
+fn an_asymmetric_critics_gradient_matches_finite_differences() {
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let cfg = PpoConfig::default();
+    let ac: ActorCritic<f64> = ActorCritic::asymmetric(6, 10, 3, &[8, 7, 5], 0.8, &mut rng);
+    finite_difference_check(ac, &cfg, &mut rng);
+}
+
+/// A critic widened with zero weights on new inputs computes the values it did.
+#[test]
+fn a_widened_critic_keeps_its_values() {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let ac: ActorCritic<f64> = ActorCritic::new(6, 3, &[8, 7], 0.8, &mut rng);
+    let wide = ac.clone().with_wider_critic(4);
+    assert_eq!((wide.critic_dim(), wide.actor.params.len()), (10, ac.actor.params.len()));
+    let d = data(&wide, 20, &mut rng);
+    assert_eq!(ac.critic.predict(&d.obs, 20), wide.critic.predict(&d.critic_obs, 20));
+}
+
+fn finite_difference_check(mut ac: ActorCritic<f64>, cfg: &PpoConfig, rng: &mut ChaCha8Rng) {
+    let cfg = cfg.clone();
     // Larger output gain than training's init so the actor gradient is not tiny.
     for p in ac.actor.params.iter_mut() {
         *p *= 3.0;
     }
-    let d = data(&ac, 40, &mut rng);
+    let d = data(&ac, 40, rng);
     let (stats, g) = ppo_loss(&ac, &batch(&d), &cfg);
     assert!(stats.clip_fraction > 0.05 && stats.clip_fraction < 0.95, "clip fraction {}: both branches needed", stats.clip_fraction);
 
@@ -121,6 +156,7 @@ fn f32_gradient_agrees_with_f64() {
         (c(&d.obs), c(&d.actions), c(&d.old_lp), c(&d.old_v), c(&d.adv), c(&d.ret), c(&d.old_mu), c(&d.old_std));
     let b32 = Batch {
         obs: &obs,
+        critic_obs: &obs,
         actions: &act,
         old_log_prob: &lp,
         old_values: &ov,

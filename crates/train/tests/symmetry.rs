@@ -4,7 +4,7 @@
 use loco_policy::symmetry::{action_mirror, observation_mirror};
 use loco_policy::OBS_DIM;
 use loco_train::normalizer::Normalizer;
-use loco_train::ppo::{NormalizedMirror, Ppo, PpoConfig, Rollout};
+use loco_train::ppo::{Mirrors, NormalizedMirror, Ppo, PpoConfig, Rollout};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -50,7 +50,7 @@ fn rollout(ppo: &Ppo, rng: &mut ChaCha8Rng) -> Rollout {
     let mut ro = Rollout::new(envs, OBS_DIM, 12);
     for _ in 0..steps {
         let obs: Vec<f32> = (0..envs * OBS_DIM).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let acted = ppo.act(&obs, envs, rng);
+        let acted = ppo.act(&obs, None, envs, rng);
         ro.obs.extend_from_slice(&obs);
         ro.actions.extend_from_slice(&acted.actions);
         ro.log_prob.extend_from_slice(&acted.log_prob);
@@ -69,11 +69,12 @@ fn rollout(ppo: &Ppo, rng: &mut ChaCha8Rng) -> Rollout {
 fn an_update_with_mirror_augmentation_trains_on_both_images() {
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let cfg = PpoConfig { hidden: vec![32, 32], epochs: 1, minibatches: 1, desired_kl: 0.0, ..PpoConfig::default() };
-    let ppo0 = Ppo::new(cfg.clone(), OBS_DIM, 12, &mut rng);
+    let ppo0 = Ppo::new(cfg.clone(), OBS_DIM, OBS_DIM, 12, &mut rng);
     let ro = rollout(&ppo0, &mut rng);
     let last = vec![0.0; ro.envs];
     let m = mirror_of(&Normalizer::new(OBS_DIM));
-    let run = |mirror_augmentation: bool, mirror: Option<&NormalizedMirror>, epochs: usize| {
+    let mirrors = Mirrors { obs: &m, critic: None };
+    let run = |mirror_augmentation: bool, mirror: Option<&Mirrors>, epochs: usize| {
         let mut p = ppo0.clone();
         p.cfg.mirror_augmentation = mirror_augmentation;
         p.cfg.epochs = epochs;
@@ -81,8 +82,8 @@ fn an_update_with_mirror_augmentation_trains_on_both_images() {
         (p, stats)
     };
     let (plain, s_plain) = run(false, None, 1);
-    let (ignored, _) = run(false, Some(&m), 1);
-    let (mirrored, s_mirrored) = run(true, Some(&m), 1);
+    let (ignored, _) = run(false, Some(&mirrors), 1);
+    let (mirrored, s_mirrored) = run(true, Some(&mirrors), 1);
     // Off unless the config asks for it, even when a mirror is given.
     assert_eq!(plain.ac.actor.params, ignored.ac.actor.params);
     // On: a different step, from a batch twice as large.
@@ -104,7 +105,7 @@ fn an_update_with_mirror_augmentation_trains_on_both_images() {
         p.values(z).iter().zip(p.values(&zm)).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>() / rows as f64
     };
     let (long_plain, _) = run(false, None, 200);
-    let (long_mirrored, _) = run(true, Some(&m), 200);
+    let (long_mirrored, _) = run(true, Some(&mirrors), 200);
     let (a0, ap, am) = (asym(&ppo0), asym(&long_plain), asym(&long_mirrored));
     eprintln!("critic asymmetry: initial {a0:.4}, plain {ap:.4}, mirrored {am:.4}");
     assert!(am < 0.7 * ap, "critic asymmetry: initial {a0}, plain {ap}, mirrored {am}");
