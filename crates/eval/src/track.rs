@@ -14,10 +14,9 @@ use loco_sim::{EnvConfig, RobotModel, RobotState, Scenario, SimEnv, Track};
 use crate::bag::StepInput;
 use crate::metrics::{Sample, Trial};
 
-/// Heading P controller gains (the same as launch_scripts/drive_track.py).
-pub const K_HEADING: f64 = 1.5;
-pub const K_LATERAL: f64 = 0.8;
-pub const MAX_WZ: f64 = 1.0;
+use loco_policy::drive::yaw_of;
+pub use loco_policy::drive::{heading_command, K_HEADING, K_LATERAL, MAX_WZ};
+
 /// Selector dwell time, s (the selector node's default).
 pub const DWELL_S: f64 = 0.2;
 
@@ -33,16 +32,6 @@ pub enum Controller {
 pub struct Episode {
     pub trial: Trial,
     pub switches: u32,
-}
-
-fn yaw_of(q: [f32; 4]) -> f64 {
-    let [x, y, z, w] = q.map(|v| v as f64);
-    (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
-}
-
-/// The heading P controller: yaw rate that turns the robot back onto the centre line.
-pub fn heading_command(s: &RobotState) -> f64 {
-    (-K_HEADING * yaw_of(s.base_quat) - K_LATERAL * s.base_pos[1] as f64).clamp(-MAX_WZ, MAX_WZ)
 }
 
 /// The robot on the track with every manifest policy loaded: one policy step at a

@@ -3,6 +3,7 @@
 //!
 //! - [`obs`]: the 33-value proprioceptive frame, the 15-frame history, the 509-value input.
 //! - [`action`]: action -> PD joint targets (scale, default pose, joint limits).
+//! - [`drive`]: the centre-line heading controller of the track evaluation.
 //! - [`step`]: [`PolicyStep`], the policy step once (history, input, action -> targets,
 //!   previous action) for training, play, evaluation and the controller.
 //! - [`symmetry`]: the left-right mirror of the input and the action (training augmentation).
@@ -14,6 +15,7 @@
 //! makes "walks in `loco-train play`" imply "walks through the ROS graph".
 
 pub mod action;
+pub mod drive;
 pub mod error;
 pub mod manifest;
 pub mod obs;
@@ -26,5 +28,5 @@ pub use action::ActionMapping;
 pub use error::{PolicyError, PolicyResult};
 pub use manifest::{Contract, Manifest, PolicyEntry};
 pub use obs::{Command, ObservationHistory, ProprioFrame, FRAME_DIM, HISTORY_LEN, OBS_DIM, OBS_LAYOUT};
-pub use runtime::OnnxPolicy;
+pub use runtime::{OnnxEstimator, OnnxPolicy};
 pub use step::PolicyStep;

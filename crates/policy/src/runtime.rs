@@ -63,15 +63,16 @@ fn environment() -> PolicyResult<&'static ort::environment::Environment> {
         .map_err(|e| PolicyError::Runtime(e.clone()))
 }
 
-/// One ONNX policy: input `obs` [N, 509] -> output `actions` [N, 12].
-pub struct OnnxPolicy {
+/// An ONNX graph with one input `obs` [N, 509] and one named output [N, width], its
+/// interface checked at load (names, widths): the policies and the terrain estimator.
+struct OnnxMlp {
     session: Session,
     path: PathBuf,
+    output: &'static str,
 }
 
-impl OnnxPolicy {
-    /// Load and check the graph's interface (names, widths); `threads` intra-op threads.
-    pub fn load(path: &Path, threads: usize) -> PolicyResult<Self> {
+impl OnnxMlp {
+    fn load(path: &Path, threads: usize, output: &'static str, width: usize, what: &str) -> PolicyResult<Self> {
         let file_err = |msg: String| PolicyError::PolicyFile { path: path.display().to_string(), msg };
         if !path.is_file() {
             return Err(file_err("no such file".into()));
@@ -83,34 +84,70 @@ impl OnnxPolicy {
             .map_err(|e| file_err(format!("not a loadable ONNX model: {e}")))?;
         let inputs: Vec<String> = session.inputs().iter().map(|i| i.name().to_string()).collect();
         let outputs: Vec<String> = session.outputs().iter().map(|o| o.name().to_string()).collect();
-        if inputs != [INPUT_NAME] || outputs != [OUTPUT_NAME] {
+        if inputs != [INPUT_NAME] || outputs != [output] {
             return Err(file_err(format!(
-                "expected input '{INPUT_NAME}' and output '{OUTPUT_NAME}', the graph has inputs {inputs:?} and outputs {outputs:?}"
+                "expected input '{INPUT_NAME}' and output '{output}', the graph has inputs {inputs:?} and outputs {outputs:?}"
             )));
         }
-        let mut policy = OnnxPolicy { session, path: path.to_path_buf() };
+        let mut m = OnnxMlp { session, path: path.to_path_buf(), output };
         // Probe the widths with one zero observation: a graph built for another
         // layout fails here, at load, not at the first control step.
-        let out = policy.run(&[0.0; OBS_DIM]).map_err(|e| file_err(format!("does not take [1, {OBS_DIM}] observations: {e}")))?;
-        if out.len() != ACTION_DIM {
-            return Err(file_err(format!("outputs {} actions per observation, expected {ACTION_DIM}", out.len())));
+        let out = m.run(&[0.0; OBS_DIM]).map_err(|e| file_err(format!("does not take [1, {OBS_DIM}] observations: {e}")))?;
+        if out.len() != width {
+            return Err(file_err(format!("outputs {} {what} per observation, expected {width}", out.len())));
         }
-        Ok(policy)
+        Ok(m)
     }
 
-    pub fn path(&self) -> &Path {
-        &self.path
-    }
-
-    /// Actions for a batch of observations (row-major [N, 509]) -> [N, 12].
-    pub fn run(&mut self, obs: &[f32]) -> PolicyResult<Vec<f32>> {
+    fn run(&mut self, obs: &[f32]) -> PolicyResult<Vec<f32>> {
         if obs.is_empty() || !obs.len().is_multiple_of(OBS_DIM) {
             return Err(PolicyError::InvalidObservation(format!("expected a multiple of {OBS_DIM} observation values, got {}", obs.len())));
         }
         let n = obs.len() / OBS_DIM;
         let input = Tensor::from_array(([n, OBS_DIM], obs.to_vec())).map_err(|e| PolicyError::Runtime(e.to_string()))?;
         let outputs = self.session.run(ort::inputs![INPUT_NAME => input]).map_err(|e| PolicyError::Runtime(e.to_string()))?;
-        let (_, data) = outputs[OUTPUT_NAME].try_extract_tensor::<f32>().map_err(|e| PolicyError::Runtime(e.to_string()))?;
+        let (_, data) = outputs[self.output].try_extract_tensor::<f32>().map_err(|e| PolicyError::Runtime(e.to_string()))?;
         Ok(data.to_vec())
+    }
+}
+
+/// One ONNX policy: input `obs` [N, 509] -> output `actions` [N, 12].
+pub struct OnnxPolicy(OnnxMlp);
+
+impl OnnxPolicy {
+    /// Load and check the graph's interface (names, widths); `threads` intra-op threads.
+    pub fn load(path: &Path, threads: usize) -> PolicyResult<Self> {
+        OnnxMlp::load(path, threads, OUTPUT_NAME, ACTION_DIM, "actions").map(Self)
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.0.path
+    }
+
+    /// Actions for a batch of observations (row-major [N, 509]) -> [N, 12].
+    pub fn run(&mut self, obs: &[f32]) -> PolicyResult<Vec<f32>> {
+        self.0.run(obs)
+    }
+}
+
+/// Output of the terrain estimator's graph.
+pub const ESTIMATOR_OUTPUT_NAME: &str = "class_probs";
+
+/// The blind terrain estimator: input `obs` [N, 509] (the policy's own inputs) -> output
+/// `class_probs` [N, 5], the probability of each class in `TerrainClass::ALL` order.
+pub struct OnnxEstimator(OnnxMlp);
+
+impl OnnxEstimator {
+    pub fn load(path: &Path, threads: usize) -> PolicyResult<Self> {
+        OnnxMlp::load(path, threads, ESTIMATOR_OUTPUT_NAME, loco_sim::TerrainClass::COUNT, "class probabilities").map(Self)
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.0.path
+    }
+
+    /// Class probabilities for a batch of observations (row-major [N, 509]) -> [N, 5].
+    pub fn run(&mut self, obs: &[f32]) -> PolicyResult<Vec<f32>> {
+        self.0.run(obs)
     }
 }

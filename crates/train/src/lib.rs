@@ -9,6 +9,7 @@
 //! - [`privileged`]: what the critic may know and the robot cannot sense (asymmetric critic).
 //! - [`trainer`]: the loop (collect, update, log), [`checkpoint`], [`normalizer`].
 //! - [`onnx`], [`export`]: ONNX export checked through ONNX Runtime.
+//! - [`estimator`]: blind terrain estimation, a classifier of the class on proprioception.
 //! - [`play`]: run an exported policy in-process and measure tracking and gait.
 //! - [`plot`]: PNG plots of a run.
 //! - [`recipe`]: `policies/<name>/train.toml`, the settings that reproduce a run.
@@ -16,6 +17,7 @@
 pub mod checkpoint;
 pub mod curriculum;
 pub mod difficulty;
+pub mod estimator;
 pub mod export;
 pub mod nn;
 pub mod normalizer;

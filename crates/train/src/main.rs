@@ -35,6 +35,34 @@ enum Cmd {
     Bench(BenchArgs),
     /// (Re)draw a run directory's plots from its train_log.csv and checkpoint.bin.
     Plot(PlotArgs),
+    /// Train the blind terrain estimator: the shipped library walks random multi-class
+    /// courses, a classifier learns the class under the feet from the policy inputs.
+    Estimator(EstimatorArgs),
+}
+
+#[derive(clap::Args)]
+struct EstimatorArgs {
+    /// Policy library whose policies walk the courses.
+    #[arg(long, default_value = "policies/manifest.toml")]
+    manifest: PathBuf,
+    /// Episodes (random courses); every `--holdout`-th is held out for the figures.
+    #[arg(long, default_value_t = 60)]
+    episodes: usize,
+    #[arg(long, default_value_t = 5)]
+    holdout: usize,
+    /// Segments per course (3-6 m each).
+    #[arg(long, default_value_t = 10)]
+    segments: usize,
+    #[arg(long, default_value_t = 8)]
+    epochs: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output directory: terrain_estimator.onnx, report.json, confusion.csv.
+    #[arg(long, default_value = "policies/estimator")]
+    out: PathBuf,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
 }
 
 #[derive(clap::Args)]
@@ -191,6 +219,7 @@ fn main() {
         Cmd::Play(a) => play(a),
         Cmd::Bench(a) => bench(a),
         Cmd::Plot(a) => plot_run(a),
+        Cmd::Estimator(a) => estimator(a),
     };
     if let Err(e) = r {
         eprintln!("error: {e}");
@@ -442,6 +471,77 @@ fn plot_run(a: PlotArgs) -> Result<(), String> {
     plot::plot_return_curve(&pts, title, &files.return_plot())?;
     plot::plot_curriculum(&ck.header.curriculum, title, &files.curriculum_plot())?;
     eprintln!("wrote {} and {}", files.return_plot().display(), files.curriculum_plot().display());
+    Ok(())
+}
+
+fn estimator(a: EstimatorArgs) -> Result<(), String> {
+    use loco_policy::OBS_DIM;
+    use loco_train::estimator::{evaluate, split_by_episode, Classifier, ClassifierConfig, CLASSES};
+    if a.episodes < 2 || a.holdout < 2 || a.segments < 2 {
+        return Err("--episodes, --holdout and --segments must each be at least 2".into());
+    }
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads.unwrap_or(0)).build().map_err(|e| e.to_string())?;
+    let manifest = loco_policy::Manifest::load(&a.manifest).map_err(|e| e.to_string())?;
+    let model = Arc::new(RobotModel::anymal_d().map_err(|e| e.to_string())?);
+    let t0 = Instant::now();
+    let data = pool.install(|| loco_train::estimator::collect(&model, &manifest, a.episodes, a.segments, a.seed))?;
+    let collect_s = t0.elapsed().as_secs_f64();
+    let (train, test) = split_by_episode(&data, a.holdout);
+    eprintln!("collected {} rows in {collect_s:.0} s ({} train, {} held out)", data.rows(), train.len(), test.len());
+    let cfg = ClassifierConfig { epochs: a.epochs, seed: a.seed, ..ClassifierConfig::default() };
+    let t1 = Instant::now();
+    let (classifier, losses) = pool.install(|| Classifier::train(&data, &train, &cfg));
+    let train_s = t1.elapsed().as_secs_f64();
+    let report = pool.install(|| evaluate(&classifier, &data, &test));
+    std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
+    let onnx_path = a.out.join("terrain_estimator.onnx");
+    let (offset, divisor) = classifier.normalizer.affine();
+    let classes: Vec<&str> = TerrainClass::ALL.iter().map(|c| c.name()).collect();
+    let metadata = vec![("classes".to_string(), classes.join(",")), ("obs_layout".to_string(), loco_policy::OBS_LAYOUT.to_string())];
+    let bytes = loco_train::onnx::export_mlp(
+        &classifier.net,
+        &offset,
+        &divisor,
+        loco_policy::runtime::INPUT_NAME,
+        loco_policy::runtime::ESTIMATOR_OUTPUT_NAME,
+        loco_train::onnx::Head::Softmax,
+        "ANYmal-D blind terrain estimator: obs [N, 509] (the policy inputs) -> class_probs [N, 5] (normalisation baked in)",
+        &metadata,
+    );
+    std::fs::write(&onnx_path, bytes).map_err(|e| format!("{}: {e}", onnx_path.display()))?;
+    // The file computes what the classifier does (through ONNX Runtime, on held-out rows).
+    let mut ort = loco_policy::OnnxEstimator::load(&onnx_path, 1).map_err(|e| e.to_string())?;
+    let rows: Vec<usize> = test.iter().copied().step_by((test.len() / 256).max(1)).take(256).collect();
+    let x: Vec<f32> = rows.iter().flat_map(|&r| data.x[r * OBS_DIM..(r + 1) * OBS_DIM].iter().copied()).collect();
+    let want = classifier.probabilities(&x);
+    let got = ort.run(&x).map_err(|e| e.to_string())?;
+    let max_abs_diff = want.iter().zip(&got).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    if max_abs_diff > 1e-4 {
+        return Err(format!("{}: ONNX Runtime's probabilities differ from the classifier's by {max_abs_diff}", onnx_path.display()));
+    }
+    let mut csv = format!("true\\predicted,{}\n", classes.join(","));
+    for (k, row) in report.confusion.iter().enumerate() {
+        csv += &format!("{},{}\n", classes[k], row.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(","));
+    }
+    std::fs::write(a.out.join("confusion.csv"), csv).map_err(|e| e.to_string())?;
+    let summary = serde_json::json!({
+        "onnx": onnx_path,
+        "classes": classes,
+        "episodes": a.episodes,
+        "segments": a.segments,
+        "rows": data.rows(),
+        "train_rows": train.len(),
+        "classifier": cfg,
+        "epoch_losses": losses,
+        "collect_s": collect_s,
+        "train_s": train_s,
+        "onnx_max_abs_diff": max_abs_diff,
+        "held_out": report,
+        "command": std::env::args().collect::<Vec<_>>().join(" "),
+    });
+    std::fs::write(a.out.join("report.json"), serde_json::to_string_pretty(&summary).unwrap()).map_err(|e| e.to_string())?;
+    debug_assert_eq!(classes.len(), CLASSES);
+    println!("{summary}");
     Ok(())
 }
 

@@ -187,6 +187,32 @@ pub fn export_actor(
     output_name: &str,
     metadata: &[(String, String)],
 ) -> Vec<u8> {
+    let doc = "ANYmal-D locomotion policy: obs [N, 509] -> actions [N, 12] (normalisation baked in)";
+    export_mlp(actor, offset, divisor, input_name, output_name, Head::Linear, doc, metadata)
+}
+
+/// What follows an MLP's last layer in the graph.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Head {
+    /// The last layer's output as it is (a policy's action mean).
+    Linear,
+    /// Softmax over the last layer's outputs (a classifier's probabilities).
+    Softmax,
+}
+
+/// Serialise an MLP (ELU hidden layers) with the normaliser `(x - offset) / divisor` in
+/// front and `head` behind it.
+#[allow(clippy::too_many_arguments)]
+pub fn export_mlp(
+    actor: &Mlp<f32>,
+    offset: &[f32],
+    divisor: &[f32],
+    input_name: &str,
+    output_name: &str,
+    head: Head,
+    doc: &str,
+    metadata: &[(String, String)],
+) -> Vec<u8> {
     let d_in = actor.dims[0];
     assert_eq!(offset.len(), d_in);
     assert_eq!(divisor.len(), d_in);
@@ -204,7 +230,11 @@ pub fn export_actor(
         init.push(tensor(&bn, &[dout], b));
         let input = format!("h{l}");
         let last = l + 1 == layers;
-        let gemm_out = if last { output_name.to_string() } else { format!("z{l}") };
+        let gemm_out = match (last, head) {
+            (true, Head::Linear) => output_name.to_string(),
+            (true, Head::Softmax) => "logits".to_string(),
+            _ => format!("z{l}"),
+        };
         let trans_b = AttributeProto { name: "transB".into(), i: 1, r#type: ATTR_INT, ..Default::default() };
         nodes.push(node("Gemm", &format!("gemm{l}"), &[&input, &wn, &bn], &gemm_out, vec![trans_b]));
         if !last {
@@ -212,11 +242,15 @@ pub fn export_actor(
             nodes.push(node("Elu", &format!("elu{l}"), &[&gemm_out], &format!("h{}", l + 1), vec![alpha]));
         }
     }
+    if head == Head::Softmax {
+        let axis = AttributeProto { name: "axis".into(), i: -1, r#type: ATTR_INT, ..Default::default() };
+        nodes.push(node("Softmax", "softmax", &["logits"], output_name, vec![axis]));
+    }
     let model = ModelProto {
         ir_version: 8,
         producer_name: "loco-train".into(),
         producer_version: env!("CARGO_PKG_VERSION").into(),
-        doc_string: "ANYmal-D locomotion policy: obs [N, 509] -> actions [N, 12] (normalisation baked in)".into(),
+        doc_string: doc.into(),
         graph: Some(GraphProto {
             node: nodes,
             name: "policy".into(),

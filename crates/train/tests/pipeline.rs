@@ -266,3 +266,32 @@ fn a_phase_boundary_crossed_in_one_run_equals_a_stop_and_resume_there() {
     let (ok, _, err) = train(&recipe(3, ""), &out, true);
     assert!(!ok && err.contains("implicit_coriolis true -> false"), "{err}");
 }
+
+/// `loco-train estimator`, small: the shipped library walks random courses, the classifier
+/// is trained, exported, and its ONNX file checked through ONNX Runtime against it.
+#[test]
+fn the_estimator_is_trained_exported_and_checked() {
+    let dir = tmp("estimator");
+    let manifest = loco_sim::repo_root().join("policies/manifest.toml");
+    let (ok, stdout, err) = run(bin()
+        .args(["estimator", "--episodes", "4", "--holdout", "2", "--segments", "3", "--epochs", "1", "--threads", "1", "--manifest"])
+        .arg(&manifest)
+        .arg("--out")
+        .arg(&dir));
+    assert!(ok, "estimator failed: {err}");
+    let r: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert!(r["onnx_max_abs_diff"].as_f64().unwrap() <= 1e-4, "{r}");
+    assert!(r["rows"].as_u64().unwrap() > 100 && r["held_out"]["episodes"] == 2, "{r}");
+    for f in ["terrain_estimator.onnx", "report.json", "confusion.csv"] {
+        assert!(dir.join(f).is_file(), "{f} missing");
+    }
+    // The file loads as an estimator, not as a policy (other output), and says why.
+    let err = match loco_policy::OnnxPolicy::load(&dir.join("terrain_estimator.onnx"), 1) {
+        Err(e) => e.to_string(),
+        Ok(_) => panic!("an estimator loaded as a policy"),
+    };
+    assert!(err.contains("class_probs") && err.contains("actions"), "{err}");
+    let (ok, _, err) = run(bin().args(["estimator", "--episodes", "1"]));
+    assert!(!ok && err.contains("at least 2"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -1,0 +1,388 @@
+//! Blind terrain estimation (issue 17): a classifier of the terrain class under the feet
+//! from the policy's own 509 proprioceptive inputs, so that a robot without the
+//! simulator's privileged class can choose its specialist.
+//!
+//! - [`random_course`]: courses of random segments (every class, sampled parameters at full
+//!   difficulty), so that the data holds class boundaries.
+//! - [`collect`]: the shipped library walks them as on the track (selector on the
+//!   privileged class, centre-line heading controller, constant vx per episode); every
+//!   step's policy input is a row, labelled with the class under the feet (the majority of
+//!   the four, ties to the class under the base).
+//! - [`Classifier`]: normaliser + MLP with a softmax head, trained by cross-entropy.
+//! - [`evaluate`]: accuracy per class on held-out episodes, the confusion matrix, and the
+//!   detection delay after each boundary.
+//!
+//! The classifier exports to ONNX like a policy ([`crate::onnx::export_mlp`]): input `obs`
+//! [N, 509] raw, output `class_probs` [N, 5] in [`TerrainClass::ALL`] order.
+
+use std::sync::Arc;
+
+use loco_policy::drive::heading_command;
+use loco_policy::selector::Selector;
+use loco_policy::{ActionMapping, Command, Manifest, OnnxPolicy, PolicyStep, ProprioFrame, OBS_DIM};
+use loco_sim::spec::POLICY_DT;
+use loco_sim::track::Segment;
+use loco_sim::{EnvConfig, RobotModel, Scenario, SimEnv, TerrainClass, TerrainRanges, Track};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::nn::{Adam, Mlp};
+use crate::normalizer::Normalizer;
+
+pub const CLASSES: usize = TerrainClass::COUNT;
+/// Width of the random courses, m (the shipped track's).
+const COURSE_WIDTH: f32 = 4.0;
+/// Speeds an episode is driven at, m/s (the track protocol's, up to 2).
+const SPEEDS: [f32; 4] = [0.5, 1.0, 1.5, 2.0];
+/// Selector dwell, s (the selector node's default).
+const DWELL_S: f64 = 0.2;
+
+/// A course of `segments` random segments of 3-6 m, no two neighbours of the same class;
+/// parameters drawn as training draws them at full difficulty.
+pub fn random_course(seed: u64, segments: usize) -> Track {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let ranges = TerrainRanges::default();
+    let mut out = Vec::with_capacity(segments);
+    let (mut x, mut last) = (0.0f32, None);
+    for _ in 0..segments {
+        let class = loop {
+            let c = TerrainClass::ALL[rng.random_range(0..CLASSES)];
+            if Some(c) != last {
+                break c;
+            }
+        };
+        let len = rng.random_range(3.0..6.0f32);
+        out.push(Segment { start: x, end: x + len, terrain: ranges.sample_params_at(class, 1.0, &mut rng) });
+        x += len;
+        last = Some(class);
+    }
+    Track { name: format!("random_{seed}"), width: COURSE_WIDTH, seed, segments: out }
+}
+
+/// Labelled rows: raw policy inputs [rows, 509], the class under the feet, the episode.
+#[derive(Clone, Debug, Default)]
+pub struct Dataset {
+    pub x: Vec<f32>,
+    pub y: Vec<u8>,
+    pub episode: Vec<u32>,
+}
+
+impl Dataset {
+    pub fn rows(&self) -> usize {
+        self.y.len()
+    }
+    fn extend(&mut self, o: Dataset) {
+        self.x.extend(o.x);
+        self.y.extend(o.y);
+        self.episode.extend(o.episode);
+    }
+}
+
+/// The class under the feet: the majority of the four feet, ties to the class under the base.
+pub fn class_under_feet(env: &SimEnv) -> TerrainClass {
+    let s = env.state();
+    let mut votes = [0u8; CLASSES];
+    for f in &s.foot_pos {
+        votes[env.terrain().class_at(f[0], f[1]).id() as usize] += 1;
+    }
+    let best = *votes.iter().max().unwrap();
+    let base = s.terrain_class;
+    if votes[base.id() as usize] == best {
+        return base;
+    }
+    TerrainClass::ALL[votes.iter().position(|v| *v == best).unwrap()]
+}
+
+/// One episode of the shipped library on a random course; its rows.
+fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, segments: usize) -> Result<Dataset, String> {
+    let course = random_course(seed, segments);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x9e37_79b9);
+    let vx = SPEEDS[rng.random_range(0..SPEEDS.len())];
+    let mut policies = Vec::new();
+    for e in &manifest.policies {
+        policies.push(OnnxPolicy::load(&manifest.file_path(e), 1).map_err(|e| e.to_string())?);
+    }
+    let mut scenario = Scenario::track(&course);
+    if let Scenario::Fixed { spawn, .. } = &mut scenario {
+        spawn[1] += rng.random_range(-0.1..0.1);
+        spawn[2] += rng.random_range(-0.1..0.1);
+    }
+    let mut env = SimEnv::new(model.clone(), scenario, EnvConfig::default(), seed).map_err(|e| e.to_string())?;
+    let mapping = ActionMapping::for_model(model);
+    let mut step = PolicyStep::new(&ProprioFrame::from_state(env.state()));
+    let mut selector = Selector::new(manifest.clone(), DWELL_S)?;
+    let end_x = course.end_x();
+    let limit = ((end_x - env.state().base_pos[0]) / vx * 2.0 / POLICY_DT) as usize;
+    let mut out = Dataset::default();
+    for k in 0..limit {
+        let s = env.state();
+        selector.update(s.terrain_class, k as f64 * POLICY_DT as f64);
+        let active = selector.current().map(|c| c.policy_index).unwrap_or(0);
+        let (cvx, cwz) = manifest.policies[active].clamp_command(vx, heading_command(s) as f32);
+        let obs = step.input(Command { vx: cvx, wz: cwz });
+        out.x.extend_from_slice(&obs);
+        out.y.push(class_under_feet(&env).id());
+        out.episode.push(seed as u32);
+        let a = policies[active].run(&obs).map_err(|e| e.to_string())?;
+        let targets = step.act(&a, &mapping).map_err(|e| e.to_string())?;
+        let s = env.step(&targets).map_err(|e| e.to_string())?;
+        if s.pose_fallen() || !s.is_finite() || !course.on_course(s.base_pos[1]) || s.base_pos[0] >= end_x {
+            break;
+        }
+        step.observe(&ProprioFrame::from_state(s));
+    }
+    Ok(out)
+}
+
+/// `episodes` episodes (seeds `seed`, `seed + 1`, ...) on all cores.
+pub fn collect(model: &Arc<RobotModel>, manifest: &Manifest, episodes: usize, segments: usize, seed: u64) -> Result<Dataset, String> {
+    let parts: Vec<Dataset> =
+        (0..episodes as u64).into_par_iter().map(|e| episode(model, manifest, seed + e, segments)).collect::<Result<_, _>>()?;
+    let mut all = Dataset::default();
+    for p in parts {
+        all.extend(p);
+    }
+    Ok(all)
+}
+
+/// Training settings of the classifier.
+#[derive(Clone, Debug, Serialize)]
+pub struct ClassifierConfig {
+    pub hidden: Vec<usize>,
+    pub epochs: usize,
+    pub batch: usize,
+    pub learning_rate: f32,
+    pub seed: u64,
+}
+
+impl Default for ClassifierConfig {
+    fn default() -> Self {
+        // Small enough for the 50 Hz loop many times over (one inference of a 509-128-64-5
+        // MLP is ~75 k multiply-adds).
+        Self { hidden: vec![128, 64], epochs: 8, batch: 512, learning_rate: 1e-3, seed: 0 }
+    }
+}
+
+/// Normaliser + MLP with a softmax head.
+#[derive(Clone, Debug)]
+pub struct Classifier {
+    pub net: Mlp<f32>,
+    pub normalizer: Normalizer,
+}
+
+fn softmax_rows(z: &mut [f32]) {
+    for row in z.chunks_mut(CLASSES) {
+        let m = row.iter().copied().fold(f32::MIN, f32::max);
+        let mut sum = 0.0;
+        for v in row.iter_mut() {
+            *v = (*v - m).exp();
+            sum += *v;
+        }
+        row.iter_mut().for_each(|v| *v /= sum);
+    }
+}
+
+impl Classifier {
+    /// Class probabilities of raw policy-input rows, [rows, CLASSES].
+    pub fn probabilities(&self, raw: &[f32]) -> Vec<f32> {
+        let mut x = raw.to_vec();
+        self.normalizer.apply(&mut x);
+        let mut z: Vec<f32> = x.par_chunks(1024 * OBS_DIM).flat_map_iter(|c| self.net.predict(c, c.len() / OBS_DIM)).collect();
+        softmax_rows(&mut z);
+        z
+    }
+
+    /// Most probable class of each row.
+    pub fn classify(&self, raw: &[f32]) -> Vec<u8> {
+        self.probabilities(raw).chunks(CLASSES).map(|p| p.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).unwrap().0 as u8).collect()
+    }
+
+    /// Train on the rows `rows` of `data` by minibatch cross-entropy with Adam. Returns the
+    /// classifier and the mean training loss of each epoch.
+    pub fn train(data: &Dataset, rows: &[usize], cfg: &ClassifierConfig) -> (Self, Vec<f64>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        let mut normalizer = Normalizer::new(OBS_DIM);
+        for chunk in rows.chunks(4096) {
+            let x: Vec<f32> = chunk.iter().flat_map(|&r| data.x[r * OBS_DIM..(r + 1) * OBS_DIM].iter().copied()).collect();
+            normalizer.update(&x, chunk.len());
+        }
+        let dims = [&[OBS_DIM][..], &cfg.hidden, &[CLASSES]].concat();
+        let mut net = Mlp::new(&dims, 1.0, &mut rng);
+        let mut adam = Adam::new(net.params.len());
+        let mut order = rows.to_vec();
+        let mut losses = Vec::new();
+        let (mut x, mut grad) = (Vec::new(), vec![0.0f32; net.params.len()]);
+        for _ in 0..cfg.epochs {
+            for i in (1..order.len()).rev() {
+                order.swap(i, rng.random_range(0..=i));
+            }
+            let (mut sum, mut count) = (0.0f64, 0usize);
+            for batch in order.chunks(cfg.batch) {
+                x.clear();
+                for &r in batch {
+                    x.extend_from_slice(&data.x[r * OBS_DIM..(r + 1) * OBS_DIM]);
+                }
+                normalizer.apply(&mut x);
+                let n = batch.len();
+                let (mut p, cache) = net.forward(&x, n);
+                softmax_rows(&mut p);
+                // d(mean cross-entropy)/d logits = (p - onehot) / n
+                for (i, &r) in batch.iter().enumerate() {
+                    let y = data.y[r] as usize;
+                    sum -= (p[i * CLASSES + y].max(1e-12) as f64).ln();
+                    p[i * CLASSES + y] -= 1.0;
+                }
+                p.iter_mut().for_each(|g| *g /= n as f32);
+                grad.iter_mut().for_each(|g| *g = 0.0);
+                net.backward(&cache, &p, &mut grad);
+                drop(cache);
+                adam.step(&mut net.params, &grad, cfg.learning_rate);
+                count += n;
+            }
+            losses.push(sum / count.max(1) as f64);
+        }
+        (Self { net, normalizer }, losses)
+    }
+}
+
+/// Held-out figures of a classifier.
+#[derive(Clone, Debug, Serialize)]
+pub struct EstimatorReport {
+    pub rows: usize,
+    pub episodes: usize,
+    pub accuracy: f64,
+    /// Per class (TerrainClass::ALL order): the share of its rows classified as it.
+    pub class_accuracy: Vec<Option<f64>>,
+    /// `confusion[true][predicted]`, rows.
+    pub confusion: Vec<Vec<u64>>,
+    /// Steps from a change of the class under the feet until the estimate first names the
+    /// new class (boundaries never detected before the next change or the episode's end
+    /// are counted in `undetected`).
+    pub boundaries: usize,
+    pub undetected: usize,
+    pub delay_p50_steps: Option<usize>,
+    pub delay_p90_steps: Option<usize>,
+}
+
+/// The figures of `c` on the rows `rows` of `data` (whole episodes, in step order).
+pub fn evaluate(c: &Classifier, data: &Dataset, rows: &[usize]) -> EstimatorReport {
+    let x: Vec<f32> = rows.iter().flat_map(|&r| data.x[r * OBS_DIM..(r + 1) * OBS_DIM].iter().copied()).collect();
+    let pred = c.classify(&x);
+    let truth: Vec<u8> = rows.iter().map(|&r| data.y[r]).collect();
+    let mut confusion = vec![vec![0u64; CLASSES]; CLASSES];
+    for (t, p) in truth.iter().zip(&pred) {
+        confusion[*t as usize][*p as usize] += 1;
+    }
+    let class_accuracy = (0..CLASSES)
+        .map(|k| {
+            let n: u64 = confusion[k].iter().sum();
+            (n > 0).then(|| confusion[k][k] as f64 / n as f64)
+        })
+        .collect();
+    let correct: u64 = (0..CLASSES).map(|k| confusion[k][k]).sum();
+    // Boundaries: within one episode, where the label changes.
+    let (mut delays, mut boundaries, mut undetected) = (Vec::new(), 0, 0);
+    let mut episodes = 0;
+    let mut i = 0;
+    while i < rows.len() {
+        let ep = data.episode[rows[i]];
+        let mut j = i;
+        while j < rows.len() && data.episode[rows[j]] == ep {
+            j += 1;
+        }
+        episodes += 1;
+        for k in i + 1..j {
+            if truth[k] != truth[k - 1] {
+                boundaries += 1;
+                let next_change = (k + 1..j).find(|&m| truth[m] != truth[k]).unwrap_or(j);
+                match (k..next_change).find(|&m| pred[m] == truth[k]) {
+                    Some(m) => delays.push(m - k),
+                    None => undetected += 1,
+                }
+            }
+        }
+        i = j;
+    }
+    delays.sort_unstable();
+    let pct = |q: f64| (!delays.is_empty()).then(|| delays[((delays.len() - 1) as f64 * q).round() as usize]);
+    EstimatorReport {
+        rows: rows.len(),
+        episodes,
+        accuracy: correct as f64 / rows.len().max(1) as f64,
+        class_accuracy,
+        confusion,
+        boundaries,
+        undetected,
+        delay_p50_steps: pct(0.5),
+        delay_p90_steps: pct(0.9),
+    }
+}
+
+/// Split the rows by episode: every `holdout`-th episode (by position) is held out.
+pub fn split_by_episode(data: &Dataset, holdout: usize) -> (Vec<usize>, Vec<usize>) {
+    let (mut train, mut test) = (Vec::new(), Vec::new());
+    let mut index = 0usize;
+    for r in 0..data.rows() {
+        if r > 0 && data.episode[r] != data.episode[r - 1] {
+            index += 1;
+        }
+        if holdout > 0 && index % holdout == holdout - 1 {
+            test.push(r);
+        } else {
+            train.push(r);
+        }
+    }
+    (train, test)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn random_courses_are_valid_tracks_with_changing_classes() {
+        for seed in 0..20 {
+            let c = random_course(seed, 8);
+            assert_eq!(c.segments.len(), 8);
+            for w in c.segments.windows(2) {
+                assert!((w[1].start - w[0].end).abs() < 1e-6);
+                assert_ne!(w[0].terrain.class(), w[1].terrain.class());
+            }
+            for s in &c.segments {
+                s.terrain.validate().unwrap();
+                assert!(s.end - s.start >= 3.0 && s.end - s.start < 6.0);
+            }
+        }
+    }
+
+    #[test]
+    fn the_classifier_learns_a_separable_toy_problem_and_the_report_counts_boundaries() {
+        // Four episodes of 200 rows; the class is written in input 0 (shifted per class):
+        // after training, every row is right and each boundary is seen at once.
+        let mut d = Dataset::default();
+        for ep in 0..4u32 {
+            for k in 0..200 {
+                let y = ((k / 50) % CLASSES) as u8;
+                let mut row = vec![0.0f32; OBS_DIM];
+                row[0] = y as f32;
+                row[1] = (k % 7) as f32 * 0.1;
+                d.x.extend(row);
+                d.y.push(y);
+                d.episode.push(ep);
+            }
+        }
+        let (train, test) = split_by_episode(&d, 2);
+        assert_eq!((train.len(), test.len()), (400, 400));
+        let cfg = ClassifierConfig { epochs: 60, batch: 64, learning_rate: 3e-3, ..ClassifierConfig::default() };
+        let (c, losses) = Classifier::train(&d, &train, &cfg);
+        assert!(losses.last().unwrap() < &0.05, "{losses:?}");
+        let r = evaluate(&c, &d, &test);
+        assert_eq!(r.accuracy, 1.0, "{r:?}");
+        assert_eq!((r.episodes, r.boundaries, r.undetected), (2, 6, 0));
+        assert_eq!(r.delay_p90_steps, Some(0));
+        let probs = c.probabilities(&d.x[..OBS_DIM]);
+        assert!((probs.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+    }
+}
