@@ -4,10 +4,15 @@
 //!
 //! - [`random_course`]: courses of random segments (every class, sampled parameters at full
 //!   difficulty), so that the data holds class boundaries.
-//! - [`collect`]: the shipped library walks them as on the track (selector on the
-//!   privileged class, centre-line heading controller, constant vx per episode); every
-//!   step's policy input is a row, labelled with the class under the feet (the majority of
-//!   the four, ties to the class under the base).
+//! - [`collect`]: the shipped library walks them as on the track (centre-line heading
+//!   controller, constant vx per episode); every step's policy input is a row, labelled
+//!   with the class under the feet (the majority of the four, ties to the class under the
+//!   base). Which policy walks is drawn per episode ([`Driver`]): the selector on the
+//!   privileged class, the generalist throughout, or a random policy per segment. The
+//!   policy input holds the previous action, so with the selector alone the active policy
+//!   would name the class, and a classifier could learn to recognise the policy instead of
+//!   the ground: in closed loop, where its own estimate picks the policy, it would then
+//!   confirm itself.
 //! - [`Classifier`]: normaliser + MLP with a softmax head, trained by cross-entropy.
 //! - [`evaluate`]: accuracy per class on held-out episodes, the confusion matrix, and the
 //!   detection delay after each boundary.
@@ -95,11 +100,37 @@ pub fn class_under_feet(env: &SimEnv) -> TerrainClass {
     TerrainClass::ALL[votes.iter().position(|v| *v == best).unwrap()]
 }
 
+/// Which policy walks an episode of the data collection.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Driver {
+    /// The specialist of the privileged class (the track evaluation's selector).
+    Selector,
+    /// The manifest's default policy (the generalist) throughout.
+    Default,
+    /// A uniformly random manifest policy, drawn again at every segment boundary.
+    RandomPerSegment,
+}
+
+impl Driver {
+    /// Half the episodes with the selector, a quarter each with the others.
+    fn draw(rng: &mut impl Rng) -> Self {
+        match rng.random_range(0..4) {
+            0 | 1 => Driver::Selector,
+            2 => Driver::Default,
+            _ => Driver::RandomPerSegment,
+        }
+    }
+}
+
 /// One episode of the shipped library on a random course; its rows.
 fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, segments: usize) -> Result<Dataset, String> {
     let course = random_course(seed, segments);
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x9e37_79b9);
     let vx = SPEEDS[rng.random_range(0..SPEEDS.len())];
+    let driver = Driver::draw(&mut rng);
+    let default = manifest.default_policy.as_deref().and_then(|d| manifest.index_of(d)).unwrap_or(0);
+    // RandomPerSegment: the policy of each segment, drawn up front.
+    let per_segment: Vec<usize> = (0..course.segments.len()).map(|_| rng.random_range(0..manifest.policies.len())).collect();
     let mut policies = Vec::new();
     for e in &manifest.policies {
         policies.push(OnnxPolicy::load(&manifest.file_path(e), 1).map_err(|e| e.to_string())?);
@@ -119,7 +150,11 @@ fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, segments: us
     for k in 0..limit {
         let s = env.state();
         selector.update(s.terrain_class, k as f64 * POLICY_DT as f64);
-        let active = selector.current().map(|c| c.policy_index).unwrap_or(0);
+        let active = match driver {
+            Driver::Selector => selector.current().map(|c| c.policy_index).unwrap_or(default),
+            Driver::Default => default,
+            Driver::RandomPerSegment => course.segment_at(s.base_pos[0]).map_or(default, |(i, _)| per_segment[i]),
+        };
         let (cvx, cwz) = manifest.policies[active].clamp_command(vx, heading_command(s) as f32);
         let obs = step.input(Command { vx: cvx, wz: cwz });
         out.x.extend_from_slice(&obs);

@@ -55,6 +55,9 @@ struct EstimatorArgs {
     segments: usize,
     #[arg(long, default_value_t = 8)]
     epochs: usize,
+    /// Hidden layer widths of the classifier, comma-separated.
+    #[arg(long, default_value = "128,64", value_delimiter = ',')]
+    hidden: Vec<usize>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Output directory: terrain_estimator.onnx, report.json, confusion.csv.
@@ -488,7 +491,10 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
     let collect_s = t0.elapsed().as_secs_f64();
     let (train, test) = split_by_episode(&data, a.holdout);
     eprintln!("collected {} rows in {collect_s:.0} s ({} train, {} held out)", data.rows(), train.len(), test.len());
-    let cfg = ClassifierConfig { epochs: a.epochs, seed: a.seed, ..ClassifierConfig::default() };
+    if a.hidden.is_empty() || a.hidden.contains(&0) {
+        return Err(format!("--hidden must be positive layer widths, got {:?}", a.hidden));
+    }
+    let cfg = ClassifierConfig { epochs: a.epochs, hidden: a.hidden.clone(), seed: a.seed, ..ClassifierConfig::default() };
     let t1 = Instant::now();
     let (classifier, losses) = pool.install(|| Classifier::train(&data, &train, &cfg));
     let train_s = t1.elapsed().as_secs_f64();
