@@ -52,6 +52,13 @@ pub struct DifficultyConfig {
     /// level spawn pad would climb the levels without ever touching the terrain.
     #[serde(default = "climb_command_default")]
     pub climb_command: [f32; 2],
+    /// A run fine-tuned from another (`init_from`) starts every env at the base run's
+    /// levels (where the base has them, for the same env count and number of levels)
+    /// instead of at [0, start_levels): a fine-tune of a run already at full difficulty
+    /// would otherwise spend its first millions of samples climbing back (generalist_v3
+    /// was at a mean difficulty of 0.59 after 600 iterations, its base at 0.92).
+    #[serde(default)]
+    pub inherit_from_base: bool,
 }
 
 fn climb_command_default() -> [f32; 2] {
@@ -64,7 +71,14 @@ fn grid_at_top_level_default() -> bool {
 
 impl Default for DifficultyConfig {
     fn default() -> Self {
-        Self { levels: 0, start_levels: 3, promote_progress: 0.5, grid_at_top_level: true, climb_command: climb_command_default() }
+        Self {
+            levels: 0,
+            start_levels: 3,
+            promote_progress: 0.5,
+            grid_at_top_level: true,
+            climb_command: climb_command_default(),
+            inherit_from_base: false,
+        }
     }
 }
 

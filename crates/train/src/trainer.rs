@@ -109,9 +109,15 @@ pub struct Trainer {
 
 impl Trainer {
     pub fn new(model: Arc<RobotModel>, cfg: TrainConfig) -> loco_sim::SimResult<Self> {
+        Self::with_difficulty_levels(model, cfg, None)
+    }
+
+    /// A new run whose envs start at the given terrain difficulty levels (None, or levels
+    /// that do not fit the run: as its difficulty configuration says).
+    fn with_difficulty_levels(model: Arc<RobotModel>, cfg: TrainConfig, levels: Option<&[u8]>) -> loco_sim::SimResult<Self> {
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
         let ppo = Ppo::new(cfg.ppo.clone(), OBS_DIM, critic_dim(&cfg.ppo), NUM_JOINTS, &mut rng);
-        let task = LocomotionTask::new(model, cfg.task.clone(), GridCurriculum::paper(), None, cfg.seed)?;
+        let task = LocomotionTask::new(model, cfg.task.clone(), GridCurriculum::paper(), levels, cfg.seed)?;
         let privileged = cfg.ppo.privileged_critic.then(|| Normalizer::new(PRIVILEGED_DIM));
         Ok(Self::assemble(cfg, task, ppo, Normalizer::new(OBS_DIM), privileged, 0, 0, 0.0, vec![], rng))
     }
@@ -153,7 +159,11 @@ impl Trainer {
             samples: b.samples + b.config.init_from.as_ref().map_or(0, |r| r.samples),
             wall_clock_s: b.wall_clock_s + b.config.init_from.as_ref().map_or(0.0, |r| r.wall_clock_s),
         });
-        let mut t = Self::new(model, cfg)?;
+        let levels = b
+            .difficulty_levels
+            .as_deref()
+            .filter(|_| cfg.task.difficulty.inherit_from_base && b.config.task.difficulty.levels == cfg.task.difficulty.levels);
+        let mut t = Self::with_difficulty_levels(model, cfg, levels)?;
         let (want, has) = (t.ppo.ac.critic_dim(), base.ppo.ac.critic_dim());
         t.ppo.ac = if want == has {
             base.ppo.ac.clone()

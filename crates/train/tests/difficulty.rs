@@ -90,3 +90,35 @@ fn saved_levels_that_do_not_fit_start_afresh() {
     let task = stones_task(Some(&[9, 9, 9, 9, 9, 9]));
     assert!(task.difficulty.levels.iter().all(|&l| l < 5), "levels past the 5 configured are not restored");
 }
+
+/// `[task.difficulty] inherit_from_base`: a fine-tune starts at its base run's levels (a
+/// base already at full difficulty stays there); without it, at [0, start_levels).
+#[test]
+fn a_fine_tune_inherits_the_bases_levels_only_when_asked() {
+    use loco_train::ppo::PpoConfig;
+    use loco_train::trainer::{TrainConfig, Trainer};
+    let cfg = |inherit: bool| {
+        let mut task = TaskConfig::new(6, Some(TerrainClass::SteppingStones), RewardTable::paper());
+        task.difficulty = DifficultyConfig { levels: 5, start_levels: 2, inherit_from_base: inherit, ..Default::default() };
+        TrainConfig {
+            name: "stones".into(),
+            task,
+            ppo: PpoConfig { hidden: vec![16], ..PpoConfig::default() },
+            steps_per_env: 4,
+            checkpoint_every: 1,
+            seed: 3,
+            command_line: String::new(),
+            git_revision: String::new(),
+            init_from: None,
+        }
+    };
+    let base = Trainer::new(model(), cfg(false)).unwrap();
+    let mut ck = base.checkpoint();
+    let top = vec![4u8; ck.header.difficulty_levels.as_ref().unwrap().len()];
+    ck.header.difficulty_levels = Some(top.clone());
+    let inherited = Trainer::from_base(model(), cfg(true), &ck, std::path::Path::new("base.bin")).unwrap();
+    assert_eq!(inherited.task.difficulty.levels, top);
+    let fresh = Trainer::from_base(model(), cfg(false), &ck, std::path::Path::new("base.bin")).unwrap();
+    assert!(fresh.task.difficulty.levels.iter().all(|&l| l < 2 || l == 4), "{:?}", fresh.task.difficulty.levels);
+    assert_ne!(fresh.task.difficulty.levels, top);
+}
