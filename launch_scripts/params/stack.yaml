@@ -11,6 +11,7 @@ sim_node:
     lockstep_republish_s: 0.5
     targets_timeout_s: 0.1     # realtime: no valid targets for this long -> the safe crouch
     terrain: ""               # a class name: a 40 m patch instead of the track
+    ground_truth_lookahead_m: 0.0  # /terrain/ground_truth names the class this far ahead (0: under the base)
 terrain_estimator:
   ros__parameters:
     mode: privileged

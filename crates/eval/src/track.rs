@@ -14,7 +14,6 @@ use loco_sim::{EnvConfig, RobotModel, RobotState, Scenario, SimEnv, Track};
 use crate::bag::StepInput;
 use crate::metrics::{Sample, Trial};
 
-use loco_policy::drive::yaw_of;
 pub use loco_policy::drive::{heading_command, K_HEADING, K_LATERAL, MAX_WZ};
 
 /// Selector dwell time, s (the selector node's default).
@@ -126,13 +125,7 @@ pub fn run_episode(
         let active = match fixed {
             Some(i) => i,
             None => {
-                let class = if lookahead == 0.0 {
-                    s.terrain_class
-                } else {
-                    let yaw = yaw_of(s.base_quat) as f32;
-                    let (x, y) = (s.base_pos[0] + lookahead * yaw.cos(), s.base_pos[1] + lookahead * yaw.sin());
-                    run.env.terrain().class_at(x, y)
-                };
+                let class = run.env.class_ahead(lookahead);
                 selector.update(class, k as f64 * POLICY_DT as f64);
                 selector.current().map(|c| c.policy_index).unwrap_or(0)
             }

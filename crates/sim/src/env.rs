@@ -242,6 +242,19 @@ impl SimEnv {
     pub fn terrain(&self) -> &Terrain {
         &self.terrain
     }
+    /// The terrain class `lookahead_m` ahead of the base along its heading (0: under the
+    /// base, the paper's selection rule): what a selector that switches before the front
+    /// feet reach new ground is given (`loco-eval track --lookahead`, the sim node's
+    /// `ground_truth_lookahead_m`; docs/evaluation.md, "Selecting by the ground ahead").
+    pub fn class_ahead(&self, lookahead_m: f32) -> TerrainClass {
+        if lookahead_m == 0.0 {
+            return self.state.terrain_class;
+        }
+        let [qx, qy, qz, qw] = self.state.base_quat.map(|v| v as f64);
+        let yaw = (2.0 * (qw * qz + qx * qy)).atan2(1.0 - 2.0 * (qy * qy + qz * qz)) as f32;
+        let [x, y, _] = self.state.base_pos;
+        self.terrain.class_at(x + lookahead_m * yaw.cos(), y + lookahead_m * yaw.sin())
+    }
     pub fn model(&self) -> &Arc<RobotModel> {
         &self.model
     }

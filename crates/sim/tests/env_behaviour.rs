@@ -105,6 +105,21 @@ fn class_map_answers_at_known_track_points() {
     assert_eq!(env.step(&DEFAULT_JOINT_POS).unwrap().terrain_class, TerrainClass::FlatOil);
 }
 
+/// The class ahead of the base along its heading (the look-ahead selector's input).
+#[test]
+fn the_class_ahead_follows_the_heading() {
+    let t = Arc::new(Track::multi_terrain().unwrap().terrain());
+    // On the first oil patch (10-15 m), 0.5 m before the low boxes, facing +x.
+    let env = SimEnv::new(model(), Scenario::Fixed { terrain: t.clone(), spawn: [14.5, 0.0, 0.0] }, EnvConfig::default(), 0).unwrap();
+    assert_eq!(env.class_ahead(0.0), TerrainClass::FlatOil);
+    assert_eq!(env.class_ahead(0.3), TerrainClass::FlatOil);
+    assert_eq!(env.class_ahead(1.0), TerrainClass::Boxes);
+    // Facing -x, 5 m ahead is back in the gentle waves (5-10 m).
+    let back = Scenario::Fixed { terrain: t, spawn: [14.5, 0.0, std::f32::consts::PI] };
+    let env = SimEnv::new(model(), back, EnvConfig::default(), 0).unwrap();
+    assert_eq!(env.class_ahead(5.0), TerrainClass::Waves);
+}
+
 #[test]
 fn ground_colliders_match_the_height_map() {
     // The wave heightfield must be where the class map says (parry heightfields are

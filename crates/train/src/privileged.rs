@@ -40,8 +40,7 @@ pub fn privileged_row(env: &SimEnv, out: &mut [f32]) {
     let s = env.state();
     let terrain = env.terrain();
     let (bx, by) = (s.base_pos[0], s.base_pos[1]);
-    let region = terrain.region_at(bx, by);
-    out[0] = region.map_or(terrain.apron_friction, |r| r.friction);
+    out[0] = terrain.friction_at(bx, by);
     let class = s.terrain_class;
     for (k, c) in TerrainClass::ALL.iter().enumerate() {
         out[1 + k] = (*c == class) as u8 as f32;

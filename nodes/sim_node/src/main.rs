@@ -68,6 +68,11 @@ struct Params {
     targets_timeout_s: f64,
     /// See --terrain (empty: the track).
     terrain: String,
+    /// /terrain/ground_truth names the class this far ahead of the base along its heading,
+    /// m (0: under the base, the paper's rule). A selector fed the ground ahead switches
+    /// before the front feet reach new ground (docs/evaluation.md, "Selecting by the ground
+    /// ahead").
+    ground_truth_lookahead_m: f64,
 }
 
 impl Default for Params {
@@ -81,6 +86,7 @@ impl Default for Params {
             lockstep_republish_s: 0.5,
             targets_timeout_s: 0.1,
             terrain: String::new(),
+            ground_truth_lookahead_m: 0.0,
         }
     }
 }
@@ -181,7 +187,7 @@ struct Pubs {
     truth: loco_ros::Publisher<m::TerrainEstimate>,
 }
 
-fn publish_state(p: &Pubs, env: &SimEnv, step: u64, prev_vel_world: [f32; 3], link_tf: bool) {
+fn publish_state(p: &Pubs, env: &SimEnv, step: u64, prev_vel_world: [f32; 3], link_tf: bool, lookahead_m: f32) {
     let s: &RobotState = env.state();
     let base = env.model().base_frame();
     let v3 = |a: [f32; 3]| m::Vector3 { x: a[0] as f64, y: a[1] as f64, z: a[2] as f64 };
@@ -217,7 +223,7 @@ fn publish_state(p: &Pubs, env: &SimEnv, step: u64, prev_vel_world: [f32; 3], li
         }
     }
     let _ = p.tf.publish(m::TFMessage { transforms: tfs });
-    let class = s.terrain_class;
+    let class = env.class_ahead(lookahead_m);
     let _ = p.truth.publish(m::TerrainEstimate {
         header: header(step, ODOM_FRAME),
         terrain: class.name().into(),
@@ -251,6 +257,9 @@ fn run() -> Result<(), String> {
     }
     if let Some(t) = cli.terrain {
         p.terrain = t;
+    }
+    if !(p.ground_truth_lookahead_m.is_finite() && (0.0..=5.0).contains(&p.ground_truth_lookahead_m)) {
+        return Err(format!("parameter ground_truth_lookahead_m must be in [0, 5] m, got {}", p.ground_truth_lookahead_m));
     }
     for (name, v) in [
         ("targets_timeout_s", p.targets_timeout_s),
@@ -314,7 +323,7 @@ fn run() -> Result<(), String> {
     let mut prev_vel = env.state().base_lin_vel_world;
     let mut errors = 0u64;
     let mut rejected = 0u64;
-    publish_state(&pubs, &env, step, prev_vel, p.publish_link_tf);
+    publish_state(&pubs, &env, step, prev_vel, p.publish_link_tf, p.ground_truth_lookahead_m as f32);
     let period = Duration::from_secs_f64(POLICY_DT as f64);
     let mut next_tick = Instant::now() + period;
     let mut waiting_since = Instant::now();
@@ -430,7 +439,7 @@ fn run() -> Result<(), String> {
             env.step(&targets).map_err(|e| e.to_string())?;
             step += 1;
             stats_steps += 1;
-            publish_state(&pubs, &env, step, prev_vel, p.publish_link_tf);
+            publish_state(&pubs, &env, step, prev_vel, p.publish_link_tf, p.ground_truth_lookahead_m as f32);
             next_tick += period;
             if Instant::now() > next_tick + period * 10 {
                 next_tick = Instant::now() + period; // fell far behind: do not burst
@@ -439,7 +448,7 @@ fn run() -> Result<(), String> {
             last_republish = Instant::now();
         } else {
             if mode == Mode::Lockstep && last_republish.elapsed().as_secs_f64() > p.lockstep_republish_s {
-                publish_state(&pubs, &env, step, prev_vel, p.publish_link_tf);
+                publish_state(&pubs, &env, step, prev_vel, p.publish_link_tf, p.ground_truth_lookahead_m as f32);
                 last_republish = Instant::now();
             }
             if mode == Mode::Lockstep
