@@ -353,7 +353,8 @@ def test_nodes_take_the_shared_parameter_file(stack, node):
 
 def test_bad_values_are_refused_by_name_before_anything_is_written(tmp_path):
     """A zero split period split every loop and a negative one panicked; `--rate 0` panicked
-    in loco_pub. Both are refused with the setting's name, and no bag directory is made."""
+    in loco_pub. Both are refused with the setting's name, and no bag directory is made; so is
+    a look-ahead of the sim node's ground truth outside [0, 5] m."""
     params = tmp_path / "split.yaml"
     for value in ("0.0", "-1.0", ".nan"):
         params.write_text(f"bag_recorder:\n  ros__parameters:\n    split_period_s: {value}\n")
@@ -362,6 +363,10 @@ def test_bad_values_are_refused_by_name_before_anything_is_written(tmp_path):
                            capture_output=True, text=True, timeout=30)
         assert r.returncode != 0 and "split_period_s" in r.stderr, (value, r.stderr)
         assert not out.exists(), f"split_period_s {value}: {out} was created"
+    for value in (".nan", "-1.0", "9.0"):
+        params.write_text(f"sim_node:\n  ros__parameters:\n    ground_truth_lookahead_m: {value}\n")
+        r = subprocess.run([str(BIN / "sim_node"), "--params", str(params)], capture_output=True, text=True, timeout=30)
+        assert r.returncode != 0 and "ground_truth_lookahead_m" in r.stderr, (value, r.stderr)
     for rate in ("0", "-5", "nan"):
         r = subprocess.run([str(BIN / "loco_pub"), "/cmd_vel", "Twist", "{}", f"--rate={rate}"],
                            capture_output=True, text=True, timeout=30)
