@@ -143,9 +143,10 @@ impl SolverSettings {
         }
     }
 
-    /// Applies these settings to a world: its integration parameters, broad phase and
-    /// narrow phase (which knows the analytic wave contact; `build_ground` decides whether
-    /// the feet get it).
+    /// Applies these settings to a new world, before any collider is in it: its
+    /// integration parameters, broad phase and narrow phase (which knows the analytic wave
+    /// contact; `build_ground` decides whether the feet get it). The narrow phase is
+    /// replaced, so on a world in use its contact state would be lost.
     pub fn apply_to(&self, world: &mut PhysicsWorld) {
         world.integration_parameters = self.integration_parameters();
         world.broad_phase.change_detection_margin = Some(self.broad_phase_margin);
