@@ -6,15 +6,14 @@
 
 use std::sync::Arc;
 
+use loco_policy::drive::{heading_command, CourseRun};
 use loco_policy::selector::Selector;
-use loco_policy::{ActionMapping, Command, Manifest, OnnxPolicy, PolicyStep, ProprioFrame};
+use loco_policy::{Command, Manifest};
 use loco_sim::spec::POLICY_DT;
-use loco_sim::{EnvConfig, RobotModel, RobotState, Scenario, SimEnv, Track};
+use loco_sim::{RobotModel, RobotState, Track};
 
 use crate::bag::StepInput;
 use crate::metrics::{Sample, Trial};
-
-pub use loco_policy::drive::{heading_command, K_HEADING, K_LATERAL, MAX_WZ};
 
 /// Selector dwell time, s (the selector node's default).
 pub const DWELL_S: f64 = 0.2;
@@ -31,48 +30,6 @@ pub enum Controller {
 pub struct Episode {
     pub trial: Trial,
     pub switches: u32,
-}
-
-/// The robot on the track with every manifest policy loaded: one policy step at a
-/// time, observation and action code as in the controller node.
-struct TrackRun {
-    env: SimEnv,
-    policies: Vec<OnnxPolicy>,
-    mapping: ActionMapping,
-    policy_step: PolicyStep,
-}
-
-impl TrackRun {
-    fn new(model: Arc<RobotModel>, track: &Track, manifest: &Manifest, spawn_offset: (f32, f32), seed: u64) -> Result<Self, String> {
-        let mut policies = Vec::new();
-        for e in &manifest.policies {
-            policies.push(OnnxPolicy::load(&manifest.file_path(e), 1).map_err(|e| e.to_string())?);
-        }
-        let mut scenario = Scenario::track(track);
-        if let Scenario::Fixed { spawn, .. } = &mut scenario {
-            spawn[1] += spawn_offset.0;
-            spawn[2] += spawn_offset.1;
-        }
-        let env = SimEnv::new(model.clone(), scenario, EnvConfig::default(), seed).map_err(|e| e.to_string())?;
-        let policy_step = PolicyStep::new(&ProprioFrame::from_state(env.state()));
-        Ok(Self { env, policies, mapping: ActionMapping::for_model(&model), policy_step })
-    }
-
-    /// One policy step with `policy` (None: hold the default pose, as the
-    /// controller does when it has no valid state or policy output).
-    fn step(&mut self, policy: Option<usize>, command: Command) -> Result<&RobotState, String> {
-        let targets = match policy {
-            Some(i) => {
-                let obs = self.policy_step.input(command);
-                let a = self.policies[i].run(&obs).map_err(|e| e.to_string())?;
-                self.policy_step.act(&a, &self.mapping).map_err(|e| e.to_string())?
-            }
-            None => self.mapping.hold_pose(),
-        };
-        let s = self.env.step(&targets).map_err(|e| e.to_string())?;
-        self.policy_step.observe(&ProprioFrame::from_state(s));
-        Ok(s)
-    }
 }
 
 /// Append the state after a step to the trial; true when the trial is over (a fall,
@@ -114,7 +71,7 @@ pub fn run_episode(
         Controller::Fixed(_) => 0.0,
     };
     let mut selector = Selector::new(manifest.clone(), DWELL_S)?;
-    let mut run = TrackRun::new(model, track, manifest, spawn_offset, seed)?;
+    let mut run = CourseRun::new(model, track, manifest, spawn_offset, seed)?;
     let end_x = track.end_x() as f64;
     let x0 = run.env.state().base_pos[0] as f64;
     let limit_s = (end_x - x0) / vx_cmd.abs().max(0.1) * 2.0 + 10.0;
@@ -157,7 +114,7 @@ pub fn replay_episode(
     vx_cmd: f64,
     seed: u64,
 ) -> Result<Episode, String> {
-    let mut run = TrackRun::new(model, track, manifest, (0.0, 0.0), seed)?;
+    let mut run = CourseRun::new(model, track, manifest, (0.0, 0.0), seed)?;
     let mut trial = Trial { vx_cmd, end_x: track.end_x() as f64, ..Trial::default() };
     let mut switches = 0;
     for (k, input) in inputs.iter().enumerate() {

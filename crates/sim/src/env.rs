@@ -72,6 +72,13 @@ pub fn projected_gravity(base_quat: [f32; 4]) -> [f32; 3] {
     to_base_frame(base_quat, [0.0, 0.0, -1.0])
 }
 
+/// The heading (yaw about world z) of a base quaternion `[x, y, z, w]`, rad: what the track's
+/// heading controller, the look-ahead selector and the privileged critic read.
+pub fn yaw_of(base_quat: [f32; 4]) -> f64 {
+    let [x, y, z, w] = base_quat.map(|v| v as f64);
+    (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
+}
+
 /// A world-frame vector in the base frame, `R^T v`, from the base quaternion `[x, y, z, w]`.
 pub fn to_base_frame(base_quat: [f32; 4], v: [f32; 3]) -> [f32; 3] {
     (Rotation::from_array(base_quat).inverse() * Vector::from_array(v)).to_array()
@@ -250,8 +257,7 @@ impl SimEnv {
         if lookahead_m == 0.0 {
             return self.state.terrain_class;
         }
-        let [qx, qy, qz, qw] = self.state.base_quat.map(|v| v as f64);
-        let yaw = (2.0 * (qw * qz + qx * qy)).atan2(1.0 - 2.0 * (qy * qy + qz * qz)) as f32;
+        let yaw = yaw_of(self.state.base_quat) as f32;
         let [x, y, _] = self.state.base_pos;
         self.terrain.class_at(x + lookahead_m * yaw.cos(), y + lookahead_m * yaw.sin())
     }

@@ -24,7 +24,7 @@ pub mod vec_env;
 pub mod wave_contact;
 
 pub use actuator::ActuatorConfig;
-pub use env::{pose_fallen, projected_gravity, to_base_frame, EnvConfig, RobotState, Scenario, SimEnv};
+pub use env::{pose_fallen, projected_gravity, to_base_frame, yaw_of, EnvConfig, RobotState, Scenario, SimEnv};
 pub use error::{SimError, SimResult};
 pub use physics::SolverSettings;
 pub use terrain::{Range, Terrain, TerrainClass, TerrainParams, TerrainRanges};

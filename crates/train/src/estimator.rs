@@ -22,12 +22,12 @@
 
 use std::sync::Arc;
 
-use loco_policy::drive::heading_command;
+use loco_policy::drive::{heading_command, CourseRun};
 use loco_policy::selector::Selector;
-use loco_policy::{ActionMapping, Command, Manifest, OnnxPolicy, PolicyStep, ProprioFrame, OBS_DIM};
+use loco_policy::{Command, Manifest, OBS_DIM};
 use loco_sim::spec::POLICY_DT;
 use loco_sim::track::Segment;
-use loco_sim::{EnvConfig, RobotModel, Scenario, SimEnv, TerrainClass, TerrainRanges, Track};
+use loco_sim::{RobotModel, SimEnv, TerrainClass, TerrainRanges, Track};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -131,24 +131,14 @@ fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, segments: us
     let default = manifest.default_policy.as_deref().and_then(|d| manifest.index_of(d)).unwrap_or(0);
     // RandomPerSegment: the policy of each segment, drawn up front.
     let per_segment: Vec<usize> = (0..course.segments.len()).map(|_| rng.random_range(0..manifest.policies.len())).collect();
-    let mut policies = Vec::new();
-    for e in &manifest.policies {
-        policies.push(OnnxPolicy::load(&manifest.file_path(e), 1).map_err(|e| e.to_string())?);
-    }
-    let mut scenario = Scenario::track(&course);
-    if let Scenario::Fixed { spawn, .. } = &mut scenario {
-        spawn[1] += rng.random_range(-0.1..0.1);
-        spawn[2] += rng.random_range(-0.1..0.1);
-    }
-    let mut env = SimEnv::new(model.clone(), scenario, EnvConfig::default(), seed).map_err(|e| e.to_string())?;
-    let mapping = ActionMapping::for_model(model);
-    let mut step = PolicyStep::new(&ProprioFrame::from_state(env.state()));
+    let spawn_offset = (rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1));
+    let mut run = CourseRun::new(model.clone(), &course, manifest, spawn_offset, seed)?;
     let mut selector = Selector::new(manifest.clone(), DWELL_S)?;
     let end_x = course.end_x();
-    let limit = ((end_x - env.state().base_pos[0]) / vx * 2.0 / POLICY_DT) as usize;
+    let limit = ((end_x - run.env.state().base_pos[0]) / vx * 2.0 / POLICY_DT) as usize;
     let mut out = Dataset::default();
     for k in 0..limit {
-        let s = env.state();
+        let s = run.env.state();
         selector.update(s.terrain_class, k as f64 * POLICY_DT as f64);
         let active = match driver {
             Driver::Selector => selector.current().map(|c| c.policy_index).unwrap_or(default),
@@ -156,17 +146,15 @@ fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, segments: us
             Driver::RandomPerSegment => course.segment_at(s.base_pos[0]).map_or(default, |(i, _)| per_segment[i]),
         };
         let (cvx, cwz) = manifest.policies[active].clamp_command(vx, heading_command(s) as f32);
-        let obs = step.input(Command { vx: cvx, wz: cwz });
-        out.x.extend_from_slice(&obs);
-        out.y.push(class_under_feet(&env).id());
+        // The label: the ground under the feet when the policy reads this input.
+        out.y.push(class_under_feet(&run.env).id());
         out.episode.push(seed as u32);
-        let a = policies[active].run(&obs).map_err(|e| e.to_string())?;
-        let targets = step.act(&a, &mapping).map_err(|e| e.to_string())?;
-        let s = env.step(&targets).map_err(|e| e.to_string())?;
-        if s.pose_fallen() || !s.is_finite() || !course.on_course(s.base_pos[1]) || s.base_pos[0] >= end_x {
+        let s = run.step(Some(active), Command { vx: cvx, wz: cwz })?;
+        let done = s.pose_fallen() || !s.is_finite() || !course.on_course(s.base_pos[1]) || s.base_pos[0] >= end_x;
+        out.x.extend_from_slice(run.last_input());
+        if done {
             break;
         }
-        step.observe(&ProprioFrame::from_state(s));
     }
     Ok(out)
 }

@@ -479,7 +479,7 @@ fn plot_run(a: PlotArgs) -> Result<(), String> {
 
 fn estimator(a: EstimatorArgs) -> Result<(), String> {
     use loco_policy::OBS_DIM;
-    use loco_train::estimator::{evaluate, split_by_episode, Classifier, ClassifierConfig, CLASSES};
+    use loco_train::estimator::{evaluate, split_by_episode, Classifier, ClassifierConfig};
     if a.episodes < 2 || a.holdout < 2 || a.segments < 2 {
         return Err("--episodes, --holdout and --segments must each be at least 2".into());
     }
@@ -546,7 +546,6 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
         "command": std::env::args().collect::<Vec<_>>().join(" "),
     });
     std::fs::write(a.out.join("report.json"), serde_json::to_string_pretty(&summary).unwrap()).map_err(|e| e.to_string())?;
-    debug_assert_eq!(classes.len(), CLASSES);
     println!("{summary}");
     Ok(())
 }

@@ -49,10 +49,7 @@ pub fn privileged_row(env: &SimEnv, out: &mut [f32]) {
     out[7] = env.added_base_mass / 10.0;
     out[8] = s.base_pos[2] - s.ground_height;
     let weight = env.model().total_mass() * GRAVITY;
-    // The base heading (yaw) from its quaternion (x, y, z, w).
-    let [qx, qy, qz, qw] = s.base_quat;
-    let yaw = (2.0 * (qw * qz + qx * qy)).atan2(1.0 - 2.0 * (qy * qy + qz * qz));
-    let (sin, cos) = yaw.sin_cos();
+    let (sin, cos) = (loco_sim::yaw_of(s.base_quat) as f32).sin_cos();
     for leg in 0..NUM_LEGS {
         out[CONTACT + leg] = s.foot_contact[leg] as u8 as f32;
         out[FORCE + leg] = s.foot_force[leg] / weight;
