@@ -4,12 +4,14 @@
 # Usage: launch_scripts/run_stack.sh [--lockstep] [--record DIR] [--policy NAME]
 #                                    [--manifest FILE] [--track FILE] [--terrain CLASS]
 #                                    [--seed N] [--wait-for-command] [--params YAML]
-#                                    [--respawn [MAX]]
+#                                    [--respawn [MAX]] [--estimator privileged|proprioceptive]
 # Realtime by default. Every log line is prefixed with its node's name. Ctrl-C or
 # SIGTERM stops every node: SIGINT, then SIGTERM after 3 s, then SIGKILL after 2 s more
 # (a hung node never hangs the launcher); the bag recorder is stopped last, after the
 # publishers, so the tail of a run is recorded. If one node dies the others are stopped,
 # unless --respawn: then a dead node is restarted (at most MAX times each, default 5).
+# --estimator proprioceptive: the terrain estimator runs the manifest's blind estimator on
+# the robot's state instead of forwarding the simulator's class (docs/estimation.md).
 # Honours ROS_DOMAIN_ID. DDS stays on this machine unless you opt in to the network:
 # ROS_AUTOMATIC_DISCOVERY_RANGE defaults to LOCALHOST here (where neither it nor
 # ROS_LOCALHOST_ONLY is set); ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET reaches other machines.
@@ -19,7 +21,7 @@ root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
 
 mode=realtime record="" policy="" manifest="policies/manifest.toml" track="" terrain="" seed="" wait_cmd=""
-params="launch_scripts/params/stack.yaml" respawn=0
+params="launch_scripts/params/stack.yaml" respawn=0 estimator=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --lockstep) mode=lockstep ;;
@@ -32,10 +34,11 @@ while [ $# -gt 0 ]; do
     --seed) seed="$2"; shift ;;
     --wait-for-command) wait_cmd=1 ;;
     --params) params="$2"; shift ;;
+    --estimator) estimator="$2"; shift ;;
     --respawn)
       respawn=5
       if [[ "${2:-}" =~ ^[0-9]+$ ]]; then respawn="$2"; shift; fi ;;
-    -h|--help) sed -n '2,14p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,16p' "$0"; exit 0 ;;
     *) echo "run_stack.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
   shift
@@ -104,7 +107,9 @@ ctl_args=(--params "$params" --manifest "$manifest")
 [ -n "$record" ] && start bag_recorder "$bin/bag_recorder" --params "$params" --out "$record"
 start controller "$bin/controller" "${ctl_args[@]}"
 start selector "$bin/selector" --params "$params" --manifest "$manifest"
-start terrain_estimator "$bin/terrain_estimator" --params "$params"
+est_args=(--params "$params" --manifest "$manifest")
+[ -n "$estimator" ] && est_args+=(--mode "$estimator")
+start terrain_estimator "$bin/terrain_estimator" "${est_args[@]}"
 start sim_node "$bin/sim_node" "${sim_args[@]}"
 echo "run_stack.sh: ${#pids[@]} nodes up (mode $mode, ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-0}, discovery ${ROS_AUTOMATIC_DISCOVERY_RANGE:-ROS_LOCALHOST_ONLY=${ROS_LOCALHOST_ONLY}}); drive it with /cmd_vel, Ctrl-C to stop"
 

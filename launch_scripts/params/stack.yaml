@@ -14,13 +14,17 @@ sim_node:
     ground_truth_lookahead_m: 0.0  # /terrain/ground_truth names the class this far ahead (0: under the base)
 terrain_estimator:
   ros__parameters:
-    mode: privileged
+    mode: privileged          # or proprioceptive: the manifest's blind estimator on the robot's state
+    manifest: policies/manifest.toml
+    state_timeout_s: 0.1      # proprioceptive: how long /joint_states waits for its /imu and /odom
 selector:
   ros__parameters:
     manifest: policies/manifest.toml
     dwell_s: 0.2
     republish_period_s: 1.0
     estimate_timeout_s: 0.5   # robot time without /terrain/estimate -> the default policy
+    smoothing_s: 0.1          # proprioceptive estimates: smoothing of the class probabilities
+    hysteresis: 0.2           # proprioceptive estimates: lead a new class needs over the current one
 controller:
   ros__parameters:
     manifest: policies/manifest.toml

@@ -47,12 +47,12 @@ class Stack:
         self.procs[key] = (subprocess.Popen([str(BIN / name), *map(str, args)], stdout=log, stderr=subprocess.STDOUT, cwd=ROOT), log)
         return self
 
-    def full(self, mode="realtime", record=None, sim_args=(), ctl_args=()):
+    def full(self, mode="realtime", record=None, sim_args=(), ctl_args=(), est_args=()):
         if record:
             self.start("bag_recorder", "--out", record)
         self.start("controller", "--manifest", MANIFEST, *ctl_args)
         self.start("selector", "--manifest", MANIFEST)
-        self.start("terrain_estimator")
+        self.start("terrain_estimator", "--manifest", MANIFEST, *est_args)
         self.start("sim_node", "--mode", mode, *sim_args)
         return self
 

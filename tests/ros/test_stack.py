@@ -224,6 +224,32 @@ def test_crossing_a_segment_changes_estimate_and_selection_in_the_bag(stack, nod
     assert sel[0][0] == "flat" and any(s[0] == "waves" for s in sel), sel
 
 
+def test_blind_estimation_across_a_boundary_changes_estimate_and_selection(stack, node, tmp_path):
+    """`terrain_estimator` in mode proprioceptive: estimates from the robot's own state
+    (a probability per class, nothing privileged read), and the selector follows them from
+    the flat start into the waves (x = 5-10 m)."""
+    bag = tmp_path / "blind"
+    stack.full(mode="lockstep", record=bag, est_args=("--mode", "proprioceptive"))
+    wait_until(lambda: (bag / "metadata.yaml").exists(), 30, "the recorder to start")
+    drive_along_centre_line(node, 9.0)
+    stack.stop("sim_node")
+    spin_for(node, 1.0)
+    stack.stop_all()
+    assert "mode proprioceptive" in stack.log("terrain_estimator")
+    msgs = read_bag(bag, ["/terrain/estimate", "/selector/active_policy", "/odom"])
+    est = msgs["/terrain/estimate"]
+    assert len(est) > 100 and all(m.source == "proprioceptive" for m in est)
+    assert all(len(m.probabilities) == 5 and abs(sum(m.probabilities) - 1) < 1e-3 for m in est)
+    # Where the robot was at each estimate (the simulator's /odom of the same stamp).
+    x_at = {(o.header.stamp.sec, o.header.stamp.nanosec): o.pose.pose.position.x for o in msgs["/odom"]}
+    on = lambda lo, hi: [m.terrain for m in est if lo <= x_at.get((m.header.stamp.sec, m.header.stamp.nanosec), -1) < hi]
+    flat, waves = on(0.0, 4.5), on(6.0, 9.0)
+    assert flat.count("flat") > 0.6 * len(flat), sorted(set(flat))
+    assert waves.count("waves") > 0.5 * len(waves), sorted(set(waves))
+    sel = [m.terrain for m in msgs["/selector/active_policy"]]
+    assert sel[0] in ("flat", "unknown") and "waves" in sel, sel
+
+
 def test_bag_metrics_agree_with_the_in_process_replay(stack, node, tmp_path):
     """One lockstep episode through the whole graph (selector included), driven like
     the track evaluation; `loco-eval bag --replay` scores the bag and replays the
@@ -371,6 +397,21 @@ def test_bad_values_are_refused_by_name_before_anything_is_written(tmp_path):
         r = subprocess.run([str(BIN / "loco_pub"), "/cmd_vel", "Twist", "{}", f"--rate={rate}"],
                            capture_output=True, text=True, timeout=30)
         assert r.returncode == 2 and "--rate" in r.stderr and "panicked" not in r.stderr, (rate, r.stderr)
+    # Blind estimation: a library without an [estimator] stops the estimator node at start,
+    # saying how to train one; a hysteresis outside [0, 1) stops the selector.
+    text = Path(MANIFEST).read_text()
+    assert "\n[estimator]" in text, "the shipped library has an estimator"
+    bare = tmp_path / "no_estimator"
+    bare.mkdir()
+    (bare / "manifest.toml").write_text(text.split("\n[estimator]")[0] + "\n")
+    r = subprocess.run([str(BIN / "terrain_estimator"), "--mode", "proprioceptive", "--manifest", str(bare / "manifest.toml")],
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode != 0 and "loco-train estimator --install" in r.stderr, r.stderr
+    r = subprocess.run([str(BIN / "terrain_estimator"), "--mode", "psychic"], capture_output=True, text=True, timeout=30)
+    assert r.returncode != 0 and "unknown mode 'psychic'" in r.stderr, r.stderr
+    params.write_text("selector:\n  ros__parameters:\n    hysteresis: 1.5\n")
+    r = subprocess.run([str(BIN / "selector"), "--params", str(params), "--manifest", str(MANIFEST)], capture_output=True, text=True, timeout=30)
+    assert r.returncode != 0 and "hysteresis" in r.stderr, r.stderr
     existing = tmp_path / "existing_bag"
     existing.mkdir()
     (existing / "keep.txt").write_text("data")

@@ -13,7 +13,7 @@ use loco_eval::metrics::{summarize, trial_metrics, SpeedSummary, TrialMetrics};
 use loco_eval::plot;
 use loco_eval::report;
 use loco_eval::sweep::{plan_for, run_sweep, Shard, SweepConfig, SweepResult};
-use loco_eval::track::{replay_episode, run_episode, Controller};
+use loco_eval::track::{replay_episode, run_episode, switching_summary, ClassSource, Controller, SwitchingSummary, TrialResult};
 use loco_policy::{Contract, Manifest};
 use loco_sim::spec::POLICY_DT;
 use loco_sim::{ActuatorConfig, RobotModel, TerrainClass, Track};
@@ -113,10 +113,22 @@ struct TrackArgs {
     /// j % N == K; `loco-eval merge` combines them): writes `track_<controller>.shard-K-of-N.json`.
     #[arg(long)]
     shard: Option<String>,
-    /// Selector only: choose by the privileged class this far ahead of the base along its
+    /// Selector only: where its class comes from: `privileged` (the simulator's class, the
+    /// paper's setting) or `proprioceptive` (the manifest's blind estimator on the robot's
+    /// frames, smoothed with hysteresis; results as controller `selector_proprioceptive`).
+    #[arg(long, default_value = "privileged")]
+    estimator: String,
+    /// Privileged selector only: choose by the class this far ahead of the base along its
     /// heading, m (0: under the base, the paper's rule).
     #[arg(long, default_value_t = 0.0)]
     lookahead: f32,
+    /// Proprioceptive selector: smoothing time constant of the class probabilities, s.
+    #[arg(long, default_value_t = loco_policy::estimate::DEFAULT_SMOOTHING_S)]
+    smoothing_s: f64,
+    /// Proprioceptive selector: lead (smoothed probability) a new class needs over the
+    /// current one.
+    #[arg(long, default_value_t = loco_policy::estimate::DEFAULT_HYSTERESIS)]
+    hysteresis: f32,
     /// Also write each trial as a replay page (`loco-eval view`'s HTML, from the
     /// simulator's own state): DIR/track_<controller>_v<speed>_<trial>.html, 4-13 MB each.
     #[arg(long)]
@@ -136,8 +148,8 @@ struct TrackShard {
     seed: u64,
     quick: bool,
     shard: Shard,
-    /// (speed, trial, metrics, switches) in the order of the speed x trial list.
-    results: Vec<(f64, usize, TrialMetrics, u32)>,
+    /// The trials, in the order of the speed x trial list.
+    results: Vec<TrialResult>,
     wall_s: f64,
 }
 
@@ -423,10 +435,9 @@ fn merge_track(a: &MergeArgs, texts: &[String]) -> Result<(), String> {
     Shard::check_complete(parts.iter().map(|p| p.shard.index).collect(), count)?;
     let speeds = if f.quick { vec![f.speeds[0]] } else { f.speeds.clone() };
     let pos = |v: f64| speeds.iter().position(|&s| s.to_bits() == v.to_bits()).unwrap_or(usize::MAX);
-    let mut trials: Vec<(f64, usize, TrialMetrics, u32)> = parts.iter().flat_map(|p| p.results.iter().copied()).collect();
-    trials.sort_by_key(|t| (pos(t.0), t.1));
-    let summaries = speeds.iter().map(|&v| summarize(v, &trials.iter().filter(|r| r.0 == v).map(|r| r.2).collect::<Vec<_>>())).collect();
-    let r = TrackResult { controller: f.controller.clone(), trials, speeds: summaries, wall_s: parts.iter().map(|p| p.wall_s).sum() };
+    let mut trials: Vec<TrialResult> = parts.iter().flat_map(|p| p.results.iter().cloned()).collect();
+    trials.sort_by_key(|t| (pos(t.vx), t.trial));
+    let r = TrackResult::new(f.controller.clone(), trials, &speeds, parts.iter().map(|p| p.wall_s).sum());
     let dir = a.out.clone().unwrap_or_else(|| PathBuf::from("docs/results"));
     std::fs::create_dir_all(&dir).map_err(|e| format!("--out {}: {e}", dir.display()))?;
     write_track(&r, &dir)?;
@@ -497,14 +508,24 @@ fn names(m: &Manifest) -> String {
 
 pub struct TrackResult {
     pub controller: String,
-    pub trials: Vec<(f64, usize, TrialMetrics, u32)>,
+    pub trials: Vec<TrialResult>,
     pub speeds: Vec<SpeedSummary>,
+    pub switching: SwitchingSummary,
     pub wall_s: f64,
+}
+
+impl TrackResult {
+    fn new(controller: String, trials: Vec<TrialResult>, speeds: &[f64], wall_s: f64) -> Self {
+        let summaries =
+            speeds.iter().map(|&v| summarize(v, &trials.iter().filter(|r| r.vx == v).map(|r| r.metrics).collect::<Vec<_>>())).collect();
+        let switching = switching_summary(&trials, speeds);
+        Self { controller, trials, speeds: summaries, switching, wall_s }
+    }
 }
 
 fn controller_of(manifest: &Manifest, name: &str) -> Result<Controller, String> {
     match name {
-        "selector" => Ok(Controller::Selector { lookahead_m: 0.0 }),
+        "selector" => Ok(Controller::Selector(ClassSource::Privileged { lookahead_m: 0.0 })),
         n if manifest.get(n).is_some() => Ok(Controller::Fixed(n.to_string())),
         n => Err(format!("unknown controller '{n}': 'selector' or a policy of the manifest ({})", names(manifest))),
     }
@@ -517,8 +538,8 @@ struct TrialPlan<'a> {
     shard: Option<Shard>,
     /// Write each trial's replay page into this directory.
     record_view: Option<&'a Path>,
-    /// The selector's look-ahead, m.
-    lookahead_m: f32,
+    /// Where the selector's class comes from.
+    source: ClassSource,
 }
 
 fn run_track(
@@ -529,10 +550,20 @@ fn run_track(
     plan: &TrialPlan,
     c: &Common,
 ) -> Result<TrackResult, String> {
-    let controller = match controller_of(manifest, name)? {
-        Controller::Selector { .. } => Controller::Selector { lookahead_m: plan.lookahead_m },
-        fixed => fixed,
+    let (controller, label) = match controller_of(manifest, name)? {
+        Controller::Selector(_) => {
+            let label = match plan.source {
+                ClassSource::Privileged { .. } => name.to_string(),
+                ClassSource::Proprioceptive { .. } => format!("{name}_proprioceptive"),
+            };
+            (Controller::Selector(plan.source), label)
+        }
+        fixed => (fixed, name.to_string()),
     };
+    if matches!(controller, Controller::Selector(ClassSource::Proprioceptive { .. })) {
+        // Fail before the trials when the library has no usable estimator.
+        loco_policy::estimate::BlindEstimator::load(manifest, 1).map_err(|e| e.to_string())?;
+    }
     let shard = plan.shard;
     let (speeds, trials) = if c.quick { (vec![plan.speeds[0]], 2) } else { (plan.speeds.to_vec(), plan.trials) };
     // Each trial is its own episode (own simulator, own policy sessions, its seed): a
@@ -545,8 +576,8 @@ fn run_track(
         .map(|(_, job)| job)
         .collect();
     let t0 = std::time::Instant::now();
-    let b = bar(c, jobs.len() as u64, &format!("track {name}"));
-    let results: Vec<(f64, usize, TrialMetrics, u32)> = jobs
+    let b = bar(c, jobs.len() as u64, &format!("track {label}"));
+    let results: Vec<TrialResult> = jobs
         .par_iter()
         .map(|&(v, k)| {
             // Trial variety: a start offset of up to +-10 cm and +-0.1 rad per trial.
@@ -555,25 +586,45 @@ fn run_track(
             let ep =
                 run_episode(model.clone(), track, manifest, &controller, v, (0.2 * u(1), 0.2 * u(2)), c.seed + k as u64, view.as_mut())?;
             if let (Some(dir), Some(view)) = (plan.record_view, view) {
-                let title = format!("track {} {name} {v} m/s trial {k}", track.name);
+                let title = format!("track {} {label} {v} m/s trial {k}", track.name);
                 let html = loco_eval::view::render_html(&view.finish(&track.terrain(), title))?;
-                write(&dir.join(format!("track_{name}_v{v}_{k}.html")), &html)?;
+                write(&dir.join(format!("track_{label}_v{v}_{k}.html")), &html)?;
             }
             b.inc(1);
-            Ok((v, k, trial_metrics(&ep.trial, POLICY_DT as f64), ep.switches))
+            Ok(TrialResult {
+                vx: v,
+                trial: k,
+                metrics: trial_metrics(&ep.trial, POLICY_DT as f64),
+                switches: ep.switches,
+                class_steps: ep.class_steps,
+                class_right: ep.class_right,
+            })
         })
         .collect::<Result<_, String>>()?;
     b.finish_and_clear();
-    let summaries = speeds.iter().map(|&v| summarize(v, &results.iter().filter(|r| r.0 == v).map(|r| r.2).collect::<Vec<_>>())).collect();
-    Ok(TrackResult { controller: name.to_string(), trials: results, speeds: summaries, wall_s: t0.elapsed().as_secs_f64() })
+    Ok(TrackResult::new(label, results, &speeds, t0.elapsed().as_secs_f64()))
 }
 
 fn write_track(r: &TrackResult, dir: &Path) -> Result<(), String> {
     let stem = format!("track_{}", r.controller);
-    let mut csv = String::from("vx_cmd,trial,success,tracking_error,distance_m,fail_distance_m,left_course,switches\n");
-    for (v, k, m, sw) in &r.trials {
+    let mut csv = String::from(
+        "vx_cmd,trial,success,tracking_error,distance_m,fail_distance_m,left_course,switches,falls_within_1s_of_a_switch,class_accuracy\n",
+    );
+    for t in &r.trials {
+        let m = &t.metrics;
         let fd = m.fail_distance_m.map(|d| format!("{d:.3}")).unwrap_or_default();
-        csv += &format!("{v},{k},{},{:.5},{:.3},{fd},{},{sw}\n", m.success, m.tracking_error, m.distance_m, m.left_course);
+        let acc = if t.class_steps > 0 { format!("{:.4}", t.class_right as f64 / t.class_steps as f64) } else { String::new() };
+        let falls = t.switches.iter().filter(|s| s.fell_within).count();
+        csv += &format!(
+            "{},{},{},{:.5},{:.3},{fd},{},{},{falls},{acc}\n",
+            t.vx,
+            t.trial,
+            m.success,
+            m.tracking_error,
+            m.distance_m,
+            m.left_course,
+            t.switches.len()
+        );
     }
     write(&dir.join(format!("{stem}.csv")), &csv)?;
     write(&dir.join(format!("{stem}.json")), &track_summary(r).to_string())?;
@@ -581,7 +632,7 @@ fn write_track(r: &TrackResult, dir: &Path) -> Result<(), String> {
 }
 
 fn track_summary(r: &TrackResult) -> serde_json::Value {
-    json!({"controller": r.controller, "speeds": r.speeds, "wall_s": r.wall_s})
+    json!({"controller": r.controller, "speeds": r.speeds, "switching": r.switching, "wall_s": r.wall_s})
 }
 
 fn track_plots(curves: &[(&str, &[SpeedSummary])], dir: &Path, stem: &str) {
@@ -607,7 +658,19 @@ fn track(a: TrackArgs) -> Result<(), String> {
     if !(a.lookahead.is_finite() && (0.0..=5.0).contains(&a.lookahead)) {
         return Err(format!("--lookahead must be in [0, 5] m, got {}", a.lookahead));
     }
-    let plan = TrialPlan { speeds: &a.speeds, trials: a.trials, shard, record_view: a.record_view.as_deref(), lookahead_m: a.lookahead };
+    let source = match a.estimator.as_str() {
+        "privileged" => ClassSource::Privileged { lookahead_m: a.lookahead },
+        "proprioceptive" if a.lookahead != 0.0 => {
+            return Err("--lookahead is the privileged selector's (the blind estimator cannot see ahead)".into());
+        }
+        "proprioceptive" => {
+            // The filter's own checks, before the trials.
+            loco_policy::estimate::ClassFilter::new(a.smoothing_s, a.hysteresis)?;
+            ClassSource::Proprioceptive { smoothing_s: a.smoothing_s, hysteresis: a.hysteresis }
+        }
+        other => return Err(format!("unknown --estimator '{other}': privileged or proprioceptive")),
+    };
+    let plan = TrialPlan { speeds: &a.speeds, trials: a.trials, shard, record_view: a.record_view.as_deref(), source };
     let r = run_track(&model, &track, &manifest, &a.controller, &plan, &a.common)?;
     let dir = out_dir(&a.common, "results")?;
     if let Some(sh) = shard {
@@ -634,7 +697,7 @@ fn track(a: TrackArgs) -> Result<(), String> {
     }
     write_track(&r, &dir)?;
     track_plots(&[(r.controller.as_str(), &r.speeds)], &dir, &format!("track_{}", r.controller));
-    let s = json!({"track": a.track, "controller": a.controller, "speeds": r.speeds, "wall_s": r.wall_s});
+    let s = json!({"track": a.track, "controller": r.controller, "speeds": r.speeds, "switching": r.switching, "wall_s": r.wall_s});
     if a.common.json {
         println!("{s}");
     } else {
@@ -648,6 +711,17 @@ fn track(a: TrackArgs) -> Result<(), String> {
                 x.distance_mean_m,
                 x.fail_distance_mean_m.map(|d| format!("{d:.1} m")).unwrap_or("-".into()),
                 x.left_course
+            );
+        }
+        let sw = &r.switching;
+        if sw.total.switches > 0 {
+            println!(
+                "switches {}: a fall within {} s after {} ({:.1}%){}",
+                sw.total.switches,
+                loco_eval::track::SWITCH_FALL_WINDOW_S,
+                sw.total.falls_within,
+                100.0 * sw.total.fall_share().unwrap_or(0.0),
+                sw.class_accuracy.map(|a| format!("; class right under the feet in {:.1}% of steps", 100.0 * a)).unwrap_or_default()
             );
         }
         println!("{:.1} s; files in {}", r.wall_s, dir.display());
@@ -735,12 +809,21 @@ fn report_cmd(a: ReportArgs) -> Result<(), String> {
     let speeds = [0.5, 1.0, 1.5, 2.0, 2.5];
     let mut tracks = Vec::new();
     for name in &plan.track_controllers {
+        let (controller, source) = if name == report::BLIND_SELECTOR {
+            let p = ClassSource::Proprioceptive {
+                smoothing_s: loco_policy::estimate::DEFAULT_SMOOTHING_S,
+                hysteresis: loco_policy::estimate::DEFAULT_HYSTERESIS,
+            };
+            ("selector", p)
+        } else {
+            (name.as_str(), ClassSource::Privileged { lookahead_m: 0.0 })
+        };
         let r = run_track(
             &model,
             &track,
             &manifest,
-            name,
-            &TrialPlan { speeds: &speeds, trials: a.trials, shard: None, record_view: None, lookahead_m: 0.0 },
+            controller,
+            &TrialPlan { speeds: &speeds, trials: a.trials, shard: None, record_view: None, source },
             &a.common,
         )?;
         write_track(&r, &dir)?;
@@ -752,8 +835,10 @@ fn report_cmd(a: ReportArgs) -> Result<(), String> {
     let wall = t0.elapsed().as_secs_f64();
     // As a user types it (the binary's name, not the path it was started from).
     let cmdline = std::iter::once("loco-eval".to_string()).chain(std::env::args().skip(1)).collect::<Vec<_>>().join(" ");
-    let tracks_view: Vec<report::TrackView> =
-        tracks.iter().map(|t| report::TrackView { controller: &t.controller, speeds: &t.speeds, wall_s: t.wall_s }).collect();
+    let tracks_view: Vec<report::TrackView> = tracks
+        .iter()
+        .map(|t| report::TrackView { controller: &t.controller, speeds: &t.speeds, switching: &t.switching, wall_s: t.wall_s })
+        .collect();
     let md = report::markdown(
         &manifest,
         &plan,

@@ -73,6 +73,9 @@ pub fn plan(manifest: &Manifest) -> ReportPlan {
     let mut track_controllers = Vec::new();
     if !specialists.is_empty() {
         track_controllers.push("selector".to_string());
+        if manifest.estimator.is_some() {
+            track_controllers.push(BLIND_SELECTOR.to_string());
+        }
     }
     match &generalist {
         Some(g) => track_controllers.push(g.clone()),
@@ -85,9 +88,13 @@ pub fn plan(manifest: &Manifest) -> ReportPlan {
     ReportPlan { sweeps, track_controllers, generalist }
 }
 
+/// The track controller of the blind selection: the selector on the library's estimator.
+pub const BLIND_SELECTOR: &str = "selector_proprioceptive";
+
 pub struct TrackView<'a> {
     pub controller: &'a str,
     pub speeds: &'a [SpeedSummary],
+    pub switching: &'a crate::track::SwitchingSummary,
     pub wall_s: f64,
 }
 
@@ -256,6 +263,31 @@ pub fn markdown(manifest: &Manifest, plan: &ReportPlan, sweeps: &[SweepResult], 
         })
         .collect();
     s += &format!("\nSuccess over all trials: {} (paper: specialized 77.6%, generalist 61.6%).\n\n", total.join(", "));
+    let selectors: Vec<&TrackView> = tracks.iter().filter(|t| t.switching.class_accuracy.is_some()).collect();
+    if !selectors.is_empty() {
+        s += &format!(
+            "Switching (issue 17): `selector` chooses on the privileged class, `{BLIND_SELECTOR}` on the blind estimator (`policies/manifest.toml` `[estimator]`, smoothed with hysteresis). Class right: share of steps whose class (before the dwell) was the class under the feet. A fall after a switch: the trial fell within {} s of the first step of the new policy.\n\n",
+            crate::track::SWITCH_FALL_WINDOW_S
+        );
+        s += "| controller | class right | switches | falls within 1 s | share | by speed (switches / falls) | most frequent pairs (switches / falls) |\n|---|---|---|---|---|---|---|\n";
+        for t in selectors {
+            let w = t.switching;
+            let by_speed: Vec<String> = w.by_speed.iter().map(|(v, c)| format!("{v:.1}: {}/{}", c.switches, c.falls_within)).collect();
+            let pairs: Vec<String> =
+                w.by_pair.iter().take(4).map(|(f, to, c)| format!("{f}->{to} {}/{}", c.switches, c.falls_within)).collect();
+            s += &format!(
+                "| {} | {} | {} | {} | {} | {} | {} |\n",
+                t.controller,
+                w.class_accuracy.map(pct).unwrap_or("-".into()),
+                w.total.switches,
+                w.total.falls_within,
+                w.total.fall_share().map(pct).unwrap_or("-".into()),
+                by_speed.join(", "),
+                pairs.join(", ")
+            );
+        }
+        s += "\n";
+    }
     s += &format!(
         "![success]({}) ![tracking error]({})\n",
         rel_link(info.markdown, info.out_dir, "track_success.png"),

@@ -1,35 +1,149 @@
 //! One in-process episode on a track, as the paper's multi-terrain evaluation runs
 //! it: constant vx, a P controller on heading and lateral offset keeps the robot
 //! on the centre line (y = 0, heading +x), the selector picks the specialist from
-//! the privileged class under the base (or one fixed policy runs throughout).
+//! the privileged class under the base, or from the blind estimator's probabilities
+//! (or one fixed policy runs throughout).
 //! Observation and action code: `loco-policy`, as in training and in the controller.
 
 use std::sync::Arc;
 
 use loco_policy::drive::{heading_command, CourseRun};
+use loco_policy::estimate::{BlindEstimator, ClassFilter};
 use loco_policy::selector::Selector;
-use loco_policy::{Command, Manifest};
+use loco_policy::{Command, Manifest, ProprioFrame};
 use loco_sim::spec::POLICY_DT;
 use loco_sim::{RobotModel, RobotState, Track};
+use serde::{Deserialize, Serialize};
 
 use crate::bag::StepInput;
-use crate::metrics::{Sample, Trial};
+use crate::metrics::{Sample, Trial, TrialMetrics};
 
 /// Selector dwell time, s (the selector node's default).
 pub const DWELL_S: f64 = 0.2;
 
+/// Where the selector's class comes from.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ClassSource {
+    /// The privileged class `lookahead_m` ahead of the base along its heading (0: under
+    /// the base, the paper's rule).
+    Privileged { lookahead_m: f32 },
+    /// The library's blind estimator on the robot's frames, through the class filter
+    /// (`loco_policy::estimate`), as the `terrain_estimator` node in `mode: proprioceptive`
+    /// and the `selector` node run it.
+    Proprioceptive { smoothing_s: f64, hysteresis: f32 },
+}
+
+impl ClassSource {
+    /// The name `--estimator` takes.
+    pub fn name(&self) -> &'static str {
+        match self {
+            ClassSource::Privileged { .. } => "privileged",
+            ClassSource::Proprioceptive { .. } => "proprioceptive",
+        }
+    }
+}
+
 pub enum Controller {
-    /// The specialist of the privileged class `lookahead_m` ahead of the base along its
-    /// heading (0: under the base, the paper's rule).
-    Selector {
-        lookahead_m: f32,
-    },
+    /// The specialist of the class `ClassSource` gives, after the selector's dwell.
+    Selector(ClassSource),
     Fixed(String),
+}
+
+/// Seconds after a switch within which a fall counts against the switch.
+pub const SWITCH_FALL_WINDOW_S: f64 = 1.0;
+
+/// A policy switch during a trial.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Switch {
+    /// Time of the first step the new policy ran, s from the start of the trial.
+    pub t: f64,
+    pub from: String,
+    pub to: String,
+    /// The trial fell (not: left the course) within [`SWITCH_FALL_WINDOW_S`] after it.
+    pub fell_within: bool,
 }
 
 pub struct Episode {
     pub trial: Trial,
-    pub switches: u32,
+    pub switches: Vec<Switch>,
+    /// Selector only: steps, and steps whose class (after the filter, before the dwell)
+    /// was the class under the feet.
+    pub class_steps: u32,
+    pub class_right: u32,
+}
+
+/// One trial of a track run, as the CSV, the JSON, the shards and the report hold it.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TrialResult {
+    pub vx: f64,
+    pub trial: usize,
+    pub metrics: TrialMetrics,
+    pub switches: Vec<Switch>,
+    pub class_steps: u32,
+    pub class_right: u32,
+}
+
+/// Switches, and those a fall followed within [`SWITCH_FALL_WINDOW_S`].
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SwitchCount {
+    pub switches: usize,
+    pub falls_within: usize,
+}
+
+impl SwitchCount {
+    fn add(&mut self, s: &Switch) {
+        self.switches += 1;
+        self.falls_within += s.fell_within as usize;
+    }
+    /// Share of switches a fall followed (None: no switch).
+    pub fn fall_share(&self) -> Option<f64> {
+        (self.switches > 0).then(|| self.falls_within as f64 / self.switches as f64)
+    }
+}
+
+/// What the switches of a track run did: by speed, by (from, to) pair, in all; and how
+/// often the selector's class was the class under the feet.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SwitchingSummary {
+    pub by_speed: Vec<(f64, SwitchCount)>,
+    pub by_pair: Vec<(String, String, SwitchCount)>,
+    pub total: SwitchCount,
+    /// Selector runs: share of steps whose class was the class under the feet.
+    pub class_accuracy: Option<f64>,
+}
+
+pub fn switching_summary(trials: &[TrialResult], speeds: &[f64]) -> SwitchingSummary {
+    let mut out = SwitchingSummary { by_speed: speeds.iter().map(|&v| (v, SwitchCount::default())).collect(), ..Default::default() };
+    let (mut steps, mut right) = (0u64, 0u64);
+    for t in trials {
+        steps += t.class_steps as u64;
+        right += t.class_right as u64;
+        for s in &t.switches {
+            out.total.add(s);
+            if let Some((_, c)) = out.by_speed.iter_mut().find(|(v, _)| v.to_bits() == t.vx.to_bits()) {
+                c.add(s);
+            }
+            match out.by_pair.iter_mut().find(|(f, to, _)| *f == s.from && *to == s.to) {
+                Some((_, _, c)) => c.add(s),
+                None => {
+                    let mut c = SwitchCount::default();
+                    c.add(s);
+                    out.by_pair.push((s.from.clone(), s.to.clone(), c));
+                }
+            }
+        }
+    }
+    out.by_pair.sort_by(|a, b| b.2.switches.cmp(&a.2.switches).then_with(|| (&a.0, &a.1).cmp(&(&b.0, &b.1))));
+    out.class_accuracy = (steps > 0).then(|| right as f64 / steps as f64);
+    out
+}
+
+/// Mark the switches that a fall followed within the window.
+fn judge_switches(switches: &mut [Switch], trial: &Trial) {
+    let fall = if trial.left_course { None } else { trial.fell_at };
+    for s in switches {
+        s.fell_within = fall.is_some_and(|f| f >= s.t && f - s.t <= SWITCH_FALL_WINDOW_S);
+    }
 }
 
 /// Append the state after a step to the trial; true when the trial is over (a fall,
@@ -64,14 +178,22 @@ pub fn run_episode(
 ) -> Result<Episode, String> {
     let fixed = match controller {
         Controller::Fixed(name) => Some(manifest.index_of(name).ok_or_else(|| format!("policy '{name}' is not in the manifest"))?),
-        Controller::Selector { .. } => None,
+        Controller::Selector(_) => None,
     };
-    let lookahead = match controller {
-        Controller::Selector { lookahead_m } => *lookahead_m,
-        Controller::Fixed(_) => 0.0,
+    let source = match controller {
+        Controller::Selector(s) => *s,
+        Controller::Fixed(_) => ClassSource::Privileged { lookahead_m: 0.0 },
+    };
+    let mut blind = match source {
+        ClassSource::Proprioceptive { smoothing_s, hysteresis } if fixed.is_none() => {
+            Some((BlindEstimator::load(manifest, 1).map_err(|e| e.to_string())?, ClassFilter::new(smoothing_s, hysteresis)?))
+        }
+        _ => None,
     };
     let mut selector = Selector::new(manifest.clone(), DWELL_S)?;
     let mut run = CourseRun::new(model, track, manifest, spawn_offset, seed)?;
+    let (mut switches, mut class_steps, mut class_right) = (Vec::new(), 0u32, 0u32);
+    let mut previous: Option<usize> = None;
     let end_x = track.end_x() as f64;
     let x0 = run.env.state().base_pos[0] as f64;
     let limit_s = (end_x - x0) / vx_cmd.abs().max(0.1) * 2.0 + 10.0;
@@ -79,14 +201,34 @@ pub fn run_episode(
     let mut trial = Trial { vx_cmd, end_x, ..Trial::default() };
     for k in 0..steps {
         let s = run.env.state();
+        let t_step = k as f64 * POLICY_DT as f64;
         let active = match fixed {
             Some(i) => i,
             None => {
-                let class = run.env.class_ahead(lookahead);
-                selector.update(class, k as f64 * POLICY_DT as f64);
+                let class = match (&mut blind, source) {
+                    (Some((estimator, filter)), _) => {
+                        estimator.observe(&ProprioFrame::from_state(s));
+                        let p = estimator.probabilities().map_err(|e| e.to_string())?;
+                        filter.update(&p, t_step)?
+                    }
+                    (None, ClassSource::Privileged { lookahead_m }) => run.env.class_ahead(lookahead_m),
+                    (None, ClassSource::Proprioceptive { .. }) => unreachable!("the estimator is loaded for this source"),
+                };
+                class_steps += 1;
+                class_right += (class == run.env.class_under_feet()) as u32;
+                selector.update(class, t_step);
                 selector.current().map(|c| c.policy_index).unwrap_or(0)
             }
         };
+        if let Some(p) = previous.filter(|&p| p != active) {
+            switches.push(Switch {
+                t: t_step,
+                from: manifest.policies[p].name.clone(),
+                to: manifest.policies[active].name.clone(),
+                fell_within: false,
+            });
+        }
+        previous = Some(active);
         let wz = heading_command(s);
         let (vx, wz) = manifest.policies[active].clamp_command(vx_cmd as f32, wz as f32);
         let s = run.step(Some(active), Command { vx, wz })?;
@@ -99,7 +241,8 @@ pub fn run_episode(
             break;
         }
     }
-    Ok(Episode { trial, switches: selector.current().map(|c| c.switch_count).unwrap_or(0) })
+    judge_switches(&mut switches, &trial);
+    Ok(Episode { trial, switches, class_steps, class_right })
 }
 
 /// Replay a recorded run in-process: at step k the policy and command the
@@ -116,7 +259,7 @@ pub fn replay_episode(
 ) -> Result<Episode, String> {
     let mut run = CourseRun::new(model, track, manifest, (0.0, 0.0), seed)?;
     let mut trial = Trial { vx_cmd, end_x: track.end_x() as f64, ..Trial::default() };
-    let mut switches = 0;
+    let mut switches = Vec::new();
     for (k, input) in inputs.iter().enumerate() {
         let policy = if input.policy.is_empty() {
             None
@@ -127,15 +270,17 @@ pub fn replay_episode(
                     .ok_or_else(|| format!("the bag ran policy '{}' at step {k}, which this manifest does not have", input.policy))?,
             )
         };
-        if k > 0 && inputs[k - 1].policy != input.policy && !input.policy.is_empty() {
-            switches += 1;
+        if k > 0 && inputs[k - 1].policy != input.policy && !input.policy.is_empty() && k >= first_step {
+            let t = (k - first_step) as f64 * POLICY_DT as f64;
+            switches.push(Switch { t, from: inputs[k - 1].policy.clone(), to: input.policy.clone(), fell_within: false });
         }
         let s = run.step(policy, Command { vx: input.vx, wz: input.wz })?;
         if k >= first_step && record(&mut trial, track, s, (k + 1 - first_step) as f64 * POLICY_DT as f64) {
             break;
         }
     }
-    Ok(Episode { trial, switches })
+    judge_switches(&mut switches, &trial);
+    Ok(Episode { trial, switches, class_steps: 0, class_right: 0 })
 }
 
 #[cfg(test)]
@@ -149,6 +294,31 @@ mod tests {
     /// The in-process rule of a trial's end, the same as from a bag (crates/eval/tests/bag.rs):
     /// upright on the course goes on, past the side edge is a failure that says so, the
     /// finish ends it as it was.
+    #[test]
+    fn a_fall_within_a_second_of_a_switch_counts_against_it_and_the_summary_adds_up() {
+        let sw = |t: f64, from: &str, to: &str| Switch { t, from: from.into(), to: to.into(), fell_within: false };
+        let mut fell = Trial { fell_at: Some(10.5), ..Trial::default() };
+        let mut a = vec![sw(3.0, "flat", "boxes"), sw(9.8, "boxes", "waves"), sw(10.6, "waves", "flat")];
+        judge_switches(&mut a, &fell);
+        assert_eq!(a.iter().map(|s| s.fell_within).collect::<Vec<_>>(), [false, true, false]);
+        // Leaving the course is a failure, not a fall.
+        fell.left_course = true;
+        judge_switches(&mut a, &fell);
+        assert!(a.iter().all(|s| !s.fell_within));
+        fell.left_course = false;
+        judge_switches(&mut a, &fell);
+        let m = crate::metrics::trial_metrics(&fell, 0.02);
+        let trials = vec![
+            TrialResult { vx: 1.0, trial: 0, metrics: m, switches: a, class_steps: 100, class_right: 90 },
+            TrialResult { vx: 2.0, trial: 0, metrics: m, switches: vec![sw(1.0, "flat", "boxes")], class_steps: 100, class_right: 70 },
+        ];
+        let s = switching_summary(&trials, &[1.0, 2.0]);
+        assert_eq!(s.total, SwitchCount { switches: 4, falls_within: 1 });
+        assert_eq!(s.by_speed[0].1, SwitchCount { switches: 3, falls_within: 1 });
+        assert_eq!(s.by_pair[0], ("flat".to_string(), "boxes".to_string(), SwitchCount { switches: 2, falls_within: 0 }));
+        assert_eq!(s.class_accuracy, Some(0.8));
+    }
+
     #[test]
     fn a_trial_ends_when_the_base_leaves_the_course_sideways() {
         let track = Track::multi_terrain().unwrap();

@@ -176,9 +176,41 @@ fn quick_report_writes_the_results_page() {
     assert!(text.contains("Quick protocol"), "{text}");
     assert!(text.contains("| flat | specialist (flat) |"), "{text}");
     assert!(text.contains("| 0.5 | selector |"), "{text}");
-    for f in ["summary.json", "track_success.png", "track_tracking_error.png", "sweep_flat_flat.csv", "track_selector.csv"] {
+    assert!(text.contains("| 0.5 | selector_proprioceptive |") && text.contains("Switching (issue 17)"), "{text}");
+    for f in ["summary.json", "track_success.png", "track_tracking_error.png", "sweep_flat_flat.csv", "track_selector.csv", "track_selector_proprioceptive.csv"] {
         assert!(d.join(f).is_file(), "{f} not written");
     }
+}
+
+/// Blind selection on the track: the closed loop of the shipped estimator, its switching
+/// figures; and a library without an estimator is refused before any trial runs.
+#[test]
+fn blind_selection_runs_the_manifest_estimator_and_needs_one() {
+    let d = out_dir("track_blind");
+    let args = ["track", "--quick", "--estimator", "proprioceptive", "--speeds", "1.0", "--json", "--no-progress", "--out", d.to_str().unwrap()];
+    let o = eval(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["controller"], "selector_proprioceptive", "{v}");
+    let acc = v["switching"]["class_accuracy"].as_f64().unwrap();
+    assert!(acc > 0.3, "the class under the feet right in {acc} of the steps: {v}");
+    assert!(v["switching"]["total"]["switches"].as_u64().unwrap() >= 1, "{v}");
+    let csv = std::fs::read_to_string(d.join("track_selector_proprioceptive.csv")).unwrap();
+    assert!(csv.starts_with("vx_cmd,trial,success,tracking_error,distance_m,fail_distance_m,left_course,switches,falls_within_1s_of_a_switch,class_accuracy"));
+    // The shipped library, less its estimator.
+    let lib = out_dir("library_without_estimator");
+    std::fs::create_dir_all(&lib).unwrap();
+    let policies = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../policies");
+    let mut m: toml::Table = toml::from_str(&std::fs::read_to_string(policies.join("manifest.toml")).unwrap()).unwrap();
+    assert!(m.remove("estimator").is_some(), "the shipped library has an [estimator]");
+    for p in m["policy"].as_array().unwrap() {
+        let f = p["file"].as_str().unwrap();
+        std::os::unix::fs::symlink(policies.join(f).canonicalize().unwrap(), lib.join(f)).unwrap();
+    }
+    std::fs::write(lib.join("manifest.toml"), toml::to_string(&m).unwrap()).unwrap();
+    let lib_manifest = lib.join("manifest.toml");
+    let o = eval(&["track", "--quick", "--estimator", "proprioceptive", "--manifest", lib_manifest.to_str().unwrap(), "--no-progress"]);
+    assert!(!o.status.success() && stderr(&o).contains("has no [estimator]: train one with `loco-train estimator --install`"), "{}", stderr(&o));
 }
 
 #[test]
@@ -192,6 +224,9 @@ fn unknown_inputs_are_clear_errors() {
         (&["track", "--lookahead", "NaN", "--quick"], "--lookahead must be in [0, 5] m, got NaN"),
         (&["track", "--lookahead=-1", "--quick"], "--lookahead must be in [0, 5] m, got -1"),
         (&["view", "/no/such/bag"], "/no/such/bag"),
+        (&["track", "--estimator", "oracle", "--quick"], "unknown --estimator 'oracle': privileged or proprioceptive"),
+        (&["track", "--estimator", "proprioceptive", "--lookahead", "0.3", "--quick"], "--lookahead is the privileged selector's"),
+        (&["track", "--estimator", "proprioceptive", "--hysteresis", "1.5", "--quick"], "hysteresis must be in [0, 1)"),
     ];
     for (args, want) in cases {
         let o = eval(args);

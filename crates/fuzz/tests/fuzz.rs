@@ -56,14 +56,14 @@ proptest! {
     #![proptest_config(config())]
 
     /// The robot state the controller subscribes, decoded and then turned into the policy's
-    /// observation frame (the controller core's checks: lengths, names, finiteness).
+    /// observation frame (`loco_ros::robot_state`, the controller's and the terrain estimator's checks: lengths, names, finiteness).
     #[test]
     fn controller_state_messages(js in mutated(vec![cdr(&joint_state())], 400), im in mutated(vec![cdr(&imu())], 400), od in mutated(vec![cdr(&odom())], 800)) {
         let (js, im, od) = (decode_all::<m::JointState>(&js), decode_all::<m::Imu>(&im), decode_all::<m::Odometry>(&od));
         if let Some(js) = &js {
-            let _ = controller::core::joints_canonical(js);
+            let _ = loco_ros::robot_state::joints_canonical(js);
             if let (Some(im), Some(od)) = (&im, &od) {
-                if let Ok(f) = controller::core::frame(js, im, od) {
+                if let Ok(f) = loco_ros::robot_state::frame(js, im, od) {
                     let _ = f.validate();
                 }
             }

@@ -4,6 +4,8 @@
 //! - [`obs`]: the 33-value proprioceptive frame, the 15-frame history, the 509-value input.
 //! - [`action`]: action -> PD joint targets (scale, default pose, joint limits).
 //! - [`drive`]: the centre-line heading controller of the track evaluation.
+//! - [`estimate`]: the blind terrain estimator on the robot's frames, and the class filter
+//!   (smoothing, hysteresis) between its probabilities and the selector.
 //! - [`step`]: [`PolicyStep`], the policy step once (history, input, action -> targets,
 //!   previous action) for training, play, evaluation and the controller.
 //! - [`symmetry`]: the left-right mirror of the input and the action (training augmentation).
@@ -17,6 +19,7 @@
 pub mod action;
 pub mod drive;
 pub mod error;
+pub mod estimate;
 pub mod manifest;
 pub mod obs;
 pub mod runtime;
@@ -26,7 +29,7 @@ pub mod symmetry;
 
 pub use action::ActionMapping;
 pub use error::{PolicyError, PolicyResult};
-pub use manifest::{Contract, Manifest, PolicyEntry};
-pub use obs::{Command, ObservationHistory, ProprioFrame, FRAME_DIM, HISTORY_LEN, OBS_DIM, OBS_LAYOUT};
+pub use manifest::{Contract, EstimatorEntry, Manifest, PolicyEntry};
+pub use obs::{Command, FrameWindow, ObservationHistory, ProprioFrame, FRAME_DIM, FRAME_LAYOUT, HISTORY_LEN, OBS_DIM, OBS_LAYOUT};
 pub use runtime::{OnnxEstimator, OnnxPolicy};
 pub use step::PolicyStep;

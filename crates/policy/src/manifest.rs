@@ -164,6 +164,59 @@ impl Contract {
     }
 }
 
+/// The blind terrain estimator of a library (`loco-train estimator --install`): an ONNX
+/// classifier of the class under the feet from the last `window` proprioceptive frames.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstimatorEntry {
+    /// ONNX file, relative to the manifest's directory.
+    pub file: String,
+    /// Layout of one frame ([`crate::obs::FRAME_LAYOUT`]).
+    pub frame_layout: String,
+    /// Frames per input, oldest first.
+    pub window: usize,
+    /// Policy steps (50 Hz) between two frames of the input: it spans
+    /// `(window - 1) * stride + 1` steps.
+    #[serde(default = "one")]
+    pub stride: usize,
+    /// Output order: class names, [`TerrainClass::ALL`] order.
+    pub classes: Vec<String>,
+    pub training_command: String,
+    pub git_revision: String,
+    /// Held-out accuracy over all rows when it was trained.
+    #[serde(default)]
+    pub held_out_accuracy: f64,
+}
+
+/// Longest estimator window accepted, frames (10 s at 50 Hz), and the largest stride.
+pub const MAX_ESTIMATOR_WINDOW: usize = 500;
+pub const MAX_ESTIMATOR_STRIDE: usize = 50;
+
+fn one() -> usize {
+    1
+}
+
+impl EstimatorEntry {
+    /// Every way the entry differs from what this build reads (empty: compatible).
+    pub fn differences(&self) -> Vec<String> {
+        let mut d = Vec::new();
+        if self.frame_layout != crate::obs::FRAME_LAYOUT {
+            d.push(format!("frame layout: estimator has '{}', expected '{}'", self.frame_layout, crate::obs::FRAME_LAYOUT));
+        }
+        if !(1..=MAX_ESTIMATOR_WINDOW).contains(&self.window) {
+            d.push(format!("window must be 1-{MAX_ESTIMATOR_WINDOW} frames, got {}", self.window));
+        }
+        if !(1..=MAX_ESTIMATOR_STRIDE).contains(&self.stride) {
+            d.push(format!("stride must be 1-{MAX_ESTIMATOR_STRIDE} steps, got {}", self.stride));
+        }
+        let want: Vec<&str> = TerrainClass::ALL.iter().map(|c| c.name()).collect();
+        if self.classes != want {
+            d.push(format!("classes: estimator has [{}], expected [{}]", self.classes.join(", "), want.join(", ")));
+        }
+        d
+    }
+}
+
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Manifest {
@@ -172,6 +225,9 @@ pub struct Manifest {
     pub default_policy: Option<String>,
     #[serde(default, rename = "policy")]
     pub policies: Vec<PolicyEntry>,
+    /// The blind terrain estimator, if the library has one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub estimator: Option<EstimatorEntry>,
     /// Directory the manifest lives in (policy files are relative to it).
     #[serde(skip)]
     pub dir: PathBuf,
@@ -221,6 +277,12 @@ impl Manifest {
                 return Err(format!("default_policy '{d}' is not a listed policy"));
             }
         }
+        if let Some(e) = &self.estimator {
+            let d = e.differences();
+            if !d.is_empty() {
+                return Err(format!("[estimator] does not match this build: {}", d.join("; ")));
+            }
+        }
         Ok(())
     }
 
@@ -232,6 +294,14 @@ impl Manifest {
     }
     pub fn file_path(&self, entry: &PolicyEntry) -> PathBuf {
         self.dir.join(&entry.file)
+    }
+
+    /// The estimator entry, or an error that says how to get one.
+    pub fn estimator(&self) -> PolicyResult<&EstimatorEntry> {
+        self.estimator.as_ref().ok_or_else(|| PolicyError::Manifest {
+            path: self.dir.join("manifest.toml").display().to_string(),
+            msg: "has no [estimator]: train one with `loco-train estimator --install` (docs/estimation.md)".into(),
+        })
     }
 
     /// The specialist for a class, if the library has one.
@@ -311,6 +381,26 @@ mod tests {
             let e = Manifest::load(&path).unwrap_err().to_string();
             assert!(e.contains("finite min <= max") && e.contains("policy 'flat'"), "{e}");
         }
+        // The estimator entry round-trips, and one this build cannot read is refused.
+        let mut with = m.clone();
+        with.estimator = Some(EstimatorEntry {
+            file: "estimator/terrain_estimator.onnx".into(),
+            frame_layout: crate::obs::FRAME_LAYOUT.into(),
+            window: 15,
+            stride: 1,
+            classes: TerrainClass::ALL.iter().map(|c| c.name().to_string()).collect(),
+            training_command: "loco-train estimator".into(),
+            git_revision: String::new(),
+            held_out_accuracy: 0.9,
+        });
+        with.save(&path).unwrap();
+        assert_eq!(Manifest::load(&path).unwrap().estimator, with.estimator);
+        with.estimator.as_mut().unwrap().classes.swap(0, 1);
+        with.estimator.as_mut().unwrap().window = 0;
+        std::fs::write(&path, toml::to_string(&with).unwrap()).unwrap();
+        let e = Manifest::load(&path).unwrap_err().to_string();
+        assert!(e.contains("[estimator]") && e.contains("window must be") && e.contains("classes: estimator has [flat_oil, flat"), "{e}");
+        assert!(m.estimator().unwrap_err().to_string().contains("loco-train estimator --install"));
         std::fs::remove_dir_all(&dir).ok();
     }
 }

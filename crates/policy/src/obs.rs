@@ -18,6 +18,9 @@ pub const ACTION_DIM: usize = NUM_JOINTS;
 pub const OBS_DIM: usize = HISTORY_LEN * FRAME_DIM + COMMAND_DIM + ACTION_DIM;
 /// Layout identifier stored in the manifest; bump it when anything above changes.
 pub const OBS_LAYOUT: &str = "anymal_d.proprio33.hist15.cmd2.act12.v1";
+/// Layout identifier of one frame alone (the terrain estimator's input is a window of
+/// frames, see [`FrameWindow`]); bump it when the frame changes.
+pub const FRAME_LAYOUT: &str = "anymal_d.proprio33.v1";
 
 /// Velocity command: forward speed vx [m/s] and yaw rate wz [rad/s].
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -69,25 +72,36 @@ impl ProprioFrame {
     }
 }
 
-/// The last `HISTORY_LEN` frames. After a reset the whole history is filled with
-/// the first frame (as Isaac Lab's history buffers do), so the first policy input
-/// looks like a robot that has been standing still.
+/// The last `len` frames, oldest first. After a reset the whole window is filled with
+/// the first frame (as Isaac Lab's history buffers do), so the first input looks like a
+/// robot that has been standing still. The policy's history ([`ObservationHistory`]) is
+/// one of 15 frames; the terrain estimator keeps its own, of its own length.
 #[derive(Clone, Debug)]
-pub struct ObservationHistory {
-    frames: [[f32; FRAME_DIM]; HISTORY_LEN],
+pub struct FrameWindow {
+    frames: Vec<[f32; FRAME_DIM]>,
     /// Index of the oldest frame.
     head: usize,
     started: bool,
 }
 
-impl Default for ObservationHistory {
-    fn default() -> Self {
-        Self { frames: [[0.0; FRAME_DIM]; HISTORY_LEN], head: 0, started: false }
+impl FrameWindow {
+    /// A window of `len` frames (at least one).
+    pub fn new(len: usize) -> Self {
+        assert!(len >= 1, "a frame window holds at least one frame");
+        Self { frames: vec![[0.0; FRAME_DIM]; len], head: 0, started: false }
     }
-}
 
-impl ObservationHistory {
-    /// Forget everything: the next `push` fills the whole history.
+    /// Frames held.
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    /// Values written by [`Self::write`]: `len * FRAME_DIM`.
+    pub fn dim(&self) -> usize {
+        self.frames.len() * FRAME_DIM
+    }
+
+    /// Forget everything: the next `push` fills the whole window.
     pub fn reset(&mut self) {
         self.started = false;
         self.head = 0;
@@ -100,23 +114,70 @@ impl ObservationHistory {
     pub fn push(&mut self, frame: &ProprioFrame) {
         let v = frame.values();
         if !self.started {
-            self.frames = [v; HISTORY_LEN];
+            self.frames.iter_mut().for_each(|f| *f = v);
             self.head = 0;
             self.started = true;
         } else {
             self.frames[self.head] = v;
-            self.head = (self.head + 1) % HISTORY_LEN;
+            self.head = (self.head + 1) % self.frames.len();
         }
+    }
+
+    /// Write the frames, oldest first, into `out` (`dim()` values).
+    pub fn write(&self, out: &mut [f32]) {
+        self.write_strided(1, out);
+    }
+
+    /// Frames [`Self::write_strided`] writes with `stride`: the newest and every
+    /// `stride`-th one before it.
+    pub fn strided_len(&self, stride: usize) -> usize {
+        (self.frames.len() - 1) / stride.max(1) + 1
+    }
+
+    /// Write the newest frame and every `stride`-th one before it, oldest first, into
+    /// `out` (`strided_len(stride) * FRAME_DIM` values): a long horizon in a short input.
+    pub fn write_strided(&self, stride: usize, out: &mut [f32]) {
+        let stride = stride.max(1);
+        let (n, m) = (self.frames.len(), self.strided_len(stride));
+        assert_eq!(out.len(), m * FRAME_DIM, "frame window buffer must hold {} values", m * FRAME_DIM);
+        for k in 0..m {
+            // Age 0 is the newest frame, at position n - 1 from the oldest.
+            let age = (m - 1 - k) * stride;
+            let f = &self.frames[(self.head + n - 1 - age) % n];
+            out[k * FRAME_DIM..(k + 1) * FRAME_DIM].copy_from_slice(f);
+        }
+    }
+}
+
+/// The policy's observation history: the last `HISTORY_LEN` frames.
+#[derive(Clone, Debug)]
+pub struct ObservationHistory(FrameWindow);
+
+impl Default for ObservationHistory {
+    fn default() -> Self {
+        Self(FrameWindow::new(HISTORY_LEN))
+    }
+}
+
+impl ObservationHistory {
+    /// Forget everything: the next `push` fills the whole history.
+    pub fn reset(&mut self) {
+        self.0.reset();
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+
+    pub fn push(&mut self, frame: &ProprioFrame) {
+        self.0.push(frame);
     }
 
     /// Write the 509-value policy input into `out`.
     pub fn write_input(&self, command: Command, prev_action: &[f32; ACTION_DIM], out: &mut [f32]) {
         assert_eq!(out.len(), OBS_DIM, "policy input buffer must hold {OBS_DIM} values");
-        for k in 0..HISTORY_LEN {
-            let f = &self.frames[(self.head + k) % HISTORY_LEN];
-            out[k * FRAME_DIM..(k + 1) * FRAME_DIM].copy_from_slice(f);
-        }
         let c = HISTORY_LEN * FRAME_DIM;
+        self.0.write(&mut out[..c]);
         out[c] = command.vx;
         out[c + 1] = command.wz;
         out[c + COMMAND_DIM..].copy_from_slice(prev_action);
@@ -167,6 +228,43 @@ pub(crate) mod tests {
         assert_eq!(v[495], 0.7);
         assert_eq!(v[496], -0.2);
         assert!(v[497..].iter().all(|&a| a == 0.5));
+    }
+
+    #[test]
+    fn a_frame_window_of_any_length_is_oldest_first_and_the_history_is_one_of_15() {
+        let mut w = FrameWindow::new(4);
+        assert!(w.is_empty());
+        w.push(&frame(1.0));
+        let mut out = vec![0.0; w.dim()];
+        w.write(&mut out);
+        assert!((0..4).all(|k| out[k * FRAME_DIM] == 1.0));
+        for i in 2..=6 {
+            w.push(&frame(i as f32));
+        }
+        w.write(&mut out);
+        assert_eq!((0..4).map(|k| out[k * FRAME_DIM]).collect::<Vec<_>>(), [3.0, 4.0, 5.0, 6.0]);
+        // Every second frame of a window of 7: the newest and 2 and 4 and 6 steps back.
+        let mut long = FrameWindow::new(7);
+        for i in 1..=10 {
+            long.push(&frame(i as f32));
+        }
+        let mut strided = vec![0.0; long.strided_len(2) * FRAME_DIM];
+        long.write_strided(2, &mut strided);
+        assert_eq!((0..4).map(|k| strided[k * FRAME_DIM]).collect::<Vec<_>>(), [4.0, 6.0, 8.0, 10.0]);
+        w.reset();
+        w.push(&frame(9.0));
+        w.write(&mut out);
+        assert!((0..4).all(|k| out[k * FRAME_DIM] == 9.0));
+        // The policy's history is the first 495 values of its input.
+        let mut h = ObservationHistory::default();
+        let mut w = FrameWindow::new(HISTORY_LEN);
+        for i in 0..20 {
+            h.push(&frame(i as f32 * 0.1));
+            w.push(&frame(i as f32 * 0.1));
+        }
+        let mut out = vec![0.0; w.dim()];
+        w.write(&mut out);
+        assert_eq!(&h.input(Command::default(), &[0.0; 12])[..HISTORY_LEN * FRAME_DIM], &out[..]);
     }
 
     #[test]

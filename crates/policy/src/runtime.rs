@@ -12,7 +12,7 @@ use ort::session::Session;
 use ort::value::Tensor;
 
 use crate::error::{PolicyError, PolicyResult};
-use crate::obs::{ACTION_DIM, OBS_DIM};
+use crate::obs::{ACTION_DIM, FRAME_DIM, OBS_DIM};
 
 pub const INPUT_NAME: &str = "obs";
 pub const OUTPUT_NAME: &str = "actions";
@@ -63,16 +63,29 @@ fn environment() -> PolicyResult<&'static ort::environment::Environment> {
         .map_err(|e| PolicyError::Runtime(e.clone()))
 }
 
-/// An ONNX graph with one input `obs` [N, 509] and one named output [N, width], its
-/// interface checked at load (names, widths): the policies and the terrain estimator.
+/// An ONNX graph with one named input [N, input_width] and one named output [N, width],
+/// its interface checked at load (names, widths): the policies and the terrain estimator.
 struct OnnxMlp {
     session: Session,
     path: PathBuf,
+    input: &'static str,
+    input_width: usize,
     output: &'static str,
 }
 
+/// A graph's interface: input name and width, output name and width.
+struct Interface {
+    input: &'static str,
+    input_width: usize,
+    output: &'static str,
+    width: usize,
+    /// What the outputs are, for the error messages.
+    what: &'static str,
+}
+
 impl OnnxMlp {
-    fn load(path: &Path, threads: usize, output: &'static str, width: usize, what: &str) -> PolicyResult<Self> {
+    fn load(path: &Path, threads: usize, io: Interface) -> PolicyResult<Self> {
+        let Interface { input, input_width, output, width, what } = io;
         let file_err = |msg: String| PolicyError::PolicyFile { path: path.display().to_string(), msg };
         if !path.is_file() {
             return Err(file_err("no such file".into()));
@@ -84,28 +97,29 @@ impl OnnxMlp {
             .map_err(|e| file_err(format!("not a loadable ONNX model: {e}")))?;
         let inputs: Vec<String> = session.inputs().iter().map(|i| i.name().to_string()).collect();
         let outputs: Vec<String> = session.outputs().iter().map(|o| o.name().to_string()).collect();
-        if inputs != [INPUT_NAME] || outputs != [output] {
+        if inputs != [input] || outputs != [output] {
             return Err(file_err(format!(
-                "expected input '{INPUT_NAME}' and output '{output}', the graph has inputs {inputs:?} and outputs {outputs:?}"
+                "expected input '{input}' and output '{output}', the graph has inputs {inputs:?} and outputs {outputs:?}"
             )));
         }
-        let mut m = OnnxMlp { session, path: path.to_path_buf(), output };
-        // Probe the widths with one zero observation: a graph built for another
-        // layout fails here, at load, not at the first control step.
-        let out = m.run(&[0.0; OBS_DIM]).map_err(|e| file_err(format!("does not take [1, {OBS_DIM}] observations: {e}")))?;
+        let mut m = OnnxMlp { session, path: path.to_path_buf(), input, input_width, output };
+        // Probe the widths with one zero row: a graph built for another layout fails
+        // here, at load, not at the first control step.
+        let out = m.run(&vec![0.0; input_width]).map_err(|e| file_err(format!("does not take [1, {input_width}] inputs: {e}")))?;
         if out.len() != width {
             return Err(file_err(format!("outputs {} {what} per observation, expected {width}", out.len())));
         }
         Ok(m)
     }
 
-    fn run(&mut self, obs: &[f32]) -> PolicyResult<Vec<f32>> {
-        if obs.is_empty() || !obs.len().is_multiple_of(OBS_DIM) {
-            return Err(PolicyError::InvalidObservation(format!("expected a multiple of {OBS_DIM} observation values, got {}", obs.len())));
+    fn run(&mut self, x: &[f32]) -> PolicyResult<Vec<f32>> {
+        let w = self.input_width;
+        if x.is_empty() || !x.len().is_multiple_of(w) {
+            return Err(PolicyError::InvalidObservation(format!("expected a multiple of {w} input values, got {}", x.len())));
         }
-        let n = obs.len() / OBS_DIM;
-        let input = Tensor::from_array(([n, OBS_DIM], obs.to_vec())).map_err(|e| PolicyError::Runtime(e.to_string()))?;
-        let outputs = self.session.run(ort::inputs![INPUT_NAME => input]).map_err(|e| PolicyError::Runtime(e.to_string()))?;
+        let n = x.len() / w;
+        let input = Tensor::from_array(([n, w], x.to_vec())).map_err(|e| PolicyError::Runtime(e.to_string()))?;
+        let outputs = self.session.run(ort::inputs![self.input => input]).map_err(|e| PolicyError::Runtime(e.to_string()))?;
         let (_, data) = outputs[self.output].try_extract_tensor::<f32>().map_err(|e| PolicyError::Runtime(e.to_string()))?;
         Ok(data.to_vec())
     }
@@ -117,7 +131,8 @@ pub struct OnnxPolicy(OnnxMlp);
 impl OnnxPolicy {
     /// Load and check the graph's interface (names, widths); `threads` intra-op threads.
     pub fn load(path: &Path, threads: usize) -> PolicyResult<Self> {
-        OnnxMlp::load(path, threads, OUTPUT_NAME, ACTION_DIM, "actions").map(Self)
+        let io = Interface { input: INPUT_NAME, input_width: OBS_DIM, output: OUTPUT_NAME, width: ACTION_DIM, what: "actions" };
+        OnnxMlp::load(path, threads, io).map(Self)
     }
 
     pub fn path(&self) -> &Path {
@@ -130,24 +145,34 @@ impl OnnxPolicy {
     }
 }
 
-/// Output of the terrain estimator's graph.
+/// Input and output of the terrain estimator's graph.
+pub const ESTIMATOR_INPUT_NAME: &str = "frames";
 pub const ESTIMATOR_OUTPUT_NAME: &str = "class_probs";
 
-/// The blind terrain estimator: input `obs` [N, 509] (the policy's own inputs) -> output
+/// The blind terrain estimator's graph: input `frames` [N, window * 33] (the last `window`
+/// proprioceptive frames, oldest first, see [`crate::obs::FrameWindow`]) -> output
 /// `class_probs` [N, 5], the probability of each class in `TerrainClass::ALL` order.
 pub struct OnnxEstimator(OnnxMlp);
 
 impl OnnxEstimator {
-    pub fn load(path: &Path, threads: usize) -> PolicyResult<Self> {
-        OnnxMlp::load(path, threads, ESTIMATOR_OUTPUT_NAME, loco_sim::TerrainClass::COUNT, "class probabilities").map(Self)
+    /// Load a graph that reads `window` frames; any other width is refused at load.
+    pub fn load(path: &Path, threads: usize, window: usize) -> PolicyResult<Self> {
+        let io = Interface {
+            input: ESTIMATOR_INPUT_NAME,
+            input_width: window * FRAME_DIM,
+            output: ESTIMATOR_OUTPUT_NAME,
+            width: loco_sim::TerrainClass::COUNT,
+            what: "class probabilities",
+        };
+        OnnxMlp::load(path, threads, io).map(Self)
     }
 
     pub fn path(&self) -> &Path {
         &self.0.path
     }
 
-    /// Class probabilities for a batch of observations (row-major [N, 509]) -> [N, 5].
-    pub fn run(&mut self, obs: &[f32]) -> PolicyResult<Vec<f32>> {
-        self.0.run(obs)
+    /// Class probabilities for a batch of windows (row-major [N, window * 33]) -> [N, 5].
+    pub fn run(&mut self, frames: &[f32]) -> PolicyResult<Vec<f32>> {
+        self.0.run(frames)
     }
 }

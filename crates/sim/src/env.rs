@@ -261,6 +261,20 @@ impl SimEnv {
         let [x, y, _] = self.state.base_pos;
         self.terrain.class_at(x + lookahead_m * yaw.cos(), y + lookahead_m * yaw.sin())
     }
+    /// The terrain class under the feet: the majority of the four feet, ties to the class
+    /// under the base (the blind estimator's label, and what its estimate is judged by).
+    pub fn class_under_feet(&self) -> TerrainClass {
+        let mut votes = [0u8; TerrainClass::COUNT];
+        for f in &self.state.foot_pos {
+            votes[self.terrain.class_at(f[0], f[1]).id() as usize] += 1;
+        }
+        let best = *votes.iter().max().unwrap();
+        let base = self.state.terrain_class;
+        if votes[base.id() as usize] == best {
+            return base;
+        }
+        TerrainClass::ALL[votes.iter().position(|v| *v == best).unwrap()]
+    }
     pub fn model(&self) -> &Arc<RobotModel> {
         &self.model
     }

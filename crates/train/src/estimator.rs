@@ -1,33 +1,37 @@
 //! Blind terrain estimation (issue 17): a classifier of the terrain class under the feet
-//! from the policy's own 509 proprioceptive inputs, so that a robot without the
-//! simulator's privileged class can choose its specialist.
+//! from the robot's last proprioceptive frames (the policy's 33 values per step: joint
+//! positions and velocities, projected gravity, base velocities), so that a robot without
+//! the simulator's privileged class can choose its specialist.
 //!
 //! - [`random_course`]: courses of random segments (every class, sampled parameters at full
 //!   difficulty), so that the data holds class boundaries.
 //! - [`collect`]: the shipped library walks them as on the track (centre-line heading
-//!   controller, constant vx per episode); every step's policy input is a row, labelled
-//!   with the class under the feet (the majority of the four, ties to the class under the
-//!   base). Which policy walks is drawn per episode ([`Driver`]): the selector on the
-//!   privileged class, the generalist throughout, or a random policy per segment. The
-//!   policy input holds the previous action, so with the selector alone the active policy
-//!   would name the class, and a classifier could learn to recognise the policy instead of
-//!   the ground: in closed loop, where its own estimate picks the policy, it would then
-//!   confirm itself.
+//!   controller, constant vx per episode); every step's window of frames is a row,
+//!   labelled with the class under the feet (the majority of the four, ties to the class
+//!   under the base). Which policy walks is drawn per episode ([`Driver`]): the selector on
+//!   the privileged class, the generalist throughout, or a random policy per segment. With
+//!   the selector alone the active policy would name the class, and a classifier could
+//!   learn to recognise the policy's gait instead of the ground: in closed loop, where its
+//!   own estimate picks the policy, it would then confirm itself. The input holds neither
+//!   the command nor the previous action (the controller's, not the robot's), so the
+//!   `terrain_estimator` node needs the sensor topics alone.
 //! - [`Classifier`]: normaliser + MLP with a softmax head, trained by cross-entropy.
 //! - [`evaluate`]: accuracy per class on held-out episodes, the confusion matrix, and the
 //!   detection delay after each boundary.
 //!
-//! The classifier exports to ONNX like a policy ([`crate::onnx::export_mlp`]): input `obs`
-//! [N, 509] raw, output `class_probs` [N, 5] in [`TerrainClass::ALL`] order.
+//! The classifier exports to ONNX like a policy ([`crate::onnx::export_mlp`]): input
+//! `frames` [N, window * 33] raw, output `class_probs` [N, 5] in [`TerrainClass::ALL`]
+//! order; at run time `loco_policy::estimate::BlindEstimator` feeds it.
 
 use std::sync::Arc;
 
 use loco_policy::drive::{heading_command, CourseRun};
+use loco_policy::estimate::span;
 use loco_policy::selector::Selector;
-use loco_policy::{Command, Manifest, OBS_DIM};
+use loco_policy::{Command, FrameWindow, Manifest, ProprioFrame, FRAME_DIM};
 use loco_sim::spec::POLICY_DT;
 use loco_sim::track::Segment;
-use loco_sim::{RobotModel, SimEnv, TerrainClass, TerrainRanges, Track};
+use loco_sim::{RobotModel, TerrainClass, TerrainRanges, Track};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -66,9 +70,11 @@ pub fn random_course(seed: u64, segments: usize) -> Track {
     Track { name: format!("random_{seed}"), width: COURSE_WIDTH, seed, segments: out }
 }
 
-/// Labelled rows: raw policy inputs [rows, 509], the class under the feet, the episode.
+/// Labelled rows: raw windows of frames [rows, dim], the class under the feet, the episode.
 #[derive(Clone, Debug, Default)]
 pub struct Dataset {
+    /// Values per row (window * 33).
+    pub dim: usize,
     pub x: Vec<f32>,
     pub y: Vec<u8>,
     pub episode: Vec<u32>,
@@ -78,26 +84,23 @@ impl Dataset {
     pub fn rows(&self) -> usize {
         self.y.len()
     }
+    pub fn row(&self, r: usize) -> &[f32] {
+        &self.x[r * self.dim..(r + 1) * self.dim]
+    }
+    /// The rows `rows`, concatenated.
+    pub fn gather(&self, rows: &[usize]) -> Vec<f32> {
+        let mut x = Vec::with_capacity(rows.len() * self.dim);
+        for &r in rows {
+            x.extend_from_slice(self.row(r));
+        }
+        x
+    }
     fn extend(&mut self, o: Dataset) {
+        self.dim = o.dim;
         self.x.extend(o.x);
         self.y.extend(o.y);
         self.episode.extend(o.episode);
     }
-}
-
-/// The class under the feet: the majority of the four feet, ties to the class under the base.
-pub fn class_under_feet(env: &SimEnv) -> TerrainClass {
-    let s = env.state();
-    let mut votes = [0u8; CLASSES];
-    for f in &s.foot_pos {
-        votes[env.terrain().class_at(f[0], f[1]).id() as usize] += 1;
-    }
-    let best = *votes.iter().max().unwrap();
-    let base = s.terrain_class;
-    if votes[base.id() as usize] == best {
-        return base;
-    }
-    TerrainClass::ALL[votes.iter().position(|v| *v == best).unwrap()]
 }
 
 /// Which policy walks an episode of the data collection.
@@ -123,7 +126,7 @@ impl Driver {
 }
 
 /// One episode of the shipped library on a random course; its rows.
-fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, segments: usize) -> Result<Dataset, String> {
+fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, segments: usize, input: InputShape) -> Result<Dataset, String> {
     let course = random_course(seed, segments);
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x9e37_79b9);
     let vx = SPEEDS[rng.random_range(0..SPEEDS.len())];
@@ -136,7 +139,9 @@ fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, segments: us
     let mut selector = Selector::new(manifest.clone(), DWELL_S)?;
     let end_x = course.end_x();
     let limit = ((end_x - run.env.state().base_pos[0]) / vx * 2.0 / POLICY_DT) as usize;
-    let mut out = Dataset::default();
+    let mut frames = FrameWindow::new(span(input.window, input.stride));
+    frames.push(&ProprioFrame::from_state(run.env.state()));
+    let mut out = Dataset { dim: input.dim(), ..Dataset::default() };
     for k in 0..limit {
         let s = run.env.state();
         selector.update(s.terrain_class, k as f64 * POLICY_DT as f64);
@@ -147,11 +152,16 @@ fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, segments: us
         };
         let (cvx, cwz) = manifest.policies[active].clamp_command(vx, heading_command(s) as f32);
         // The label: the ground under the feet when the policy reads this input.
-        out.y.push(class_under_feet(&run.env).id());
+        // The row: the frames up to this step's state, what the estimator sees when the
+        // policy reads its input.
+        out.y.push(run.env.class_under_feet().id());
         out.episode.push(seed as u32);
+        let row = out.x.len();
+        out.x.resize(row + out.dim, 0.0);
+        frames.write_strided(input.stride, &mut out.x[row..]);
         let s = run.step(Some(active), Command { vx: cvx, wz: cwz })?;
         let done = s.pose_fallen() || !s.is_finite() || !course.on_course(s.base_pos[1]) || s.base_pos[0] >= end_x;
-        out.x.extend_from_slice(run.last_input());
+        frames.push(&ProprioFrame::from_state(s));
         if done {
             break;
         }
@@ -159,11 +169,32 @@ fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, segments: us
     Ok(out)
 }
 
+/// The estimator's input: `window` frames, `stride` policy steps apart (as
+/// `loco_policy::estimate::BlindEstimator` reads them).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct InputShape {
+    pub window: usize,
+    pub stride: usize,
+}
+
+impl InputShape {
+    pub fn dim(&self) -> usize {
+        self.window * FRAME_DIM
+    }
+}
+
 /// `episodes` episodes (seeds `seed`, `seed + 1`, ...) on all cores.
-pub fn collect(model: &Arc<RobotModel>, manifest: &Manifest, episodes: usize, segments: usize, seed: u64) -> Result<Dataset, String> {
+pub fn collect(
+    model: &Arc<RobotModel>,
+    manifest: &Manifest,
+    episodes: usize,
+    segments: usize,
+    input: InputShape,
+    seed: u64,
+) -> Result<Dataset, String> {
     let parts: Vec<Dataset> =
-        (0..episodes as u64).into_par_iter().map(|e| episode(model, manifest, seed + e, segments)).collect::<Result<_, _>>()?;
-    let mut all = Dataset::default();
+        (0..episodes as u64).into_par_iter().map(|e| episode(model, manifest, seed + e, segments, input)).collect::<Result<_, _>>()?;
+    let mut all = Dataset { dim: input.dim(), ..Dataset::default() };
     for p in parts {
         all.extend(p);
     }
@@ -182,8 +213,8 @@ pub struct ClassifierConfig {
 
 impl Default for ClassifierConfig {
     fn default() -> Self {
-        // Small enough for the 50 Hz loop many times over (one inference of a 509-128-64-5
-        // MLP is ~75 k multiply-adds).
+        // Small enough for the 50 Hz loop many times over (one inference of a 495-128-64-5
+        // MLP, 15 frames, is ~72 k multiply-adds).
         Self { hidden: vec![128, 64], epochs: 8, batch: 512, learning_rate: 1e-3, seed: 0 }
     }
 }
@@ -208,11 +239,17 @@ fn softmax_rows(z: &mut [f32]) {
 }
 
 impl Classifier {
-    /// Class probabilities of raw policy-input rows, [rows, CLASSES].
+    /// Values per row.
+    pub fn input_dim(&self) -> usize {
+        self.net.dims[0]
+    }
+
+    /// Class probabilities of raw rows, [rows, CLASSES].
     pub fn probabilities(&self, raw: &[f32]) -> Vec<f32> {
+        let d = self.input_dim();
         let mut x = raw.to_vec();
         self.normalizer.apply(&mut x);
-        let mut z: Vec<f32> = x.par_chunks(1024 * OBS_DIM).flat_map_iter(|c| self.net.predict(c, c.len() / OBS_DIM)).collect();
+        let mut z: Vec<f32> = x.par_chunks(1024 * d).flat_map_iter(|c| self.net.predict(c, c.len() / d)).collect();
         softmax_rows(&mut z);
         z
     }
@@ -226,12 +263,11 @@ impl Classifier {
     /// classifier and the mean training loss of each epoch.
     pub fn train(data: &Dataset, rows: &[usize], cfg: &ClassifierConfig) -> (Self, Vec<f64>) {
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-        let mut normalizer = Normalizer::new(OBS_DIM);
+        let mut normalizer = Normalizer::new(data.dim);
         for chunk in rows.chunks(4096) {
-            let x: Vec<f32> = chunk.iter().flat_map(|&r| data.x[r * OBS_DIM..(r + 1) * OBS_DIM].iter().copied()).collect();
-            normalizer.update(&x, chunk.len());
+            normalizer.update(&data.gather(chunk), chunk.len());
         }
-        let dims = [&[OBS_DIM][..], &cfg.hidden, &[CLASSES]].concat();
+        let dims = [&[data.dim][..], &cfg.hidden, &[CLASSES]].concat();
         let mut net = Mlp::new(&dims, 1.0, &mut rng);
         let mut adam = Adam::new(net.params.len());
         let mut order = rows.to_vec();
@@ -245,7 +281,7 @@ impl Classifier {
             for batch in order.chunks(cfg.batch) {
                 x.clear();
                 for &r in batch {
-                    x.extend_from_slice(&data.x[r * OBS_DIM..(r + 1) * OBS_DIM]);
+                    x.extend_from_slice(data.row(r));
                 }
                 normalizer.apply(&mut x);
                 let n = batch.len();
@@ -291,8 +327,7 @@ pub struct EstimatorReport {
 
 /// The figures of `c` on the rows `rows` of `data` (whole episodes, in step order).
 pub fn evaluate(c: &Classifier, data: &Dataset, rows: &[usize]) -> EstimatorReport {
-    let x: Vec<f32> = rows.iter().flat_map(|&r| data.x[r * OBS_DIM..(r + 1) * OBS_DIM].iter().copied()).collect();
-    let pred = c.classify(&x);
+    let pred = c.classify(&data.gather(rows));
     let truth: Vec<u8> = rows.iter().map(|&r| data.y[r]).collect();
     let mut confusion = vec![vec![0u64; CLASSES]; CLASSES];
     for (t, p) in truth.iter().zip(&pred) {
@@ -384,11 +419,11 @@ mod tests {
     fn the_classifier_learns_a_separable_toy_problem_and_the_report_counts_boundaries() {
         // Four episodes of 200 rows; the class is written in input 0 (shifted per class):
         // after training, every row is right and each boundary is seen at once.
-        let mut d = Dataset::default();
+        let mut d = Dataset { dim: 2 * FRAME_DIM, ..Dataset::default() };
         for ep in 0..4u32 {
             for k in 0..200 {
                 let y = ((k / 50) % CLASSES) as u8;
-                let mut row = vec![0.0f32; OBS_DIM];
+                let mut row = vec![0.0f32; d.dim];
                 row[0] = y as f32;
                 row[1] = (k % 7) as f32 * 0.1;
                 d.x.extend(row);
@@ -405,7 +440,7 @@ mod tests {
         assert_eq!(r.accuracy, 1.0, "{r:?}");
         assert_eq!((r.episodes, r.boundaries, r.undetected), (2, 6, 0));
         assert_eq!(r.delay_p90_steps, Some(0));
-        let probs = c.probabilities(&d.x[..OBS_DIM]);
+        let probs = c.probabilities(d.row(0));
         assert!((probs.iter().sum::<f32>() - 1.0).abs() < 1e-5);
     }
 }

@@ -36,7 +36,8 @@ enum Cmd {
     /// (Re)draw a run directory's plots from its train_log.csv and checkpoint.bin.
     Plot(PlotArgs),
     /// Train the blind terrain estimator: the shipped library walks random multi-class
-    /// courses, a classifier learns the class under the feet from the policy inputs.
+    /// courses, a classifier learns the class under the feet from the last proprioceptive
+    /// frames.
     Estimator(EstimatorArgs),
 }
 
@@ -58,6 +59,17 @@ struct EstimatorArgs {
     /// Hidden layer widths of the classifier, comma-separated.
     #[arg(long, default_value = "128,64", value_delimiter = ',')]
     hidden: Vec<usize>,
+    /// Frames per input, oldest first (15 at stride 1 is the policy's own history).
+    #[arg(long, default_value_t = 15)]
+    window: usize,
+    /// Policy steps (50 Hz) between two frames of the input: the input spans
+    /// (window - 1) * stride + 1 steps.
+    #[arg(long, default_value_t = 1)]
+    stride: usize,
+    /// Make it the library's estimator: write the `[estimator]` entry of `--manifest`
+    /// (`--out` must be inside the manifest's directory).
+    #[arg(long)]
+    install: bool,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Output directory: terrain_estimator.onnx, report.json, confusion.csv.
@@ -478,16 +490,34 @@ fn plot_run(a: PlotArgs) -> Result<(), String> {
 }
 
 fn estimator(a: EstimatorArgs) -> Result<(), String> {
-    use loco_policy::OBS_DIM;
     use loco_train::estimator::{evaluate, split_by_episode, Classifier, ClassifierConfig};
     if a.episodes < 2 || a.holdout < 2 || a.segments < 2 {
         return Err("--episodes, --holdout and --segments must each be at least 2".into());
     }
+    if !(1..=loco_policy::manifest::MAX_ESTIMATOR_WINDOW).contains(&a.window) {
+        return Err(format!("--window must be 1-{} frames, got {}", loco_policy::manifest::MAX_ESTIMATOR_WINDOW, a.window));
+    }
+    if !(1..=loco_policy::manifest::MAX_ESTIMATOR_STRIDE).contains(&a.stride) {
+        return Err(format!("--stride must be 1-{} steps, got {}", loco_policy::manifest::MAX_ESTIMATOR_STRIDE, a.stride));
+    }
+    let input = loco_train::estimator::InputShape { window: a.window, stride: a.stride };
     let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads.unwrap_or(0)).build().map_err(|e| e.to_string())?;
-    let manifest = loco_policy::Manifest::load(&a.manifest).map_err(|e| e.to_string())?;
+    let mut manifest = loco_policy::Manifest::load(&a.manifest).map_err(|e| e.to_string())?;
+    // Where the entry will point, checked before the minutes of collection.
+    let installed_file = if a.install {
+        std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
+        let out = a.out.canonicalize().map_err(|e| format!("{}: {e}", a.out.display()))?;
+        let dir = manifest.dir.canonicalize().map_err(|e| format!("{}: {e}", manifest.dir.display()))?;
+        let rel = out
+            .strip_prefix(&dir)
+            .map_err(|_| format!("--install: --out {} is not inside the manifest's directory {}", out.display(), dir.display()))?;
+        Some(rel.join("terrain_estimator.onnx"))
+    } else {
+        None
+    };
     let model = Arc::new(RobotModel::anymal_d().map_err(|e| e.to_string())?);
     let t0 = Instant::now();
-    let data = pool.install(|| loco_train::estimator::collect(&model, &manifest, a.episodes, a.segments, a.seed))?;
+    let data = pool.install(|| loco_train::estimator::collect(&model, &manifest, a.episodes, a.segments, input, a.seed))?;
     let collect_s = t0.elapsed().as_secs_f64();
     let (train, test) = split_by_episode(&data, a.holdout);
     eprintln!("collected {} rows in {collect_s:.0} s ({} train, {} held out)", data.rows(), train.len(), test.len());
@@ -503,28 +533,48 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
     let onnx_path = a.out.join("terrain_estimator.onnx");
     let (offset, divisor) = classifier.normalizer.affine();
     let classes: Vec<&str> = TerrainClass::ALL.iter().map(|c| c.name()).collect();
-    let metadata = vec![("classes".to_string(), classes.join(",")), ("obs_layout".to_string(), loco_policy::OBS_LAYOUT.to_string())];
+    let metadata = vec![
+        ("classes".to_string(), classes.join(",")),
+        ("frame_layout".to_string(), loco_policy::FRAME_LAYOUT.to_string()),
+        ("window".to_string(), a.window.to_string()),
+        ("stride".to_string(), a.stride.to_string()),
+    ];
+    let doc = format!(
+        "ANYmal-D blind terrain estimator: frames [N, {}] ({} proprioceptive frames {} steps apart, oldest first) -> class_probs [N, 5] (normalisation baked in)",
+        data.dim, a.window, a.stride
+    );
     let bytes = loco_train::onnx::export_mlp(
         &classifier.net,
         &offset,
         &divisor,
-        loco_policy::runtime::INPUT_NAME,
+        loco_policy::runtime::ESTIMATOR_INPUT_NAME,
         loco_policy::runtime::ESTIMATOR_OUTPUT_NAME,
         loco_train::onnx::Head::Softmax,
-        "ANYmal-D blind terrain estimator: obs [N, 509] (the policy inputs) -> class_probs [N, 5] (normalisation baked in)",
+        &doc,
         &metadata,
     );
     std::fs::write(&onnx_path, bytes).map_err(|e| format!("{}: {e}", onnx_path.display()))?;
     // The file computes what the classifier does (through ONNX Runtime, on held-out rows).
-    let mut ort = loco_policy::OnnxEstimator::load(&onnx_path, 1).map_err(|e| e.to_string())?;
+    let mut ort = loco_policy::OnnxEstimator::load(&onnx_path, 1, a.window).map_err(|e| e.to_string())?;
     let rows: Vec<usize> = test.iter().copied().step_by((test.len() / 256).max(1)).take(256).collect();
-    let x: Vec<f32> = rows.iter().flat_map(|&r| data.x[r * OBS_DIM..(r + 1) * OBS_DIM].iter().copied()).collect();
+    let x = data.gather(&rows);
     let want = classifier.probabilities(&x);
     let got = ort.run(&x).map_err(|e| e.to_string())?;
     let max_abs_diff = want.iter().zip(&got).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
     if max_abs_diff > 1e-4 {
         return Err(format!("{}: ONNX Runtime's probabilities differ from the classifier's by {max_abs_diff}", onnx_path.display()));
     }
+    // One inference as the 50 Hz loop runs it (one row, one thread): p50 / p99 over 2,000.
+    let mut times: Vec<f64> = (0..2000)
+        .map(|i| {
+            let r = rows[i % rows.len()];
+            let t = Instant::now();
+            let _ = ort.run(data.row(r));
+            t.elapsed().as_secs_f64() * 1e6
+        })
+        .collect();
+    times.sort_by(|a, b| a.total_cmp(b));
+    let (inference_p50_us, inference_p99_us) = (times[1000], times[1980]);
     let mut csv = format!("true\\predicted,{}\n", classes.join(","));
     for (k, row) in report.confusion.iter().enumerate() {
         csv += &format!("{},{}\n", classes[k], row.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(","));
@@ -538,14 +588,31 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
         "rows": data.rows(),
         "train_rows": train.len(),
         "classifier": cfg,
+        "input": input,
         "epoch_losses": losses,
         "collect_s": collect_s,
         "train_s": train_s,
         "onnx_max_abs_diff": max_abs_diff,
+        "inference_p50_us": inference_p50_us,
+        "inference_p99_us": inference_p99_us,
         "held_out": report,
         "command": std::env::args().collect::<Vec<_>>().join(" "),
     });
     std::fs::write(a.out.join("report.json"), serde_json::to_string_pretty(&summary).unwrap()).map_err(|e| e.to_string())?;
+    if let Some(file) = installed_file {
+        manifest.estimator = Some(loco_policy::EstimatorEntry {
+            file: file.display().to_string(),
+            frame_layout: loco_policy::FRAME_LAYOUT.to_string(),
+            window: a.window,
+            stride: a.stride,
+            classes: classes.iter().map(|c| c.to_string()).collect(),
+            training_command: std::iter::once("loco-train".to_string()).chain(std::env::args().skip(1)).collect::<Vec<_>>().join(" "),
+            git_revision: loco_train::git_revision(),
+            held_out_accuracy: report.accuracy,
+        });
+        manifest.save(&a.manifest).map_err(|e| e.to_string())?;
+        eprintln!("installed as the estimator of {}", a.manifest.display());
+    }
     println!("{summary}");
     Ok(())
 }

@@ -1,6 +1,10 @@
-//! Shared by the nodes: thin ROS 2 plumbing around `ros2-client`, nothing about
-//! locomotion (that lives in the libraries).
+//! Shared by the nodes: thin ROS 2 plumbing around `ros2-client`, and the robot's state
+//! from its messages (the locomotion itself lives in the libraries).
 //!
+//! - [`robot_state`]: the step a stamp belongs to, the policy's frame from one step's
+//!   /joint_states, /imu and /odom (controller and terrain estimator alike).
+//! - [`step_sync`]: which state step to answer (the three messages of a step matched,
+//!   restarts and stale entries handled).
 //! - [`context`]: a ROS 2 context on `ROS_DOMAIN_ID` (ros2-client ignores the
 //!   variable by itself and would use domain 0).
 //! - [`qos`]: explicit QoS presets (ros2-client's defaults differ from rclpy's).
@@ -14,6 +18,9 @@
 
 use std::path::Path;
 use std::time::Duration;
+
+pub mod robot_state;
+pub mod step_sync;
 
 use locomotion_msgs::{self as m, RosMessage};
 use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions};

@@ -15,11 +15,12 @@
 
 use std::time::{Duration, Instant};
 
-use loco_policy::{ActionMapping, Command, OnnxPolicy, PolicyEntry, PolicyStep, ProprioFrame};
-use loco_sim::spec::{NUM_JOINTS, POLICY_DT};
+use loco_policy::{ActionMapping, Command, OnnxPolicy, PolicyEntry, PolicyStep};
+use loco_sim::spec::NUM_JOINTS;
 use locomotion_msgs as m;
 
-use crate::step_sync::StepSync;
+use loco_ros::robot_state::{frame, joints_canonical, step_of};
+use loco_ros::step_sync::StepSync;
 
 /// A policy of the library, loaded.
 pub struct Loaded {
@@ -66,44 +67,6 @@ pub struct ControllerCore {
     last_cmd: Option<Instant>,
     watchdog_tripped: bool,
     sync: StepSync<m::JointState, m::Imu, m::Odometry>,
-}
-
-/// The step a stamp on the /clock time base belongs to.
-pub fn step_of(t: &m::Time) -> u64 {
-    (t.as_secs() / POLICY_DT as f64).round() as u64
-}
-
-/// Joint positions/velocities in canonical order, validated.
-pub fn joints_canonical(js: &m::JointState) -> Result<([f32; NUM_JOINTS], [f32; NUM_JOINTS]), String> {
-    if js.position.len() != NUM_JOINTS || js.velocity.len() != NUM_JOINTS {
-        return Err(format!("{} positions and {} velocities, expected {NUM_JOINTS} each", js.position.len(), js.velocity.len()));
-    }
-    let order = loco_sim::spec::canonical_order(&js.name)?;
-    let q: [f32; NUM_JOINTS] = std::array::from_fn(|j| js.position[order[j]] as f32);
-    let qd: [f32; NUM_JOINTS] = std::array::from_fn(|j| js.velocity[order[j]] as f32);
-    if q.iter().chain(&qd).any(|v| !v.is_finite()) {
-        return Err("non-finite joint position or velocity".into());
-    }
-    Ok((q, qd))
-}
-
-/// The policy's proprioceptive frame from one step's three messages (bit-identical to
-/// the simulator's own, see the tests).
-pub fn frame(js: &m::JointState, imu: &m::Imu, odom: &m::Odometry) -> Result<ProprioFrame, String> {
-    let (q, qd) = joints_canonical(js)?;
-    let o = imu.orientation;
-    let quat = [o.x as f32, o.y as f32, o.z as f32, o.w as f32];
-    let w = imu.angular_velocity;
-    let v = odom.twist.twist.linear;
-    let f = ProprioFrame {
-        joint_pos: q,
-        joint_vel: qd,
-        projected_gravity: loco_sim::projected_gravity(quat),
-        base_lin_vel: [v.x as f32, v.y as f32, v.z as f32],
-        base_ang_vel: [w.x as f32, w.y as f32, w.z as f32],
-    };
-    f.validate().map_err(|e| e.to_string())?;
-    Ok(f)
 }
 
 impl ControllerCore {
@@ -280,37 +243,11 @@ impl ControllerCore {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use loco_policy::{Contract, Manifest};
-    use loco_sim::spec::JOINT_NAMES;
+    use loco_policy::{Contract, Manifest, ProprioFrame};
+    use loco_ros::robot_state::messages_of as messages;
     use loco_sim::{ActuatorConfig, EnvConfig, RobotModel, Scenario, SimEnv, TerrainClass, TerrainParams};
 
     /// Messages built the way sim_node builds them.
-    pub(crate) fn messages(s: &loco_sim::RobotState, step: u64) -> (m::JointState, m::Imu, m::Odometry) {
-        let v3 = |a: [f32; 3]| m::Vector3 { x: a[0] as f64, y: a[1] as f64, z: a[2] as f64 };
-        let q = m::Quaternion { x: s.base_quat[0] as f64, y: s.base_quat[1] as f64, z: s.base_quat[2] as f64, w: s.base_quat[3] as f64 };
-        let ns = step * (POLICY_DT as f64 * 1e9).round() as u64;
-        let stamp = m::Time { sec: (ns / 1_000_000_000) as i32, nanosec: (ns % 1_000_000_000) as u32 };
-        let header = m::Header { stamp, frame_id: String::new() };
-        (
-            m::JointState {
-                header: header.clone(),
-                name: JOINT_NAMES.iter().map(|s| s.to_string()).collect(),
-                position: s.joint_pos.iter().map(|&v| v as f64).collect(),
-                velocity: s.joint_vel.iter().map(|&v| v as f64).collect(),
-                ..Default::default()
-            },
-            m::Imu { header: header.clone(), orientation: q, angular_velocity: v3(s.base_ang_vel), ..Default::default() },
-            m::Odometry {
-                header,
-                twist: m::TwistWithCovariance {
-                    twist: m::Twist { linear: v3(s.base_lin_vel), angular: v3(s.base_ang_vel) },
-                    ..Default::default()
-                },
-                ..Default::default()
-            },
-        )
-    }
-
     fn env() -> SimEnv {
         let model = std::sync::Arc::new(RobotModel::anymal_d().unwrap());
         let sc = Scenario::patch(TerrainParams::nominal(TerrainClass::Flat), 8.0, 3).unwrap();

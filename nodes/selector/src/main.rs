@@ -4,6 +4,12 @@
 //! chatter) is `loco_policy::selector`; this node publishes a selection when it
 //! changes and re-publishes it at 1 Hz, stamped with the robot's (sim) time.
 //!
+//! Estimates of the blind estimator (`source: proprioceptive`, with a probability per
+//! class) go through `loco_policy::estimate::ClassFilter` first: probabilities smoothed
+//! over `smoothing_s`, and a new class taken only when it leads the current one by
+//! `hysteresis`. The privileged class is the truth, so it is taken as it comes (the
+//! dwell applies to both).
+//!
 //! A silent estimator (dead, stalled, disconnected) must not leave a specialist in charge
 //! of ground it was not chosen for: when the robot's clock (the stamps of its
 //! `/joint_states`) runs `estimate_timeout_s` past the last estimate, the default policy
@@ -14,6 +20,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use clap::Parser;
+use loco_policy::estimate::ClassFilter;
 use loco_policy::selector::Selector;
 use loco_policy::Manifest;
 use loco_ros::{log, qos, take_all, RosNode};
@@ -42,11 +49,22 @@ struct Params {
     republish_period_s: f64,
     /// Robot (sim) time without an estimate after which the default policy serves, s.
     estimate_timeout_s: f64,
+    /// Proprioceptive estimates: smoothing time constant of the probabilities, s.
+    smoothing_s: f64,
+    /// Proprioceptive estimates: lead a new class needs over the current one (smoothed).
+    hysteresis: f32,
 }
 
 impl Default for Params {
     fn default() -> Self {
-        Self { manifest: "policies/manifest.toml".into(), dwell_s: 0.2, republish_period_s: 1.0, estimate_timeout_s: 0.5 }
+        Self {
+            manifest: "policies/manifest.toml".into(),
+            dwell_s: 0.2,
+            republish_period_s: 1.0,
+            estimate_timeout_s: 0.5,
+            smoothing_s: loco_policy::estimate::DEFAULT_SMOOTHING_S,
+            hysteresis: loco_policy::estimate::DEFAULT_HYSTERESIS,
+        }
     }
 }
 
@@ -73,6 +91,7 @@ fn run() -> Result<(), String> {
             return Err(format!("parameter {name} must be a duration in (0, 3600] s (dwell_s may be 0), got {v}"));
         }
     }
+    let mut filter = ClassFilter::new(p.smoothing_s, p.hysteresis).map_err(|e| format!("parameters smoothing_s / hysteresis: {e}"))?;
     let manifest = Manifest::load(&path).map_err(|e| e.to_string())?;
     let names: Vec<String> = manifest.policies.iter().map(|p| format!("{} ({})", p.name, p.terrain)).collect();
     let mut selector = Selector::new(manifest, p.dwell_s)?;
@@ -143,9 +162,21 @@ fn run() -> Result<(), String> {
         }
         let msgs = take_all(&est, &mut errors);
         for e in &msgs {
-            let Some(class) = TerrainClass::from_id(e.class_id) else {
-                log!(NODE, "ignored estimate with unknown class id {}", e.class_id);
-                continue;
+            let class = if e.source == "proprioceptive" {
+                match filter.update(&e.probabilities, e.header.stamp.as_secs()) {
+                    Ok(c) => c,
+                    Err(err) => {
+                        log!(NODE, "ignored proprioceptive estimate: {err}");
+                        continue;
+                    }
+                }
+            } else {
+                filter.reset();
+                let Some(class) = TerrainClass::from_id(e.class_id) else {
+                    log!(NODE, "ignored estimate with unknown class id {}", e.class_id);
+                    continue;
+                };
+                class
             };
             last_stamp = e.header.stamp;
             last_estimate_s = Some(e.header.stamp.as_secs());

@@ -1,14 +1,25 @@
-//! `terrain_estimator`: /terrain/ground_truth (+ proprioception later) -> /terrain/estimate.
+//! `terrain_estimator`: the terrain class under the robot -> /terrain/estimate.
 //!
-//! Estimators implement [`Estimator`]; the node only moves messages. `privileged`
-//! forwards the simulator's privileged class (the paper's deployment setting). A
-//! proprioceptive estimator (a classifier on /joint_states and /imu history) plugs
-//! in as another implementation; asking for a mode that does not exist is an error.
+//! Two modes (parameter `mode`):
+//! - `privileged` (default, the paper's deployment setting): forwards the simulator's
+//!   privileged class from /terrain/ground_truth.
+//! - `proprioceptive`: blind estimation from the robot's own state. The library's estimator
+//!   (`[estimator]` of the policy manifest, `loco_policy::estimate::BlindEstimator`) reads
+//!   the last frames of /joint_states, /imu and /odom (matched per step as the controller
+//!   matches them, `loco_ros::step_sync`) and publishes the probability of every class;
+//!   the selector smooths them with hysteresis. Nothing privileged is read.
+//!
+//! Asking for a mode that does not exist, or `proprioceptive` with a manifest that has no
+//! estimator, is an error at start.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use clap::Parser;
+use loco_policy::estimate::{most_probable, BlindEstimator, ClassProbs};
+use loco_policy::Manifest;
+use loco_ros::robot_state::{frame, step_of};
+use loco_ros::step_sync::StepSync;
 use loco_ros::{log, qos, take_all, RosNode};
 use locomotion_msgs as m;
 use serde::{Deserialize, Serialize};
@@ -21,43 +32,82 @@ struct Cli {
     /// YAML parameter file.
     #[arg(long)]
     params: Option<PathBuf>,
-    /// privileged (the only mode implemented so far).
+    /// privileged (the simulator's class) or proprioceptive (the blind estimator).
     #[arg(long)]
     mode: Option<String>,
+    /// Policy manifest whose `[estimator]` the proprioceptive mode runs (overrides the
+    /// parameter file).
+    #[arg(long)]
+    manifest: Option<PathBuf>,
 }
 
 #[derive(Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 struct Params {
     mode: String,
+    manifest: String,
+    /// Proprioceptive: how long a /joint_states waits for its /imu and /odom, s.
+    state_timeout_s: f64,
 }
 
 impl Default for Params {
     fn default() -> Self {
-        Self { mode: "privileged".into() }
+        Self { mode: "privileged".into(), manifest: "policies/manifest.toml".into(), state_timeout_s: 0.1 }
     }
 }
 
-/// One way of estimating the terrain class.
-trait Estimator {
-    /// Called for each ground-truth message; returns an estimate to publish.
-    fn on_ground_truth(&mut self, truth: &m::TerrainEstimate) -> Option<m::TerrainEstimate>;
+/// The proprioceptive mode without ROS: messages in, estimates out.
+struct Proprioceptive {
+    estimator: BlindEstimator,
+    sync: StepSync<m::JointState, m::Imu, m::Odometry>,
 }
 
-/// The paper's setting: the privileged class is the estimate.
-struct Privileged;
+impl Proprioceptive {
+    fn new(estimator: BlindEstimator, state_timeout: Duration) -> Self {
+        Self { estimator, sync: StepSync::new(state_timeout) }
+    }
 
-impl Estimator for Privileged {
-    fn on_ground_truth(&mut self, truth: &m::TerrainEstimate) -> Option<m::TerrainEstimate> {
-        Some(m::TerrainEstimate { source: "privileged".into(), ..truth.clone() })
+    /// The estimate of the newest ready step, with the log lines of what happened on the
+    /// way. A step without its /imu or /odom, or with invalid values, gives no estimate
+    /// and is not put into the window.
+    fn next(&mut self, now: Instant, logs: &mut Vec<String>) -> Option<m::TerrainEstimate> {
+        let v = self.sync.next(now)?;
+        self.sync.answered(v.step);
+        if let Some(from) = v.restarted_from {
+            logs.push(format!("state stamps went back from step {from} to {} (simulator restarted?): window reset", v.step));
+            self.estimator.reset();
+        }
+        let (Some(imu), Some(odom)) = (&v.imu, &v.odom) else {
+            logs.push(format!("step {}: /imu or /odom missing: no estimate", v.step));
+            return None;
+        };
+        let f = match frame(&v.joints, imu, odom) {
+            Ok(f) => f,
+            Err(e) => {
+                logs.push(format!("step {}: invalid state ({e}): no estimate", v.step));
+                return None;
+            }
+        };
+        self.estimator.observe(&f);
+        match self.estimator.probabilities() {
+            Ok(p) => Some(estimate(&p, v.joints.header.stamp)),
+            Err(e) => {
+                logs.push(format!("step {}: estimator failed ({e}): no estimate", v.step));
+                None
+            }
+        }
     }
 }
 
-fn estimator(mode: &str) -> Result<Box<dyn Estimator>, String> {
-    match mode {
-        "privileged" => Ok(Box::new(Privileged)),
-        "proprioceptive" => Err("mode 'proprioceptive' is not implemented yet; use 'privileged'".into()),
-        other => Err(format!("unknown mode '{other}'; available: privileged")),
+fn estimate(p: &ClassProbs, stamp: m::Time) -> m::TerrainEstimate {
+    let c = most_probable(p);
+    m::TerrainEstimate {
+        header: m::Header { stamp, frame_id: String::new() },
+        terrain: c.name().into(),
+        class_id: c.id(),
+        confidence: p[c.id() as usize],
+        probabilities: p.to_vec(),
+        source: "proprioceptive".into(),
     }
 }
 
@@ -71,30 +121,80 @@ fn run() -> Result<(), String> {
     if let Some(mode) = cli.mode {
         p.mode = mode;
     }
-    let mut est = estimator(&p.mode)?;
+    if let Some(mf) = cli.manifest {
+        p.manifest = mf.display().to_string();
+    }
+    if !(p.state_timeout_s.is_finite() && p.state_timeout_s > 0.0 && p.state_timeout_s <= 60.0) {
+        return Err(format!("parameter state_timeout_s must be in (0, 60] s, got {}", p.state_timeout_s));
+    }
+    let mut blind = match p.mode.as_str() {
+        "privileged" => None,
+        "proprioceptive" => {
+            let path = {
+                let m = PathBuf::from(&p.manifest);
+                if m.is_absolute() {
+                    m
+                } else {
+                    loco_sim::repo_root().join(m)
+                }
+            };
+            let manifest = Manifest::load(&path).map_err(|e| e.to_string())?;
+            let estimator = BlindEstimator::load(&manifest, 1).map_err(|e| format!("mode proprioceptive: {e}"))?;
+            log!(
+                NODE,
+                "estimator {} ({} frames)",
+                manifest.dir.join(&manifest.estimator().unwrap().file).display(),
+                estimator.window_len()
+            );
+            Some(Proprioceptive::new(estimator, Duration::from_secs_f64(p.state_timeout_s)))
+        }
+        other => return Err(format!("unknown mode '{other}'; available: privileged, proprioceptive")),
+    };
     let mut node = RosNode::new(NODE)?;
-    let mut truth = node.subscription::<m::TerrainEstimate>("/terrain/ground_truth", qos::reliable(10))?;
     let mut waiter = loco_ros::Waiter::new()?;
-    waiter.watch(&mut truth)?;
+    // Privileged: the simulator's class. Proprioceptive: the robot's sensors, subscribed
+    // as the controller does (best effort matches reliable and best-effort publishers),
+    // and /sim/reset, which starts a new episode.
+    let mut truth = None;
+    let mut sensors = None;
+    if blind.is_none() {
+        let mut t = node.subscription::<m::TerrainEstimate>("/terrain/ground_truth", qos::reliable(10))?;
+        waiter.watch(&mut t)?;
+        truth = Some(t);
+    } else {
+        let mut js = node.subscription::<m::JointState>("/joint_states", qos::best_effort(10))?;
+        let mut imu = node.subscription::<m::Imu>("/imu", qos::best_effort(10))?;
+        let mut odom = node.subscription::<m::Odometry>("/odom", qos::best_effort(10))?;
+        let mut reset = node.subscription::<m::StringMsg>("/sim/reset", qos::reliable(10))?;
+        waiter.watch(&mut js)?;
+        waiter.watch(&mut imu)?;
+        waiter.watch(&mut odom)?;
+        waiter.watch(&mut reset)?;
+        sensors = Some((js, imu, odom, reset));
+    }
     let out = node.publisher::<m::TerrainEstimate>("/terrain/estimate", qos::reliable(100))?;
     log!(NODE, "mode {}, domain {}", p.mode, loco_ros::domain_id()?);
     let mut errors = 0;
     let mut diagnostics = loco_ros::Diagnostics::new(&mut node)?;
     let (mut published, mut diag_t) = (0u64, Instant::now());
-    let (mut last_stamp, mut last_class) = (m::Time::default(), String::from("none yet"));
+    let (mut last_stamp, mut last_class, mut last_confidence) = (m::Time::default(), String::from("none yet"), 0.0f32);
     let stop = loco_ros::shutdown_flag()?;
+    let mut logs = Vec::new();
     loop {
         if diagnostics.due() {
             let rate = published as f64 / diag_t.elapsed().as_secs_f64().max(1e-6);
-            let (level, message) = match published {
-                0 => (loco_ros::Level::Ok, "waiting for /terrain/ground_truth"),
-                _ => (loco_ros::Level::Ok, "estimating"),
-            };
+            let waiting = if blind.is_some() { "waiting for /joint_states, /imu, /odom" } else { "waiting for /terrain/ground_truth" };
+            let message = if published == 0 { waiting } else { "estimating" };
             diagnostics.publish(
                 last_stamp,
-                level,
+                loco_ros::Level::Ok,
                 message,
-                &[("mode", p.mode.clone()), ("estimates_per_s", format!("{rate:.1}")), ("class", last_class.clone())],
+                &[
+                    ("mode", p.mode.clone()),
+                    ("estimates_per_s", format!("{rate:.1}")),
+                    ("class", last_class.clone()),
+                    ("confidence", format!("{last_confidence:.2}")),
+                ],
             );
             (published, diag_t) = (0, Instant::now());
         }
@@ -102,17 +202,111 @@ fn run() -> Result<(), String> {
             loco_ros::linger(Duration::from_millis(500));
             return Ok(());
         }
-        let msgs = take_all(&truth, &mut errors);
-        for t in &msgs {
-            if let Some(e) = est.on_ground_truth(t) {
-                (last_stamp, last_class) = (e.header.stamp, e.terrain.clone());
-                published += 1;
-                let _ = out.publish(e);
+        let mut estimates = Vec::new();
+        let mut got = false;
+        if let Some(t) = &truth {
+            for e in take_all(t, &mut errors) {
+                got = true;
+                estimates.push(m::TerrainEstimate { source: "privileged".into(), ..e });
             }
         }
-        if msgs.is_empty() {
-            // Until the next ground truth, or the next diagnostics (and the stop flag).
-            waiter.wait(Duration::from_millis(100));
+        if let (Some(b), Some((js, imu, odom, reset))) = (&mut blind, &sensors) {
+            let now = Instant::now();
+            for r in take_all(reset, &mut errors) {
+                got = true;
+                b.estimator.reset();
+                log!(NODE, "/sim/reset ('{}'): window reset", r.data.trim());
+            }
+            for x in take_all(js, &mut errors) {
+                got = true;
+                b.sync.joints(step_of(&x.header.stamp), x, now);
+            }
+            for x in take_all(imu, &mut errors) {
+                got = true;
+                b.sync.imu(step_of(&x.header.stamp), x, now);
+            }
+            for x in take_all(odom, &mut errors) {
+                got = true;
+                b.sync.odom(step_of(&x.header.stamp), x, now);
+            }
+            estimates.extend(b.next(Instant::now(), &mut logs));
+            for l in logs.drain(..) {
+                log!(NODE, "{l}");
+            }
         }
+        for e in estimates {
+            (last_stamp, last_class, last_confidence) = (e.header.stamp, e.terrain.clone(), e.confidence);
+            published += 1;
+            let _ = out.publish(e);
+        }
+        if errors > 0 {
+            log!(NODE, "{errors} messages could not be decoded and were dropped");
+            errors = 0;
+        }
+        if !got {
+            // Until the next message; at the latest in 5 ms (a step whose /imu or /odom is
+            // late), or 100 ms in privileged mode (diagnostics, the stop flag).
+            waiter.wait(Duration::from_millis(if blind.is_some() { 5 } else { 100 }));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use loco_policy::ProprioFrame;
+    use loco_ros::robot_state::messages_of;
+    use loco_sim::{EnvConfig, RobotModel, Scenario, SimEnv, TerrainClass, TerrainParams};
+
+    fn shipped() -> Manifest {
+        Manifest::load(&loco_sim::repo_root().join("policies/manifest.toml")).unwrap()
+    }
+
+    /// From messages, the node's estimates are those of the estimator on the simulator's
+    /// own states (the in-process track's), bit for bit; a step without its /imu gives
+    /// none; stamps going back reset the window.
+    #[test]
+    fn estimates_from_messages_are_the_in_process_ones_and_gaps_and_restarts_are_handled() {
+        let manifest = shipped();
+        let mut node = Proprioceptive::new(BlindEstimator::load(&manifest, 1).unwrap(), Duration::from_millis(100));
+        let mut reference = BlindEstimator::load(&manifest, 1).unwrap();
+        let model = std::sync::Arc::new(RobotModel::anymal_d().unwrap());
+        let sc = Scenario::patch(TerrainParams::nominal(TerrainClass::Flat), 8.0, 3).unwrap();
+        let mut env = SimEnv::new(model, sc, EnvConfig::default(), 3).unwrap();
+        let t0 = Instant::now();
+        let mut logs = Vec::new();
+        for k in 0..40u64 {
+            let targets = loco_sim::patterns::trot_targets(k as f32 * 0.02);
+            let s = env.step(&targets).unwrap().clone();
+            let (js, imu, odom) = messages_of(&s, 100 + k);
+            let now = t0 + Duration::from_millis(20 * k);
+            node.sync.joints(100 + k, js, now);
+            node.sync.imu(100 + k, imu, now);
+            node.sync.odom(100 + k, odom, now);
+            let e = node.next(now, &mut logs).expect("an estimate per complete step");
+            reference.observe(&ProprioFrame::from_state(&s));
+            let want = reference.probabilities().unwrap();
+            assert_eq!(e.probabilities, want.to_vec(), "step {k}");
+            assert_eq!((e.source.as_str(), e.class_id), ("proprioceptive", most_probable(&want).id()));
+            assert_eq!(e.confidence, want[e.class_id as usize]);
+        }
+        assert!(logs.is_empty(), "{logs:?}");
+        // A step whose /imu never comes: after the timeout, no estimate, said once.
+        let s = env.state().clone();
+        let (js, _, odom) = messages_of(&s, 140);
+        let late = t0 + Duration::from_secs(1);
+        node.sync.joints(140, js, late);
+        node.sync.odom(140, odom, late);
+        assert!(node.next(late, &mut logs).is_none());
+        assert!(node.next(late + Duration::from_millis(150), &mut logs).is_none());
+        assert!(logs.len() == 1 && logs[0].contains("/imu or /odom missing"), "{logs:?}");
+        // The simulator restarted (steps back to 0): the window starts over.
+        let (js, imu, odom) = messages_of(&s, 0);
+        let now = late + Duration::from_secs(1);
+        node.sync.joints(0, js, now);
+        node.sync.imu(0, imu, now);
+        node.sync.odom(0, odom, now);
+        assert!(node.next(now, &mut logs).is_some());
+        assert!(logs.last().unwrap().contains("window reset"), "{logs:?}");
     }
 }

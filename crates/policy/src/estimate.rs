@@ -1,0 +1,206 @@
+//! Blind terrain estimation at run time (issue 17): the library's estimator
+//! ([`crate::manifest::EstimatorEntry`]) on the robot's own proprioceptive frames, and the
+//! filter that turns its per-step probabilities into a class the selector can act on.
+//!
+//! ```text
+//! frame (the policy's 33 values) -> BlindEstimator (window of frames -> ONNX) -> probabilities
+//!     -> ClassFilter (smoothing + hysteresis) -> class -> Selector (dwell) -> policy
+//! ```
+//! The in-process track (`loco-eval track --estimator proprioceptive`), the estimator's
+//! data collection and the ROS nodes (`terrain_estimator` in `mode: proprioceptive`, the
+//! `selector`) run these types, so the closed loop measured in-process is the deployed one.
+
+use loco_sim::TerrainClass;
+
+use crate::error::{PolicyError, PolicyResult};
+use crate::manifest::Manifest;
+use crate::obs::{FrameWindow, ProprioFrame};
+use crate::runtime::OnnxEstimator;
+
+/// Probabilities per class, [`TerrainClass::ALL`] order.
+pub type ClassProbs = [f32; TerrainClass::COUNT];
+
+/// The most probable class.
+pub fn most_probable(p: &ClassProbs) -> TerrainClass {
+    let i = p.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |(i, _)| i);
+    TerrainClass::ALL[i]
+}
+
+/// The library's estimator with its own window of frames.
+pub struct BlindEstimator {
+    onnx: OnnxEstimator,
+    /// Every frame of the span the input covers.
+    window: FrameWindow,
+    stride: usize,
+    input: Vec<f32>,
+}
+
+impl BlindEstimator {
+    /// The estimator of `manifest` (its `[estimator]` entry, checked at manifest load).
+    pub fn load(manifest: &Manifest, threads: usize) -> PolicyResult<Self> {
+        let e = manifest.estimator()?;
+        let onnx = OnnxEstimator::load(&manifest.dir.join(&e.file), threads, e.window)?;
+        let window = FrameWindow::new(span(e.window, e.stride));
+        Ok(Self { onnx, input: vec![0.0; e.window * crate::obs::FRAME_DIM], window, stride: e.stride })
+    }
+
+    /// Frames per input.
+    pub fn window_len(&self) -> usize {
+        self.window.strided_len(self.stride)
+    }
+
+    /// Policy steps between two frames of the input.
+    pub fn stride(&self) -> usize {
+        self.stride
+    }
+
+    /// Forget the frames (a reset episode, a restarted simulator).
+    pub fn reset(&mut self) {
+        self.window.reset();
+    }
+
+    /// The state of one policy step.
+    pub fn observe(&mut self, frame: &ProprioFrame) {
+        self.window.push(frame);
+    }
+
+    /// The probabilities on the frames observed so far (the window is filled with the
+    /// first frame until it has seen enough).
+    pub fn probabilities(&mut self) -> PolicyResult<ClassProbs> {
+        if self.window.is_empty() {
+            return Err(PolicyError::InvalidObservation("the estimator has observed no frame yet".into()));
+        }
+        self.window.write_strided(self.stride, &mut self.input);
+        let p = self.onnx.run(&self.input)?;
+        let probs: ClassProbs = p.as_slice().try_into().map_err(|_| PolicyError::Runtime(format!("{} class probabilities", p.len())))?;
+        if probs.iter().any(|v| !v.is_finite()) {
+            return Err(PolicyError::Runtime(format!("non-finite class probabilities {probs:?}")));
+        }
+        Ok(probs)
+    }
+}
+
+/// Steps an input of `window` frames `stride` steps apart spans (the frames to keep).
+pub fn span(window: usize, stride: usize) -> usize {
+    (window.max(1) - 1) * stride.max(1) + 1
+}
+
+/// Default smoothing time constant of the class probabilities, s.
+pub const DEFAULT_SMOOTHING_S: f64 = 0.1;
+/// Default hysteresis: a new class must lead the current one by this much (smoothed).
+pub const DEFAULT_HYSTERESIS: f32 = 0.2;
+
+/// Smoothed probabilities with hysteresis: the class changes only when another one leads
+/// the current one by `hysteresis` in probabilities smoothed over `smoothing_s`, so one
+/// wrong step, or two classes near a tie, cannot flip it back and forth. The selector's
+/// dwell time applies after it.
+#[derive(Clone, Debug)]
+pub struct ClassFilter {
+    smoothing_s: f64,
+    hysteresis: f32,
+    smoothed: ClassProbs,
+    last_t: Option<f64>,
+    current: Option<TerrainClass>,
+}
+
+impl ClassFilter {
+    pub fn new(smoothing_s: f64, hysteresis: f32) -> Result<Self, String> {
+        if !(smoothing_s.is_finite() && (0.0..=60.0).contains(&smoothing_s)) {
+            return Err(format!("smoothing time must be in [0, 60] s, got {smoothing_s}"));
+        }
+        if !(hysteresis.is_finite() && (0.0..1.0).contains(&hysteresis)) {
+            return Err(format!("hysteresis must be in [0, 1), got {hysteresis}"));
+        }
+        Ok(Self { smoothing_s, hysteresis, smoothed: [0.0; TerrainClass::COUNT], last_t: None, current: None })
+    }
+
+    /// Start over: the next probabilities decide at once.
+    pub fn reset(&mut self) {
+        self.last_t = None;
+        self.current = None;
+    }
+
+    pub fn current(&self) -> Option<TerrainClass> {
+        self.current
+    }
+
+    /// The smoothed probabilities.
+    pub fn smoothed(&self) -> &ClassProbs {
+        &self.smoothed
+    }
+
+    /// Feed the probabilities of time `t` (s); returns the class in force. Probabilities
+    /// that are not 5 finite values in [0, 1] summing to 1 (+-1e-3) are an error and
+    /// change nothing. Time going back (a restarted simulator) starts over.
+    pub fn update(&mut self, probs: &[f32], t: f64) -> Result<TerrainClass, String> {
+        let p: ClassProbs =
+            probs.try_into().map_err(|_| format!("{} class probabilities, expected {}", probs.len(), TerrainClass::COUNT))?;
+        let sum: f32 = p.iter().sum();
+        if p.iter().any(|v| !v.is_finite() || !(0.0..=1.0).contains(v)) || (sum - 1.0).abs() > 1e-3 || !t.is_finite() {
+            return Err(format!("class probabilities {p:?} (sum {sum}) at t {t}: not a distribution"));
+        }
+        let alpha = match self.last_t {
+            Some(last) if t >= last && self.smoothing_s > 0.0 => 1.0 - (-(t - last) / self.smoothing_s).exp(),
+            _ => 1.0,
+        };
+        if self.last_t.is_some_and(|last| t < last) {
+            self.current = None;
+        }
+        self.last_t = Some(t);
+        for (s, v) in self.smoothed.iter_mut().zip(p) {
+            *s = if alpha >= 1.0 { v } else { *s + alpha as f32 * (v - *s) };
+        }
+        let best = most_probable(&self.smoothed);
+        let keep = self.current.is_some_and(|c| self.smoothed[best.id() as usize] < self.smoothed[c.id() as usize] + self.hysteresis);
+        if !keep {
+            self.current = Some(best);
+        }
+        Ok(self.current.unwrap())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn onehot(c: TerrainClass) -> ClassProbs {
+        let mut p = [0.0; TerrainClass::COUNT];
+        p[c.id() as usize] = 1.0;
+        p
+    }
+
+    #[test]
+    fn the_filter_ignores_blips_and_near_ties_and_follows_a_lasting_change() {
+        let mut f = ClassFilter::new(0.1, 0.2).unwrap();
+        let dt = 0.02;
+        assert_eq!(f.update(&onehot(TerrainClass::Flat), 0.0).unwrap(), TerrainClass::Flat, "the first estimate decides at once");
+        // One wrong step: no change.
+        assert_eq!(f.update(&onehot(TerrainClass::Boxes), dt).unwrap(), TerrainClass::Flat);
+        // A near tie that keeps flipping: no change either.
+        for k in 2..40 {
+            let p = if k % 2 == 0 { [0.45, 0.0, 0.0, 0.0, 0.55] } else { [0.55, 0.0, 0.0, 0.0, 0.45] };
+            assert_eq!(f.update(&p, k as f64 * dt).unwrap(), TerrainClass::Flat, "step {k}");
+        }
+        // Settled on flat again, a lasting change is taken after tau * ln(2 / (1 - h))
+        // ~ 0.09 s, i.e. 5 steps.
+        for k in 40..60 {
+            f.update(&onehot(TerrainClass::Flat), k as f64 * dt).unwrap();
+        }
+        let t0 = 60.0 * dt;
+        let switched = (0..20).find(|&k| f.update(&onehot(TerrainClass::Boxes), t0 + k as f64 * dt).unwrap() == TerrainClass::Boxes);
+        assert!(matches!(switched, Some(3..=6)), "{switched:?}");
+        // Bad input is refused and changes nothing.
+        assert!(f.update(&[0.2; 4], 2.0).is_err());
+        assert!(f.update(&[f32::NAN, 0.0, 0.0, 0.0, 1.0], 2.0).is_err());
+        assert!(f.update(&[0.5, 0.5, 0.5, 0.0, 0.0], 2.0).is_err());
+        assert_eq!(f.current(), Some(TerrainClass::Boxes));
+        // Time going back starts over: the next estimate decides at once.
+        assert_eq!(f.update(&onehot(TerrainClass::Waves), 0.0).unwrap(), TerrainClass::Waves);
+        // No smoothing and no hysteresis: the most probable class of each step.
+        let mut raw = ClassFilter::new(0.0, 0.0).unwrap();
+        for (k, c) in [TerrainClass::Flat, TerrainClass::Boxes, TerrainClass::Flat].into_iter().enumerate() {
+            assert_eq!(raw.update(&onehot(c), k as f64 * dt).unwrap(), c);
+        }
+        assert!(ClassFilter::new(f64::NAN, 0.2).is_err() && ClassFilter::new(0.1, 1.0).is_err());
+    }
+}
