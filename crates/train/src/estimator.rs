@@ -6,7 +6,8 @@
 //! - [`random_course`]: courses of random segments (every class, sampled parameters at full
 //!   difficulty), so that the data holds class boundaries.
 //! - [`collect`]: the shipped library walks them as on the track (centre-line heading
-//!   controller, constant vx per episode); every step's window of frames is a row,
+//!   controller, constant vx per episode, `--standing-start` of them standing for 0.5-2 s
+//!   first); every step's window of frames is a row,
 //!   labelled with the class under the feet (the majority of the four, ties to the class
 //!   under the base). Which policy walks is drawn per episode ([`Driver`]): the selector on
 //!   the privileged class, the generalist throughout, or a random policy per segment. With
@@ -135,10 +136,18 @@ fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, segments: us
     // RandomPerSegment: the policy of each segment, drawn up front.
     let per_segment: Vec<usize> = (0..course.segments.len()).map(|_| rng.random_range(0..manifest.policies.len())).collect();
     let spawn_offset = (rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1));
+    // A share of the episodes begins standing (zero command) for 0.5-2 s, as a robot does
+    // before its first /cmd_vel (otherwise standing is only the first steps of each
+    // episode). Drawn last, so that the rest of an episode does not depend on it.
+    let stand_steps = if input.standing_start > 0.0 && rng.random_bool(input.standing_start) {
+        (rng.random_range(0.5..2.0f32) / POLICY_DT) as usize
+    } else {
+        0
+    };
     let mut run = CourseRun::new(model.clone(), &course, manifest, spawn_offset, seed)?;
     let mut selector = Selector::new(manifest.clone(), DWELL_S)?;
     let end_x = course.end_x();
-    let limit = ((end_x - run.env.state().base_pos[0]) / vx * 2.0 / POLICY_DT) as usize;
+    let limit = stand_steps + ((end_x - run.env.state().base_pos[0]) / vx * 2.0 / POLICY_DT) as usize;
     let mut frames = FrameWindow::new(span(input.window, input.stride));
     frames.push(&ProprioFrame::from_state(run.env.state()));
     let mut out = Dataset { dim: input.dim(), ..Dataset::default() };
@@ -150,7 +159,8 @@ fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, segments: us
             Driver::Default => default,
             Driver::RandomPerSegment => course.segment_at(s.base_pos[0]).map_or(default, |(i, _)| per_segment[i]),
         };
-        let (cvx, cwz) = manifest.policies[active].clamp_command(vx, heading_command(s) as f32);
+        let command = if k < stand_steps { (0.0, 0.0) } else { (vx, heading_command(s) as f32) };
+        let (cvx, cwz) = manifest.policies[active].clamp_command(command.0, command.1);
         // The label: the ground under the feet when the policy reads this input.
         // The row: the frames up to this step's state, what the estimator sees when the
         // policy reads its input.
@@ -170,11 +180,13 @@ fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, segments: us
 }
 
 /// The estimator's input: `window` frames, `stride` policy steps apart (as
-/// `loco_policy::estimate::BlindEstimator` reads them).
+/// `loco_policy::estimate::BlindEstimator` reads them); and the share of episodes that
+/// begin standing still.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct InputShape {
     pub window: usize,
     pub stride: usize,
+    pub standing_start: f64,
 }
 
 impl InputShape {

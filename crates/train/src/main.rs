@@ -66,6 +66,9 @@ struct EstimatorArgs {
     /// (window - 1) * stride + 1 steps.
     #[arg(long, default_value_t = 1)]
     stride: usize,
+    /// Share of the episodes that begin standing still (zero command) for 0.5-2 s.
+    #[arg(long, default_value_t = 0.0)]
+    standing_start: f64,
     /// Make it the library's estimator: write the `[estimator]` entry of `--manifest`
     /// (`--out` must be inside the manifest's directory).
     #[arg(long)]
@@ -500,7 +503,10 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
     if !(1..=loco_policy::manifest::MAX_ESTIMATOR_STRIDE).contains(&a.stride) {
         return Err(format!("--stride must be 1-{} steps, got {}", loco_policy::manifest::MAX_ESTIMATOR_STRIDE, a.stride));
     }
-    let input = loco_train::estimator::InputShape { window: a.window, stride: a.stride };
+    if !(0.0..=1.0).contains(&a.standing_start) {
+        return Err(format!("--standing-start must be a share in [0, 1], got {}", a.standing_start));
+    }
+    let input = loco_train::estimator::InputShape { window: a.window, stride: a.stride, standing_start: a.standing_start };
     let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads.unwrap_or(0)).build().map_err(|e| e.to_string())?;
     let mut manifest = loco_policy::Manifest::load(&a.manifest).map_err(|e| e.to_string())?;
     // Where the entry will point, checked before the minutes of collection.
