@@ -4,7 +4,8 @@
 #   2. formatting and lints (cargo fmt --check with .rustfmt.toml, clippy -D warnings), the Rust tests
 #      (cargo test; dependencies optimised even in test builds), the vendored rapier's check (published crate + patches/ == the tree) and its
 #      own multibody and joint tests on the patched source,
-#   3. the rclpy harness (tests/ros) against the release binaries, inside a
+#   3. the Python env (`loco_sim`, crates/py: the wheel built and installed, tests/py),
+#      and the rclpy harness (tests/ros) against the release binaries, inside a
 #      loopback-only network namespace with its own ROS_DOMAIN_ID,
 #   4. the replay viewer's browser test (headless Chromium, in tests/ros/test_visualization.py;
 #      launch_scripts/setup_viewer.sh installs three.js, playwright-core, Chromium and ffmpeg),
@@ -27,6 +28,9 @@ CARGO_PROFILE_DEV_OPT_LEVEL=1 cargo test "${rapier_tests[@]}" --test 'multibody_
   --test issue_499_angular_limits --test issue_746_prismatic_axis_frames --test issue_952_simd_joint_offset_com \
   --test issue_954_multibody_parallel_contact --test issue_968_multibody_weld_settle --test loop_closure_com_repro
 cargo build --release -p sim_node -p terrain_estimator -p selector -p controller -p bag_recorder -p loco-ros -p loco-train -p loco-eval
+# The Python env (crates/py): the wheel built and installed, its tests (no torch, no DDS).
+launch_scripts/build_py.sh
+.venv/bin/python -m pytest -q tests/py
 tests/ros/run.sh
 # One minute of the soak (launch_scripts/soak.sh): no node dies, no step is missing from the bag.
 rm -rf target/soak-ci

@@ -39,6 +39,25 @@ enum Cmd {
     /// courses, a classifier learns the class under the feet from the last proprioceptive
     /// frames.
     Estimator(EstimatorArgs),
+    /// Step the training task with scripted actions and write what it returned (every
+    /// observation, reward, termination) as JSON: the reference a binding of the task
+    /// (the Python `loco_sim` VecEnv) is checked against step for step.
+    Trace(TraceArgs),
+}
+
+#[derive(clap::Args)]
+struct TraceArgs {
+    /// Terrain class, or `all`.
+    #[arg(long, default_value = "flat")]
+    terrain: String,
+    #[arg(long, default_value_t = 4)]
+    envs: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, default_value_t = 50)]
+    steps: usize,
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(clap::Args)]
@@ -238,6 +257,7 @@ fn main() {
         Cmd::Bench(a) => bench(a),
         Cmd::Plot(a) => plot_run(a),
         Cmd::Estimator(a) => estimator(a),
+        Cmd::Trace(a) => trace(a),
     };
     if let Err(e) = r {
         eprintln!("error: {e}");
@@ -620,6 +640,37 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
         eprintln!("installed as the estimator of {}", a.manifest.display());
     }
     println!("{summary}");
+    Ok(())
+}
+
+/// The scripted action of `trace`: env `i`, joint `j`, step `k` (policy units).
+fn trace_action(i: usize, j: usize, k: usize) -> f32 {
+    1.5 * (0.15 * k as f32 + 0.7 * j as f32 + 1.3 * i as f32).sin()
+}
+
+fn trace(a: TraceArgs) -> Result<(), String> {
+    if a.envs == 0 || a.steps == 0 {
+        return Err("--envs and --steps must be at least 1".into());
+    }
+    let terrain = parse_terrain(&a.terrain)?;
+    let cfg = TaskConfig::new(a.envs, terrain, RewardTable::paper());
+    let mut task = loco_train::task::LocomotionTask::new(load_model()?, cfg, loco_train::curriculum::GridCurriculum::paper(), None, a.seed)
+        .map_err(|e| e.to_string())?;
+    let mut obs = Vec::new();
+    task.observations(&mut obs);
+    let mut steps = vec![serde_json::json!({ "obs": obs })];
+    for k in 0..a.steps {
+        let actions: Vec<f32> = (0..a.envs).flat_map(|i| (0..12).map(move |j| trace_action(i, j, k))).collect();
+        let r = task.step(&actions).map_err(|e| e.to_string())?;
+        task.observations(&mut obs);
+        steps.push(serde_json::json!({ "actions": actions, "obs": obs, "rewards": r.rewards, "dones": r.dones, "timeouts": r.timeouts }));
+    }
+    let doc = serde_json::json!({
+        "terrain": a.terrain, "envs": a.envs, "seed": a.seed,
+        "action": "1.5 * sin(0.15 k + 0.7 j + 1.3 i): env i, joint j, step k",
+        "steps": steps,
+    });
+    std::fs::write(&a.out, doc.to_string()).map_err(|e| format!("{}: {e}", a.out.display()))?;
     Ok(())
 }
 

@@ -146,6 +146,9 @@ pub struct StepResult {
     /// Ended by time-out (value bootstrapped by the trainer).
     pub timeouts: Vec<bool>,
     pub ended: Vec<EpisodeEnd>,
+    /// The last policy input of each episode that ended, before its env was reset:
+    /// (env, [509]) (what a same-step autoreset API hands out as the final observation).
+    pub final_obs: Vec<(usize, Vec<f32>)>,
 }
 
 pub struct LocomotionTask {
@@ -353,7 +356,8 @@ impl LocomotionTask {
             .collect();
         drop(states);
         let resample = self.cfg.steps(self.cfg.command_resample_s);
-        let mut result = StepResult { rewards: vec![0.0; n], dones: vec![false; n], timeouts: vec![false; n], ended: vec![] };
+        let mut result =
+            StepResult { rewards: vec![0.0; n], dones: vec![false; n], timeouts: vec![false; n], ended: vec![], final_obs: vec![] };
         let mut to_reset = Vec::new();
         for (i, &(r, fell, timeout)) in per_env.iter().enumerate() {
             result.rewards[i] = r;
@@ -365,6 +369,7 @@ impl LocomotionTask {
                 }
                 let s = &self.slots[i];
                 result.ended.push(EpisodeEnd { ret: s.episode_return, length: s.episode_step, fell, term_sums: s.term_sums.clone() });
+                result.final_obs.push((i, s.policy_step.input(s.command)));
                 let outcome = EpisodeOutcome { fell, progress: s.progress as f32, commanded: s.commanded as f32 };
                 self.difficulty.on_episode_end(i, self.patch_class(i), outcome);
                 self.venv.env_mut(i).difficulty = self.difficulty.difficulties(i);
