@@ -28,9 +28,10 @@ CARGO_PROFILE_DEV_OPT_LEVEL=1 cargo test "${rapier_tests[@]}" --test 'multibody_
   --test issue_499_angular_limits --test issue_746_prismatic_axis_frames --test issue_952_simd_joint_offset_com \
   --test issue_954_multibody_parallel_contact --test issue_968_multibody_weld_settle --test loop_closure_com_repro
 cargo build --release -p sim_node -p terrain_estimator -p selector -p controller -p bag_recorder -p loco-ros -p loco-train -p loco-eval
-# The Python env (crates/py): the wheel built and installed, its tests (no torch, no DDS).
+# The Python env (crates/py): the wheel built and installed, its tests (no torch, no DDS),
+# and the report on a local Ray cluster: in a loopback-only network namespace too.
 launch_scripts/build_py.sh
-.venv/bin/python -m pytest -q tests/py
+launch_scripts/in_netns.sh "$root/.venv/bin/python" -m pytest -q tests/py
 tests/ros/run.sh
 # One minute of the soak (launch_scripts/soak.sh): no node dies, no step is missing from the bag.
 rm -rf target/soak-ci

@@ -47,9 +47,13 @@ enum Cmd {
 
 #[derive(clap::Args)]
 struct MergeArgs {
-    /// The shards' JSON files (`sweep_<terrain>_<policy>.shard-K-of-N.json`).
+    /// The shards' JSON files (`sweep_<terrain>_<policy>.shard-K-of-N.json`,
+    /// `track_<controller>.shard-K-of-N.json` or `report.shard-K-of-N.json`).
     #[arg(required = true)]
     shards: Vec<PathBuf>,
+    /// Report shards: the markdown report to write.
+    #[arg(long, default_value = "docs/results.md")]
+    markdown: PathBuf,
     /// Output directory (default docs/results).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -209,6 +213,11 @@ struct ReportArgs {
     /// The markdown report (the CSV, JSON and plots go to --out, default docs/results/).
     #[arg(long, default_value = "docs/results.md")]
     markdown: PathBuf,
+    /// Run only shard K of N of every sweep and track (as `sweep`/`track --shard`): writes
+    /// `report.shard-K-of-N.json`; `loco-eval merge` of all N writes the report
+    /// (launch_scripts/eval_ray.py runs the shards as Ray tasks).
+    #[arg(long)]
+    shard: Option<String>,
     #[command(flatten)]
     common: Common,
 }
@@ -386,6 +395,9 @@ fn sweep_summary(r: &SweepResult) -> serde_json::Value {
 fn merge(a: MergeArgs) -> Result<(), String> {
     let texts: Vec<String> =
         a.shards.iter().map(|p| std::fs::read_to_string(p).map_err(|e| format!("shard {}: {e}", p.display()))).collect::<Result<_, _>>()?;
+    if texts.first().is_some_and(|t| t.starts_with("{\"kind\":\"report_shard\"")) {
+        return merge_report(&a, &texts);
+    }
     if texts.first().is_some_and(|t| t.contains("\"kind\":\"track_shard\"")) {
         return merge_track(&a, &texts);
     }
@@ -420,7 +432,23 @@ fn merge_track(a: &MergeArgs, texts: &[String]) -> Result<(), String> {
     for (p, text) in a.shards.iter().zip(texts) {
         parts.push(serde_json::from_str(text).map_err(|e| format!("shard {}: not a track shard ({e})", p.display()))?);
     }
-    let f = &parts[0];
+    let (track, n) = (parts[0].track.clone(), parts.len());
+    let r = merge_track_parts(parts)?;
+    let dir = a.out.clone().unwrap_or_else(|| PathBuf::from("docs/results"));
+    std::fs::create_dir_all(&dir).map_err(|e| format!("--out {}: {e}", dir.display()))?;
+    write_track(&r, &dir)?;
+    track_plots(&[(r.controller.as_str(), &r.speeds)], &dir, &format!("track_{}", r.controller));
+    if a.json {
+        println!("{}", json!({"track": track, "controller": r.controller, "speeds": r.speeds, "wall_s": r.wall_s}));
+    } else {
+        println!("merged {n} shards: {} on {}, {} trials -> {}", r.controller, track.display(), r.trials.len(), dir.display());
+    }
+    Ok(())
+}
+
+/// The shards of one track run -> its result, as one run gives it.
+fn merge_track_parts(parts: Vec<TrackShard>) -> Result<TrackResult, String> {
+    let f = parts.first().ok_or("no track shards to merge")?;
     for p in &parts {
         if (&p.controller, &p.track, &p.speeds, p.trials, p.seed, p.quick, p.shard.count)
             != (&f.controller, &f.track, &f.speeds, f.trials, f.seed, f.quick, f.shard.count)
@@ -437,24 +465,7 @@ fn merge_track(a: &MergeArgs, texts: &[String]) -> Result<(), String> {
     let pos = |v: f64| speeds.iter().position(|&s| s.to_bits() == v.to_bits()).unwrap_or(usize::MAX);
     let mut trials: Vec<TrialResult> = parts.iter().flat_map(|p| p.results.iter().cloned()).collect();
     trials.sort_by_key(|t| (pos(t.vx), t.trial));
-    let r = TrackResult::new(f.controller.clone(), trials, &speeds, parts.iter().map(|p| p.wall_s).sum());
-    let dir = a.out.clone().unwrap_or_else(|| PathBuf::from("docs/results"));
-    std::fs::create_dir_all(&dir).map_err(|e| format!("--out {}: {e}", dir.display()))?;
-    write_track(&r, &dir)?;
-    track_plots(&[(r.controller.as_str(), &r.speeds)], &dir, &format!("track_{}", r.controller));
-    if a.json {
-        println!("{}", json!({"track": f.track, "controller": r.controller, "speeds": r.speeds, "wall_s": r.wall_s}));
-    } else {
-        println!(
-            "merged {} shards: {} on {}, {} trials -> {}",
-            parts.len(),
-            r.controller,
-            f.track.display(),
-            r.trials.len(),
-            dir.display()
-        );
-    }
-    Ok(())
+    Ok(TrackResult::new(f.controller.clone(), trials, &speeds, parts.iter().map(|p| p.wall_s).sum()))
 }
 
 fn sweep(a: SweepArgs) -> Result<(), String> {
@@ -787,16 +798,31 @@ fn bag(a: BagArgs) -> Result<(), String> {
 
 // ---------------------------------------------------------------- report
 
+/// A shard of a `report` run: its part of every sweep and every track of the protocol.
+#[derive(Serialize, Deserialize)]
+struct ReportShard {
+    kind: String,
+    manifest: PathBuf,
+    track: PathBuf,
+    trials: usize,
+    seed: u64,
+    quick: bool,
+    shard: Shard,
+    /// In the order of the report's plan.
+    sweeps: Vec<SweepResult>,
+    tracks: Vec<TrackShard>,
+    wall_s: f64,
+}
+
 fn report_cmd(a: ReportArgs) -> Result<(), String> {
     let t0 = std::time::Instant::now();
     let (manifest, model) = setup(&a.common)?;
     let track = load_track(&a.track)?;
-    let dir = out_dir(&a.common, "docs/results")?;
+    let shard = a.shard.as_deref().map(Shard::parse).transpose()?;
     let plan = report::plan(&manifest);
     let mut sweeps = Vec::new();
     for (policy, terrain) in &plan.sweeps {
-        let r = run_one_sweep(&model, &manifest, policy, *terrain, &a.common, None)?;
-        write_sweep(&r, &dir)?;
+        let r = run_one_sweep(&model, &manifest, policy, *terrain, &a.common, shard)?;
         eprintln!(
             "sweep {policy} on {}: {:.1}% / {:.1}% ({:.0} s)",
             terrain.name(),
@@ -806,7 +832,6 @@ fn report_cmd(a: ReportArgs) -> Result<(), String> {
         );
         sweeps.push(r);
     }
-    let speeds = [0.5, 1.0, 1.5, 2.0, 2.5];
     let mut tracks = Vec::new();
     for name in &plan.track_controllers {
         let (controller, source) = if name == report::BLIND_SELECTOR {
@@ -818,21 +843,85 @@ fn report_cmd(a: ReportArgs) -> Result<(), String> {
         } else {
             (name.as_str(), ClassSource::Privileged { lookahead_m: 0.0 })
         };
-        let r = run_track(
-            &model,
-            &track,
-            &manifest,
-            controller,
-            &TrialPlan { speeds: &speeds, trials: a.trials, shard: None, record_view: None, source },
-            &a.common,
-        )?;
-        write_track(&r, &dir)?;
+        let plan = TrialPlan { speeds: &REPORT_SPEEDS, trials: a.trials, shard, record_view: None, source };
+        let r = run_track(&model, &track, &manifest, controller, &plan, &a.common)?;
         eprintln!("track {name}: {:.0} s", r.wall_s);
         tracks.push(r);
     }
+    let dir = out_dir(&a.common, "docs/results")?;
+    if let Some(sh) = shard {
+        let part = ReportShard {
+            kind: "report_shard".into(),
+            manifest: abs(&a.common.manifest),
+            track: a.track.clone(),
+            trials: a.trials,
+            seed: a.common.seed,
+            quick: a.common.quick,
+            shard: sh,
+            sweeps,
+            tracks: tracks
+                .iter()
+                .map(|r| TrackShard {
+                    kind: "track_shard".into(),
+                    controller: r.controller.clone(),
+                    track: a.track.clone(),
+                    speeds: REPORT_SPEEDS.to_vec(),
+                    trials: a.trials,
+                    seed: a.common.seed,
+                    quick: a.common.quick,
+                    shard: sh,
+                    results: r.trials.clone(),
+                    wall_s: r.wall_s,
+                })
+                .collect(),
+            wall_s: t0.elapsed().as_secs_f64(),
+        };
+        let path = dir.join(format!("report.shard-{}-of-{}.json", sh.index, sh.count));
+        write(&path, &serde_json::to_string(&part).map_err(|e| e.to_string())?)?;
+        if a.common.json {
+            println!("{}", json!({ "shard": path, "wall_s": part.wall_s }));
+        } else {
+            println!("report shard {}/{} -> {}", sh.index, sh.count, path.display());
+        }
+        return Ok(());
+    }
+    let out = ReportOut { dir: &dir, markdown: &a.markdown, json: a.common.json };
+    let info = (a.common.quick, a.common.seed, a.trials);
+    write_report(&manifest, &plan, &sweeps, &tracks, info, t0.elapsed().as_secs_f64(), &out)
+}
+
+/// The track speeds of the report (the paper's).
+const REPORT_SPEEDS: [f64; 5] = [0.5, 1.0, 1.5, 2.0, 2.5];
+
+/// Where a report goes.
+struct ReportOut<'a> {
+    dir: &'a Path,
+    markdown: &'a Path,
+    json: bool,
+}
+
+/// Every file of a report from its results: the sweeps' and tracks' CSV, JSON and plots,
+/// summary.json and the markdown. `info` = (quick, seed, trials per speed).
+fn write_report(
+    manifest: &Manifest,
+    plan: &report::ReportPlan,
+    sweeps: &[SweepResult],
+    tracks: &[TrackResult],
+    info: (bool, u64, usize),
+    wall: f64,
+    out: &ReportOut,
+) -> Result<(), String> {
+    let (quick, seed, trials) = info;
+    let dir = out.dir;
+    std::fs::create_dir_all(dir).map_err(|e| format!("--out {}: {e}", dir.display()))?;
+    for r in sweeps {
+        write_sweep(r, dir)?;
+    }
+    for r in tracks {
+        write_track(r, dir)?;
+    }
     let curves: Vec<(&str, &[SpeedSummary])> = tracks.iter().map(|t| (t.controller.as_str(), t.speeds.as_slice())).collect();
-    track_plots(&curves, &dir, "track");
-    let wall = t0.elapsed().as_secs_f64();
+    track_plots(&curves, dir, "track");
     // As a user types it (the binary's name, not the path it was started from).
     let cmdline = std::iter::once("loco-eval".to_string()).chain(std::env::args().skip(1)).collect::<Vec<_>>().join(" ");
     let tracks_view: Vec<report::TrackView> = tracks
@@ -840,33 +929,88 @@ fn report_cmd(a: ReportArgs) -> Result<(), String> {
         .map(|t| report::TrackView { controller: &t.controller, speeds: &t.speeds, switching: &t.switching, wall_s: t.wall_s })
         .collect();
     let md = report::markdown(
-        &manifest,
-        &plan,
-        &sweeps,
+        manifest,
+        plan,
+        sweeps,
         &tracks_view,
         &report::RunInfo {
             command: &cmdline,
-            quick: a.common.quick,
-            seed: a.common.seed,
-            trials: if a.common.quick { 2 } else { a.trials },
+            quick,
+            seed,
+            trials: if quick { 2 } else { trials },
             threads: rayon::current_num_threads(),
             wall_s: wall,
-            out_dir: &dir,
-            markdown: &a.markdown,
+            out_dir: dir,
+            markdown: out.markdown,
         },
     );
-    let md_path = abs(&a.markdown);
+    let md_path = abs(out.markdown);
     write(&md_path, &md)?;
     let summary = json!({
         "sweeps": sweeps.iter().map(sweep_summary).collect::<Vec<_>>(),
         "tracks": tracks.iter().map(track_summary).collect::<Vec<_>>(),
-        "wall_s": wall, "quick": a.common.quick, "seed": a.common.seed,
+        "wall_s": wall, "quick": quick, "seed": seed,
     });
     write(&dir.join("summary.json"), &summary.to_string())?;
-    if a.common.json {
+    if out.json {
         println!("{summary}");
     } else {
         println!("wrote {} and {} in {:.1} min", md_path.display(), dir.display(), wall / 60.0);
     }
     Ok(())
+}
+
+/// Report shards -> the files one `report` run writes (the wall time: the shards' sum).
+fn merge_report(a: &MergeArgs, texts: &[String]) -> Result<(), String> {
+    let mut parts: Vec<ReportShard> = Vec::new();
+    for (p, text) in a.shards.iter().zip(texts) {
+        parts.push(serde_json::from_str(text).map_err(|e| format!("shard {}: not a report shard ({e})", p.display()))?);
+    }
+    let f = &parts[0];
+    for p in &parts {
+        if (&p.manifest, &p.track, p.trials, p.seed, p.quick, p.shard.count, p.sweeps.len(), p.tracks.len())
+            != (&f.manifest, &f.track, f.trials, f.seed, f.quick, f.shard.count, f.sweeps.len(), f.tracks.len())
+        {
+            return Err(format!(
+                "shards of different report runs: {} (seed {}, {} trials) and {} (seed {}, {} trials)",
+                f.manifest.display(),
+                f.seed,
+                f.trials,
+                p.manifest.display(),
+                p.seed,
+                p.trials
+            ));
+        }
+    }
+    Shard::check_complete(parts.iter().map(|p| p.shard.index).collect(), f.shard.count)?;
+    let manifest = Manifest::load(&f.manifest).map_err(|e| e.to_string())?;
+    let plan = report::plan(&manifest);
+    if plan.sweeps.len() != f.sweeps.len() || plan.track_controllers.len() != f.tracks.len() {
+        return Err(format!("{}: the library changed since the shards ran (its report plan differs)", f.manifest.display()));
+    }
+    let (n_sweeps, n_tracks) = (f.sweeps.len(), f.tracks.len());
+    let (quick, seed, trials) = (f.quick, f.seed, f.trials);
+    let wall: f64 = parts.iter().map(|p| p.wall_s).sum();
+    let mut sweep_parts: Vec<Vec<SweepResult>> = vec![Vec::new(); n_sweeps];
+    let mut track_parts: Vec<Vec<TrackShard>> = (0..n_tracks).map(|_| Vec::new()).collect();
+    for p in parts {
+        for (i, s) in p.sweeps.into_iter().enumerate() {
+            sweep_parts[i].push(s);
+        }
+        for (i, t) in p.tracks.into_iter().enumerate() {
+            track_parts[i].push(t);
+        }
+    }
+    let sweeps = sweep_parts.into_iter().map(loco_eval::sweep::merge).collect::<Result<Vec<_>, _>>()?;
+    let tracks = track_parts.into_iter().map(merge_track_parts).collect::<Result<Vec<_>, _>>()?;
+    let dir = a.out.clone().unwrap_or_else(|| PathBuf::from("docs/results"));
+    write_report(
+        &manifest,
+        &plan,
+        &sweeps,
+        &tracks,
+        (quick, seed, trials),
+        wall,
+        &ReportOut { dir: &dir, markdown: &a.markdown, json: a.json },
+    )
 }

@@ -177,7 +177,14 @@ fn quick_report_writes_the_results_page() {
     assert!(text.contains("| flat | specialist (flat) |"), "{text}");
     assert!(text.contains("| 0.5 | selector |"), "{text}");
     assert!(text.contains("| 0.5 | selector_proprioceptive |") && text.contains("Switching (issue 17)"), "{text}");
-    for f in ["summary.json", "track_success.png", "track_tracking_error.png", "sweep_flat_flat.csv", "track_selector.csv", "track_selector_proprioceptive.csv"] {
+    for f in [
+        "summary.json",
+        "track_success.png",
+        "track_tracking_error.png",
+        "sweep_flat_flat.csv",
+        "track_selector.csv",
+        "track_selector_proprioceptive.csv",
+    ] {
         assert!(d.join(f).is_file(), "{f} not written");
     }
 }
@@ -187,7 +194,8 @@ fn quick_report_writes_the_results_page() {
 #[test]
 fn blind_selection_runs_the_manifest_estimator_and_needs_one() {
     let d = out_dir("track_blind");
-    let args = ["track", "--quick", "--estimator", "proprioceptive", "--speeds", "1.0", "--json", "--no-progress", "--out", d.to_str().unwrap()];
+    let args =
+        ["track", "--quick", "--estimator", "proprioceptive", "--speeds", "1.0", "--json", "--no-progress", "--out", d.to_str().unwrap()];
     let o = eval(&args);
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
@@ -196,7 +204,9 @@ fn blind_selection_runs_the_manifest_estimator_and_needs_one() {
     assert!(acc > 0.3, "the class under the feet right in {acc} of the steps: {v}");
     assert!(v["switching"]["total"]["switches"].as_u64().unwrap() >= 1, "{v}");
     let csv = std::fs::read_to_string(d.join("track_selector_proprioceptive.csv")).unwrap();
-    assert!(csv.starts_with("vx_cmd,trial,success,tracking_error,distance_m,fail_distance_m,left_course,switches,falls_within_1s_of_a_switch,class_accuracy"));
+    assert!(csv.starts_with(
+        "vx_cmd,trial,success,tracking_error,distance_m,fail_distance_m,left_course,switches,falls_within_1s_of_a_switch,class_accuracy"
+    ));
     // The shipped library, less its estimator.
     let lib = out_dir("library_without_estimator");
     std::fs::create_dir_all(&lib).unwrap();
@@ -210,7 +220,25 @@ fn blind_selection_runs_the_manifest_estimator_and_needs_one() {
     std::fs::write(lib.join("manifest.toml"), toml::to_string(&m).unwrap()).unwrap();
     let lib_manifest = lib.join("manifest.toml");
     let o = eval(&["track", "--quick", "--estimator", "proprioceptive", "--manifest", lib_manifest.to_str().unwrap(), "--no-progress"]);
-    assert!(!o.status.success() && stderr(&o).contains("has no [estimator]: train one with `loco-train estimator --install`"), "{}", stderr(&o));
+    assert!(
+        !o.status.success() && stderr(&o).contains("has no [estimator]: train one with `loco-train estimator --install`"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+/// A report shard alone does not make a report: the merge names what is missing.
+#[test]
+fn a_report_merge_refuses_an_incomplete_set_of_shards() {
+    let d = out_dir("report_shard");
+    let o = eval(&["report", "--quick", "--no-progress", "--threads", "1", "--shard", "1/2", "--out", d.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let shard = d.join("report.shard-1-of-2.json");
+    assert!(shard.is_file());
+    let md = d.join("merged.md");
+    let o = eval(&["merge", shard.to_str().unwrap(), "--out", d.join("merged").to_str().unwrap(), "--markdown", md.to_str().unwrap()]);
+    assert!(!o.status.success() && stderr(&o).contains("shards [1] of 2"), "{}", stderr(&o));
+    assert!(!md.exists(), "no report from half the shards");
 }
 
 #[test]
