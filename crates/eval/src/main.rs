@@ -591,8 +591,10 @@ fn run_track(
     let results: Vec<TrialResult> = jobs
         .par_iter()
         .map(|&(v, k)| {
-            // Trial variety: a start offset of up to +-10 cm and +-0.1 rad per trial.
-            let u = |i: u64| ((((c.seed * 1000 + k as u64 * 7 + i) * 2654435761) % 1000) as f32 / 1000.0) - 0.5;
+            // Trial variety: a start offset of up to +-10 cm and +-0.1 rad per trial, drawn
+            // from (seed, trial). (The seed's factor was 1000 until 2026-12-17, which the
+            // "% 1000" cancelled: every seed ran seed 0's offsets. 1,000,003 keeps seed 0's.)
+            let u = |i: u64| (((c.seed.wrapping_mul(1_000_003).wrapping_add(k as u64 * 7 + i).wrapping_mul(2654435761)) % 1000) as f32 / 1000.0) - 0.5;
             let mut view = plan.record_view.map(|_| loco_eval::view::ViewRecorder::new(model)).transpose()?;
             let ep =
                 run_episode(model.clone(), track, manifest, &controller, v, (0.2 * u(1), 0.2 * u(2)), c.seed + k as u64, view.as_mut())?;

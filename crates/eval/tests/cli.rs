@@ -227,6 +227,20 @@ fn blind_selection_runs_the_manifest_estimator_and_needs_one() {
     );
 }
 
+/// `--seed` changes the trials' start offsets (until 2026-12-17 every seed ran seed 0's).
+#[test]
+fn another_seed_runs_other_track_trials() {
+    let run = |seed: &str| {
+        let d = out_dir(&format!("track_seed_{seed}"));
+        let o = eval(&["track", "--quick", "--controller", "flat", "--seed", seed, "--no-progress", "--out", d.to_str().unwrap()]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        std::fs::read_to_string(d.join("track_flat.csv")).unwrap()
+    };
+    let (a, b) = (run("0"), run("1"));
+    assert_ne!(a, b, "seed 1 ran the trials of seed 0");
+    assert_eq!(a, run("0"));
+}
+
 /// A report shard alone does not make a report: the merge names what is missing.
 #[test]
 fn a_report_merge_refuses_an_incomplete_set_of_shards() {
