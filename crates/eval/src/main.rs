@@ -126,6 +126,10 @@ struct TrackArgs {
     /// heading, m (0: under the base, the paper's rule).
     #[arg(long, default_value_t = 0.0)]
     lookahead: f32,
+    /// Selector: blend the action from the old policy's to the new one's over this many
+    /// steps after a switch (0: switch at once, as the controller node does).
+    #[arg(long, default_value_t = 0)]
+    blend_steps: usize,
     /// Proprioceptive selector: smoothing time constant of the class probabilities, s.
     #[arg(long, default_value_t = loco_policy::estimate::DEFAULT_SMOOTHING_S)]
     smoothing_s: f64,
@@ -551,6 +555,8 @@ struct TrialPlan<'a> {
     record_view: Option<&'a Path>,
     /// Where the selector's class comes from.
     source: ClassSource,
+    /// Action blending after a switch, steps.
+    blend_steps: usize,
 }
 
 fn run_track(
@@ -594,10 +600,21 @@ fn run_track(
             // Trial variety: a start offset of up to +-10 cm and +-0.1 rad per trial, drawn
             // from (seed, trial). (The seed's factor was 1000 until 2026-12-17, which the
             // "% 1000" cancelled: every seed ran seed 0's offsets. 1,000,003 keeps seed 0's.)
-            let u = |i: u64| (((c.seed.wrapping_mul(1_000_003).wrapping_add(k as u64 * 7 + i).wrapping_mul(2654435761)) % 1000) as f32 / 1000.0) - 0.5;
+            let u = |i: u64| {
+                (((c.seed.wrapping_mul(1_000_003).wrapping_add(k as u64 * 7 + i).wrapping_mul(2654435761)) % 1000) as f32 / 1000.0) - 0.5
+            };
             let mut view = plan.record_view.map(|_| loco_eval::view::ViewRecorder::new(model)).transpose()?;
-            let ep =
-                run_episode(model.clone(), track, manifest, &controller, v, (0.2 * u(1), 0.2 * u(2)), c.seed + k as u64, view.as_mut())?;
+            let ep = run_episode(
+                model.clone(),
+                track,
+                manifest,
+                &controller,
+                v,
+                (0.2 * u(1), 0.2 * u(2)),
+                c.seed + k as u64,
+                plan.blend_steps,
+                view.as_mut(),
+            )?;
             if let (Some(dir), Some(view)) = (plan.record_view, view) {
                 let title = format!("track {} {label} {v} m/s trial {k}", track.name);
                 let html = loco_eval::view::render_html(&view.finish(&track.terrain(), title))?;
@@ -683,7 +700,11 @@ fn track(a: TrackArgs) -> Result<(), String> {
         }
         other => return Err(format!("unknown --estimator '{other}': privileged or proprioceptive")),
     };
-    let plan = TrialPlan { speeds: &a.speeds, trials: a.trials, shard, record_view: a.record_view.as_deref(), source };
+    if a.blend_steps > 50 {
+        return Err(format!("--blend-steps must be at most 50 (1 s), got {}", a.blend_steps));
+    }
+    let plan =
+        TrialPlan { speeds: &a.speeds, trials: a.trials, shard, record_view: a.record_view.as_deref(), source, blend_steps: a.blend_steps };
     let r = run_track(&model, &track, &manifest, &a.controller, &plan, &a.common)?;
     let dir = out_dir(&a.common, "results")?;
     if let Some(sh) = shard {
@@ -845,7 +866,7 @@ fn report_cmd(a: ReportArgs) -> Result<(), String> {
         } else {
             (name.as_str(), ClassSource::Privileged { lookahead_m: 0.0 })
         };
-        let plan = TrialPlan { speeds: &REPORT_SPEEDS, trials: a.trials, shard, record_view: None, source };
+        let plan = TrialPlan { speeds: &REPORT_SPEEDS, trials: a.trials, shard, record_view: None, source, blend_steps: 0 };
         let r = run_track(&model, &track, &manifest, controller, &plan, &a.common)?;
         eprintln!("track {name}: {:.0} s", r.wall_s);
         tracks.push(r);

@@ -174,6 +174,7 @@ pub fn run_episode(
     vx_cmd: f64,
     spawn_offset: (f32, f32),
     seed: u64,
+    blend_steps: usize,
     mut view: Option<&mut crate::view::ViewRecorder>,
 ) -> Result<Episode, String> {
     let fixed = match controller {
@@ -194,6 +195,8 @@ pub fn run_episode(
     let mut run = CourseRun::new(model, track, manifest, spawn_offset, seed)?;
     let (mut switches, mut class_steps, mut class_right) = (Vec::new(), 0u32, 0u32);
     let mut previous: Option<usize> = None;
+    // The policy before the last switch and the step of the switch (action blending).
+    let mut last_switch: Option<(usize, usize)> = None;
     let end_x = track.end_x() as f64;
     let x0 = run.env.state().base_pos[0] as f64;
     let limit_s = (end_x - x0) / vx_cmd.abs().max(0.1) * 2.0 + 10.0;
@@ -227,11 +230,16 @@ pub fn run_episode(
                 to: manifest.policies[active].name.clone(),
                 fell_within: false,
             });
+            last_switch = Some((p, k));
         }
         previous = Some(active);
+        // For `blend_steps` after a switch the action moves linearly from the old policy's
+        // to the new one's (both on the same input).
+        let blend =
+            last_switch.filter(|(_, at)| k - at < blend_steps).map(|(old, at)| (old, (k - at + 1) as f32 / (blend_steps + 1) as f32));
         let wz = heading_command(s);
         let (vx, wz) = manifest.policies[active].clamp_command(vx_cmd as f32, wz as f32);
-        let s = run.step(Some(active), Command { vx, wz })?;
+        let s = run.step_blended(Some(active), blend, Command { vx, wz })?;
         let t = (k + 1) as f64 * POLICY_DT as f64;
         let done = record(&mut trial, track, s, t);
         if let Some(v) = view.as_deref_mut() {

@@ -52,10 +52,20 @@ impl CourseRun {
     /// One policy step with `policy` (None: hold the default pose, as the
     /// controller does when it has no valid state or policy output).
     pub fn step(&mut self, policy: Option<usize>, command: Command) -> Result<&RobotState, String> {
+        self.step_blended(policy, None, command)
+    }
+
+    /// [`Self::step`], with the action blended after a switch: `blend` = (the previous
+    /// policy, the weight of the new one in [0, 1]); both run on the same input.
+    pub fn step_blended(&mut self, policy: Option<usize>, blend: Option<(usize, f32)>, command: Command) -> Result<&RobotState, String> {
         let targets = match policy {
             Some(i) => {
                 self.last_input = self.policy_step.input(command);
-                let a = self.policies[i].run(&self.last_input).map_err(|e| e.to_string())?;
+                let mut a = self.policies[i].run(&self.last_input).map_err(|e| e.to_string())?;
+                if let Some((old, w)) = blend.filter(|(old, w)| *old != i && *w < 1.0) {
+                    let b = self.policies[old].run(&self.last_input).map_err(|e| e.to_string())?;
+                    a.iter_mut().zip(&b).for_each(|(x, y)| *x = w * *x + (1.0 - w) * y);
+                }
                 self.policy_step.act(&a, &self.mapping).map_err(|e| e.to_string())?
             }
             None => self.mapping.hold_pose(),
