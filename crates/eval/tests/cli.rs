@@ -227,6 +227,17 @@ fn blind_selection_runs_the_manifest_estimator_and_needs_one() {
     );
 }
 
+/// `--blend-steps`: the selector's trials run with the action blended after each switch.
+#[test]
+fn the_selector_runs_with_blending_after_switches() {
+    let d = out_dir("track_blend");
+    let o = eval(&["track", "--quick", "--blend-steps", "5", "--speeds", "1.0", "--json", "--no-progress", "--out", d.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(v["switching"]["total"]["switches"].as_u64().unwrap() >= 1, "{v}");
+    assert!(v["speeds"][0]["distance_mean_m"].as_f64().unwrap() > 5.0, "{v}");
+}
+
 /// `--seed` changes the trials' start offsets (until 2026-12-17 every seed ran seed 0's).
 #[test]
 fn another_seed_runs_other_track_trials() {
