@@ -161,6 +161,24 @@ struct TrackShard {
     wall_s: f64,
 }
 
+impl TrackShard {
+    /// The shard file of a track run's result.
+    fn of(r: &TrackResult, track: &Path, speeds: &[f64], trials: usize, c: &Common, shard: Shard) -> Self {
+        Self {
+            kind: "track_shard".into(),
+            controller: r.controller.clone(),
+            track: track.to_path_buf(),
+            speeds: speeds.to_vec(),
+            trials,
+            seed: c.seed,
+            quick: c.quick,
+            shard,
+            results: r.trials.clone(),
+            wall_s: r.wall_s,
+        }
+    }
+}
+
 #[derive(clap::Args)]
 struct ViewArgs {
     /// rosbag2 directory (or one .mcap file) with /robot_description, /tf, /tf_static,
@@ -709,18 +727,7 @@ fn track(a: TrackArgs) -> Result<(), String> {
     let dir = out_dir(&a.common, "results")?;
     if let Some(sh) = shard {
         let path = dir.join(format!("track_{}.shard-{}-of-{}.json", r.controller, sh.index, sh.count));
-        let part = TrackShard {
-            kind: "track_shard".into(),
-            controller: r.controller.clone(),
-            track: a.track.clone(),
-            speeds: a.speeds.clone(),
-            trials: a.trials,
-            seed: a.common.seed,
-            quick: a.common.quick,
-            shard: sh,
-            results: r.trials.clone(),
-            wall_s: r.wall_s,
-        };
+        let part = TrackShard::of(&r, &a.track, &a.speeds, a.trials, &a.common, sh);
         write(&path, &serde_json::to_string(&part).map_err(|e| e.to_string())?)?;
         if a.common.json {
             println!("{}", json!({ "shard": path, "trials": part.results.len(), "wall_s": part.wall_s }));
@@ -882,21 +889,7 @@ fn report_cmd(a: ReportArgs) -> Result<(), String> {
             quick: a.common.quick,
             shard: sh,
             sweeps,
-            tracks: tracks
-                .iter()
-                .map(|r| TrackShard {
-                    kind: "track_shard".into(),
-                    controller: r.controller.clone(),
-                    track: a.track.clone(),
-                    speeds: REPORT_SPEEDS.to_vec(),
-                    trials: a.trials,
-                    seed: a.common.seed,
-                    quick: a.common.quick,
-                    shard: sh,
-                    results: r.trials.clone(),
-                    wall_s: r.wall_s,
-                })
-                .collect(),
+            tracks: tracks.iter().map(|r| TrackShard::of(r, &a.track, &REPORT_SPEEDS, a.trials, &a.common, sh)).collect(),
             wall_s: t0.elapsed().as_secs_f64(),
         };
         let path = dir.join(format!("report.shard-{}-of-{}.json", sh.index, sh.count));
