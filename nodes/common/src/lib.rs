@@ -476,6 +476,17 @@ pub fn take_all<M: DeserializeOwned + 'static>(sub: &Subscription<M>, errors: &m
 }
 
 pub mod params {
+    /// A path parameter: absolute as given, relative to the repository root otherwise
+    /// (the nodes' defaults, `policies/manifest.toml`, are written that way).
+    pub fn repo_path(p: &str) -> std::path::PathBuf {
+        let path = std::path::PathBuf::from(p);
+        if path.is_absolute() {
+            path
+        } else {
+            loco_sim::repo_root().join(path)
+        }
+    }
+
     use super::*;
 
     /// `use_sim_time`, the one standard ROS 2 parameter every node of this stack accepts

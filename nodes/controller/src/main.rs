@@ -113,14 +113,7 @@ fn run() -> Result<(), String> {
     }
     p.wait_for_command |= cli.wait_for_command;
     p.validate()?;
-    let path = {
-        let m = PathBuf::from(&p.manifest);
-        if m.is_absolute() {
-            m
-        } else {
-            loco_sim::repo_root().join(m)
-        }
-    };
+    let path = loco_ros::params::repo_path(&p.manifest);
     let manifest = Manifest::load(&path).map_err(|e| e.to_string())?;
     let actuator = ActuatorConfig::default();
     let contract = Contract::current(&actuator);

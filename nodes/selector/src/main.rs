@@ -78,14 +78,7 @@ fn run() -> Result<(), String> {
     if let Some(mf) = cli.manifest {
         p.manifest = mf.display().to_string();
     }
-    let path = {
-        let m = PathBuf::from(&p.manifest);
-        if m.is_absolute() {
-            m
-        } else {
-            loco_sim::repo_root().join(m)
-        }
-    };
+    let path = loco_ros::params::repo_path(&p.manifest);
     for (name, v) in [("dwell_s", p.dwell_s), ("republish_period_s", p.republish_period_s), ("estimate_timeout_s", p.estimate_timeout_s)] {
         if !(v.is_finite() && (0.0..=3600.0).contains(&v)) || (name != "dwell_s" && v == 0.0) {
             return Err(format!("parameter {name} must be a duration in (0, 3600] s (dwell_s may be 0), got {v}"));

@@ -130,14 +130,7 @@ fn run() -> Result<(), String> {
     let mut blind = match p.mode.as_str() {
         "privileged" => None,
         "proprioceptive" => {
-            let path = {
-                let m = PathBuf::from(&p.manifest);
-                if m.is_absolute() {
-                    m
-                } else {
-                    loco_sim::repo_root().join(m)
-                }
-            };
+            let path = loco_ros::params::repo_path(&p.manifest);
             let manifest = Manifest::load(&path).map_err(|e| e.to_string())?;
             let estimator = BlindEstimator::load(&manifest, 1).map_err(|e| format!("mode proprioceptive: {e}"))?;
             log!(
