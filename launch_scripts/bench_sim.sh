@@ -23,7 +23,7 @@ cargo build --release -q -p loco-sim --bin sim-bench --manifest-path "$root/Carg
 bench="$root/target/release/sim-bench"
 py="$root/.venv/bin/python"
 rate() { python3 -c "import json,sys; print(json.loads(sys.stdin.read())['robot_steps_per_s'])"; }
-declare -A mj
+declare -A mj rp
 for pattern in stand trot; do
   out=$("$py" "$root/launch_scripts/mujoco_anymal.py" bench --robots "$robots" --steps "$steps" --threads "$threads" --pattern "$pattern")
   echo "$out"; mj[$pattern]=$(echo "$out" | rate)
@@ -34,8 +34,16 @@ for terrain in flat flat_oil waves stepping_stones boxes; do
     out=$("$bench" --robots "$robots" --seconds "$seconds" --threads "$threads" --terrain "$terrain" --pattern "$pattern" $extra)
     echo "$out"
     r=$(echo "$out" | rate)
+    rp[${terrain}_${pattern}]=$r
     python3 -c "print('ratio_${terrain}_${pattern}=%.3f' % ($r / ${mj[$pattern]}))"
   done
+done
+# The same scene in both engines for the one class MuJoCo's script can build: oil (friction
+# 0.35, the class's nominal), where the standing pose splays onto the shanks in both.
+for pattern in stand trot; do
+  out=$("$py" "$root/launch_scripts/mujoco_anymal.py" bench --robots "$robots" --steps "$steps" --threads "$threads" --pattern "$pattern" --friction 0.35)
+  echo "$out"
+  python3 -c "print('ratio_flat_oil_${pattern}_same_scene=%.3f' % (${rp[flat_oil_${pattern}]} / $(echo "$out" | rate)))"
 done
 # Headline: flat ground, friction 1.0, trot, alternating rounds.
 best_mj=0; best_rp=0

@@ -27,6 +27,8 @@ pub struct RobotCollider {
     pub name: String,
 }
 
+/// The robot's handles into its world (cloning copies the handles, not the robot).
+#[derive(Clone)]
 pub struct Robot {
     pub model: Arc<RobotModel>,
     pub body_handles: Vec<RigidBodyHandle>,

@@ -4,13 +4,16 @@
 //! its own LU, and skips the solves of joint limits that are not violated. These tests hold
 //! the patched computation to upstream's dense one on the robot in motion on every terrain
 //! class (its contacts' `M^-1 J^T` go through the same solves), check its LU against
-//! nalgebra's, check that a violated limit still stops the joint, and that the tighter
-//! broad-phase margin of the fast settings finds contacts at the same step.
+//! nalgebra's, check that a violated limit still stops the joint, that the tighter
+//! broad-phase margin of the fast settings finds contacts at the same step, that skipping
+//! the unchanged start-of-step kinematics steps bit for bit like upstream (and still sees
+//! user changes), and that the closed-form cylinder AABB is parry's.
 mod common;
 
 use common::*;
 use loco_sim::patterns::trot_targets;
 use loco_sim::physics::robot_groups;
+use loco_sim::robot::Robot;
 use loco_sim::spec::{GRAVITY, PHYSICS_DT, POLICY_DT};
 use loco_sim::*;
 use rapier3d::math::Vector;
@@ -176,4 +179,112 @@ fn dense_lu_solves_like_nalgebra_lu_with_pivoting() {
     singular.factor(&DMatrix::<f32>::zeros(3, 3), 3);
     assert!(!singular.is_invertible());
     assert!(!singular.solve_mut(&mut DVector::<f32>::zeros(3)));
+}
+
+/// A robot world stepped with the PD drive of `SimEnv::step` at trot targets; before every
+/// physics step `before_step` may touch the world (the user changes of the tests below).
+/// `skipped`: how many start-of-step forward kinematics the pipeline skipped.
+fn trot_world(
+    class: TerrainClass,
+    physics_steps: usize,
+    skipped: &std::cell::Cell<u64>,
+    mut before_step: impl FnMut(usize, &mut PhysicsWorld, &Robot),
+) -> Vec<u32> {
+    let mut env = patch_env(TerrainParams::nominal(class), SolverSettings::fast(), 5);
+    let actuator = EnvConfig::default().actuator;
+    let robot = env.robot().clone();
+    let world = env.world_mut();
+    for k in 0..physics_steps {
+        let targets = trot_targets((k / 4) as f32 * POLICY_DT);
+        let (q, qd) = (robot.joint_positions(world), robot.joint_velocities(world));
+        robot.apply_pd(world, &actuator, &targets, &q, &qd);
+        before_step(k, world, &robot);
+        world.step();
+    }
+    skipped.set(robot_multibody(world, &robot).skipped_forward_kinematics());
+    // Every bit of the state that the next step starts from.
+    let pose = robot.base_pose(world);
+    let mut bits: Vec<u32> = robot.joint_positions(world).iter().chain(&robot.joint_velocities(world)).map(|v| v.to_bits()).collect();
+    bits.extend(pose.translation.to_array().iter().chain(&pose.rotation.to_array()).map(|v| v.to_bits()));
+    bits
+}
+
+fn robot_multibody<'w>(world: &'w mut PhysicsWorld, robot: &Robot) -> &'w mut Multibody {
+    let index = world.multibody_joints.rigid_body_link(robot.body_handles[0]).unwrap().multibody;
+    world.multibody_joints.get_multibody_mut(index).unwrap()
+}
+
+/// Upstream's start of a step: forward kinematics from the root body's pose, whatever changed.
+fn upstream_forward_kinematics(world: &mut PhysicsWorld, robot: &Robot) {
+    let index = world.multibody_joints.rigid_body_link(robot.body_handles[0]).unwrap().multibody;
+    let mb = world.multibody_joints.get_multibody_mut(index).unwrap();
+    mb.forward_kinematics(&world.bodies, true);
+}
+
+#[test]
+fn skipping_unchanged_kinematics_steps_bit_for_bit_like_upstream() {
+    // PATCH(skip-unchanged-kinematics): the pipeline skips the start-of-step forward
+    // kinematics when none of its inputs changed. Forcing it before every step (upstream's
+    // behaviour) must give the same bits on every terrain class, contacts included.
+    let skipped = std::cell::Cell::new(0);
+    for class in TerrainClass::ALL {
+        let patched = trot_world(class, 400, &skipped, |_, _, _| {});
+        eprintln!("{class:?}: {} of 400 steps skipped the forward kinematics", skipped.get());
+        assert!(skipped.get() >= 399, "{class:?}: only {} of 400 steps skipped the unchanged kinematics", skipped.get());
+        let upstream = trot_world(class, 400, &skipped, |_, world, robot| upstream_forward_kinematics(world, robot));
+        assert_eq!(patched, upstream, "{class:?}: skipping the unchanged forward kinematics changed the trajectory");
+    }
+}
+
+#[test]
+fn a_user_change_between_steps_still_runs_the_forward_kinematics() {
+    // Moved joints (`apply_displacements`) and a moved root body (`set_position`) between two
+    // steps are inputs that differ from the last forward kinematics: the step must see them as
+    // upstream's does. A stale skip would start the step from the old link poses.
+    let change = |k: usize, world: &mut PhysicsWorld, robot: &Robot| {
+        if k % 50 == 10 {
+            let mb = robot_multibody(world, robot);
+            let mut displacement = vec![0.0; mb.ndofs()];
+            displacement[7] = 0.05;
+            mb.apply_displacements(&displacement);
+        }
+        if k % 50 == 30 {
+            let base = robot.body_handles[0];
+            let mut pose = *world.bodies[base].position();
+            pose.translation.z += 0.01;
+            world.bodies[base].set_position(pose, true);
+        }
+    };
+    let skipped = std::cell::Cell::new(0);
+    let unchanged = trot_world(TerrainClass::Flat, 200, &skipped, |_, _, _| {});
+    let skipped_unchanged = skipped.get();
+    let patched = trot_world(TerrainClass::Flat, 200, &skipped, change);
+    assert_eq!(skipped.get(), skipped_unchanged - 8, "each of the 8 steps after a change must run the kinematics");
+    let upstream = trot_world(TerrainClass::Flat, 200, &skipped, |k, world, robot| {
+        change(k, world, robot);
+        upstream_forward_kinematics(world, robot);
+    });
+    assert_ne!(patched, unchanged, "the changes must move the robot for this test to mean anything");
+    assert_eq!(patched, upstream, "a user change between steps was not picked up by the step");
+}
+
+#[test]
+fn a_cylinders_closed_form_aabb_is_parrys_support_map_aabb() {
+    // PATCH(cylinder-aabb): `Collider::compute_aabb` of a cylinder in closed form, held to
+    // parry's own (six support-point queries) for poses covering every axis direction.
+    let mut world = PhysicsWorld::new();
+    let body = world.insert_body(RigidBodyBuilder::dynamic());
+    let handle = world.insert_collider(ColliderBuilder::cylinder(0.17, 0.04), Some(body));
+    let mut worst = 0.0f32;
+    for k in 0..500 {
+        let t = k as f32 * 0.37;
+        let axis = Vector::new(t.sin(), (1.3 * t).cos(), (0.7 * t).sin() + 0.1).normalize();
+        let pose = Pose::new(Vector::new(t.cos(), -0.5 * t, 0.2), axis * (2.1 * t));
+        let collider = &mut world.colliders[handle];
+        collider.set_position(pose);
+        let (ours, parry) = (collider.compute_aabb(), collider.shape().compute_aabb(&pose));
+        worst = worst.max((ours.mins - parry.mins).abs().max_element()).max((ours.maxs - parry.maxs).abs().max_element());
+    }
+    // f32 round-off of two formulas of the same extents (~1e-7 m); a wrong axis is ~0.1 m.
+    assert!(worst < 1e-5, "the closed-form cylinder AABB differs from parry's by {worst:e} m");
 }
