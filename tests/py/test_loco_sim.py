@@ -103,6 +103,23 @@ def test_bad_input_is_a_clear_error():
     assert np.isfinite(obs).all(), "a refused step changes nothing"
 
 
+def test_tracking_errors_and_curriculum_bounds_read_the_task():
+    # The tracking error of loco-train's log (`vx_error`, `wz_error`) from Python: the command
+    # against the newest frame's base velocities (frame 15 of 33 values: vx at 27, wz at 32).
+    env = loco_sim.make_vec("flat", num_envs=3, seed=4)
+    obs, _ = env.reset(seed=4)
+    for _ in range(5):
+        obs, *_ = env.step(np.zeros((3, 12), np.float32))
+    newest, command = 14 * 33, 15 * 33
+    expected = np.abs(np.stack([obs[:, command] - obs[:, newest + 27], obs[:, command + 1] - obs[:, newest + 32]], axis=1))
+    np.testing.assert_allclose(loco_sim.tracking_errors(obs), expected, rtol=0, atol=1e-6)
+    assert np.allclose(obs[:, command:command + 2], env.commands()), "the command sits where the layout says"
+    with pytest.raises(ValueError, match=r"obs must have shape \(N, 509\)"):
+        loco_sim.tracking_errors(np.zeros((2, 508), np.float32))
+    # A fresh curriculum has only the (0, 0) cell: the trained range is the point (0, 0).
+    assert env.unlocked_cells() == 1 and env.curriculum_bounds() == (0.0, 0.0, 0.0, 0.0)
+
+
 def test_the_step_releases_the_gil():
     """A Python thread keeps running while the robots step (it could not if the step held
     the GIL)."""

@@ -22,6 +22,18 @@ pub const OBS_LAYOUT: &str = "anymal_d.proprio33.hist15.cmd2.act12.v1";
 /// frames, see [`FrameWindow`]); bump it when the frame changes.
 pub const FRAME_LAYOUT: &str = "anymal_d.proprio33.v1";
 
+/// How far the robot is from its command in one policy input (raw, as the task or the
+/// controller builds it): `[|vx_cmd - vx|, |wz_cmd - wz|]`, from the command and the newest
+/// frame's base velocities (base frame). The tracking error the training logs report
+/// (`loco-train`'s `vx_error` / `wz_error` columns, `loco_sim.tracking_errors` in Python).
+pub fn tracking_errors(input: &[f32]) -> [f32; 2] {
+    assert_eq!(input.len(), OBS_DIM, "a policy input has {OBS_DIM} values");
+    let newest = (HISTORY_LEN - 1) * FRAME_DIM;
+    let command = HISTORY_LEN * FRAME_DIM;
+    let (vx, wz) = (input[newest + 27], input[newest + 32]);
+    [(input[command] - vx).abs(), (input[command + 1] - wz).abs()]
+}
+
 /// Velocity command: forward speed vx [m/s] and yaw rate wz [rad/s].
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Command {
@@ -203,6 +215,20 @@ pub(crate) mod tests {
             base_lin_vel: [x, 0.0, 0.0],
             base_ang_vel: [0.0, 0.0, x],
         }
+    }
+
+    #[test]
+    fn tracking_errors_compare_the_command_with_the_newest_frame() {
+        let mut h = ObservationHistory::default();
+        let mut old = frame(0.0);
+        old.base_lin_vel = [9.0, 0.0, 0.0];
+        h.push(&old);
+        let mut newest = frame(0.0);
+        newest.base_lin_vel = [0.75, 0.1, 0.0];
+        newest.base_ang_vel = [0.0, 0.0, -0.5];
+        h.push(&newest);
+        let input = h.input(Command { vx: 1.0, wz: 0.25 }, &[0.0; ACTION_DIM]);
+        assert_eq!(tracking_errors(&input), [0.25, 0.75]);
     }
 
     #[test]

@@ -145,16 +145,37 @@ impl VecTask {
         self.task.patch_classes().iter().map(|c| c.name()).collect()
     }
 
-    /// Cells of the velocity grid unlocked so far (of 10 x 10 in the paper's grid).
+    /// Cells of the velocity grid unlocked so far (of 25 x 25 in the paper's grid).
     fn unlocked_cells(&self) -> usize {
         self.task.curriculum.unlocked_count()
     }
+
+    /// The velocity curriculum's unlocked command box: (vx_min, vx_max, wz_min, wz_max), the
+    /// centres of the outermost unlocked cells (what `loco-train export` writes as a policy's
+    /// `vx_range` / `wz_range` for a run without a difficulty curriculum).
+    fn curriculum_bounds(&self) -> (f32, f32, f32, f32) {
+        let b = self.task.curriculum.bounds();
+        (b.vx[0], b.vx[1], b.wz[0], b.wz[1])
+    }
+}
+
+/// The tracking errors of policy inputs `obs` [N, 509]: [N, 2] of `|vx_cmd - vx|` (m/s) and
+/// `|wz_cmd - wz|` (rad/s), the command against the newest frame's base velocities
+/// (`loco_policy::obs::tracking_errors`: the `vx_error` / `wz_error` of loco-train's log).
+#[pyfunction]
+fn tracking_errors<'py>(py: Python<'py>, obs: PyReadonlyArray2<'py, f32>) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    if obs.shape()[1] != OBS_DIM {
+        return Err(PyValueError::new_err(format!("obs must have shape (N, {OBS_DIM}), got {:?}", obs.shape())));
+    }
+    let rows: Vec<f32> = obs.as_array().rows().into_iter().flat_map(|r| loco_policy::obs::tracking_errors(&r.to_vec())).collect();
+    vector(py, rows, 2)
 }
 
 #[pymodule]
 #[pyo3(name = "_native")]
 fn native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<VecTask>()?;
+    m.add_function(wrap_pyfunction!(tracking_errors, m)?)?;
     m.add("OBS_DIM", OBS_DIM)?;
     m.add("ACTION_DIM", ACTION_DIM)?;
     m.add("OBS_LAYOUT", loco_policy::OBS_LAYOUT)?;

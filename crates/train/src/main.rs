@@ -456,10 +456,12 @@ fn train(a: TrainArgs) -> Result<(), String> {
             String::new()
         };
         let msg = format!(
-            "ret {:.2} len {:.1}s fall {:.2} | cells {} vx [{:.2},{:.2}] wz [{:.2},{:.2}]{terrain} | lr {:.1e} kl {:.4} std {:.2} | {:.0} samp/s",
+            "ret {:.2} len {:.1}s fall {:.2} err vx {:.2} wz {:.2} | cells {} vx [{:.2},{:.2}] wz [{:.2},{:.2}]{terrain} | lr {:.1e} kl {:.4} std {:.2} | {:.0} samp/s",
             l.mean_return,
             l.mean_episode_s,
             l.fall_rate,
+            l.vx_error,
+            l.wz_error,
             l.unlocked_cells,
             l.vx_min,
             l.vx_max,

@@ -297,6 +297,21 @@ impl<T: Real> Mlp<T> {
         Self { dims: dims.to_vec(), params }
     }
 
+    /// torch.nn.Linear's default initialisation, which rsl_rl's networks start from:
+    /// weights and biases uniform in +-1/sqrt(fan_in) (Kaiming-uniform with a = sqrt(5)),
+    /// the last layer too. For the PPO cross-check (`PpoConfig::init`).
+    pub fn torch_default(dims: &[usize], rng: &mut impl rand::Rng) -> Self {
+        let mut params = Vec::with_capacity(Self::num_params(dims));
+        for w in dims.windows(2) {
+            let (fan_in, fan_out) = (w[0], w[1]);
+            let bound = 1.0 / (fan_in as f64).sqrt();
+            for _ in 0..(fan_in + 1) * fan_out {
+                params.push(T::from_f64(rng.random_range(-bound..bound)));
+            }
+        }
+        Self { dims: dims.to_vec(), params }
+    }
+
     /// Forward pass on `n` rows of `x` ([n, in]); returns [n, out] and the cache.
     pub fn forward<'x>(&self, x: &'x [T], n: usize) -> (Vec<T>, MlpCache<'x, T>) {
         assert_eq!(x.len(), n * self.dims[0], "input must be [{n}, {}]", self.dims[0]);
@@ -415,6 +430,26 @@ mod tests {
                 let expect = b1[o] + (0..4).map(|i| w1[o * 4 + i] * h[i]).sum::<f64>();
                 assert!((y[r * 2 + o] - expect).abs() < 1e-12);
             }
+        }
+    }
+
+    #[test]
+    fn torch_default_init_fills_weights_and_biases_within_one_over_root_fan_in() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        let dims = [509, 256, 128, 12];
+        let net: Mlp<f64> = Mlp::torch_default(&dims, &mut rng);
+        assert_eq!(net.params.len(), Mlp::<f64>::num_params(&dims));
+        for (l, w) in dims.windows(2).enumerate() {
+            let bound = 1.0 / (w[0] as f64).sqrt();
+            let (weights, biases) = net.layer(l);
+            for v in weights.iter().chain(biases) {
+                assert!(v.abs() <= bound, "layer {l}: {v} outside +-{bound}");
+            }
+            // Uniform on [-b, b]: the largest |value| of thousands is close to b, the
+            // biases are drawn too (not zero as `Mlp::new` leaves them).
+            let max = weights.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            assert!(max > 0.95 * bound, "layer {l}: max {max} against {bound}");
+            assert!(biases.iter().any(|b| *b != 0.0));
         }
     }
 

@@ -49,6 +49,22 @@ pub struct PpoConfig {
     /// the paper's 509 inputs. Not in the paper.
     #[serde(default)]
     pub privileged_critic: bool,
+    /// How a fresh network's weights are drawn (a fine-tune loads its base's instead).
+    #[serde(default)]
+    pub init: WeightInit,
+}
+
+/// The initial weights of a fresh actor-critic.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WeightInit {
+    /// Kaiming-uniform with gain sqrt(2) for the ELU layers, zero biases, the actor's last
+    /// layer scaled by 0.01 (the first actions stay near the default pose): `Mlp::new`.
+    #[default]
+    Scaled,
+    /// torch.nn.Linear's default, as rsl_rl starts (`Mlp::torch_default`); the cross-check
+    /// against rsl_rl measured what the difference does (docs/training.md).
+    TorchDefault,
 }
 
 impl Default for PpoConfig {
@@ -71,6 +87,7 @@ impl Default for PpoConfig {
             mirror_augmentation: false,
             dual_clip: 0.0,
             privileged_critic: false,
+            init: WeightInit::Scaled,
         }
     }
 }
@@ -470,7 +487,11 @@ impl Ppo {
     /// A fresh actor-critic; the critic on `critic_dim` inputs (= `obs_dim` unless it
     /// has privileged ones).
     pub fn new(cfg: PpoConfig, obs_dim: usize, critic_dim: usize, act_dim: usize, rng: &mut impl Rng) -> Self {
-        let ac = ActorCritic::asymmetric(obs_dim, critic_dim, act_dim, &cfg.hidden, cfg.init_std, rng);
+        let mut ac = ActorCritic::asymmetric(obs_dim, critic_dim, act_dim, &cfg.hidden, cfg.init_std, rng);
+        if cfg.init == WeightInit::TorchDefault {
+            ac.actor = Mlp::torch_default(&ac.actor.dims, rng);
+            ac.critic = Mlp::torch_default(&ac.critic.dims, rng);
+        }
         Self {
             adam_actor: Adam::new(ac.actor.params.len()),
             adam_critic: Adam::new(ac.critic.params.len()),

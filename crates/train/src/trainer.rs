@@ -84,6 +84,10 @@ pub struct IterationLog {
     /// without the difficulty curriculum).
     pub mean_difficulty: f64,
     pub full_difficulty_share: f64,
+    /// Mean `|vx_cmd - vx|` (m/s) and `|wz_cmd - wz|` (rad/s) over the rollout's steps
+    /// (`loco_policy::obs::tracking_errors`).
+    pub vx_error: f64,
+    pub wz_error: f64,
 }
 
 pub struct Trainer {
@@ -100,6 +104,8 @@ pub struct Trainer {
     rollout: Rollout,
     obs_raw: Vec<f32>,
     obs_sample: Vec<f32>,
+    /// Sums of the last rollout's tracking errors (vx, wz) over its rows.
+    tracking_error_sums: [f64; 2],
     /// Running means over the last iterations' finished episodes (for logging).
     recent: Vec<EpisodeEnd>,
     pub term_names: Vec<String>,
@@ -211,6 +217,7 @@ impl Trainer {
             rng,
             obs_raw: Vec::new(),
             obs_sample,
+            tracking_error_sums: [0.0; 2],
             recent: Vec::new(),
         }
     }
@@ -271,12 +278,18 @@ impl Trainer {
         let t0 = Instant::now();
         let n = self.task.len();
         self.rollout.clear();
+        self.tracking_error_sums = [0.0; 2];
         let std: Vec<f32> = self.ppo.ac.log_std.iter().map(|l| l.exp()).collect();
         for step in 0..self.cfg.steps_per_env {
             let (obs, critic_obs) = self.observe(true);
             if step + 1 == self.cfg.steps_per_env {
                 let rows = OBS_SAMPLE_ROWS.min(n);
                 self.obs_sample = self.obs_raw[..rows * OBS_DIM].to_vec();
+            }
+            for input in self.obs_raw.chunks_exact(OBS_DIM) {
+                let [vx, wz] = loco_policy::obs::tracking_errors(input);
+                self.tracking_error_sums[0] += vx as f64;
+                self.tracking_error_sums[1] += wz as f64;
             }
             let acted = self.ppo.act(&obs, critic_obs.as_deref(), n, &mut self.rng);
             if let Some(c) = &critic_obs {
@@ -374,6 +387,8 @@ impl Trainer {
             wz_max: b.wz[1],
             mean_difficulty: self.task.difficulty.mean_difficulty(&self.task.patch_classes()),
             full_difficulty_share: self.task.difficulty.share_at_top(&self.task.patch_classes()),
+            vx_error: self.tracking_error_sums[0] / n,
+            wz_error: self.tracking_error_sums[1] / n,
         })
     }
 }
@@ -439,7 +454,7 @@ impl CsvLog {
     fn header(term_names: &[String]) -> String {
         let base = "iteration,samples,wall_s,collect_s,update_s,samples_per_s,mean_return,mean_episode_s,fall_rate,episodes,\
                     mean_step_reward,learning_rate,lr_min,lr_max,kl,surrogate,value_loss,entropy,clip_fraction,grad_norm,\
-                    action_std,unlocked_cells,vx_min,vx_max,wz_min,wz_max,mean_difficulty,full_difficulty_share";
+                    action_std,unlocked_cells,vx_min,vx_max,wz_min,wz_max,mean_difficulty,full_difficulty_share,vx_error,wz_error";
         let terms: Vec<String> = term_names.iter().map(|t| format!("rew_{t}")).collect();
         format!("{base},{}", terms.join(","))
     }
@@ -448,7 +463,7 @@ impl CsvLog {
         let t: Vec<String> = terms.iter().map(|v| format!("{v:.5}")).collect();
         writeln!(
             self.file,
-            "{},{},{:.2},{:.3},{:.3},{:.1},{:.4},{:.3},{:.4},{},{:.5},{:.3e},{:.3e},{:.3e},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{:.4},{:.4},{}",
+            "{},{},{:.2},{:.3},{:.3},{:.1},{:.4},{:.3},{:.4},{},{:.5},{:.3e},{:.3e},{:.3e},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{}",
             l.iteration,
             l.samples,
             l.wall_s,
@@ -477,6 +492,8 @@ impl CsvLog {
             l.wz_max,
             l.mean_difficulty,
             l.full_difficulty_share,
+            l.vx_error,
+            l.wz_error,
             t.join(",")
         )?;
         self.file.flush()

@@ -20,9 +20,9 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from ._native import ACTION_DIM, OBS_DIM, OBS_LAYOUT, TERRAINS, VecTask
+from ._native import ACTION_DIM, OBS_DIM, OBS_LAYOUT, TERRAINS, VecTask, tracking_errors
 
-__all__ = ["make_vec", "make", "LocoVecEnv", "LocoEnv", "OBS_DIM", "ACTION_DIM", "OBS_LAYOUT", "TERRAINS"]
+__all__ = ["make_vec", "make", "LocoVecEnv", "LocoEnv", "OBS_DIM", "ACTION_DIM", "OBS_LAYOUT", "TERRAINS", "tracking_errors"]
 
 
 def _spaces():
@@ -76,8 +76,12 @@ class LocoVecEnv(VectorEnv):
         return self._task.terrain_classes()
 
     def unlocked_cells(self):
-        """Cells of the 10 x 10 velocity grid the curriculum has unlocked."""
+        """Cells of the 25 x 25 velocity grid (0.25 m/s and rad/s apart over [-3, 3]^2) the curriculum has unlocked."""
         return self._task.unlocked_cells()
+
+    def curriculum_bounds(self):
+        """The unlocked command box (vx_min, vx_max, wz_min, wz_max): a policy's trained range."""
+        return self._task.curriculum_bounds()
 
 
 class LocoEnv(gym.Env):
