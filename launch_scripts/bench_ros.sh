@@ -3,11 +3,20 @@
 #  - lockstep: real-time factor and controller latency/inference (20 s of driving),
 #  - realtime: message rates achieved per topic (10 s recorded to a bag).
 # On a 40 m flat patch (no falls to cut a run short).
-# Usage: launch_scripts/bench_ros.sh [MANIFEST]   (default policies/manifest.toml)
+# Usage: launch_scripts/bench_ros.sh [--rt-core K] [MANIFEST]   (default policies/manifest.toml)
+# --rt-core K: the controller alone on core K at FIFO priority (run_stack.sh --rt-core).
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
-manifest="${1:-policies/manifest.toml}"
+manifest=policies/manifest.toml
+rt=""
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --rt-core) rt="--rt-core $2"; shift 2 ;;
+    -*) echo "bench_ros.sh: unknown option $1 (use --rt-core K, then the manifest)" >&2; exit 2 ;;
+    *) manifest="$1"; shift ;;
+  esac
+done
 cargo build --release -q -p sim_node -p terrain_estimator -p selector -p controller -p bag_recorder
 ns="loco_bench_$$"
 ip netns add "$ns"
@@ -19,7 +28,7 @@ ip netns exec "$ns" env ROS_DOMAIN_ID=$(( ($$ % 200) + 20 )) bash -c "
   for mode in lockstep realtime; do
     rec=''
     [ \$mode = realtime ] && rec=\"--record $out/bag\"
-    LOCO_NO_BUILD=1 launch_scripts/run_stack.sh --\$mode --terrain flat --manifest $manifest \$rec > $out/\$mode.log 2>&1 &
+    LOCO_NO_BUILD=1 launch_scripts/run_stack.sh --\$mode --terrain flat --manifest $manifest $rt \$rec > $out/\$mode.log 2>&1 &
     pid=\$!
     # Lockstep: 0.3 m/s for 90 s of sim time (27 m: the 40 m patch and its apron end at
     # 30 m; at 1 m/s the robot walked off the world in 2-3 s of wall time, before the

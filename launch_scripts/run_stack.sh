@@ -5,6 +5,7 @@
 #                                    [--manifest FILE] [--track FILE] [--terrain CLASS]
 #                                    [--seed N] [--wait-for-command] [--params YAML]
 #                                    [--respawn [MAX]] [--estimator privileged|proprioceptive]
+#                                    [--rt-core K]
 # Realtime by default. Every log line is prefixed with its node's name. Ctrl-C or
 # SIGTERM stops every node: SIGINT, then SIGTERM after 3 s, then SIGKILL after 2 s more
 # (a hung node never hangs the launcher); the bag recorder is stopped last, after the
@@ -12,6 +13,10 @@
 # unless --respawn: then a dead node is restarted (at most MAX times each, default 5).
 # --estimator proprioceptive: the terrain estimator runs the manifest's blind estimator on
 # the robot's state instead of forwarding the simulator's class (docs/estimation.md).
+# --rt-core K: the controller alone on core K at SCHED_FIFO priority 50 with its memory
+# locked (its cpu_affinity / thread_priority / lock_memory parameters), every other node on
+# the other cores (docs/ros.md "Real-time"); FIFO and mlockall need root or CAP_SYS_NICE /
+# CAP_IPC_LOCK, otherwise the controller says so and runs without them.
 # Honours ROS_DOMAIN_ID. DDS stays on this machine unless you opt in to the network:
 # ROS_AUTOMATIC_DISCOVERY_RANGE defaults to LOCALHOST here (where neither it nor
 # ROS_LOCALHOST_ONLY is set); ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET reaches other machines.
@@ -21,7 +26,7 @@ root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
 
 mode=realtime record="" policy="" manifest="policies/manifest.toml" track="" terrain="" seed="" wait_cmd=""
-params="launch_scripts/params/stack.yaml" respawn=0 estimator=""
+params="launch_scripts/params/stack.yaml" respawn=0 estimator="" rt_core=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --lockstep) mode=lockstep ;;
@@ -35,14 +40,30 @@ while [ $# -gt 0 ]; do
     --wait-for-command) wait_cmd=1 ;;
     --params) params="$2"; shift ;;
     --estimator) estimator="$2"; shift ;;
+    --rt-core) rt_core="$2"; shift ;;
     --respawn)
       respawn=5
       if [[ "${2:-}" =~ ^[0-9]+$ ]]; then respawn="$2"; shift; fi ;;
-    -h|--help) sed -n '2,16p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,23p' "$0"; exit 0 ;;
     *) echo "run_stack.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
   shift
 done
+
+# --rt-core: the controller's core and the others' (from this process's affinity mask).
+pin_others=()
+if [ -n "$rt_core" ]; then
+  allowed=()
+  for part in $(taskset -pc $$ | sed 's/.*: //' | tr ',' ' '); do
+    if [[ "$part" == *-* ]]; then allowed+=($(seq "${part%-*}" "${part#*-}")); else allowed+=("$part"); fi
+  done
+  others=()
+  found=""
+  for c in "${allowed[@]}"; do if [ "$c" = "$rt_core" ]; then found=1; else others+=("$c"); fi; done
+  [ -n "$found" ] || { echo "run_stack.sh: --rt-core $rt_core is not a core this process may use (${allowed[*]})" >&2; exit 2; }
+  [ ${#others[@]} -gt 0 ] || { echo "run_stack.sh: --rt-core needs two cores at least (one for the controller)" >&2; exit 2; }
+  pin_others=(taskset -c "$(IFS=,; echo "${others[*]}")")
+fi
 
 if [ -z "${LOCO_NO_BUILD:-}" ]; then
   launch_scripts/setup_venv.sh >/dev/null
@@ -103,14 +124,15 @@ sim_args=(--params "$params" --mode "$mode")
 ctl_args=(--params "$params" --manifest "$manifest")
 [ -n "$policy" ] && ctl_args+=(--policy "$policy")
 [ -n "$wait_cmd" ] && ctl_args+=(--wait-for-command)
+[ -n "$rt_core" ] && ctl_args+=(--ros-args -p "cpu_affinity:=[$rt_core]" -p thread_priority:=50 -p lock_memory:=true)
 
-[ -n "$record" ] && start bag_recorder "$bin/bag_recorder" --params "$params" --out "$record"
+[ -n "$record" ] && start bag_recorder "${pin_others[@]}" "$bin/bag_recorder" --params "$params" --out "$record"
 start controller "$bin/controller" "${ctl_args[@]}"
-start selector "$bin/selector" --params "$params" --manifest "$manifest"
+start selector "${pin_others[@]}" "$bin/selector" --params "$params" --manifest "$manifest"
 est_args=(--params "$params" --manifest "$manifest")
 [ -n "$estimator" ] && est_args+=(--mode "$estimator")
-start terrain_estimator "$bin/terrain_estimator" "${est_args[@]}"
-start sim_node "$bin/sim_node" "${sim_args[@]}"
+start terrain_estimator "${pin_others[@]}" "$bin/terrain_estimator" "${est_args[@]}"
+start sim_node "${pin_others[@]}" "$bin/sim_node" "${sim_args[@]}"
 echo "run_stack.sh: ${#pids[@]} nodes up (mode $mode, ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-0}, discovery ${ROS_AUTOMATIC_DISCOVERY_RANGE:-ROS_LOCALHOST_ONLY=${ROS_LOCALHOST_ONLY}}); drive it with /cmd_vel, Ctrl-C to stop"
 
 # One node exiting stops the stack, unless --respawn restarts it.

@@ -34,6 +34,9 @@ controller:
     max_abs_command: 10.0
     wait_for_command: false
     inference_threads: 1
+    cpu_affinity: []          # cores of the controller process (run_stack.sh --rt-core K: [K], the others elsewhere)
+    thread_priority: 0        # SCHED_FIFO priority 1..99 of the control loop; 0: the normal scheduler
+    lock_memory: false        # mlockall: no page faults in the loop
 bag_recorder:
   ros__parameters:
     topics: [/clock, /joint_states, /imu, /odom, /tf, /tf_static, /robot_description, /terrain/markers,

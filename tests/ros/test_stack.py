@@ -2,6 +2,7 @@
 import csv
 import json
 import math
+import os
 import subprocess
 import time
 from pathlib import Path
@@ -547,7 +548,9 @@ def test_two_stacks_share_a_domain_under_namespaces_and_are_driven_separately(st
 def test_every_node_reports_its_health_on_diagnostics(stack, node, tmp_path):
     from diagnostic_msgs.msg import DiagnosticArray
     bag = tmp_path / "diag"
-    stack.full(record=bag)
+    # The controller pinned to one core (its real-time parameter; needs no privilege).
+    core = max(os.sched_getaffinity(0))
+    stack.full(record=bag, ctl_args=("--ros-args", "-p", f"cpu_affinity:=[{core}]"))
     latest = {}
 
     def cb(msg):
@@ -562,7 +565,7 @@ def test_every_node_reports_its_health_on_diagnostics(stack, node, tmp_path):
     drive(node, pub, 0.6, 2.5)
     expected = {
         "/sim_node": ["mode", "step", "steps_per_s", "real_time_factor", "targets", "rejected_targets"],
-        "/controller": ["policy", "cmd_vel", "command_vx", "steps_per_s", "hold_pose_steps", "latency_p99_us"],
+        "/controller": ["policy", "cmd_vel", "command_vx", "steps_per_s", "hold_pose_steps", "latency_p99_us", "realtime"],
         "/selector": ["policy", "terrain", "switches", "estimate_age_s"],
         "/terrain_estimator": ["mode", "estimates_per_s", "class"],
         "/bag_recorder": ["messages", "messages_per_s", "finished_splits"],
@@ -576,6 +579,8 @@ def test_every_node_reports_its_health_on_diagnostics(stack, node, tmp_path):
     assert latest["/controller"][2]["cmd_vel"] == "live" and latest["/controller"][2]["policy"] == "flat", latest["/controller"]
     assert float(latest["/sim_node"][2]["steps_per_s"]) > 40, latest["/sim_node"]
     assert latest["/sim_node"][2]["targets"] == "controller"
+    assert f"pinned to cores [{core}]" in latest["/controller"][2]["realtime"], latest["/controller"]
+    assert os.sched_getaffinity(stack.procs["controller"][0].pid) == {core}
     # A silent estimator turns the selector's status to WARN.
     stack.kill("terrain_estimator")
     wait_until(lambda: latest["/selector"][0] == 1 or drive(node, pub, 0.6, 0.1), 5, "the selector's WARN", node)

@@ -18,27 +18,36 @@ fn main() {
     let n: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(2000);
     let mut policy = OnnxPolicy::load(std::path::Path::new(&path), 1).expect("load the policy");
     let obs: Vec<f32> = (0..OBS_DIM).map(|i| ((i * 7919) % 1000) as f32 / 1000.0 - 0.5).collect();
-    // (label, pause between runs, spin instead of sleeping, an untimed run just before)
+    // (label, pause between runs, spin instead of sleeping, an untimed run this long
+    // before the timed one, spinning in between)
+    let lead = |us: u64| Some(Duration::from_micros(us));
     let modes = [
-        ("hot", Duration::ZERO, false, false),
-        ("paced 20 ms, sleeping", Duration::from_millis(20), false, false),
-        ("paced 20 ms, spinning", Duration::from_millis(20), true, false),
-        ("paced 20 ms, sleeping, a warm-up run first", Duration::from_millis(20), false, true),
+        ("hot", Duration::ZERO, false, None),
+        ("paced 20 ms, sleeping", Duration::from_millis(20), false, None),
+        ("paced 20 ms, spinning", Duration::from_millis(20), true, None),
+        ("paced 20 ms, sleeping, a warm-up run just before", Duration::from_millis(20), false, lead(0)),
+        ("paced 20 ms, sleeping, a warm-up run 0.2 ms before", Duration::from_millis(20), false, lead(200)),
+        ("paced 20 ms, sleeping, a warm-up run 1 ms before", Duration::from_millis(20), false, lead(1000)),
+        ("paced 20 ms, sleeping, a warm-up run 3 ms before", Duration::from_millis(20), false, lead(3000)),
     ];
+    let spin_for = |d: Duration| {
+        let until = Instant::now() + d;
+        while Instant::now() < until {
+            std::hint::spin_loop();
+        }
+    };
     for (label, pause, spin, warm_up) in modes {
         let runs = if pause.is_zero() { n } else { n.min(500) };
         let mut us = Vec::with_capacity(runs);
         for _ in 0..runs {
             if spin {
-                let until = Instant::now() + pause;
-                while Instant::now() < until {
-                    std::hint::spin_loop();
-                }
+                spin_for(pause);
             } else if !pause.is_zero() {
                 std::thread::sleep(pause);
             }
-            if warm_up {
+            if let Some(lead) = warm_up {
                 policy.run(&obs).expect("run");
+                spin_for(lead);
             }
             let t = Instant::now();
             let a = policy.run(&obs).expect("run");

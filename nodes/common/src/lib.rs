@@ -3,6 +3,8 @@
 //!
 //! - [`robot_state`]: the step a stamp belongs to, the policy's frame from one step's
 //!   /joint_states, /imu and /odom (controller and terrain estimator alike).
+//! - [`realtime`]: a node's `cpu_affinity`, `thread_priority` (SCHED_FIFO), `lock_memory`
+//!   (the controller's, as ros2_control's controller_manager has them).
 //! - [`step_sync`]: which state step to answer (the three messages of a step matched,
 //!   restarts and stale entries handled).
 //! - [`context`]: a ROS 2 context on `ROS_DOMAIN_ID` (ros2-client ignores the
@@ -19,6 +21,7 @@
 use std::path::Path;
 use std::time::Duration;
 
+pub mod realtime;
 pub mod robot_state;
 pub mod step_sync;
 

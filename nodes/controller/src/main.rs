@@ -49,6 +49,11 @@ struct Params {
     max_abs_command: f64,
     wait_for_command: bool,
     inference_threads: usize,
+    /// Real-time settings (loco_ros::realtime): cores, SCHED_FIFO priority of the control
+    /// loop, memory lock. Off by default; `run_stack.sh --rt-core K` sets them.
+    cpu_affinity: Vec<usize>,
+    thread_priority: i32,
+    lock_memory: bool,
 }
 
 impl Default for Params {
@@ -61,6 +66,9 @@ impl Default for Params {
             max_abs_command: 10.0,
             wait_for_command: false,
             inference_threads: 1,
+            cpu_affinity: Vec::new(),
+            thread_priority: 0,
+            lock_memory: false,
         }
     }
 }
@@ -84,7 +92,17 @@ impl Params {
         if self.inference_threads == 0 {
             return Err("parameter inference_threads must be >= 1".into());
         }
-        Ok(())
+        self.realtime().validate()
+    }
+}
+
+impl Params {
+    fn realtime(&self) -> loco_ros::realtime::RealtimeSettings {
+        loco_ros::realtime::RealtimeSettings {
+            cpu_affinity: self.cpu_affinity.clone(),
+            thread_priority: self.thread_priority,
+            lock_memory: self.lock_memory,
+        }
     }
 }
 
@@ -171,6 +189,14 @@ fn run() -> Result<(), String> {
     waiter.watch(&mut sel_sub)?;
     waiter.watch(&mut reset_sub)?;
     let out = node.publisher::<m::JointTargets>("/joint_targets", qos::reliable(100))?;
+    // After the middleware started its threads: they are pinned with the loop (the
+    // affinity is per thread, applied to all there are) but stay on the normal
+    // scheduler; only this thread, which answers the states, runs at FIFO priority.
+    let realtime = p.realtime().apply()?;
+    for line in &realtime {
+        log!(NODE, "{line}");
+    }
+    let realtime = if realtime.is_empty() { "off".to_string() } else { realtime.join("; ") };
     log!(
         NODE,
         "policies: {}; active {}; {}",
@@ -243,6 +269,7 @@ fn run() -> Result<(), String> {
                     ("hold_pose_steps", diag_holds.to_string()),
                     ("latency_p99_us", if diag_lat.is_empty() { "none".into() } else { format!("{:.0}", pct(&mut diag_lat, 0.99)) }),
                     ("pending_steps", core.pending_steps().to_string()),
+                    ("realtime", realtime.clone()),
                 ],
             );
             (diag_t, diag_steps, diag_holds) = (Instant::now(), 0, 0);
@@ -334,6 +361,8 @@ mod tests {
             ("state_timeout_s", Params { state_timeout_s: -0.1, ..Params::default() }),
             ("max_abs_command", Params { max_abs_command: f64::INFINITY, ..Params::default() }),
             ("inference_threads", Params { inference_threads: 0, ..Params::default() }),
+            ("thread_priority", Params { thread_priority: 120, ..Params::default() }),
+            ("cpu_affinity", Params { cpu_affinity: vec![4096], ..Params::default() }),
         ] {
             let e = p.validate().unwrap_err();
             assert!(e.contains(name), "{e}");
