@@ -188,12 +188,21 @@ def test_wrong_length_messages_are_rejected_without_a_crash(stack, node):
     assert odom.upright()
 
 
-def drive_along_centre_line(node, x_goal, vx=1.0, wall_limit_s=120):
+def drive_along_centre_line(node, x_goal, vx=1.0, wall_limit_s=120, stack=None):
     """Drive at `vx` until the base passes `x_goal`, staying on the centre line of the 4 m
-    track (P control on heading and y), as drive_track.py does; fails on a fall."""
+    track (P control on heading and y), as drive_track.py does; fails on a fall. With
+    `stack`, a stack that never publishes /odom fails with its nodes' logs."""
     odom = OdomWatch(node)
     pub = cmd_pub(node)
-    wait_until(lambda: odom.last is not None, 30, "/odom", node)
+    try:
+        # Discovery of a new subscription can take long on 2 loaded cores (CI): 60 s.
+        wait_until(lambda: odom.last is not None, 60, "/odom", node)
+    except AssertionError as e:
+        if stack is None:
+            raise
+        logs = {n: stack.log(n)[-1500:] for n in ("sim_node", "controller") if (stack.tmp / f"{n}.log").exists()}
+        alive = {n: stack.alive(n) for n in stack.procs}
+        raise AssertionError(f"{e}; nodes alive {alive}; logs {logs}") from None
     t0 = time.time()
     m = Twist()
     m.linear.x = vx
@@ -212,7 +221,7 @@ def test_crossing_a_segment_changes_estimate_and_selection_in_the_bag(stack, nod
     stack.full(mode="lockstep", record=bag)
     wait_until(lambda: (bag / "metadata.yaml").exists(), 30, "the recorder to start")
     # The first boundary (flat -> waves) is at x = 5 m; the robot starts at 0.5 m.
-    drive_along_centre_line(node, 6.5)
+    drive_along_centre_line(node, 6.5, stack=stack)
     # Stop the sim first and give the recorder a moment to drain what it queued.
     stack.stop("sim_node")
     spin_for(node, 1.0)
@@ -232,7 +241,7 @@ def test_blind_estimation_across_a_boundary_changes_estimate_and_selection(stack
     bag = tmp_path / "blind"
     stack.full(mode="lockstep", record=bag, est_args=("--mode", "proprioceptive"))
     wait_until(lambda: (bag / "metadata.yaml").exists(), 30, "the recorder to start")
-    drive_along_centre_line(node, 9.0)
+    drive_along_centre_line(node, 9.0, stack=stack)
     stack.stop("sim_node")
     spin_for(node, 1.0)
     stack.stop_all()

@@ -125,7 +125,7 @@ def test_the_replay_page_shows_the_run_in_a_real_browser(stack, node, tmp_path):
     bag = tmp_path / "replay"
     stack.full(mode="lockstep", record=bag)
     wait_until(lambda: (bag / "metadata.yaml").exists(), 30, "the recorder to start")
-    drive_along_centre_line(node, 6.5)  # across flat -> waves at x = 5 m
+    drive_along_centre_line(node, 6.5, stack=stack)  # across flat -> waves at x = 5 m
     stack.stop("sim_node")
     spin_for(node, 1.0)
     stack.stop_all()
