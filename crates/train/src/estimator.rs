@@ -49,11 +49,59 @@ const SPEEDS: [f32; 4] = [0.5, 1.0, 1.5, 2.0];
 /// Selector dwell, s (the selector node's default).
 const DWELL_S: f64 = 0.2;
 
-/// A course of `segments` random segments of 3-6 m, no two neighbours of the same class;
-/// parameters drawn as training draws them at full difficulty.
-pub fn random_course(seed: u64, segments: usize) -> Track {
+/// What the data's courses are made of: `segments` segments per course, each class's
+/// parameters drawn from `ranges` (`loco-train estimator --ranges FILE`; the training
+/// defaults otherwise).
+#[derive(Clone, Debug, PartialEq)]
+pub struct CourseSpec {
+    pub segments: usize,
+    pub ranges: TerrainRanges,
+}
+
+impl CourseSpec {
+    /// Courses of `segments` segments from the training ranges.
+    pub fn new(segments: usize) -> Self {
+        Self { segments, ranges: TerrainRanges::default() }
+    }
+
+    /// An error naming the class whose ranges give ground the simulator refuses (an
+    /// interval upside down, a wavelength under the heightfield's limit, ...), before
+    /// minutes of collection: 64 draws of every class, both ends of each interval included.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.segments < 2 {
+            return Err(format!("a course needs at least 2 segments, got {}", self.segments));
+        }
+        let r = &self.ranges;
+        for (name, range) in [
+            ("flat_friction", r.flat_friction),
+            ("oil_friction", r.oil_friction),
+            ("waves_amplitude", r.waves_amplitude),
+            ("waves_wavelength", r.waves_wavelength),
+            ("stone_size", r.stone_size),
+            ("stone_gap", r.stone_gap),
+            ("box_cell_size", r.box_cell_size),
+            ("box_max_height", r.box_max_height),
+        ] {
+            if !(range.min.is_finite() && range.max.is_finite() && range.min <= range.max) {
+                return Err(format!("ranges.{name}: [{}, {}] is not an interval (min <= max, both finite)", range.min, range.max));
+            }
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        for class in TerrainClass::ALL {
+            for _ in 0..64 {
+                let params = r.sample_params(class, &mut rng);
+                params.validate().map_err(|e| format!("ranges of {}: {e}", class.name()))?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A course of random segments of 3-6 m, no two neighbours of the same class;
+/// parameters drawn from the spec's ranges as training draws them at full difficulty.
+pub fn random_course(seed: u64, spec: &CourseSpec) -> Track {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let ranges = TerrainRanges::default();
+    let (segments, ranges) = (spec.segments, &spec.ranges);
     let mut out = Vec::with_capacity(segments);
     let (mut x, mut last) = (0.0f32, None);
     for _ in 0..segments {
@@ -127,8 +175,8 @@ impl Driver {
 }
 
 /// One episode of the shipped library on a random course; its rows.
-fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, segments: usize, input: InputShape) -> Result<Dataset, String> {
-    let course = random_course(seed, segments);
+fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, courses: &CourseSpec, input: InputShape) -> Result<Dataset, String> {
+    let course = random_course(seed, courses);
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x9e37_79b9);
     let vx = SPEEDS[rng.random_range(0..SPEEDS.len())];
     let driver = Driver::draw(&mut rng);
@@ -200,12 +248,12 @@ pub fn collect(
     model: &Arc<RobotModel>,
     manifest: &Manifest,
     episodes: usize,
-    segments: usize,
+    courses: &CourseSpec,
     input: InputShape,
     seed: u64,
 ) -> Result<Dataset, String> {
     let parts: Vec<Dataset> =
-        (0..episodes as u64).into_par_iter().map(|e| episode(model, manifest, seed + e, segments, input)).collect::<Result<_, _>>()?;
+        (0..episodes as u64).into_par_iter().map(|e| episode(model, manifest, seed + e, courses, input)).collect::<Result<_, _>>()?;
     let mut all = Dataset { dim: input.dim(), ..Dataset::default() };
     for p in parts {
         all.extend(p);
@@ -414,7 +462,7 @@ mod tests {
     #[test]
     fn random_courses_are_valid_tracks_with_changing_classes() {
         for seed in 0..20 {
-            let c = random_course(seed, 8);
+            let c = random_course(seed, &CourseSpec::new(8));
             assert_eq!(c.segments.len(), 8);
             for w in c.segments.windows(2) {
                 assert!((w[1].start - w[0].end).abs() < 1e-6);
@@ -425,6 +473,26 @@ mod tests {
                 assert!(s.end - s.start >= 3.0 && s.end - s.start < 6.0);
             }
         }
+    }
+
+    #[test]
+    fn course_ranges_are_followed_and_bad_ones_are_refused_by_name() {
+        let mut spec = CourseSpec::new(12);
+        spec.ranges.box_max_height = loco_sim::terrain::Range::new(0.06, 0.16);
+        spec.validate().unwrap();
+        for seed in 0..10 {
+            for s in random_course(seed, &spec).segments {
+                if let loco_sim::TerrainParams::Boxes { max_height, .. } = s.terrain {
+                    assert!((0.06..=0.16).contains(&max_height), "{max_height}");
+                }
+            }
+        }
+        spec.ranges.box_max_height = loco_sim::terrain::Range::new(0.16, 0.06);
+        assert!(spec.validate().unwrap_err().contains("ranges.box_max_height"));
+        let mut spec = CourseSpec::new(12);
+        spec.ranges.waves_wavelength = loco_sim::terrain::Range::new(0.1, 0.2);
+        let e = spec.validate().unwrap_err();
+        assert!(e.contains("waves") && e.contains("wavelength"), "{e}");
     }
 
     #[test]

@@ -73,6 +73,10 @@ struct EstimatorArgs {
     /// Segments per course (3-6 m each).
     #[arg(long, default_value_t = 10)]
     segments: usize,
+    /// The courses' parameter ranges: a TOML file overriding the training defaults' fields
+    /// (as a recipe's `[task.ranges]`: `[box_max_height]` `min = 0.06` `max = 0.16`).
+    #[arg(long)]
+    ranges: Option<PathBuf>,
     #[arg(long, default_value_t = 8)]
     epochs: usize,
     /// Hidden layer widths of the classifier, comma-separated.
@@ -529,6 +533,11 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
         return Err(format!("--standing-start must be a share in [0, 1], got {}", a.standing_start));
     }
     let input = loco_train::estimator::InputShape { window: a.window, stride: a.stride, standing_start: a.standing_start };
+    let mut courses = loco_train::estimator::CourseSpec::new(a.segments);
+    if let Some(path) = &a.ranges {
+        courses.ranges = loco_train::recipe::ranges_from_file(path).map_err(|e| format!("--ranges {e}"))?;
+    }
+    courses.validate().map_err(|e| format!("--ranges: {e}"))?;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads.unwrap_or(0)).build().map_err(|e| e.to_string())?;
     let mut manifest = loco_policy::Manifest::load(&a.manifest).map_err(|e| e.to_string())?;
     // Where the entry will point, checked before the minutes of collection.
@@ -545,7 +554,7 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
     };
     let model = Arc::new(RobotModel::anymal_d().map_err(|e| e.to_string())?);
     let t0 = Instant::now();
-    let data = pool.install(|| loco_train::estimator::collect(&model, &manifest, a.episodes, a.segments, input, a.seed))?;
+    let data = pool.install(|| loco_train::estimator::collect(&model, &manifest, a.episodes, &courses, input, a.seed))?;
     let collect_s = t0.elapsed().as_secs_f64();
     let (train, test) = split_by_episode(&data, a.holdout);
     eprintln!("collected {} rows in {collect_s:.0} s ({} train, {} held out)", data.rows(), train.len(), test.len());
@@ -557,6 +566,21 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
     let (classifier, losses) = pool.install(|| Classifier::train(&data, &train, &cfg));
     let train_s = t1.elapsed().as_secs_f64();
     let report = pool.install(|| evaluate(&classifier, &data, &test));
+    // Courses from other ranges than training's: the figures on the training ranges too,
+    // on as many fresh episodes as were held out (seeds after the data's), so that a narrower
+    // draw is never judged only on its own easier ground.
+    let default_ranges = loco_train::estimator::CourseSpec::new(a.segments);
+    let held_out_default_ranges = if courses != default_ranges {
+        let n = a.episodes / a.holdout;
+        let fresh =
+            pool.install(|| loco_train::estimator::collect(&model, &manifest, n, &default_ranges, input, a.seed + a.episodes as u64))?;
+        let all: Vec<usize> = (0..fresh.rows()).collect();
+        let r = pool.install(|| evaluate(&classifier, &fresh, &all));
+        eprintln!("on {n} courses of the training ranges: {:.1}% right", 100.0 * r.accuracy);
+        Some(r)
+    } else {
+        None
+    };
     std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
     let onnx_path = a.out.join("terrain_estimator.onnx");
     let (offset, divisor) = classifier.normalizer.affine();
@@ -624,6 +648,8 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
         "inference_p50_us": inference_p50_us,
         "inference_p99_us": inference_p99_us,
         "held_out": report,
+        "ranges": courses.ranges,
+        "held_out_default_ranges": held_out_default_ranges,
         "command": std::env::args().collect::<Vec<_>>().join(" "),
     });
     std::fs::write(a.out.join("report.json"), serde_json::to_string_pretty(&summary).unwrap()).map_err(|e| e.to_string())?;

@@ -112,6 +112,15 @@ impl Recipe {
     }
 }
 
+/// The training ranges ([`loco_sim::TerrainRanges::default`]) with the overrides of a TOML
+/// file whose keys are the ranges' fields, as a recipe's `[task.ranges]` names them:
+/// `[box_max_height]` / `min = 0.06` / `max = 0.16` (`loco-train estimator --ranges FILE`).
+pub fn ranges_from_file(path: &Path) -> Result<loco_sim::TerrainRanges, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("ranges {}: {e}", path.display()))?;
+    let over: toml::Table = toml::from_str(&text).map_err(|e| format!("ranges {}: {e}", path.display()))?;
+    overridden(&loco_sim::TerrainRanges::default(), &over, "ranges").map_err(|e| format!("{}: {e}", path.display()))
+}
+
 /// `base` with the values of `over` written into it, key by key (tables recursively).
 fn overridden<T: Serialize + for<'de> Deserialize<'de>>(base: &T, over: &toml::Table, at: &str) -> Result<T, String> {
     let mut value = toml::Table::try_from(base).map_err(|e| format!("[{at}]: {e}"))?;
@@ -141,6 +150,21 @@ mod tests {
 
     fn parse(s: &str) -> Recipe {
         toml::from_str(s).unwrap()
+    }
+
+    #[test]
+    fn a_ranges_file_overrides_only_what_it_names_and_refuses_unknown_keys() {
+        let dir = std::env::temp_dir().join(format!("loco_ranges_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("ranges.toml");
+        std::fs::write(&file, "[box_max_height]\nmin = 0.06\nmax = 0.16\n").unwrap();
+        let r = ranges_from_file(&file).unwrap();
+        let base = loco_sim::TerrainRanges::default();
+        assert_eq!((r.box_max_height.min, r.box_max_height.max), (0.06, 0.16));
+        assert_eq!(loco_sim::TerrainRanges { box_max_height: base.box_max_height, ..r }, base);
+        std::fs::write(&file, "[box_height]\nmin = 0.06\n").unwrap();
+        let e = ranges_from_file(&file).unwrap_err();
+        assert!(e.contains("ranges.box_height") && e.contains("box_max_height"), "{e}");
     }
 
     #[test]

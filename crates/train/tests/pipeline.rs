@@ -295,3 +295,36 @@ fn the_estimator_is_trained_exported_and_checked() {
     assert!(!ok && err.contains("at least 2"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `policies/<name>/train.toml` reproduces the shipped policy only while it still describes
+/// the run: a default changed since the run trained (stone gaps, the Coriolis terms, the
+/// analytic wave contact all did on 2026-12-16) silently changes what the recipe trains. So
+/// every shipped recipe must resume its own shipped checkpoint (the check `--resume` makes
+/// against every `[task]` / `[ppo]` setting), and its iteration target is the checkpoint's.
+#[test]
+fn every_shipped_recipe_describes_its_checkpoint() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().unwrap();
+    let dir = tmp("shipped_recipes");
+    let mut checked = vec![];
+    for entry in std::fs::read_dir(root.join("policies")).unwrap() {
+        let policy = entry.unwrap().path();
+        let (recipe, checkpoint) = (policy.join("train.toml"), policy.join("checkpoint.bin"));
+        if !recipe.is_file() || !checkpoint.is_file() {
+            continue;
+        }
+        let name = policy.file_name().unwrap().to_string_lossy().to_string();
+        let out = dir.join(&name);
+        std::fs::create_dir_all(&out).unwrap();
+        std::fs::copy(&checkpoint, out.join("checkpoint.bin")).unwrap();
+        let mut resume = bin();
+        resume.current_dir(&root).args(["train", "--config"]).arg(&recipe).arg("--out").arg(&out);
+        let (ok, _, err) = run(resume.args(["--resume", "--minutes", "0", "--threads", "1", "--no-progress"]));
+        assert!(ok, "{name}: policies/{name}/train.toml does not describe policies/{name}/checkpoint.bin: {err}");
+        let target = loco_train::recipe::Recipe::load(&recipe).unwrap().iterations;
+        let done = Checkpoint::load(&checkpoint).unwrap().header.iteration;
+        assert_eq!(target, Some(done), "{name}: the recipe's iteration target is not the shipped checkpoint's iteration");
+        checked.push(name);
+    }
+    checked.sort();
+    assert_eq!(checked, ["boxes", "flat", "flat_oil", "generalist", "stepping_stones", "waves"]);
+}
