@@ -14,7 +14,7 @@ use crate::ground::build_ground;
 use crate::physics::SolverSettings;
 use crate::robot::Robot;
 use crate::spec::{DECIMATION, DEFAULT_JOINT_POS, GRAVITY, NOMINAL_BASE_HEIGHT, NUM_JOINTS, NUM_LEGS, PHYSICS_DT, POLICY_DT};
-use crate::terrain::{Range, Terrain, TerrainClass, TerrainParams, TerrainRanges};
+use crate::terrain::{Crossings, Range, Terrain, TerrainClass, TerrainParams, TerrainRanges};
 use crate::urdf_model::RobotModel;
 
 /// Everything fixed for the lifetime of an env.
@@ -41,8 +41,9 @@ pub enum Scenario {
     Fixed { terrain: Arc<Terrain>, spawn: [f32; 3] },
     /// Training: every reset samples a patch. `class: None` samples c ~ Cat(alpha)
     /// (the generalist); `Some(c)` trains a specialist on class c. theta_c and the
-    /// friction come from `ranges`; the added base mass is uniform in `added_mass`.
-    Randomized { ranges: TerrainRanges, class: Option<TerrainClass>, patch_size: f32, added_mass: Range },
+    /// friction come from `ranges`; the added base mass is uniform in `added_mass`;
+    /// `crossings` starts a share of episodes on a stripe of another class.
+    Randomized { ranges: TerrainRanges, class: Option<TerrainClass>, patch_size: f32, added_mass: Range, crossings: Crossings },
 }
 
 impl Scenario {
@@ -206,10 +207,17 @@ impl SimEnv {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let (terrain, spawn, params, added_mass) = match scenario {
             Scenario::Fixed { terrain, spawn } => (terrain.clone(), *spawn, None, 0.0),
-            Scenario::Randomized { ranges, class, patch_size, added_mass } => {
+            Scenario::Randomized { ranges, class, patch_size, added_mass, crossings } => {
                 let class = class.unwrap_or_else(|| ranges.sample_class(&mut rng));
                 let params = ranges.sample_params_at(class, difficulty[class.id() as usize], &mut rng);
-                let terrain = Arc::new(Terrain::patch(&params, *patch_size, &mut rng)?);
+                let terrain = Arc::new(match crossings.draw(class, &mut rng) {
+                    None => Terrain::patch(&params, *patch_size, &mut rng)?,
+                    Some(from) => {
+                        let stripe = ranges.sample_params_at(from, difficulty[from.id() as usize], &mut rng);
+                        let edges = [crossings.stripe_edge.sample(&mut rng), crossings.stripe_edge.sample(&mut rng)];
+                        Terrain::patch_with_stripe(&params, &stripe, *patch_size, edges, &mut rng)?
+                    }
+                });
                 let yaw = rand::Rng::random_range(&mut rng, -std::f32::consts::PI..std::f32::consts::PI);
                 (terrain, [0.0, 0.0, yaw], Some(params), added_mass.sample(&mut rng))
             }

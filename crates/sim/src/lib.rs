@@ -27,7 +27,7 @@ pub use actuator::ActuatorConfig;
 pub use env::{pose_fallen, projected_gravity, to_base_frame, yaw_of, EnvConfig, RobotState, Scenario, SimEnv};
 pub use error::{SimError, SimResult};
 pub use physics::SolverSettings;
-pub use terrain::{Range, Terrain, TerrainClass, TerrainParams, TerrainRanges};
+pub use terrain::{Crossings, Range, Terrain, TerrainClass, TerrainParams, TerrainRanges};
 pub use track::Track;
 pub use urdf_model::RobotModel;
 pub use vec_env::VecEnv;

@@ -324,6 +324,75 @@ impl TerrainRanges {
     }
 }
 
+/// Training episodes that start on another class and walk onto the patch's own (issue 13
+/// item 3, "spawns that cross class boundaries"). On the track a specialist takes over
+/// with its hind feet still on the previous segment's ground, at a boundary it never saw
+/// in training: the privileged selector's falls cluster within 0.3 m past the waves ->
+/// high boxes boundary (docs/training.md "Crossings"). With probability `share` an episode's
+/// patch is a [`Terrain::patch_with_stripe`]: a stripe of a `from` class across the patch
+/// (full width in y) that holds the spawn, its edges `stripe_edge` from the spawn along x,
+/// and the patch's class on both sides, so that walking along any heading but +-y leaves
+/// the stripe within a few metres. `share = 0` (the default) draws no random numbers, so
+/// runs without crossings are bit for bit what they were.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Crossings {
+    /// Share of episodes that start on a stripe, in [0, 1].
+    pub share: f32,
+    /// Weights of the stripe's class, in class-id order (flat, flat_oil, waves,
+    /// stepping_stones, boxes); the patch's own class is never drawn. Its parameters come
+    /// from the run's `ranges`, at the run's difficulty of that class.
+    pub from: [f32; TerrainClass::COUNT],
+    /// Distance from the spawn to each edge of the stripe along x, m (each drawn on its
+    /// own; at least 0.8 m, so the spawn pad lies inside).
+    pub stripe_edge: Range,
+}
+
+impl Default for Crossings {
+    fn default() -> Self {
+        Self { share: 0.0, from: [1.0; TerrainClass::COUNT], stripe_edge: Range::new(0.8, 2.0) }
+    }
+}
+
+impl Crossings {
+    /// Errors naming the field at fault.
+    pub fn validate(&self) -> SimResult<()> {
+        let err = |m: String| Err(SimError::TerrainParams(format!("crossings: {m}")));
+        if !(0.0..=1.0).contains(&self.share) {
+            return err(format!("share must be in [0, 1], got {}", self.share));
+        }
+        if self.from.iter().any(|w| !(w.is_finite() && *w >= 0.0)) || self.from.iter().sum::<f32>() <= 0.0 {
+            return err(format!("from needs finite weights >= 0 with a positive sum, got {:?}", self.from));
+        }
+        let e = self.stripe_edge;
+        if !(e.min.is_finite() && e.max.is_finite() && e.min >= 0.8 && e.max >= e.min && e.max <= 6.0) {
+            return err(format!(
+                "stripe_edge must satisfy 0.8 <= min <= max <= 6 m (the spawn pad is 0.8 m deep), got [{}, {}]",
+                e.min, e.max
+            ));
+        }
+        Ok(())
+    }
+
+    /// Whether this episode crosses, and from which class (None: a plain patch). Draws
+    /// nothing when `share` is 0, or when no class but `own` has weight.
+    pub fn draw(&self, own: TerrainClass, rng: &mut impl Rng) -> Option<TerrainClass> {
+        let total: f32 = TerrainClass::ALL.iter().filter(|c| **c != own).map(|c| self.from[c.id() as usize]).sum();
+        if self.share <= 0.0 || total <= 0.0 || rng.random::<f32>() >= self.share {
+            return None;
+        }
+        let mut u = rng.random_range(0.0..total);
+        for c in TerrainClass::ALL.into_iter().filter(|c| *c != own) {
+            let w = self.from[c.id() as usize];
+            if u < w {
+                return Some(c);
+            }
+            u -= w;
+        }
+        TerrainClass::ALL.into_iter().rev().find(|c| *c != own && self.from[c.id() as usize] > 0.0)
+    }
+}
+
 /// An axis-aligned rectangle in the ground plane.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Rect {
@@ -642,6 +711,40 @@ impl Terrain {
         apron.y0 += center[1];
         apron.y1 += center[1];
         Ok(Terrain { regions, apron, apron_friction: params.friction() })
+    }
+
+    /// A square training patch of class `params` crossed by a stripe of class `stripe`:
+    /// the stripe spans x in [-edges[0], edges[1]) and the patch's whole width in y, holds
+    /// the level spawn pad at the origin, and the patch's class lies on both sides of it
+    /// (each side its own random draw of `params`; waves taper to 0 at the stripe as they
+    /// do at a track's segment boundary). The regions do not overlap, so the colliders and
+    /// the class map agree everywhere ([`Crossings`]).
+    pub fn patch_with_stripe(
+        params: &TerrainParams,
+        stripe: &TerrainParams,
+        size: f32,
+        edges: [f32; 2],
+        rng: &mut impl Rng,
+    ) -> SimResult<Self> {
+        params.validate()?;
+        stripe.validate()?;
+        let half = 0.5 * size;
+        if !(size.is_finite() && edges.iter().all(|e| e.is_finite() && *e >= 0.8 && *e < half - 0.5)) {
+            return Err(SimError::TerrainParams(format!(
+                "a stripe with edges {edges:?} m from the spawn does not fit a {size} m patch with the spawn pad inside"
+            )));
+        }
+        let rect = |x0: f32, x1: f32| Rect { x0, x1, y0: -half, y1: half };
+        let pad = Rect::centered(1.6, 1.2);
+        let mut regions = vec![
+            Region::generate(rect(-half, -edges[0]), params, None, rng),
+            Region::generate(rect(-edges[0], edges[1]), stripe, Some(pad), rng),
+            Region::generate(rect(edges[1], half), params, None, rng),
+        ];
+        if matches!(regions[1].surface, Surface::Pillars { .. }) {
+            regions.push(Region { rect: pad, class: stripe.class(), friction: stripe.friction(), surface: Surface::Flat { z: 0.0 } });
+        }
+        Ok(Terrain { regions, apron: Rect::centered(size + 20.0, size + 20.0), apron_friction: params.friction() })
     }
 
     /// The region that owns (x, y): the last one listed that contains it.

@@ -9,7 +9,13 @@ use loco_sim::*;
 use loco_sim::patterns::trot_targets as trot;
 
 fn randomized() -> Scenario {
-    Scenario::Randomized { ranges: TerrainRanges::default(), class: None, patch_size: 8.0, added_mass: Range::new(-2.0, 5.0) }
+    Scenario::Randomized {
+        ranges: TerrainRanges::default(),
+        class: None,
+        patch_size: 8.0,
+        added_mass: Range::new(-2.0, 5.0),
+        crossings: Default::default(),
+    }
 }
 
 #[test]
@@ -189,4 +195,46 @@ fn bad_actions_are_rejected_without_moving_the_robot() {
     assert!(e.contains("env 1"), "{e}");
     assert_eq!(v.env(0).state().step, 0);
     assert!(v.step(&t[..20]).unwrap_err().to_string().contains("expected 2 x 12"));
+}
+
+#[test]
+fn crossings_start_episodes_on_a_stripe_of_another_class_and_share_zero_changes_nothing() {
+    let scenario = |share: f32| Scenario::Randomized {
+        ranges: TerrainRanges::default(),
+        class: Some(TerrainClass::Boxes),
+        patch_size: 16.0,
+        added_mass: Range::new(0.0, 0.0),
+        crossings: Crossings { share, from: [0.0, 1.0, 3.0, 0.0, 0.0], ..Default::default() },
+    };
+    let mut spawned_on = std::collections::BTreeMap::new();
+    let mut env = SimEnv::new(model(), scenario(1.0), EnvConfig::default(), 0).unwrap();
+    for seed in 0..40 {
+        env.reset(seed).unwrap();
+        // The episode is a boxes episode (its patch, its curriculum), started on the stripe.
+        assert_eq!(env.current_params.map(|p| p.class()), Some(TerrainClass::Boxes));
+        let from = env.state().terrain_class;
+        assert!(matches!(from, TerrainClass::FlatOil | TerrainClass::Waves), "seed {seed}: spawned on {from}");
+        *spawned_on.entry(from.name()).or_insert(0) += 1;
+        assert_eq!(env.terrain().class_at(7.5, 0.0), TerrainClass::Boxes);
+        assert_eq!(env.terrain().class_at(-7.5, 0.0), TerrainClass::Boxes);
+    }
+    // The weights 1 : 3 are honoured (about 10 : 30 of 40).
+    assert!((4..=18).contains(&spawned_on["flat_oil"]), "{spawned_on:?}");
+    // share 0: exactly the plain patch the scenario built before crossings existed (the
+    // same random stream: seed -> the class's parameters -> the patch).
+    let mut plain = SimEnv::new(model(), scenario(0.0), EnvConfig::default(), 0).unwrap();
+    for seed in 0..5 {
+        plain.reset(seed).unwrap();
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(seed);
+        let params = TerrainRanges::default().sample_params_at(TerrainClass::Boxes, 1.0, &mut rng);
+        assert_eq!(plain.terrain(), &Terrain::patch(&params, 16.0, &mut rng).unwrap(), "seed {seed}");
+        assert_eq!(plain.state().terrain_class, TerrainClass::Boxes);
+    }
+    // Bad settings are named.
+    let bad = Crossings { share: 1.5, ..Default::default() };
+    assert!(bad.validate().unwrap_err().to_string().contains("share must be in [0, 1]"));
+    let bad = Crossings { stripe_edge: Range::new(0.3, 1.0), ..Default::default() };
+    assert!(bad.validate().unwrap_err().to_string().contains("stripe_edge"));
+    let bad = Crossings { from: [0.0; 5], ..Default::default() };
+    assert!(bad.validate().unwrap_err().to_string().contains("positive sum"));
 }

@@ -153,6 +153,45 @@ fn the_shipped_track_matches_height_at() {
     assert_all_truthful(check("multi_terrain track", &terrain, area, 0.02, 3).into_iter().collect(), 1);
 }
 
+#[test]
+fn every_crossing_stripe_matches_height_at_and_the_class_map() {
+    // Training crossings (`Crossings`): a stripe of one class through a patch of another.
+    // Every ordered pair of classes at random parameters: colliders == height_at, and the
+    // class map is the stripe's class on the stripe and the patch's class either side.
+    let ranges = TerrainRanges::default();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(13);
+    let (size, mut failures, mut checked) = (8.0, Vec::new(), 0);
+    for own in TerrainClass::ALL {
+        for from in TerrainClass::ALL.into_iter().filter(|c| *c != own) {
+            let (params, stripe) = (ranges.sample_params(own, &mut rng), ranges.sample_params(from, &mut rng));
+            let edges = [rng.random_range(0.8..2.0), rng.random_range(0.8..2.0)];
+            let terrain = Terrain::patch_with_stripe(&params, &stripe, size, edges, &mut rng).unwrap();
+            let area = Rect { x0: -0.5 * size - 0.6, x1: 0.5 * size + 0.6, y0: -0.5 * size - 0.6, y1: 0.5 * size + 0.6 };
+            failures.extend(check(&format!("{from} stripe {edges:?} in {own} {params:?} / {stripe:?}"), &terrain, area, 0.03, checked));
+            checked += 1;
+            for (x, want) in
+                [(-edges[0] - 0.05, own), (-edges[0] + 0.05, from), (0.0, from), (edges[1] - 0.05, from), (edges[1] + 0.05, own)]
+            {
+                for y in [-3.9, 0.0, 3.9] {
+                    assert_eq!(terrain.class_at(x, y), want, "{from} stripe {edges:?} in {own}: class at ({x}, {y})");
+                }
+            }
+            assert_eq!(terrain.height_at(0.0, 0.0), 0.0, "{from} stripe in {own}: the spawn pad is level");
+        }
+    }
+    assert_all_truthful(failures, checked as usize);
+}
+
+#[test]
+fn a_stripe_that_leaves_no_room_for_the_spawn_pad_is_refused() {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let (boxes, waves) = (TerrainParams::nominal(TerrainClass::Boxes), TerrainParams::nominal(TerrainClass::Waves));
+    for edges in [[0.5, 1.0], [1.0, 3.6], [f32::NAN, 1.0]] {
+        let err = Terrain::patch_with_stripe(&boxes, &waves, 8.0, edges, &mut rng).unwrap_err().to_string();
+        assert!(err.contains("does not fit a 8 m patch"), "{edges:?}: {err}");
+    }
+}
+
 /// The widest run of pit (ground below half the pit depth) along the lines of `area`
 /// that cross stones (a line along a gap row is all pit and is skipped), sampled every
 /// `step` along lines in x and in y `line_spacing` apart.

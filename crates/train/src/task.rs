@@ -23,7 +23,7 @@ use std::sync::Arc;
 
 use loco_policy::{ActionMapping, Command, PolicyStep, ProprioFrame, OBS_DIM};
 use loco_sim::spec::{NUM_JOINTS, POLICY_DT};
-use loco_sim::{EnvConfig, Range, RobotModel, RobotState, Scenario, SimResult, TerrainClass, TerrainRanges, VecEnv};
+use loco_sim::{Crossings, EnvConfig, Range, RobotModel, RobotState, Scenario, SimResult, TerrainClass, TerrainRanges, VecEnv};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -80,6 +80,13 @@ pub struct TaskConfig {
     /// Terrain difficulty curriculum (off by default: every patch at full difficulty).
     #[serde(default)]
     pub difficulty: DifficultyConfig,
+    /// Episodes that start on a stripe of another class (off by default).
+    #[serde(default)]
+    pub crossings: Crossings,
+    /// A fine-tune (`init_from`) starts from its base run's velocity grid instead of the
+    /// paper's single cell at (0, 0) (off by default; a new run ignores it).
+    #[serde(default)]
+    pub inherit_velocity_grid: bool,
 }
 
 impl TaskConfig {
@@ -98,6 +105,8 @@ impl TaskConfig {
             ranges: TerrainRanges::default(),
             env: EnvConfig::default(),
             difficulty: DifficultyConfig::default(),
+            crossings: Crossings::default(),
+            inherit_velocity_grid: false,
         }
     }
     pub fn episode_steps(&self) -> u32 {
@@ -174,11 +183,13 @@ impl LocomotionTask {
         seed: u64,
     ) -> SimResult<Self> {
         cfg.difficulty.validate().map_err(loco_sim::SimError::TerrainParams)?;
+        cfg.crossings.validate()?;
         let scenario = Scenario::Randomized {
             ranges: cfg.ranges.clone(),
             class: cfg.terrain,
             patch_size: cfg.patch_size,
             added_mass: Range::new(cfg.added_mass[0], cfg.added_mass[1]),
+            crossings: cfg.crossings.clone(),
         };
         let seeds: Vec<u64> = (0..cfg.envs as u64).map(|i| Self::env_seed(seed, i)).collect();
         let mut venv = VecEnv::new(model.clone(), scenario, cfg.env.clone(), &seeds)?;

@@ -115,15 +115,15 @@ pub struct Trainer {
 
 impl Trainer {
     pub fn new(model: Arc<RobotModel>, cfg: TrainConfig) -> loco_sim::SimResult<Self> {
-        Self::with_difficulty_levels(model, cfg, None)
+        Self::starting_at(model, cfg, None, GridCurriculum::paper())
     }
 
     /// A new run whose envs start at the given terrain difficulty levels (None, or levels
-    /// that do not fit the run: as its difficulty configuration says).
-    fn with_difficulty_levels(model: Arc<RobotModel>, cfg: TrainConfig, levels: Option<&[u8]>) -> loco_sim::SimResult<Self> {
+    /// that do not fit the run: as its difficulty configuration says) and velocity grid.
+    fn starting_at(model: Arc<RobotModel>, cfg: TrainConfig, levels: Option<&[u8]>, grid: GridCurriculum) -> loco_sim::SimResult<Self> {
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
         let ppo = Ppo::new(cfg.ppo.clone(), OBS_DIM, critic_dim(&cfg.ppo), NUM_JOINTS, &mut rng);
-        let task = LocomotionTask::new(model, cfg.task.clone(), GridCurriculum::paper(), levels, cfg.seed)?;
+        let task = LocomotionTask::new(model, cfg.task.clone(), grid, levels, cfg.seed)?;
         let privileged = cfg.ppo.privileged_critic.then(|| Normalizer::new(PRIVILEGED_DIM));
         Ok(Self::assemble(cfg, task, ppo, Normalizer::new(OBS_DIM), privileged, 0, 0, 0.0, vec![], rng))
     }
@@ -169,7 +169,11 @@ impl Trainer {
             .difficulty_levels
             .as_deref()
             .filter(|_| cfg.task.difficulty.inherit_from_base && b.config.task.difficulty.levels == cfg.task.difficulty.levels);
-        let mut t = Self::with_difficulty_levels(model, cfg, levels)?;
+        // The base's velocity grid, where asked: a fine-tune of a policy that already walks
+        // the whole grid otherwise spends its first 150-250 iterations (a third of a
+        // 600-iteration fine-tune) unlocking it again from (0, 0).
+        let grid = if cfg.task.inherit_velocity_grid { b.curriculum.clone() } else { GridCurriculum::paper() };
+        let mut t = Self::starting_at(model, cfg, levels, grid)?;
         let (want, has) = (t.ppo.ac.critic_dim(), base.ppo.ac.critic_dim());
         t.ppo.ac = if want == has {
             base.ppo.ac.clone()

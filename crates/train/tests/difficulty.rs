@@ -122,3 +122,38 @@ fn a_fine_tune_inherits_the_bases_levels_only_when_asked() {
     assert!(fresh.task.difficulty.levels.iter().all(|&l| l < 2 || l == 4), "{:?}", fresh.task.difficulty.levels);
     assert_ne!(fresh.task.difficulty.levels, top);
 }
+
+#[test]
+fn a_fine_tune_starts_from_the_bases_velocity_grid_only_when_asked() {
+    use loco_train::curriculum::GridCurriculum;
+    use loco_train::ppo::PpoConfig;
+    use loco_train::trainer::{TrainConfig, Trainer};
+    let cfg = |inherit: bool| {
+        let mut task = TaskConfig::new(8, Some(TerrainClass::Boxes), RewardTable::paper());
+        task.inherit_velocity_grid = inherit;
+        TrainConfig {
+            name: "boxes".into(),
+            task,
+            ppo: PpoConfig { hidden: vec![16], ..PpoConfig::default() },
+            steps_per_env: 4,
+            checkpoint_every: 1,
+            seed: 5,
+            command_line: String::new(),
+            git_revision: String::new(),
+            init_from: None,
+        }
+    };
+    let base = Trainer::new(model(), cfg(false)).unwrap();
+    let mut ck = base.checkpoint();
+    // A base that had unlocked the whole grid.
+    let mut grid = GridCurriculum::paper();
+    grid.unlocked.iter_mut().for_each(|u| *u = true);
+    ck.header.curriculum = grid.clone();
+    let inherited = Trainer::from_base(model(), cfg(true), &ck, std::path::Path::new("base.bin")).unwrap();
+    assert_eq!(inherited.task.curriculum, grid);
+    // Its first commands already come from the whole grid, not from (0, 0).
+    assert!((0..inherited.task.len()).any(|i| inherited.task.command(i).vx.abs() > 0.5), "commands near zero only");
+    let fresh = Trainer::from_base(model(), cfg(false), &ck, std::path::Path::new("base.bin")).unwrap();
+    assert_eq!(fresh.task.curriculum, GridCurriculum::paper());
+    assert_eq!(fresh.task.curriculum.unlocked_count(), 1);
+}
