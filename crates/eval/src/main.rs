@@ -744,14 +744,15 @@ fn track(a: TrackArgs) -> Result<(), String> {
     } else {
         for x in &r.speeds {
             println!(
-                "vx {:.1}: success {:.0}%  tracking error {:.3} +- {:.3}  distance {:.1} m  fail distance {}  left the course {}",
+                "vx {:.1}: success {:.0}%  tracking error {:.3} +- {:.3}  distance {:.1} m  fail distance {}  left the course {}  stuck {}",
                 x.vx_cmd,
                 100.0 * x.success_rate,
                 x.tracking_error_mean,
                 x.tracking_error_std,
                 x.distance_mean_m,
                 x.fail_distance_mean_m.map(|d| format!("{d:.1} m")).unwrap_or("-".into()),
-                x.left_course
+                x.left_course,
+                x.stuck
             );
         }
         let sw = &r.switching;

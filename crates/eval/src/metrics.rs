@@ -83,12 +83,18 @@ pub struct SpeedSummary {
     pub tracking_error_std: f64,
     pub distance_mean_m: f64,
     pub distance_std_m: f64,
-    /// Mean and standard deviation over the failed trials (None: no failure).
+    /// Mean and standard deviation over the trials that fell or left the course (None:
+    /// none did).
     pub fail_distance_mean_m: Option<f64>,
     pub fail_distance_std_m: Option<f64>,
-    /// Failed trials that left the course sideways (the others fell).
+    /// Failed trials that left the course sideways.
     #[serde(default)]
     pub left_course: usize,
+    /// Failed trials that neither fell nor left the course: stuck, the finish not reached
+    /// within the trial's time limit (twice the nominal time plus 10 s), as a robot held at
+    /// a box edge by a specialist that cannot climb it.
+    #[serde(default)]
+    pub stuck: usize,
 }
 
 fn mean_std(x: &[f64]) -> (f64, f64) {
@@ -114,6 +120,7 @@ pub fn summarize(vx_cmd: f64, m: &[TrialMetrics]) -> SpeedSummary {
         fail_distance_mean_m: (!fails.is_empty()).then_some(fail),
         fail_distance_std_m: (!fails.is_empty()).then_some(fail_std),
         left_course: m.iter().filter(|t| t.left_course).count(),
+        stuck: m.iter().filter(|t| !t.success && t.fail_distance_m.is_none()).count(),
     }
 }
 
@@ -159,8 +166,11 @@ mod tests {
         assert!(!m.success);
         assert!((m.tracking_error - 0.8).abs() < 1e-9, "{}", m.tracking_error);
         assert!((m.fail_distance_m.unwrap() - 1.98).abs() < 1e-9);
-        // Not reaching the end without falling (timeout) is no success either.
-        assert!(!trial_metrics(&run(1.0, 0.5, 300, None, 10.0), 0.02).success);
+        // Not reaching the end without falling (timeout) is no success either: stuck.
+        let stuck = trial_metrics(&run(1.0, 0.5, 300, None, 10.0), 0.02);
+        assert!(!stuck.success && stuck.fail_distance_m.is_none());
+        let s = summarize(1.0, &[stuck, m]);
+        assert_eq!((s.stuck, s.left_course, s.fail_distance_mean_m), (1, 0, Some(1.98)));
     }
 
     #[test]

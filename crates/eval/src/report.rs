@@ -219,10 +219,10 @@ pub fn markdown(manifest: &Manifest, plan: &ReportPlan, sweeps: &[SweepResult], 
 
     s += "\n## 2. Multi-terrain track (paper: Performance Comparison ... on Continuous Multi-Terrain)\n\n";
     s += &format!(
-        "The 65 m, 13-segment course of `assets/tracks/multi_terrain.toml`; constant vx per trial, {} trials per speed (start offset up to +-10 cm, +-0.1 rad), heading P controller on the centre line, the selector on the privileged class. Success: the finish reached without a fall and without leaving the course (the base centre past its side edge). Tracking error: mean |vx_cmd - vx| over the time the commanded speed needs for the course, every step after a fall counting the full command (the paper's rule). Fail distance: mean distance of the failed trials; left: how many of them left the course.\n\n",
+        "The 65 m, 13-segment course of `assets/tracks/multi_terrain.toml`; constant vx per trial, {} trials per speed (start offset up to +-10 cm, +-0.1 rad), heading P controller on the centre line, the selector on the privileged class. Success: the finish reached without a fall and without leaving the course (the base centre past its side edge). Tracking error: mean |vx_cmd - vx| over the time the commanded speed needs for the course, every step after a fall counting the full command (the paper's rule). Fail distance: mean distance of the trials that fell or left the course; left: how many left it; stuck: how many neither fell nor left but had not reached the finish after twice the nominal time plus 10 s.\n\n",
         info.trials
     );
-    s += "| vx (m/s) | controller | success | tracking error (m/s) | total distance (m) | fail distance (m) | left | paper success | paper error | paper distance | paper fail distance |\n|---|---|---|---|---|---|---|---|---|---|---|\n";
+    s += "| vx (m/s) | controller | success | tracking error (m/s) | total distance (m) | fail distance (m) | left | stuck | paper success | paper error | paper distance | paper fail distance |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n";
     let speeds: Vec<f64> = tracks.first().map(|t| t.speeds.iter().map(|x| x.vx_cmd).collect()).unwrap_or_default();
     for v in speeds {
         for t in tracks {
@@ -242,7 +242,7 @@ pub fn markdown(manifest: &Manifest, plan: &ReportPlan, sweeps: &[SweepResult], 
                 None => "- | - | - | -".into(),
             };
             s += &format!(
-                "| {v:.1} | {} | {} | {:.3} +- {:.3} | {:.2} +- {:.2} | {} | {} | {pcols} |\n",
+                "| {v:.1} | {} | {} | {:.3} +- {:.3} | {:.2} +- {:.2} | {} | {} | {} | {pcols} |\n",
                 t.controller,
                 pct(x.success_rate),
                 x.tracking_error_mean,
@@ -251,6 +251,7 @@ pub fn markdown(manifest: &Manifest, plan: &ReportPlan, sweeps: &[SweepResult], 
                 x.distance_std_m,
                 x.fail_distance_mean_m.map(|d| format!("{d:.2} +- {:.2}", x.fail_distance_std_m.unwrap_or(0.0))).unwrap_or("-".into()),
                 x.left_course,
+                x.stuck,
             );
         }
     }
