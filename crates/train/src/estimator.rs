@@ -51,17 +51,20 @@ const DWELL_S: f64 = 0.2;
 
 /// What the data's courses are made of: `segments` segments per course, each class's
 /// parameters drawn from `ranges` (`loco-train estimator --ranges FILE`; the training
-/// defaults otherwise).
+/// defaults otherwise); and who walks them: the weights of the [`Driver`]s (selector,
+/// default policy, random policy per segment; `--drivers`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct CourseSpec {
     pub segments: usize,
     pub ranges: TerrainRanges,
+    pub drivers: [u32; 3],
 }
 
 impl CourseSpec {
-    /// Courses of `segments` segments from the training ranges.
+    /// Courses of `segments` segments from the training ranges, walked by the default
+    /// drivers (half the episodes the selector, a quarter each the others).
     pub fn new(segments: usize) -> Self {
-        Self { segments, ranges: TerrainRanges::default() }
+        Self { segments, ranges: TerrainRanges::default(), drivers: Driver::DEFAULT_WEIGHTS }
     }
 
     /// An error naming the class whose ranges give ground the simulator refuses (an
@@ -70,6 +73,9 @@ impl CourseSpec {
     pub fn validate(&self) -> Result<(), String> {
         if self.segments < 2 {
             return Err(format!("a course needs at least 2 segments, got {}", self.segments));
+        }
+        if self.drivers.iter().map(|w| *w as u64).sum::<u64>() == 0 {
+            return Err(format!("the driver weights (selector, default, random) need a positive sum, got {:?}", self.drivers));
         }
         let r = &self.ranges;
         for (name, range) in [
@@ -165,11 +171,19 @@ pub enum Driver {
 
 impl Driver {
     /// Half the episodes with the selector, a quarter each with the others.
-    fn draw(rng: &mut impl Rng) -> Self {
-        match rng.random_range(0..4) {
-            0 | 1 => Driver::Selector,
-            2 => Driver::Default,
-            _ => Driver::RandomPerSegment,
+    pub const DEFAULT_WEIGHTS: [u32; 3] = [2, 1, 1];
+
+    /// A driver by the weights (selector, default, random per segment). The default
+    /// weights draw the same random numbers as the fixed draw before the weights existed,
+    /// so the shipped estimator's command still reproduces it.
+    fn draw(weights: [u32; 3], rng: &mut impl Rng) -> Self {
+        let u = rng.random_range(0..weights.iter().sum::<u32>());
+        if u < weights[0] {
+            Driver::Selector
+        } else if u < weights[0] + weights[1] {
+            Driver::Default
+        } else {
+            Driver::RandomPerSegment
         }
     }
 }
@@ -179,7 +193,7 @@ fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, courses: &Co
     let course = random_course(seed, courses);
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x9e37_79b9);
     let vx = SPEEDS[rng.random_range(0..SPEEDS.len())];
-    let driver = Driver::draw(&mut rng);
+    let driver = Driver::draw(courses.drivers, &mut rng);
     let default = manifest.default_policy.as_deref().and_then(|d| manifest.index_of(d)).unwrap_or(0);
     // RandomPerSegment: the policy of each segment, drawn up front.
     let per_segment: Vec<usize> = (0..course.segments.len()).map(|_| rng.random_range(0..manifest.policies.len())).collect();
@@ -458,6 +472,29 @@ pub fn split_by_episode(data: &Dataset, holdout: usize) -> (Vec<usize>, Vec<usiz
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn driver_weights_default_to_the_old_fixed_draw_and_shift_the_mix() {
+        // The default weights consume the same random number and give the same driver as
+        // the fixed draw before `--drivers` (0-1 selector, 2 default, 3 random of 0..4).
+        for seed in 0..200 {
+            let (mut a, mut b) = (ChaCha8Rng::seed_from_u64(seed), ChaCha8Rng::seed_from_u64(seed));
+            let old = match b.random_range(0..4) {
+                0 | 1 => Driver::Selector,
+                2 => Driver::Default,
+                _ => Driver::RandomPerSegment,
+            };
+            assert_eq!(Driver::draw(Driver::DEFAULT_WEIGHTS, &mut a), old, "seed {seed}");
+            assert_eq!(a.random::<u64>(), b.random::<u64>(), "seed {seed}: the streams diverged");
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let random = (0..400).filter(|_| Driver::draw([1, 1, 2], &mut rng) == Driver::RandomPerSegment).count();
+        assert!((160..=240).contains(&random), "{random} of 400 random-policy episodes at weights 1, 1, 2");
+        assert!((0..50).all(|_| Driver::draw([0, 0, 1], &mut rng) == Driver::RandomPerSegment));
+        let mut spec = CourseSpec::new(4);
+        spec.drivers = [0, 0, 0];
+        assert!(spec.validate().unwrap_err().contains("positive sum"));
+    }
 
     #[test]
     fn random_courses_are_valid_tracks_with_changing_classes() {

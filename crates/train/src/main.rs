@@ -92,6 +92,10 @@ struct EstimatorArgs {
     /// Share of the episodes that begin standing still (zero command) for 0.5-2 s.
     #[arg(long, default_value_t = 0.0)]
     standing_start: f64,
+    /// Who walks the courses, as weights of episodes: the selector on the privileged class,
+    /// the default policy throughout, a random policy per segment (comma-separated).
+    #[arg(long, default_value = "2,1,1", value_delimiter = ',')]
+    drivers: Vec<u32>,
     /// Make it the library's estimator: write the `[estimator]` entry of `--manifest`
     /// (`--out` must be inside the manifest's directory).
     #[arg(long)]
@@ -534,10 +538,12 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
     }
     let input = loco_train::estimator::InputShape { window: a.window, stride: a.stride, standing_start: a.standing_start };
     let mut courses = loco_train::estimator::CourseSpec::new(a.segments);
+    courses.drivers = <[u32; 3]>::try_from(a.drivers.as_slice())
+        .map_err(|_| format!("--drivers needs three weights (selector, default, random), got {:?}", a.drivers))?;
     if let Some(path) = &a.ranges {
         courses.ranges = loco_train::recipe::ranges_from_file(path).map_err(|e| format!("--ranges {e}"))?;
     }
-    courses.validate().map_err(|e| format!("--ranges: {e}"))?;
+    courses.validate().map_err(|e| format!("--ranges / --drivers: {e}"))?;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads.unwrap_or(0)).build().map_err(|e| e.to_string())?;
     let mut manifest = loco_policy::Manifest::load(&a.manifest).map_err(|e| e.to_string())?;
     // Where the entry will point, checked before the minutes of collection.
@@ -569,8 +575,8 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
     // Courses from other ranges than training's: the figures on the training ranges too,
     // on as many fresh episodes as were held out (seeds after the data's), so that a narrower
     // draw is never judged only on its own easier ground.
-    let default_ranges = loco_train::estimator::CourseSpec::new(a.segments);
-    let held_out_default_ranges = if courses != default_ranges {
+    let default_ranges = loco_train::estimator::CourseSpec { ranges: Default::default(), ..courses.clone() };
+    let held_out_default_ranges = if courses.ranges != default_ranges.ranges {
         let n = a.episodes / a.holdout;
         let fresh =
             pool.install(|| loco_train::estimator::collect(&model, &manifest, n, &default_ranges, input, a.seed + a.episodes as u64))?;
