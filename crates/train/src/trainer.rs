@@ -170,8 +170,8 @@ impl Trainer {
             .as_deref()
             .filter(|_| cfg.task.difficulty.inherit_from_base && b.config.task.difficulty.levels == cfg.task.difficulty.levels);
         // The base's velocity grid, where asked: a fine-tune of a policy that already walks
-        // the whole grid otherwise spends its first 150-250 iterations (a third of a
-        // 600-iteration fine-tune) unlocking it again from (0, 0).
+        // the grid otherwise spends hundreds of iterations unlocking it again from (0, 0)
+        // (boxes_v5: 300 iterations to 258 cells, its base having 302).
         let grid = if cfg.task.inherit_velocity_grid { b.curriculum.clone() } else { GridCurriculum::paper() };
         let mut t = Self::starting_at(model, cfg, levels, grid)?;
         let (want, has) = (t.ppo.ac.critic_dim(), base.ppo.ac.critic_dim());

@@ -93,24 +93,28 @@ fn saved_levels_that_do_not_fit_start_afresh() {
 
 /// `[task.difficulty] inherit_from_base`: a fine-tune starts at its base run's levels (a
 /// base already at full difficulty stays there); without it, at [0, start_levels).
+/// A tiny run of `task` (16-unit network, 4 steps per iteration) for the fine-tune tests.
+fn tiny_run(name: &str, task: TaskConfig, seed: u64) -> loco_train::trainer::TrainConfig {
+    loco_train::trainer::TrainConfig {
+        name: name.into(),
+        task,
+        ppo: loco_train::ppo::PpoConfig { hidden: vec![16], ..Default::default() },
+        steps_per_env: 4,
+        checkpoint_every: 1,
+        seed,
+        command_line: String::new(),
+        git_revision: String::new(),
+        init_from: None,
+    }
+}
+
 #[test]
 fn a_fine_tune_inherits_the_bases_levels_only_when_asked() {
-    use loco_train::ppo::PpoConfig;
-    use loco_train::trainer::{TrainConfig, Trainer};
+    use loco_train::trainer::Trainer;
     let cfg = |inherit: bool| {
         let mut task = TaskConfig::new(6, Some(TerrainClass::SteppingStones), RewardTable::paper());
         task.difficulty = DifficultyConfig { levels: 5, start_levels: 2, inherit_from_base: inherit, ..Default::default() };
-        TrainConfig {
-            name: "stones".into(),
-            task,
-            ppo: PpoConfig { hidden: vec![16], ..PpoConfig::default() },
-            steps_per_env: 4,
-            checkpoint_every: 1,
-            seed: 3,
-            command_line: String::new(),
-            git_revision: String::new(),
-            init_from: None,
-        }
+        tiny_run("stones", task, 3)
     };
     let base = Trainer::new(model(), cfg(false)).unwrap();
     let mut ck = base.checkpoint();
@@ -126,22 +130,11 @@ fn a_fine_tune_inherits_the_bases_levels_only_when_asked() {
 #[test]
 fn a_fine_tune_starts_from_the_bases_velocity_grid_only_when_asked() {
     use loco_train::curriculum::GridCurriculum;
-    use loco_train::ppo::PpoConfig;
-    use loco_train::trainer::{TrainConfig, Trainer};
+    use loco_train::trainer::Trainer;
     let cfg = |inherit: bool| {
         let mut task = TaskConfig::new(8, Some(TerrainClass::Boxes), RewardTable::paper());
         task.inherit_velocity_grid = inherit;
-        TrainConfig {
-            name: "boxes".into(),
-            task,
-            ppo: PpoConfig { hidden: vec![16], ..PpoConfig::default() },
-            steps_per_env: 4,
-            checkpoint_every: 1,
-            seed: 5,
-            command_line: String::new(),
-            git_revision: String::new(),
-            init_from: None,
-        }
+        tiny_run("boxes", task, 5)
     };
     let base = Trainer::new(model(), cfg(false)).unwrap();
     let mut ck = base.checkpoint();
