@@ -37,7 +37,7 @@ while [ $# -gt 0 ]; do
   esac
 done
 
-library="boxes_v7 boxes_v6 waves_v5 boxes_v5 waves_v4 generalist_v3 generalist_v4 boxes_v3 waves_v3 flat_oil_v3 flat_v3 boxes_yaw_mirror boxes_yaw_cells boxes_v4 waves stepping_stones stepping_stones_v5 boxes generalist flat_oil"
+library="generalist_distill boxes_v7 boxes_v6 waves_v5 boxes_v5 waves_v4 generalist_v3 generalist_v4 boxes_v3 waves_v3 flat_oil_v3 flat_v3 boxes_yaw_mirror boxes_yaw_cells boxes_v4 waves stepping_stones stepping_stones_v5 boxes generalist flat_oil"
 if [ -n "${runs:-}" ]; then
   for name in $runs; do
     [ -f "policies/training/$name/train.toml" ] || { echo "--runs: no run '$name' (no policies/training/$name/train.toml; runs: $library)" >&2; exit 2; }
@@ -51,8 +51,8 @@ last_iteration() { # the last logged iteration of a run (0 if none)
   local log="$1/train_log.csv"
   [ -f "$log" ] && tail -n +2 "$log" | tail -1 | cut -d, -f1 | grep -E '^[0-9]+$' || echo 0
 }
-target_iterations() { # the recipe's iteration target
-  sed -n 's/^iterations *= *\([0-9]*\).*/\1/p' "$1/train.toml"
+target_iterations() { # the recipe's iteration target (top level: before its first [table])
+  sed -n '/^\[/q; s/^iterations *= *\([0-9]*\).*/\1/p' "$1/train.toml"
 }
 
 pending=()

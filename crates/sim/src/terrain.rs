@@ -677,6 +677,16 @@ pub struct Terrain {
 }
 
 impl Terrain {
+    /// Size (x, y) of the level spawn pad every training patch has at the origin, m: under
+    /// the standing robot's footprint (1.0 m x 0.62 m), solid and at height 0, with the
+    /// patch's class and friction.
+    pub const SPAWN_PAD: [f32; 2] = [1.6, 1.2];
+
+    /// Whether (x, y) lies over the spawn pad of a training patch.
+    pub fn on_spawn_pad(x: f32, y: f32) -> bool {
+        x.abs() <= 0.5 * Self::SPAWN_PAD[0] && y.abs() <= 0.5 * Self::SPAWN_PAD[1]
+    }
+
     /// A square training patch of one class with a level spawn pad at the origin.
     pub fn patch(params: &TerrainParams, size: f32, rng: &mut impl Rng) -> SimResult<Self> {
         Self::patch_around(params, size, [0.0, 0.0], rng)
@@ -698,9 +708,9 @@ impl Terrain {
         rect.x1 += center[0];
         rect.y0 += center[1];
         rect.y1 += center[1];
-        // Level spawn pad under the standing robot's footprint (1.0 m x 0.62 m), part
-        // of the same class (same friction) so the class map stays uniform.
-        let pad = Rect::centered(1.6, 1.2);
+        // Level spawn pad under the standing robot's footprint, part of the same class
+        // (same friction) so the class map stays uniform.
+        let pad = Rect::centered(Self::SPAWN_PAD[0], Self::SPAWN_PAD[1]);
         let mut regions = vec![Region::generate(rect, params, Some(pad), rng)];
         if matches!(regions[0].surface, Surface::Pillars { .. }) {
             regions.push(Region { rect: pad, class: params.class(), friction: params.friction(), surface: Surface::Flat { z: 0.0 } });

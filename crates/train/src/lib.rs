@@ -5,6 +5,7 @@
 //! - [`rewards`]: the paper's reward table, one row per term.
 //! - [`curriculum`]: the paper's grid velocity curriculum (Algorithm 1).
 //! - [`difficulty`]: the terrain difficulty curriculum (levels per env; recipes opt in).
+//! - [`distill`]: DAgger distillation of the specialists into one blind policy (recipes opt in).
 //! - [`task`]: N robots on randomised terrain: commands, observations, rewards, resets.
 //! - [`privileged`]: what the critic may know and the robot cannot sense (asymmetric critic).
 //! - [`trainer`]: the loop (collect, update, log), [`checkpoint`], [`normalizer`].
@@ -17,6 +18,7 @@
 pub mod checkpoint;
 pub mod curriculum;
 pub mod difficulty;
+pub mod distill;
 pub mod estimator;
 pub mod export;
 pub mod nn;

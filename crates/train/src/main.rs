@@ -391,6 +391,7 @@ fn train(a: TrainArgs) -> Result<(), String> {
             if !changed.is_empty() && r.phase_ends_at(done) && differences(done)?.is_empty() {
                 changed.clear();
             }
+            changed.extend(config_differences("distill", &ck.header.config.distill, &r.distill));
             if !changed.is_empty() {
                 return Err(format!(
                     "--resume: the recipe no longer describes the run in {} (checkpoint -> recipe): {}; restore the recipe, or train the change as a new run (another --out)",
@@ -423,6 +424,7 @@ fn train(a: TrainArgs) -> Result<(), String> {
             command_line: std::env::args().collect::<Vec<_>>().join(" "),
             git_revision: loco_train::git_revision(),
             init_from: None,
+            distill: recipe.as_ref().and_then(|r| r.distill.clone()),
         };
         match &a.init_from {
             Some(p) => {
@@ -432,6 +434,7 @@ fn train(a: TrainArgs) -> Result<(), String> {
             None => Trainer::new(model.clone(), cfg).map_err(|e| e.to_string())?,
         }
     };
+    trainer.load_teachers()?;
     std::fs::create_dir_all(&out).map_err(|e| format!("{}: {e}", out.display()))?;
     let mut log = CsvLog::open(&files.log(), &trainer.term_names, a.resume.then_some(trainer.iteration))
         .map_err(|e| format!("{}: {e}", files.log().display()))?;
@@ -463,8 +466,18 @@ fn train(a: TrainArgs) -> Result<(), String> {
         } else {
             String::new()
         };
+        let learning = if l.imitation_loss > 0.0 {
+            format!(
+                "distil: teachers drive {:.0}%, imitation {:.4}, student error {:.4}",
+                100.0 * l.teacher_share,
+                l.imitation_loss,
+                l.student_error
+            )
+        } else {
+            format!("lr {:.1e} kl {:.4} std {:.2}", l.learning_rate, l.kl, l.action_std)
+        };
         let msg = format!(
-            "ret {:.2} len {:.1}s fall {:.2} err vx {:.2} wz {:.2} | cells {} vx [{:.2},{:.2}] wz [{:.2},{:.2}]{terrain} | lr {:.1e} kl {:.4} std {:.2} | {:.0} samp/s",
+            "ret {:.2} len {:.1}s fall {:.2} err vx {:.2} wz {:.2} | cells {} vx [{:.2},{:.2}] wz [{:.2},{:.2}]{terrain} | {learning} | {:.0} samp/s",
             l.mean_return,
             l.mean_episode_s,
             l.fall_rate,
@@ -475,9 +488,6 @@ fn train(a: TrainArgs) -> Result<(), String> {
             l.vx_max,
             l.wz_min,
             l.wz_max,
-            l.learning_rate,
-            l.kl,
-            l.action_std,
             l.samples_per_s
         );
         if a.no_progress {
@@ -756,6 +766,7 @@ fn bench(a: BenchArgs) -> Result<(), String> {
         command_line: String::new(),
         git_revision: String::new(),
         init_from: None,
+        distill: None,
     };
     let mut t = Trainer::new(load_model()?, cfg).map_err(|e| e.to_string())?;
     // One warm-up iteration (allocations, page faults), then measure.

@@ -16,6 +16,9 @@
 //! until_iteration = 2125
 //! [phase.task.env.solver]
 //! implicit_coriolis = true
+//! [distill]                                  # DAgger from teachers first (crate::distill)
+//! iterations = 300
+//! teachers = { waves = "policies/waves/checkpoint.bin" }
 //! ```
 //! Unknown keys, at any depth, are errors naming the key and what is known there.
 //!
@@ -57,6 +60,9 @@ pub struct Recipe {
     /// `[[phase]]`: overrides for the iterations before a given one.
     #[serde(default)]
     pub phase: Vec<Phase>,
+    /// `[distill]`: distil teacher policies for the run's first iterations
+    /// ([`crate::distill::DistillConfig`]).
+    pub distill: Option<crate::distill::DistillConfig>,
 }
 
 /// Settings that held for the first iterations of a run only.

@@ -9,12 +9,13 @@ use std::time::Instant;
 use loco_policy::OBS_DIM;
 use loco_sim::spec::NUM_JOINTS;
 use loco_sim::RobotModel;
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::checkpoint::{Checkpoint, Header};
 use crate::curriculum::GridCurriculum;
+use crate::distill::{regression_step, Dataset, DistillConfig, Teachers};
 use crate::normalizer::Normalizer;
 use crate::ppo::{Mirrors, NormalizedMirror, Ppo, PpoConfig, Rollout, UpdateStats};
 use crate::privileged::{critic_input_mirror, PRIVILEGED_DIM};
@@ -35,6 +36,10 @@ pub struct TrainConfig {
     /// None for a run from scratch.
     #[serde(default)]
     pub init_from: Option<BaseRun>,
+    /// Distillation of teacher policies for the run's first iterations (`[distill]` of a
+    /// recipe; `crate::distill`). None: PPO from the first iteration.
+    #[serde(default)]
+    pub distill: Option<DistillConfig>,
 }
 
 /// Where a fine-tuned run started: recorded so the manifest can count the whole
@@ -88,6 +93,13 @@ pub struct IterationLog {
     /// (`loco_policy::obs::tracking_errors`).
     pub vx_error: f64,
     pub wz_error: f64,
+    /// Distillation iterations: the share of envs the teachers drove, the imitation loss
+    /// (mean squared action error over the iteration's minibatches) and, on the rollout
+    /// before the update, the student's mean squared error against the teachers (0 in PPO
+    /// iterations).
+    pub teacher_share: f64,
+    pub imitation_loss: f64,
+    pub student_error: f64,
 }
 
 pub struct Trainer {
@@ -111,6 +123,9 @@ pub struct Trainer {
     pub term_names: Vec<String>,
     /// Mean per-episode sum of each reward term over the last iteration's episodes.
     pub last_terms: Vec<f64>,
+    /// The teachers of a distillation run ([`Trainer::load_teachers`]) and its dataset.
+    teachers: Option<Teachers>,
+    dataset: Dataset,
 }
 
 impl Trainer {
@@ -175,7 +190,12 @@ impl Trainer {
         let grid = if cfg.task.inherit_velocity_grid { b.curriculum.clone() } else { GridCurriculum::paper() };
         let mut t = Self::starting_at(model, cfg, levels, grid)?;
         let (want, has) = (t.ppo.ac.critic_dim(), base.ppo.ac.critic_dim());
-        t.ppo.ac = if want == has {
+        t.ppo.ac = if t.ppo.ac.actor.dims[1..] != base.ppo.ac.actor.dims[1..] {
+            // Another network shape (`[ppo] hidden`, e.g. a larger student to distil into):
+            // the fresh networks; the normaliser, learning rate and, where asked, the velocity
+            // grid still come from the base.
+            t.ppo.ac
+        } else if want == has {
             base.ppo.ac.clone()
         } else if want == has + PRIVILEGED_DIM {
             // A base without privileged inputs: its critic, given zero weights on them.
@@ -223,7 +243,32 @@ impl Trainer {
             obs_sample,
             tracking_error_sums: [0.0; 2],
             recent: Vec::new(),
+            teachers: None,
+            dataset: Dataset::new(0),
         }
+    }
+
+    /// Load the teachers of a distillation run (`cfg.distill`; nothing otherwise). Called
+    /// before the first iteration of a run or a resume: the dataset starts empty either way
+    /// (it is not checkpointed, and refills within `dataset_rollouts` iterations).
+    pub fn load_teachers(&mut self) -> Result<(), String> {
+        if let Some(d) = &self.cfg.distill {
+            d.validate(self.cfg.task.terrain)?;
+            self.teachers = Some(Teachers::load(d)?);
+            self.dataset = Dataset::new(d.dataset_rollouts);
+        }
+        Ok(())
+    }
+
+    /// Use these teachers instead of loading the configured ones (tests).
+    pub fn set_teachers(&mut self, teachers: Teachers) {
+        self.teachers = Some(teachers);
+        self.dataset = Dataset::new(self.cfg.distill.as_ref().map_or(1, |d| d.dataset_rollouts));
+    }
+
+    /// Whether the next iteration distils (else PPO).
+    pub fn distilling(&self) -> bool {
+        self.cfg.distill.as_ref().is_some_and(|d| self.iteration < d.iterations)
     }
 
     pub fn checkpoint(&self) -> Checkpoint {
@@ -290,26 +335,14 @@ impl Trainer {
                 let rows = OBS_SAMPLE_ROWS.min(n);
                 self.obs_sample = self.obs_raw[..rows * OBS_DIM].to_vec();
             }
-            for input in self.obs_raw.chunks_exact(OBS_DIM) {
-                let [vx, wz] = loco_policy::obs::tracking_errors(input);
-                self.tracking_error_sums[0] += vx as f64;
-                self.tracking_error_sums[1] += wz as f64;
-            }
+            self.add_tracking_errors();
             let acted = self.ppo.act(&obs, critic_obs.as_deref(), n, &mut self.rng);
             if let Some(c) = &critic_obs {
                 self.rollout.critic_obs.extend_from_slice(c);
             }
             let res = self.task.step(&acted.actions)?;
-            let gamma = self.cfg.ppo.gamma as f32;
-            for i in 0..n {
-                let mut r = res.rewards[i];
-                // Time-outs are not failures: bootstrap with the value (rsl_rl).
-                if res.timeouts[i] {
-                    r += gamma * acted.values[i];
-                }
-                self.rollout.rewards.push(r);
-                self.rollout.dones.push(res.dones[i]);
-            }
+            // Time-outs are not failures: they bootstrap with the value.
+            self.push_rewards(&res, &acted.values);
             self.rollout.obs.extend_from_slice(&obs);
             self.rollout.actions.extend_from_slice(&acted.actions);
             self.rollout.log_prob.extend_from_slice(&acted.log_prob);
@@ -322,6 +355,140 @@ impl Trainer {
         }
         self.samples += (n * self.cfg.steps_per_env) as u64;
         Ok(t0.elapsed().as_secs_f64())
+    }
+
+    /// One distillation rollout (`crate::distill`): the teacher of the class under each base
+    /// labels every step; the teacher drives a random share of the envs, the student's mean
+    /// action the rest. The rollout keeps what the critic's fit needs (inputs, rewards, dones,
+    /// values); the labelled rows go to the dataset. Returns the wall time spent and the
+    /// student's mean squared error against the labels.
+    fn collect_distillation(&mut self) -> loco_sim::SimResult<(f64, f64, f64)> {
+        let t0 = Instant::now();
+        let n = self.task.len();
+        let d = self.cfg.distill.clone().expect("a distillation iteration has a [distill] config");
+        let teachers = self.teachers.take().expect("Trainer::load_teachers before the first distillation iteration");
+        let share = d.teacher_share(self.iteration);
+        let teacher_drives: Vec<bool> = (0..n).map(|_| self.rng.random::<f64>() < share).collect();
+        self.rollout.clear();
+        self.tracking_error_sums = [0.0; 2];
+        let (mut rows, mut labels) =
+            (Vec::with_capacity(n * self.cfg.steps_per_env * OBS_DIM), Vec::with_capacity(n * self.cfg.steps_per_env * NUM_JOINTS));
+        let mut squared_error = 0.0f64;
+        for step in 0..self.cfg.steps_per_env {
+            let (obs, critic_obs) = self.observe(true);
+            if step + 1 == self.cfg.steps_per_env {
+                let r = OBS_SAMPLE_ROWS.min(n);
+                self.obs_sample = self.obs_raw[..r * OBS_DIM].to_vec();
+            }
+            self.add_tracking_errors();
+            let classes: Vec<loco_sim::TerrainClass> =
+                self.task.venv.states().map(|s| d.label_class(s.terrain_class, s.base_pos[0], s.base_pos[1])).collect();
+            let label = match teachers.actions(&self.obs_raw, &classes) {
+                Ok(a) => a,
+                Err(e) => {
+                    self.teachers = Some(teachers);
+                    return Err(loco_sim::SimError::InvalidAction(e));
+                }
+            };
+            let student = self.ppo.act_mean(&obs);
+            let values = self.ppo.values(critic_obs.as_deref().unwrap_or(&obs));
+            squared_error += student.iter().zip(&label).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>();
+            let mut actions = student;
+            for (i, drives) in teacher_drives.iter().enumerate() {
+                if *drives {
+                    actions[i * NUM_JOINTS..(i + 1) * NUM_JOINTS].copy_from_slice(&label[i * NUM_JOINTS..(i + 1) * NUM_JOINTS]);
+                }
+            }
+            if let Some(c) = &critic_obs {
+                self.rollout.critic_obs.extend_from_slice(c);
+            }
+            let res = match self.task.step(&actions) {
+                Ok(r) => r,
+                Err(e) => {
+                    self.teachers = Some(teachers);
+                    return Err(e);
+                }
+            };
+            self.push_rewards(&res, &values);
+            self.rollout.obs.extend_from_slice(&obs);
+            self.rollout.values.extend_from_slice(&values);
+            rows.extend_from_slice(&self.obs_raw);
+            labels.extend_from_slice(&label);
+            self.recent.extend(res.ended);
+        }
+        self.teachers = Some(teachers);
+        self.dataset.push(rows, labels);
+        self.samples += (n * self.cfg.steps_per_env) as u64;
+        let mse = squared_error / (n * self.cfg.steps_per_env * NUM_JOINTS) as f64;
+        Ok((t0.elapsed().as_secs_f64(), share, mse))
+    }
+
+    /// The distillation update: the actor on minibatches of the dataset (imitation), the
+    /// critic on the rollout's GAE returns (PPO's value target, plain squared error). Returns
+    /// the mean imitation loss, the mean value loss and the wall time.
+    fn update_distillation(&mut self) -> (f64, f64, f64) {
+        let t0 = Instant::now();
+        let d = self.cfg.distill.clone().expect("a distillation iteration has a [distill] config");
+        let lr = d.learning_rate as f32;
+        let max_norm = self.cfg.ppo.max_grad_norm;
+        let mut imitation = 0.0;
+        for _ in 0..d.minibatches {
+            let (x, y) = self.dataset.draw(d.minibatch_rows, &self.normalizer, &mut self.rng);
+            imitation += regression_step(&mut self.ppo.ac.actor, &mut self.ppo.adam_actor, &x, &y, d.minibatch_rows, lr, max_norm);
+        }
+        let (obs, critic_obs) = self.observe(false);
+        let last_values = self.ppo.values(critic_obs.as_deref().unwrap_or(&obs));
+        let ro = &self.rollout;
+        let (_, returns) = crate::ppo::compute_gae(
+            &ro.rewards,
+            &ro.dones,
+            &ro.values,
+            &last_values,
+            ro.envs,
+            self.cfg.ppo.gamma as f32,
+            self.cfg.ppo.lambda as f32,
+        );
+        let inputs = ro.critic_inputs();
+        let (cd, n) = (self.ppo.ac.critic_dim(), ro.len());
+        let mb = n / self.cfg.ppo.minibatches.max(1);
+        let mut value = 0.0;
+        let mut passes = 0;
+        for _ in 0..self.cfg.ppo.epochs {
+            let mut perm: Vec<usize> = (0..n).collect();
+            for i in (1..n).rev() {
+                perm.swap(i, self.rng.random_range(0..=i));
+            }
+            for chunk in perm.chunks(mb.max(1)).take(self.cfg.ppo.minibatches) {
+                let mut x = Vec::with_capacity(chunk.len() * cd);
+                let mut y = Vec::with_capacity(chunk.len());
+                for &i in chunk {
+                    x.extend_from_slice(&inputs[i * cd..(i + 1) * cd]);
+                    y.push(returns[i]);
+                }
+                value += regression_step(&mut self.ppo.ac.critic, &mut self.ppo.adam_critic, &x, &y, chunk.len(), lr, max_norm);
+                passes += 1;
+            }
+        }
+        (imitation / d.minibatches as f64, value / passes.max(1) as f64, t0.elapsed().as_secs_f64())
+    }
+
+    /// Add the current observations' tracking errors to the rollout's sums.
+    fn add_tracking_errors(&mut self) {
+        for input in self.obs_raw.chunks_exact(OBS_DIM) {
+            let [vx, wz] = loco_policy::obs::tracking_errors(input);
+            self.tracking_error_sums[0] += vx as f64;
+            self.tracking_error_sums[1] += wz as f64;
+        }
+    }
+
+    /// The step's rewards (time-outs bootstrapped with the value, as rsl_rl) and dones.
+    fn push_rewards(&mut self, res: &crate::task::StepResult, values: &[f32]) {
+        let gamma = self.cfg.ppo.gamma as f32;
+        for (i, &value) in values.iter().enumerate() {
+            let bootstrap = if res.timeouts[i] { gamma * value } else { 0.0 };
+            self.rollout.rewards.push(res.rewards[i] + bootstrap);
+            self.rollout.dones.push(res.dones[i]);
+        }
     }
 
     /// One PPO update on the collected rollout. Returns stats and wall time.
@@ -353,8 +520,23 @@ impl Trainer {
 
     /// One full iteration; returns its log row.
     pub fn iterate(&mut self) -> loco_sim::SimResult<IterationLog> {
-        let collect_s = self.collect()?;
-        let (st, update_s) = self.update();
+        let (collect_s, st, update_s, distilled) = if self.distilling() {
+            let (collect_s, share, student_error) = self.collect_distillation()?;
+            let (imitation, value, update_s) = self.update_distillation();
+            let st = UpdateStats {
+                value,
+                learning_rate: self.ppo.learning_rate,
+                lr_min_seen: self.ppo.learning_rate,
+                lr_max_seen: self.ppo.learning_rate,
+                mean_std: self.ppo.ac.log_std.iter().map(|l| l.exp() as f64).sum::<f64>() / NUM_JOINTS as f64,
+                ..Default::default()
+            };
+            (collect_s, st, update_s, [share, imitation, student_error])
+        } else {
+            let collect_s = self.collect()?;
+            let (st, update_s) = self.update();
+            (collect_s, st, update_s, [0.0; 3])
+        };
         self.iteration += 1;
         self.wall_clock_s += collect_s + update_s;
         let eps = std::mem::take(&mut self.recent);
@@ -393,6 +575,9 @@ impl Trainer {
             full_difficulty_share: self.task.difficulty.share_at_top(&self.task.patch_classes()),
             vx_error: self.tracking_error_sums[0] / n,
             wz_error: self.tracking_error_sums[1] / n,
+            teacher_share: distilled[0],
+            imitation_loss: distilled[1],
+            student_error: distilled[2],
         })
     }
 }
@@ -458,7 +643,8 @@ impl CsvLog {
     fn header(term_names: &[String]) -> String {
         let base = "iteration,samples,wall_s,collect_s,update_s,samples_per_s,mean_return,mean_episode_s,fall_rate,episodes,\
                     mean_step_reward,learning_rate,lr_min,lr_max,kl,surrogate,value_loss,entropy,clip_fraction,grad_norm,\
-                    action_std,unlocked_cells,vx_min,vx_max,wz_min,wz_max,mean_difficulty,full_difficulty_share,vx_error,wz_error";
+                    action_std,unlocked_cells,vx_min,vx_max,wz_min,wz_max,mean_difficulty,full_difficulty_share,vx_error,wz_error,\
+                    teacher_share,imitation_loss,student_error";
         let terms: Vec<String> = term_names.iter().map(|t| format!("rew_{t}")).collect();
         format!("{base},{}", terms.join(","))
     }
@@ -467,7 +653,7 @@ impl CsvLog {
         let t: Vec<String> = terms.iter().map(|v| format!("{v:.5}")).collect();
         writeln!(
             self.file,
-            "{},{},{:.2},{:.3},{:.3},{:.1},{:.4},{:.3},{:.4},{},{:.5},{:.3e},{:.3e},{:.3e},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{}",
+            "{},{},{:.2},{:.3},{:.3},{:.1},{:.4},{:.3},{:.4},{},{:.5},{:.3e},{:.3e},{:.3e},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.3},{:.5},{:.5},{}",
             l.iteration,
             l.samples,
             l.wall_s,
@@ -498,6 +684,9 @@ impl CsvLog {
             l.full_difficulty_share,
             l.vx_error,
             l.wz_error,
+            l.teacher_share,
+            l.imitation_loss,
+            l.student_error,
             t.join(",")
         )?;
         self.file.flush()

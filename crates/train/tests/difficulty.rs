@@ -105,6 +105,7 @@ fn tiny_run(name: &str, task: TaskConfig, seed: u64) -> loco_train::trainer::Tra
         command_line: String::new(),
         git_revision: String::new(),
         init_from: None,
+        distill: None,
     }
 }
 

@@ -31,6 +31,7 @@ fn config(privileged: bool) -> TrainConfig {
         command_line: String::new(),
         git_revision: String::new(),
         init_from: None,
+        distill: None,
     }
 }
 
