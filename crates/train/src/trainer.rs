@@ -100,6 +100,9 @@ pub struct IterationLog {
     pub teacher_share: f64,
     pub imitation_loss: f64,
     pub student_error: f64,
+    /// The student's error by the class of the teacher that labelled the row
+    /// ([`TerrainClass::ALL`] order; 0 where no row had that class).
+    pub student_error_by_class: [f64; loco_sim::TerrainClass::COUNT],
 }
 
 pub struct Trainer {
@@ -126,6 +129,8 @@ pub struct Trainer {
     /// The teachers of a distillation run ([`Trainer::load_teachers`]) and its dataset.
     teachers: Option<Teachers>,
     dataset: Dataset,
+    /// The last distillation rollout's student error by class (for the log).
+    student_error_by_class: [f64; loco_sim::TerrainClass::COUNT],
 }
 
 impl Trainer {
@@ -245,6 +250,7 @@ impl Trainer {
             recent: Vec::new(),
             teachers: None,
             dataset: Dataset::new(0),
+            student_error_by_class: Default::default(),
         }
     }
 
@@ -374,6 +380,7 @@ impl Trainer {
         let (mut rows, mut labels) =
             (Vec::with_capacity(n * self.cfg.steps_per_env * OBS_DIM), Vec::with_capacity(n * self.cfg.steps_per_env * NUM_JOINTS));
         let mut squared_error = 0.0f64;
+        let mut by_class = [(0.0f64, 0usize); loco_sim::TerrainClass::COUNT];
         for step in 0..self.cfg.steps_per_env {
             let (obs, critic_obs) = self.observe(true);
             if step + 1 == self.cfg.steps_per_env {
@@ -392,7 +399,13 @@ impl Trainer {
             };
             let student = self.ppo.act_mean(&obs);
             let values = self.ppo.values(critic_obs.as_deref().unwrap_or(&obs));
-            squared_error += student.iter().zip(&label).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>();
+            for (i, c) in classes.iter().enumerate() {
+                let r = i * NUM_JOINTS..(i + 1) * NUM_JOINTS;
+                let e: f64 = student[r.clone()].iter().zip(&label[r]).map(|(a, b)| ((a - b) as f64).powi(2)).sum();
+                squared_error += e;
+                by_class[c.id() as usize].0 += e;
+                by_class[c.id() as usize].1 += NUM_JOINTS;
+            }
             let mut actions = student;
             for (i, drives) in teacher_drives.iter().enumerate() {
                 if *drives {
@@ -420,6 +433,7 @@ impl Trainer {
         self.dataset.push(rows, labels);
         self.samples += (n * self.cfg.steps_per_env) as u64;
         let mse = squared_error / (n * self.cfg.steps_per_env * NUM_JOINTS) as f64;
+        self.student_error_by_class = by_class.map(|(e, k)| if k > 0 { e / k as f64 } else { 0.0 });
         Ok((t0.elapsed().as_secs_f64(), share, mse))
     }
 
@@ -578,6 +592,7 @@ impl Trainer {
             teacher_share: distilled[0],
             imitation_loss: distilled[1],
             student_error: distilled[2],
+            student_error_by_class: if distilled[1] > 0.0 { self.student_error_by_class } else { Default::default() },
         })
     }
 }
@@ -644,7 +659,8 @@ impl CsvLog {
         let base = "iteration,samples,wall_s,collect_s,update_s,samples_per_s,mean_return,mean_episode_s,fall_rate,episodes,\
                     mean_step_reward,learning_rate,lr_min,lr_max,kl,surrogate,value_loss,entropy,clip_fraction,grad_norm,\
                     action_std,unlocked_cells,vx_min,vx_max,wz_min,wz_max,mean_difficulty,full_difficulty_share,vx_error,wz_error,\
-                    teacher_share,imitation_loss,student_error";
+                    teacher_share,imitation_loss,student_error,student_error_flat,student_error_flat_oil,student_error_waves,\
+                    student_error_stepping_stones,student_error_boxes";
         let terms: Vec<String> = term_names.iter().map(|t| format!("rew_{t}")).collect();
         format!("{base},{}", terms.join(","))
     }
@@ -653,7 +669,7 @@ impl CsvLog {
         let t: Vec<String> = terms.iter().map(|v| format!("{v:.5}")).collect();
         writeln!(
             self.file,
-            "{},{},{:.2},{:.3},{:.3},{:.1},{:.4},{:.3},{:.4},{},{:.5},{:.3e},{:.3e},{:.3e},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.3},{:.5},{:.5},{}",
+            "{},{},{:.2},{:.3},{:.3},{:.1},{:.4},{:.3},{:.4},{},{:.5},{:.3e},{:.3e},{:.3e},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.3},{:.5},{:.5},{},{}",
             l.iteration,
             l.samples,
             l.wall_s,
@@ -687,6 +703,7 @@ impl CsvLog {
             l.teacher_share,
             l.imitation_loss,
             l.student_error,
+            l.student_error_by_class.map(|e| format!("{e:.5}")).join(","),
             t.join(",")
         )?;
         self.file.flush()

@@ -74,6 +74,8 @@ fn the_student_learns_its_teacher_then_ppo_takes_over() {
     assert!(last < first / 10.0, "the student's error against the teacher falls: {first} -> {last}");
     for l in &logs[..12] {
         assert!(l.imitation_loss > 0.0 && l.kl == 0.0, "iteration {}: distillation, no PPO", l.iteration);
+        let [flat, rest @ ..] = l.student_error_by_class;
+        assert!((flat - l.student_error).abs() < 1e-9 && rest == [0.0; 4], "a flat run's error is all flat's: {l:?}");
     }
     for l in &logs[12..] {
         assert!(l.imitation_loss == 0.0 && l.kl > 0.0, "iteration {}: PPO after the distillation", l.iteration);
