@@ -254,11 +254,12 @@ impl Trainer {
         }
     }
 
-    /// Load the teachers of a distillation run (`cfg.distill`; nothing otherwise). Called
-    /// before the first iteration of a run or a resume: the dataset starts empty either way
-    /// (it is not checkpointed, and refills within `dataset_rollouts` iterations).
+    /// Load the teachers of a distillation run (`cfg.distill`, while it still distils;
+    /// nothing otherwise). Called before the first iteration of a run or a resume: the
+    /// dataset starts empty either way (it is not checkpointed, and refills within
+    /// `dataset_rollouts` iterations).
     pub fn load_teachers(&mut self) -> Result<(), String> {
-        if let Some(d) = &self.cfg.distill {
+        if let Some(d) = self.cfg.distill.as_ref().filter(|_| self.distilling()) {
             d.validate(self.cfg.task.terrain)?;
             self.teachers = Some(Teachers::load(d)?);
             self.dataset = Dataset::new(d.dataset_rollouts);
