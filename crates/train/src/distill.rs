@@ -45,7 +45,8 @@ pub struct DistillConfig {
     /// linearly from 1 to 0 (DAgger's beta); from there on the student drives everywhere.
     #[serde(default = "default_teacher_iterations")]
     pub teacher_iterations: u64,
-    /// Rollouts kept in the dataset, the newest (12,288 rows each at the default batch).
+    /// Rollouts kept in the dataset, the newest (12,288 rows, 25 MB of observations, each at
+    /// the default batch).
     #[serde(default = "default_dataset_rollouts")]
     pub dataset_rollouts: usize,
     /// Minibatches drawn from the dataset per iteration, each of `minibatch_rows` rows.

@@ -52,6 +52,11 @@ pub struct PpoConfig {
     /// How a fresh network's weights are drawn (a fine-tune loads its base's instead).
     #[serde(default)]
     pub init: WeightInit,
+    /// A fine-tune (`init_from`) starts its action noise at this standard deviation instead
+    /// of its base's (0: the base's). A distilled student never acted with noise: PPO from
+    /// it at the PPO generalist's std 0.44 lost 4.5 points on the track.
+    #[serde(default)]
+    pub fine_tune_std: f64,
 }
 
 /// The initial weights of a fresh actor-critic.
@@ -88,6 +93,7 @@ impl Default for PpoConfig {
             dual_clip: 0.0,
             privileged_critic: false,
             init: WeightInit::Scaled,
+            fine_tune_std: 0.0,
         }
     }
 }

@@ -210,6 +210,10 @@ impl Trainer {
             crate::ppo::ActorCritic { critic: t.ppo.ac.critic.clone(), ..base.ppo.ac.clone() }
         };
         t.ppo.learning_rate = base.ppo.learning_rate;
+        if t.cfg.ppo.fine_tune_std > 0.0 {
+            let log_std = t.cfg.ppo.fine_tune_std.ln() as f32;
+            t.ppo.ac.log_std.iter_mut().for_each(|l| *l = log_std);
+        }
         t.normalizer = b.normalizer.clone();
         if t.privileged_normalizer.is_some() && b.privileged_normalizer.is_some() {
             t.privileged_normalizer = b.privileged_normalizer.clone();

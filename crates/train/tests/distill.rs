@@ -137,3 +137,19 @@ fn a_base_of_another_shape_gives_its_normaliser_and_grid_not_its_networks() {
     assert_eq!(wide.task.curriculum.unlocked_count(), ck.header.curriculum.unlocked_count());
     assert!(wide.task.curriculum.unlocked_count() > 1, "the base's grid had unlocked cells around (0, 0)");
 }
+
+/// `[ppo] fine_tune_std`: a fine-tune of a student (which never acted with noise) starts its
+/// action noise where the recipe says, not at its base's.
+#[test]
+fn a_fine_tune_can_start_its_action_noise_anew() {
+    let base = Trainer::new(model(), config(2)).unwrap();
+    let ck = base.checkpoint();
+    let mut cfg = config(2);
+    cfg.distill = None;
+    let kept = Trainer::from_base(model(), cfg.clone(), &ck, std::path::Path::new("base.bin")).unwrap();
+    assert_eq!(kept.ppo.ac.log_std, ck.ppo.ac.log_std, "by default the base's noise");
+    cfg.ppo.fine_tune_std = 0.2;
+    let t = Trainer::from_base(model(), cfg, &ck, std::path::Path::new("base.bin")).unwrap();
+    assert!(t.ppo.ac.log_std.iter().all(|l| (l.exp() - 0.2).abs() < 1e-6), "{:?}", t.ppo.ac.log_std);
+    assert_eq!(t.ppo.ac.actor, ck.ppo.ac.actor, "the networks are the base's");
+}
