@@ -341,12 +341,7 @@ impl Trainer {
         self.tracking_error_sums = [0.0; 2];
         let std: Vec<f32> = self.ppo.ac.log_std.iter().map(|l| l.exp()).collect();
         for step in 0..self.cfg.steps_per_env {
-            let (obs, critic_obs) = self.observe(true);
-            if step + 1 == self.cfg.steps_per_env {
-                let rows = OBS_SAMPLE_ROWS.min(n);
-                self.obs_sample = self.obs_raw[..rows * OBS_DIM].to_vec();
-            }
-            self.add_tracking_errors();
+            let (obs, critic_obs) = self.observe_rollout_step(step);
             let acted = self.ppo.act(&obs, critic_obs.as_deref(), n, &mut self.rng);
             if let Some(c) = &critic_obs {
                 self.rollout.critic_obs.extend_from_slice(c);
@@ -377,7 +372,6 @@ impl Trainer {
         let t0 = Instant::now();
         let n = self.task.len();
         let d = self.cfg.distill.clone().expect("a distillation iteration has a [distill] config");
-        let teachers = self.teachers.take().expect("Trainer::load_teachers before the first distillation iteration");
         let share = d.teacher_share(self.iteration);
         let teacher_drives: Vec<bool> = (0..n).map(|_| self.rng.random::<f64>() < share).collect();
         self.rollout.clear();
@@ -387,21 +381,11 @@ impl Trainer {
         let mut squared_error = 0.0f64;
         let mut by_class = [(0.0f64, 0usize); loco_sim::TerrainClass::COUNT];
         for step in 0..self.cfg.steps_per_env {
-            let (obs, critic_obs) = self.observe(true);
-            if step + 1 == self.cfg.steps_per_env {
-                let r = OBS_SAMPLE_ROWS.min(n);
-                self.obs_sample = self.obs_raw[..r * OBS_DIM].to_vec();
-            }
-            self.add_tracking_errors();
+            let (obs, critic_obs) = self.observe_rollout_step(step);
             let classes: Vec<loco_sim::TerrainClass> =
                 self.task.venv.states().map(|s| d.label_class(s.terrain_class, s.base_pos[0], s.base_pos[1])).collect();
-            let label = match teachers.actions(&self.obs_raw, &classes) {
-                Ok(a) => a,
-                Err(e) => {
-                    self.teachers = Some(teachers);
-                    return Err(loco_sim::SimError::InvalidAction(e));
-                }
-            };
+            let teachers = self.teachers.as_ref().expect("Trainer::load_teachers before the first distillation iteration");
+            let label = teachers.actions(&self.obs_raw, &classes).map_err(loco_sim::SimError::InvalidAction)?;
             let student = self.ppo.act_mean(&obs);
             let values = self.ppo.values(critic_obs.as_deref().unwrap_or(&obs));
             for (i, c) in classes.iter().enumerate() {
@@ -420,13 +404,7 @@ impl Trainer {
             if let Some(c) = &critic_obs {
                 self.rollout.critic_obs.extend_from_slice(c);
             }
-            let res = match self.task.step(&actions) {
-                Ok(r) => r,
-                Err(e) => {
-                    self.teachers = Some(teachers);
-                    return Err(e);
-                }
-            };
+            let res = self.task.step(&actions)?;
             self.push_rewards(&res, &values);
             self.rollout.obs.extend_from_slice(&obs);
             self.rollout.values.extend_from_slice(&values);
@@ -434,7 +412,6 @@ impl Trainer {
             labels.extend_from_slice(&label);
             self.recent.extend(res.ended);
         }
-        self.teachers = Some(teachers);
         self.dataset.push(rows, labels);
         self.samples += (n * self.cfg.steps_per_env) as u64;
         let mse = squared_error / (n * self.cfg.steps_per_env * NUM_JOINTS) as f64;
@@ -491,13 +468,21 @@ impl Trainer {
         (imitation / d.minibatches as f64, value / passes.max(1) as f64, t0.elapsed().as_secs_f64())
     }
 
-    /// Add the current observations' tracking errors to the rollout's sums.
-    fn add_tracking_errors(&mut self) {
+    /// The observations of rollout step `step` ([`Self::observe`], normalisers updated), with
+    /// the step's bookkeeping: its tracking errors added to the rollout's sums, and on the
+    /// last step the raw rows kept for the export check.
+    fn observe_rollout_step(&mut self, step: usize) -> (Vec<f32>, Option<Vec<f32>>) {
+        let observed = self.observe(true);
+        if step + 1 == self.cfg.steps_per_env {
+            let rows = OBS_SAMPLE_ROWS.min(self.task.len());
+            self.obs_sample = self.obs_raw[..rows * OBS_DIM].to_vec();
+        }
         for input in self.obs_raw.chunks_exact(OBS_DIM) {
             let [vx, wz] = loco_policy::obs::tracking_errors(input);
             self.tracking_error_sums[0] += vx as f64;
             self.tracking_error_sums[1] += wz as f64;
         }
+        observed
     }
 
     /// The step's rewards (time-outs bootstrapped with the value, as rsl_rl) and dones.
