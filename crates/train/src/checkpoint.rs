@@ -116,7 +116,8 @@ impl Checkpoint {
         }
         let hlen = u64::from_le_bytes(bytes[12..20].try_into().unwrap()) as usize;
         let body = bytes.get(20..20usize.saturating_add(hlen)).ok_or_else(|| bad("truncated header".into()))?;
-        let header: Header = serde_json::from_slice(body).map_err(|e| bad(format!("corrupt header: {e}")))?;
+        let mut header: Header = serde_json::from_slice(body).map_err(|e| bad(format!("corrupt header: {e}")))?;
+        header.config.ppo = header.config.ppo.clone().canonical();
         let mut off = 20 + hlen;
         let expected: usize = header.sections.iter().map(|(_, n)| n * 4).sum();
         if bytes.len() - off != expected {

@@ -434,6 +434,7 @@ fn train(a: TrainArgs) -> Result<(), String> {
             None => Trainer::new(model.clone(), cfg).map_err(|e| e.to_string())?,
         }
     };
+    trainer.cfg.ppo.validate()?;
     trainer.load_teachers()?;
     std::fs::create_dir_all(&out).map_err(|e| format!("{}: {e}", out.display()))?;
     let mut log = CsvLog::open(&files.log(), &trainer.term_names, a.resume.then_some(trainer.iteration))

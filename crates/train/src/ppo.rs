@@ -57,6 +57,61 @@ pub struct PpoConfig {
     /// it at the PPO generalist's std 0.44 lost 4.5 points on the track.
     #[serde(default)]
     pub fine_tune_std: f64,
+    /// Which rows' KL drives the adaptive learning rate when the batch carries mirrored
+    /// rows. rsl_rl's symmetry module takes it over the rollout's own rows only; until
+    /// 2026-12-18 this PPO took it over the mirrored rows too, whose KL is several times
+    /// larger (the mirrored states are the policy's least familiar ones), which pinned
+    /// the rate at `lr_min` for whole runs. A checkpoint written before the field existed
+    /// reads as `rollout_and_mirrored`, what it was trained with.
+    #[serde(default = "KlRows::before_the_field")]
+    pub kl_rows: KlRows,
+    /// rsl_rl's mirror loss (its symmetry module's `use_mirror_loss`): with mirror
+    /// augmentation, `mirror_loss_coef * mean((mu(M o) - M mu(o))^2)` over the mirrored
+    /// rows (raw action units) is added to the loss, so the actor becomes symmetric (0: off). A policy trained without the augmentation is far from it (the
+    /// shipped boxes specialist: 61 action standard deviations, `mirror_error` in the log),
+    /// so its mirrored rows are states it never meets and PPO clips most of them.
+    #[serde(default)]
+    pub mirror_loss_coef: f64,
+}
+
+impl PpoConfig {
+    /// The same settings written one way: `kl_rows` only matters with mirror augmentation
+    /// (without mirrored rows both rules are one), and is then `rollout`. A checkpoint of a
+    /// run without the augmentation from before the field existed thus equals its recipe.
+    pub fn canonical(mut self) -> Self {
+        if !self.mirror_augmentation {
+            self.kl_rows = KlRows::Rollout;
+        }
+        self
+    }
+
+    /// Settings that cannot train: named, with what to change.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.mirror_loss_coef.is_finite() && self.mirror_loss_coef >= 0.0) {
+            return Err(format!("ppo.mirror_loss_coef must be a finite number >= 0, got {}", self.mirror_loss_coef));
+        }
+        if self.mirror_loss_coef > 0.0 && !self.mirror_augmentation {
+            return Err("ppo.mirror_loss_coef needs ppo.mirror_augmentation = true (the loss is taken on the mirrored rows)".into());
+        }
+        Ok(())
+    }
+}
+
+/// The rows whose KL(old || new) the adaptive learning rate follows ([`PpoConfig::kl_rows`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum KlRows {
+    /// The minibatch's rows drawn from the rollout (rsl_rl).
+    #[default]
+    Rollout,
+    /// Every row, mirrored ones included (this PPO until 2026-12-18).
+    RolloutAndMirrored,
+}
+
+impl KlRows {
+    fn before_the_field() -> Self {
+        KlRows::RolloutAndMirrored
+    }
 }
 
 /// The initial weights of a fresh actor-critic.
@@ -94,6 +149,8 @@ impl Default for PpoConfig {
             privileged_critic: false,
             init: WeightInit::Scaled,
             fine_tune_std: 0.0,
+            kl_rows: KlRows::Rollout,
+            mirror_loss_coef: 0.0,
         }
     }
 }
@@ -188,6 +245,12 @@ pub struct Batch<'a, T> {
     pub old_mean: &'a [T],
     pub old_std: &'a [T],
     pub n: usize,
+    /// The first `rollout_rows` rows come from the rollout, the rest are their mirror
+    /// images (`n` without mirror augmentation). The statistics are kept per part.
+    pub rollout_rows: usize,
+    /// The action mirror (source joint, sign) for the mirror loss
+    /// ([`PpoConfig::mirror_loss_coef`]); mirrored row `rollout_rows + r` is the image of row `r`.
+    pub action_mirror: Option<(&'a [usize], &'a [f32])>,
 }
 
 #[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
@@ -196,9 +259,16 @@ pub struct LossStats {
     pub surrogate: f64,
     pub value: f64,
     pub entropy: f64,
-    /// Mean KL(old || new) over the batch.
+    /// Mean KL(old || new) over the rollout's rows, over the mirrored rows, and over all.
     pub kl: f64,
+    pub mirror_kl: f64,
+    pub kl_all: f64,
+    /// Share of rows whose gradient the clip (or the dual clip) stopped: of the rollout's
+    /// rows, of the mirrored ones.
     pub clip_fraction: f64,
+    pub mirror_clip_fraction: f64,
+    /// The mirror loss before its coefficient (0 when off).
+    pub mirror_loss: f64,
 }
 
 const HALF_LN_2PI: f64 = 0.918_938_533_204_672_7;
@@ -228,8 +298,14 @@ pub fn ppo_loss<T: Real>(ac: &ActorCritic<T>, b: &Batch<T>, cfg: &PpoConfig) -> 
             let std: Vec<T> = ac.log_std.iter().map(|l| l.exp()).collect();
             let mut d_mu = vec![T::zero(); n * na];
             let mut d_ls = vec![T::zero(); na];
+            // `kl` sums every row in order (the legacy rule's figure, bit for bit); the
+            // rollout's rows are summed apart as well.
             let (mut surr, mut kl, mut clipped) = (0.0, 0.0, 0usize);
+            let (mut kl_rollout, mut clipped_rollout) = (0.0, 0usize);
             for i in 0..n {
+                if i == b.rollout_rows {
+                    (kl_rollout, clipped_rollout) = (kl, clipped);
+                }
                 let (a, m) = (&b.actions[i * na..(i + 1) * na], &mu[i * na..(i + 1) * na]);
                 let lp = log_prob(a, m, &ac.log_std);
                 // The log-ratio is bounded so that exp cannot overflow to inf (and inf * 0 to NaN).
@@ -270,6 +346,29 @@ pub fn ppo_loss<T: Real>(ac: &ActorCritic<T>, b: &Batch<T>, cfg: &PpoConfig) -> 
                     kl += (sn / so).ln() + (so * so + (mo - mn).powi(2)) / (2.0 * sn * sn) - 0.5;
                 }
             }
+            if b.rollout_rows >= n {
+                (kl_rollout, clipped_rollout) = (kl, clipped);
+            }
+            // The mirror loss: mean squared difference, over rows and joints, between each
+            // mirrored row's mean and the mirror of its source row's mean. Its gradient
+            // flows into both (rsl_rl holds the source's fixed; the full gradient pulls the
+            // two towards each other and is checked by finite differences).
+            let mut mirror_loss = 0.0;
+            if let (Some((src, sign)), true) = (b.action_mirror, cfg.mirror_loss_coef > 0.0 && n > b.rollout_rows) {
+                let rows = n - b.rollout_rows;
+                let g = T::from_f64(2.0 * cfg.mirror_loss_coef / (rows * na) as f64);
+                for r in 0..rows {
+                    let i = b.rollout_rows + r;
+                    for j in 0..na {
+                        let s = T::from_f64(sign[j] as f64);
+                        let diff = mu[i * na + j] - s * mu[r * na + src[j]];
+                        mirror_loss += diff.to_f64() * diff.to_f64();
+                        d_mu[i * na + j] += g * diff;
+                        d_mu[r * na + src[j]] += -(g * s * diff);
+                    }
+                }
+                mirror_loss /= (rows * na) as f64;
+            }
             // Entropy of a diagonal Gaussian: sum_j (log s_j + 0.5 ln(2 pi e)); its
             // gradient w.r.t. each log s_j is 1.
             let entropy: f64 = ac.log_std.iter().map(|l| l.to_f64() + HALF_LN_2PI + 0.5).sum();
@@ -278,7 +377,11 @@ pub fn ppo_loss<T: Real>(ac: &ActorCritic<T>, b: &Batch<T>, cfg: &PpoConfig) -> 
             }
             let mut g_actor = vec![T::zero(); ac.actor.params.len()];
             ac.actor.backward(&cache, &d_mu, &mut g_actor);
-            (surr / n as f64, kl / n as f64, clipped as f64 / n as f64, entropy, g_actor, d_ls)
+            let (nr, nm) = (b.rollout_rows.min(n), n - b.rollout_rows.min(n));
+            let per = |x: f64, rows: usize| if rows == 0 { 0.0 } else { x / rows as f64 };
+            let kls = [per(kl_rollout, nr), per(kl - kl_rollout, nm), kl / n as f64];
+            let clips = [per(clipped_rollout as f64, nr), per((clipped - clipped_rollout) as f64, nm)];
+            (surr / n as f64, kls, clips, mirror_loss, entropy, g_actor, d_ls)
         },
         || {
             let (v, cache) = ac.critic.forward(b.critic_obs, n);
@@ -309,10 +412,11 @@ pub fn ppo_loss<T: Real>(ac: &ActorCritic<T>, b: &Batch<T>, cfg: &PpoConfig) -> 
             (vloss / n as f64, g_critic)
         },
     );
-    let (surrogate, kl, clip_fraction, entropy, g_actor, g_ls) = actor_part;
+    let (surrogate, [kl, mirror_kl, kl_all], [clip_fraction, mirror_clip_fraction], mirror_loss, entropy, g_actor, g_ls) = actor_part;
     let (value, g_critic) = critic_part;
-    let total = surrogate + cfg.value_coef * value - cfg.entropy_coef * entropy;
-    (LossStats { total, surrogate, value, entropy, kl, clip_fraction }, Grads { actor: g_actor, critic: g_critic, log_std: g_ls })
+    let total = surrogate + cfg.value_coef * value - cfg.entropy_coef * entropy + cfg.mirror_loss_coef * mirror_loss;
+    let stats = LossStats { total, surrogate, value, entropy, kl, mirror_kl, kl_all, clip_fraction, mirror_clip_fraction, mirror_loss };
+    (stats, Grads { actor: g_actor, critic: g_critic, log_std: g_ls })
 }
 
 /// Generalised advantage estimation over a [steps, envs] rollout (rsl_rl's
@@ -436,6 +540,10 @@ impl NormalizedMirror {
     pub fn extend_obs(&self, z: &[f32], out: &mut Vec<f32>) {
         out.extend((0..self.obs_source.len()).map(|k| self.obs_scale[k] * z[self.obs_source[k]] + self.obs_shift[k]));
     }
+    /// The action mirror as (source joint, sign) of every mirrored action.
+    pub fn action_mirror(&self) -> (&[usize], &[f32]) {
+        (&self.act_source, &self.act_sign)
+    }
     /// Append the mirror of one action row.
     pub fn extend_action(&self, a: &[f32], out: &mut Vec<f32>) {
         out.extend((0..self.act_source.len()).map(|k| self.act_sign[k] * a[self.act_source[k]]));
@@ -458,6 +566,8 @@ struct MirroredRollout {
     mean: Vec<f32>,
     values: Vec<f32>,
     log_prob: Vec<f32>,
+    /// [`UpdateStats::mirror_error`].
+    asymmetry: f64,
 }
 
 /// Rows per parallel forward chunk during rollouts.
@@ -481,6 +591,13 @@ pub struct UpdateStats {
     pub entropy: f64,
     pub kl: f64,
     pub clip_fraction: f64,
+    /// With mirror augmentation: the mirrored rows' KL and clip fraction, and how far
+    /// the policy is from symmetric at the update's start: the RMS over rows and joints of
+    /// `(mu(M o) - M mu(o)) / std`, in action standard deviations (0 without).
+    pub mirror_kl: f64,
+    pub mirror_clip_fraction: f64,
+    pub mirror_error: f64,
+    pub mirror_loss: f64,
     pub grad_norm: f64,
     /// Learning rate after the update (KL-adapted per minibatch).
     pub learning_rate: f64,
@@ -563,7 +680,17 @@ impl Ppo {
         let mean = self.act_mean(&obs);
         let values = self.values(if critic_obs.is_empty() { &obs } else { &critic_obs });
         let log_prob = (0..n).map(|i| log_prob(&actions[i * na..(i + 1) * na], &mean[i * na..(i + 1) * na], &self.ac.log_std)).collect();
-        MirroredRollout { obs, critic_obs, actions, mean, values, log_prob }
+        let mut mirrored_mean = Vec::with_capacity(na);
+        let mut sq = 0.0;
+        for i in 0..n {
+            mirrored_mean.clear();
+            m.obs.extend_action(&ro.mean[i * na..(i + 1) * na], &mut mirrored_mean);
+            for j in 0..na {
+                sq += ((mean[i * na + j] - mirrored_mean[j]) as f64 / self.ac.log_std[j].exp() as f64).powi(2);
+            }
+        }
+        let asymmetry = (sq / (n * na).max(1) as f64).sqrt();
+        MirroredRollout { obs, critic_obs, actions, mean, values, log_prob, asymmetry }
     }
 
     /// The update: GAE, batch-normalised advantages, `epochs` x `minibatches`
@@ -644,13 +771,19 @@ impl Ppo {
                     old_mean: &g_mu,
                     old_std: &g_std,
                     n: g_lp.len(),
+                    rollout_rows: chunk.len(),
+                    action_mirror: mirror.map(|m| m.obs.action_mirror()),
                 };
                 let (ls, mut grads) = ppo_loss(&self.ac, &batch, &self.cfg);
                 // KL-adaptive learning rate, before the step (as rsl_rl).
+                let kl = match self.cfg.kl_rows {
+                    KlRows::Rollout => ls.kl,
+                    KlRows::RolloutAndMirrored => ls.kl_all,
+                };
                 if self.cfg.desired_kl > 0.0 {
-                    if ls.kl > 2.0 * self.cfg.desired_kl {
+                    if kl > 2.0 * self.cfg.desired_kl {
                         self.learning_rate = (self.learning_rate / 1.5).max(self.cfg.lr_min);
-                    } else if ls.kl < self.cfg.desired_kl / 2.0 && ls.kl > 0.0 {
+                    } else if kl < self.cfg.desired_kl / 2.0 && kl > 0.0 {
                         self.learning_rate = (self.learning_rate * 1.5).min(self.cfg.lr_max);
                     }
                 }
@@ -669,14 +802,27 @@ impl Ppo {
                 stats.entropy += ls.entropy;
                 stats.kl += ls.kl;
                 stats.clip_fraction += ls.clip_fraction;
+                stats.mirror_kl += ls.mirror_kl;
+                stats.mirror_clip_fraction += ls.mirror_clip_fraction;
+                stats.mirror_loss += ls.mirror_loss;
                 stats.grad_norm += norm;
                 passes += 1.0;
             }
         }
-        for v in [&mut stats.surrogate, &mut stats.value, &mut stats.entropy, &mut stats.kl, &mut stats.clip_fraction, &mut stats.grad_norm]
-        {
+        for v in [
+            &mut stats.surrogate,
+            &mut stats.value,
+            &mut stats.entropy,
+            &mut stats.kl,
+            &mut stats.clip_fraction,
+            &mut stats.mirror_kl,
+            &mut stats.mirror_clip_fraction,
+            &mut stats.mirror_loss,
+            &mut stats.grad_norm,
+        ] {
             *v /= passes;
         }
+        stats.mirror_error = mirrored.as_ref().map_or(0.0, |m| m.asymmetry);
         stats.learning_rate = self.learning_rate;
         stats.mean_std = self.ac.log_std.iter().map(|l| (l.exp()) as f64).sum::<f64>() / na as f64;
         stats

@@ -92,7 +92,7 @@ impl Recipe {
     /// `ppo` with the recipe's `[ppo]` overrides and those of the phases holding at
     /// `iteration` (see [`Self::task_config_at`]).
     pub fn ppo_config_at(&self, ppo: &PpoConfig, iteration: u64) -> Result<PpoConfig, String> {
-        self.config_at(ppo, iteration, "ppo", &self.ppo, |p| &p.ppo)
+        self.config_at(ppo, iteration, "ppo", &self.ppo, |p| &p.ppo).map(PpoConfig::canonical)
     }
 
     fn config_at<T: Serialize + for<'de> Deserialize<'de>>(

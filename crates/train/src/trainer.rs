@@ -78,6 +78,11 @@ pub struct IterationLog {
     pub value_loss: f64,
     pub entropy: f64,
     pub clip_fraction: f64,
+    /// Mirror augmentation's diagnostics ([`crate::ppo::UpdateStats`]; 0 without it).
+    pub mirror_kl: f64,
+    pub mirror_clip_fraction: f64,
+    pub mirror_error: f64,
+    pub mirror_loss: f64,
     pub grad_norm: f64,
     pub action_std: f64,
     pub unlocked_cells: usize,
@@ -568,6 +573,10 @@ impl Trainer {
             value_loss: st.value,
             entropy: st.entropy,
             clip_fraction: st.clip_fraction,
+            mirror_kl: st.mirror_kl,
+            mirror_clip_fraction: st.mirror_clip_fraction,
+            mirror_error: st.mirror_error,
+            mirror_loss: st.mirror_loss,
             grad_norm: st.grad_norm,
             action_std: st.mean_std,
             unlocked_cells: self.task.curriculum.unlocked_count(),
@@ -650,7 +659,7 @@ impl CsvLog {
                     mean_step_reward,learning_rate,lr_min,lr_max,kl,surrogate,value_loss,entropy,clip_fraction,grad_norm,\
                     action_std,unlocked_cells,vx_min,vx_max,wz_min,wz_max,mean_difficulty,full_difficulty_share,vx_error,wz_error,\
                     teacher_share,imitation_loss,student_error,student_error_flat,student_error_flat_oil,student_error_waves,\
-                    student_error_stepping_stones,student_error_boxes";
+                    student_error_stepping_stones,student_error_boxes,mirror_kl,mirror_clip_fraction,mirror_error,mirror_loss";
         let terms: Vec<String> = term_names.iter().map(|t| format!("rew_{t}")).collect();
         format!("{base},{}", terms.join(","))
     }
@@ -659,7 +668,7 @@ impl CsvLog {
         let t: Vec<String> = terms.iter().map(|v| format!("{v:.5}")).collect();
         writeln!(
             self.file,
-            "{},{},{:.2},{:.3},{:.3},{:.1},{:.4},{:.3},{:.4},{},{:.5},{:.3e},{:.3e},{:.3e},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.3},{:.5},{:.5},{},{}",
+            "{},{},{:.2},{:.3},{:.3},{:.1},{:.4},{:.3},{:.4},{},{:.5},{:.3e},{:.3e},{:.3e},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.3},{:.5},{:.5},{},{:.5},{:.4},{:.4},{:.5},{}",
             l.iteration,
             l.samples,
             l.wall_s,
@@ -694,6 +703,10 @@ impl CsvLog {
             l.imitation_loss,
             l.student_error,
             l.student_error_by_class.map(|e| format!("{e:.5}")).join(","),
+            l.mirror_kl,
+            l.mirror_clip_fraction,
+            l.mirror_error,
+            l.mirror_loss,
             t.join(",")
         )?;
         self.file.flush()

@@ -48,10 +48,15 @@ fn data(ac: &ActorCritic<f64>, n: usize, rng: &mut ChaCha8Rng) -> Data {
 }
 
 fn loss(ac: &ActorCritic<f64>, d: &Data, cfg: &PpoConfig) -> f64 {
-    ppo_loss(ac, &batch(d), cfg).0.total
+    ppo_loss(ac, &batch(d, cfg), cfg).0.total
 }
 
-fn batch(d: &Data) -> Batch<'_, f64> {
+/// With `cfg.mirror_loss_coef`, the batch's second half stands for the mirror images of its
+/// first (any rows do for the derivative) under a 3-joint signed permutation.
+const ACTION_MIRROR: ([usize; 3], [f32; 3]) = ([1, 0, 2], [1.0, 1.0, -1.0]);
+
+fn batch<'a>(d: &'a Data, cfg: &PpoConfig) -> Batch<'a, f64> {
+    let mirrored = cfg.mirror_loss_coef > 0.0;
     Batch {
         obs: &d.obs,
         critic_obs: &d.critic_obs,
@@ -63,6 +68,8 @@ fn batch(d: &Data) -> Batch<'_, f64> {
         old_mean: &d.old_mu,
         old_std: &d.old_std,
         n: d.n,
+        rollout_rows: if mirrored { d.n / 2 } else { d.n },
+        action_mirror: mirrored.then_some((&ACTION_MIRROR.0[..], &ACTION_MIRROR.1[..])),
     }
 }
 
@@ -84,6 +91,26 @@ fn an_asymmetric_critics_gradient_matches_finite_differences() {
     finite_difference_check(ac, &cfg, &mut rng);
 }
 
+/// The mirror loss (`[ppo] mirror_loss_coef`) adds its exact gradient; the statistics are
+/// split between the rollout's rows and the mirrored ones.
+#[test]
+fn the_mirror_loss_gradient_matches_finite_differences() {
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    let cfg = PpoConfig { mirror_augmentation: true, mirror_loss_coef: 0.7, ..PpoConfig::default() };
+    let ac: ActorCritic<f64> = ActorCritic::new(6, 3, &[8, 7, 5], 0.8, &mut rng);
+    let d = data(&ac, 40, &mut rng);
+    let (with, _) = ppo_loss(&ac, &batch(&d, &cfg), &cfg);
+    let (without, _) = ppo_loss(&ac, &batch(&d, &PpoConfig::default()), &PpoConfig::default());
+    assert!(with.mirror_loss > 0.0 && without.mirror_loss == 0.0);
+    assert!(
+        (with.total - with.surrogate - with.value * cfg.value_coef + cfg.entropy_coef * with.entropy - 0.7 * with.mirror_loss).abs() < 1e-9
+    );
+    // Over all rows the KL is the two halves' mean; unmirrored, `kl` is over all rows.
+    assert!((with.kl_all - (with.kl + with.mirror_kl) / 2.0).abs() < 1e-9, "{with:?}");
+    assert!((without.kl - without.kl_all).abs() < 1e-12 && without.mirror_kl == 0.0);
+    finite_difference_check(ac, &cfg, &mut rng);
+}
+
 /// A critic widened with zero weights on new inputs computes the values it did.
 #[test]
 fn a_widened_critic_keeps_its_values() {
@@ -102,7 +129,7 @@ fn finite_difference_check(mut ac: ActorCritic<f64>, cfg: &PpoConfig, rng: &mut 
         *p *= 3.0;
     }
     let d = data(&ac, 40, rng);
-    let (stats, g) = ppo_loss(&ac, &batch(&d), &cfg);
+    let (stats, g) = ppo_loss(&ac, &batch(&d, &cfg), &cfg);
     assert!(stats.clip_fraction > 0.05 && stats.clip_fraction < 0.95, "clip fraction {}: both branches needed", stats.clip_fraction);
 
     let h = 1e-6;
@@ -149,7 +176,7 @@ fn f32_gradient_agrees_with_f64() {
     let cfg = PpoConfig::default();
     let ac64: ActorCritic<f64> = ActorCritic::new(6, 3, &[8, 8], 0.8, &mut rng);
     let d = data(&ac64, 32, &mut rng);
-    let g64 = ppo_loss(&ac64, &batch(&d), &cfg).1;
+    let g64 = ppo_loss(&ac64, &batch(&d, &PpoConfig::default()), &cfg).1;
     let ac32: ActorCritic<f32> = ac64.cast();
     let c = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
     let (obs, act, lp, ov, adv, ret, om, os) =
@@ -165,6 +192,8 @@ fn f32_gradient_agrees_with_f64() {
         old_mean: &om,
         old_std: &os,
         n: d.n,
+        rollout_rows: d.n,
+        action_mirror: None,
     };
     let g32 = ppo_loss(&ac32, &b32, &cfg).1;
     let scale = g64.norm();
@@ -190,8 +219,8 @@ fn dual_clip_caps_a_negative_advantage_with_a_huge_ratio() {
     let mu = ac.actor.predict(&d.obs, 1);
     d.old_lp[0] = log_prob(&d.actions, &mu, &ac.log_std) - 30.0;
     d.adv[0] = -1.0;
-    let plain = ppo_loss(&ac, &batch(&d), &PpoConfig::default());
-    let dual = ppo_loss(&ac, &batch(&d), &PpoConfig { dual_clip: 3.0, ..PpoConfig::default() });
+    let plain = ppo_loss(&ac, &batch(&d, &PpoConfig::default()), &PpoConfig::default());
+    let dual = ppo_loss(&ac, &batch(&d, &PpoConfig::default()), &PpoConfig { dual_clip: 3.0, ..PpoConfig::default() });
     assert!(plain.0.surrogate > 1e12, "{}", plain.0.surrogate);
     assert!(plain.1.actor.iter().map(|g| g.abs()).sum::<f64>() > 1e6);
     assert!((dual.0.surrogate - 3.0).abs() < 1e-12, "{}", dual.0.surrogate);
@@ -199,8 +228,8 @@ fn dual_clip_caps_a_negative_advantage_with_a_huge_ratio() {
     // Positive advantages are untouched (the ordinary clip already bounds them).
     d.adv[0] = 1.0;
     let (p, q) = (
-        ppo_loss(&ac, &batch(&d), &PpoConfig::default()),
-        ppo_loss(&ac, &batch(&d), &PpoConfig { dual_clip: 3.0, ..PpoConfig::default() }),
+        ppo_loss(&ac, &batch(&d, &PpoConfig::default()), &PpoConfig::default()),
+        ppo_loss(&ac, &batch(&d, &PpoConfig::default()), &PpoConfig { dual_clip: 3.0, ..PpoConfig::default() }),
     );
     assert_eq!(p.0.surrogate, q.0.surrogate);
 }

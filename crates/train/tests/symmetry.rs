@@ -4,7 +4,7 @@
 use loco_policy::symmetry::{action_mirror, observation_mirror};
 use loco_policy::OBS_DIM;
 use loco_train::normalizer::Normalizer;
-use loco_train::ppo::{Mirrors, NormalizedMirror, Ppo, PpoConfig, Rollout};
+use loco_train::ppo::{ppo_loss, Batch, Mirrors, NormalizedMirror, Ppo, PpoConfig, Rollout};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -109,4 +109,76 @@ fn an_update_with_mirror_augmentation_trains_on_both_images() {
     let (a0, ap, am) = (asym(&ppo0), asym(&long_plain), asym(&long_mirrored));
     eprintln!("critic asymmetry: initial {a0:.4}, plain {ap:.4}, mirrored {am:.4}");
     assert!(am < 0.7 * ap, "critic asymmetry: initial {a0}, plain {ap}, mirrored {am}");
+}
+
+/// The update reports how far the actor is from symmetric (`mirror_error`, in action
+/// standard deviations) and the mirrored rows' KL and clip fraction apart from the
+/// rollout's; the mirror loss (`mirror_loss_coef`) descends to a symmetric actor.
+#[test]
+fn the_mirror_diagnostics_and_the_mirror_loss() {
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    let cfg = PpoConfig { hidden: vec![32, 32], mirror_augmentation: true, ..PpoConfig::default() };
+    let mut ppo0 = Ppo::new(cfg, OBS_DIM, OBS_DIM, 12, &mut rng);
+    // Further from symmetric than a fresh actor (whose last layer is scaled to ~0).
+    for p in ppo0.ac.actor.params.iter_mut() {
+        *p *= 2.0;
+    }
+    let ro = rollout(&ppo0, &mut rng);
+    let last = vec![0.0; ro.envs];
+    let m = mirror_of(&Normalizer::new(OBS_DIM));
+    let mirrors = Mirrors { obs: &m, critic: None };
+    let first = ppo0.clone().update(&ro, &last, Some(&mirrors), &mut rng);
+    assert!(first.mirror_error > 0.01 && first.mirror_loss == 0.0, "{first:?}");
+    assert!(first.mirror_kl > 0.0 && first.mirror_kl != first.kl, "{first:?}");
+    // Without mirror augmentation there is nothing to report.
+    let mut p = ppo0.clone();
+    p.cfg.mirror_augmentation = false;
+    let s = p.update(&ro, &last, Some(&mirrors), &mut rng);
+    assert_eq!((s.mirror_error, s.mirror_kl, s.mirror_clip_fraction, s.mirror_loss), (0.0, 0.0, 0.0, 0.0));
+
+    // The mirror loss alone (advantages 0, so the surrogate pulls nowhere), plain gradient
+    // descent on the actor: the actor's mean at M o meets the mirror of its mean at o.
+    let n = ro.len();
+    let mut obs = ro.obs.clone();
+    for r in 0..n {
+        m.extend_obs(&ro.obs[r * OBS_DIM..(r + 1) * OBS_DIM], &mut obs);
+    }
+    let actions = [ro.actions.clone(), ro.actions.clone()].concat();
+    let (lp, zeros) = ([ro.log_prob.clone(), ro.log_prob.clone()].concat(), vec![0.0f32; 2 * n]);
+    let (mean, std) = ([ro.mean.clone(), ro.mean.clone()].concat(), [ro.std.clone(), ro.std.clone()].concat());
+    let cfg = PpoConfig { mirror_augmentation: true, mirror_loss_coef: 1.0, ..ppo0.cfg.clone() };
+    let mut ac = ppo0.ac.clone();
+    let mut losses = vec![];
+    for _ in 0..300 {
+        let batch = Batch {
+            obs: &obs,
+            critic_obs: &obs,
+            actions: &actions,
+            old_log_prob: &lp,
+            old_values: &zeros,
+            advantages: &zeros,
+            returns: &zeros,
+            old_mean: &mean,
+            old_std: &std,
+            n: 2 * n,
+            rollout_rows: n,
+            action_mirror: Some(m.action_mirror()),
+        };
+        let (stats, grads) = ppo_loss(&ac, &batch, &cfg);
+        losses.push(stats.mirror_loss);
+        for (p, g) in ac.actor.params.iter_mut().zip(&grads.actor) {
+            *p -= 0.05 * g;
+        }
+    }
+    assert!(losses[299] < 0.1 * losses[0], "mirror loss {} -> {}", losses[0], losses[299]);
+}
+
+/// A mirror loss without the augmentation it is taken on is a configuration error.
+#[test]
+fn a_mirror_loss_needs_the_augmentation() {
+    let e = PpoConfig { mirror_loss_coef: 0.1, ..PpoConfig::default() }.validate().unwrap_err();
+    assert!(e.contains("mirror_augmentation"), "{e}");
+    let e = PpoConfig { mirror_augmentation: true, mirror_loss_coef: f64::NAN, ..PpoConfig::default() }.validate().unwrap_err();
+    assert!(e.contains("mirror_loss_coef"), "{e}");
+    PpoConfig { mirror_augmentation: true, mirror_loss_coef: 0.1, ..PpoConfig::default() }.validate().unwrap();
 }
