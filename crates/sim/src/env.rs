@@ -130,6 +130,10 @@ pub struct RobotState {
     pub base_contact: bool,
     pub terrain_class: TerrainClass,
     pub ground_height: f32,
+    /// The ground's height under each foot centre (the analytic terrain), m: a foot's
+    /// clearance is `foot_pos[l][2] - foot_ground_height[l]` minus its radius.
+    #[serde(default)]
+    pub foot_ground_height: [f32; NUM_LEGS],
 }
 
 impl RobotState {
@@ -437,6 +441,7 @@ impl SimEnv {
         s.foot_slip_speed = r.foot_slip_speeds(w);
         s.terrain_class = self.terrain.class_at(pose.translation.x, pose.translation.y);
         s.ground_height = self.terrain.height_at(pose.translation.x, pose.translation.y);
+        s.foot_ground_height = std::array::from_fn(|i| self.terrain.height_at(fp[i].x, fp[i].y));
     }
 }
 

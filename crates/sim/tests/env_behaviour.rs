@@ -238,3 +238,25 @@ fn crossings_start_episodes_on_a_stripe_of_another_class_and_share_zero_changes_
     let bad = Crossings { from: [0.0; 5], ..Default::default() };
     assert!(bad.validate().unwrap_err().to_string().contains("positive sum"));
 }
+
+/// `foot_ground_height` is the analytic ground under each foot: standing on flat ground a
+/// foot centre is one foot radius above it; on boxes each foot reads its own box.
+#[test]
+fn the_ground_under_each_foot_is_the_terrain_there() {
+    let mut env = patch_env(TerrainParams::nominal(TerrainClass::Flat), SolverSettings::fast(), 3);
+    let s = stand(&mut env, 1.0);
+    for l in 0..4 {
+        assert!(s.foot_ground_height[l].abs() < 1e-6, "{:?}", s.foot_ground_height);
+        let clearance = s.foot_pos[l][2] - s.foot_ground_height[l];
+        assert!((clearance - 0.0315).abs() < 0.005, "foot {l} centre {clearance} m above the ground");
+    }
+    let mut env = patch_env(TerrainParams::nominal(TerrainClass::Boxes), SolverSettings::fast(), 3);
+    for k in 0..100 {
+        env.step(&trot(k as f32 * POLICY_DT)).unwrap();
+    }
+    let s = env.state().clone();
+    for l in 0..4 {
+        let [x, y, _] = s.foot_pos[l];
+        assert_eq!(s.foot_ground_height[l], env.terrain().height_at(x, y));
+    }
+}

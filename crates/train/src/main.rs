@@ -147,7 +147,8 @@ struct TrainArgs {
     checkpoint_every: u64,
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Reward table: `paper` (shipped: air-time form of r_air) or `as_written`.
+    /// Reward table: `paper` (shipped: air-time form of r_air), `as_written`, or
+    /// `paper_foot_clearance` (paper plus a swing-height reward, crates/train/src/rewards.rs).
     #[arg(long, default_value = "paper")]
     rewards: String,
     /// Continue from <out>/checkpoint.bin.
@@ -363,7 +364,11 @@ fn train(a: TrainArgs) -> Result<(), String> {
     set_threads(a.threads);
     let (a, recipe) = apply_recipe(a)?;
     let terrain = parse_terrain(a.terrain.as_deref().unwrap_or_default())?;
-    let rewards = RewardTable::by_name(&a.rewards).ok_or(format!("unknown reward table '{}': paper or as_written", a.rewards))?;
+    let rewards = RewardTable::by_name(&a.rewards).ok_or(format!(
+        "unknown reward table '{}': one of {}",
+        a.rewards,
+        RewardTable::NAMES.join(", ")
+    ))?;
     let name = a.name.clone().unwrap_or_else(|| terrain.map(|c| c.name().to_string()).unwrap_or("generalist".into()));
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(&name));
     let files = RunFiles { dir: out.clone() };

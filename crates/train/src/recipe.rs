@@ -48,7 +48,7 @@ pub struct Recipe {
     pub steps: Option<usize>,
     pub iterations: Option<u64>,
     pub seed: Option<u64>,
-    /// Reward table: `paper` or `as_written`.
+    /// Reward table: `paper`, `as_written` or `paper_foot_clearance` (`RewardTable::by_name`).
     pub rewards: Option<String>,
     pub checkpoint_every: Option<u64>,
     /// Overrides of [`TaskConfig`] fields.

@@ -17,6 +17,9 @@
 //!   has no term against loaded feet sliding, and the first policy skated.
 //! - A held-up-leg penalty ([`RewardFn::FeetAirTooLong`]): with the slip penalty
 //!   a policy learned to keep one foot in the air for good.
+//! - A foot-clearance reward ([`RewardFn::FootClearance`], table `paper_foot_clearance`,
+//!   opt-in): Isaac Lab's `foot_clearance_reward` (its Spot task) over the ground under
+//!   each foot instead of z = 0: a swinging foot is paid for reaching a target height.
 //! - A termination penalty ([`RewardFn::Termination`], weight -100 per second, i.e.
 //!   -2 per fall): with the bare table the per-step reward under the initial action
 //!   noise is negative and falling on purpose is optimal (measured on this
@@ -47,6 +50,15 @@ pub const MAX_AIR_TIME: f64 = 0.5;
 pub const FEET_AIR_TOO_LONG_WEIGHT: f64 = -1.0;
 /// Below this command norm the air-time term is off (standing still is allowed).
 pub const AIR_TIME_MIN_COMMAND: f64 = 0.1;
+/// Foot clearance (table `paper_foot_clearance`): the swing height paid for, of the foot
+/// centre above the ground under it, m (0.15: the sole 12 cm up, near the top of the
+/// track's 14 cm box grid, where blind specialists stick at box edges); the kernel's
+/// scale, m^2; how fast a foot's horizontal speed makes it count as swinging (tanh); the
+/// weight, per second (Isaac Lab's Spot: 0.1 m, 0.05, 2.0, 0.5).
+pub const FOOT_CLEARANCE_TARGET: f64 = 0.15;
+pub const FOOT_CLEARANCE_STD: f64 = 0.05;
+pub const FOOT_CLEARANCE_TANH_MULT: f64 = 2.0;
+pub const FOOT_CLEARANCE_WEIGHT: f64 = 0.5;
 
 /// Everything a reward term may read for one env and one policy step.
 pub struct RewardInputs<'a> {
@@ -89,6 +101,10 @@ pub enum RewardFn {
     FeetAirTooLong { max_air_s: f64 },
     /// 1 on the step an episode ends by a fall.
     Termination,
+    /// exp(-sum_l (h_l - target)^2 tanh(tanh_mult |v_xy,l|) / std): h_l the foot centre's
+    /// height above the ground under it, v_xy,l its horizontal velocity, so that only
+    /// swinging feet count (Isaac Lab's `foot_clearance_reward`, on terrain).
+    FootClearance { target: f64, std: f64, tanh_mult: f64 },
 }
 
 impl RewardFn {
@@ -114,6 +130,16 @@ impl RewardFn {
             RewardFn::NonFootContacts => s.non_foot_contacts as f64,
             RewardFn::FeetAirTooLong { max_air_s } => s.foot_air_time.iter().filter(|&&t| t as f64 > max_air_s).count() as f64,
             RewardFn::FootSlip => (0..NUM_LEGS).filter(|&l| s.foot_contact[l]).map(|l| s.foot_slip_speed[l] as f64).sum(),
+            RewardFn::FootClearance { target, std, tanh_mult } => {
+                let sum: f64 = (0..NUM_LEGS)
+                    .map(|l| {
+                        let h = (s.foot_pos[l][2] - s.foot_ground_height[l]) as f64;
+                        let speed = (sq(s.foot_vel[l][0]) + sq(s.foot_vel[l][1])).sqrt();
+                        (h - target).powi(2) * (tanh_mult * speed).tanh()
+                    })
+                    .sum();
+                (-sum / std).exp()
+            }
             RewardFn::Termination => {
                 if x.terminated {
                     1.0
@@ -175,10 +201,23 @@ impl RewardTable {
         t
     }
 
+    /// The shipped table plus the foot-clearance reward ([`RewardFn::FootClearance`]).
+    pub fn paper_foot_clearance() -> Self {
+        let mut t = Self::paper();
+        let clearance =
+            RewardFn::FootClearance { target: FOOT_CLEARANCE_TARGET, std: FOOT_CLEARANCE_STD, tanh_mult: FOOT_CLEARANCE_TANH_MULT };
+        t.terms.push(row("foot_clearance", FOOT_CLEARANCE_WEIGHT, clearance));
+        t
+    }
+
+    /// The table names a recipe's `rewards = "..."` and `--rewards` take.
+    pub const NAMES: [&str; 3] = ["paper", "as_written", "paper_foot_clearance"];
+
     pub fn by_name(name: &str) -> Option<Self> {
         match name {
             "paper" => Some(Self::paper()),
             "as_written" => Some(Self::as_written()),
+            "paper_foot_clearance" => Some(Self::paper_foot_clearance()),
             _ => None,
         }
     }

@@ -99,3 +99,32 @@ fn table_holds_the_paper_weights_and_scales_by_dt() {
     close(total, by_hand);
     close(parts[2], 0.02 * -2.0 * 0.05);
 }
+
+/// Foot clearance: the swinging feet's height above the ground under them against the
+/// target, weighted by how fast each moves horizontally; a standing foot does not count.
+#[test]
+fn foot_clearance_counts_swinging_feet_against_the_ground_under_them() {
+    use loco_train::rewards::{FOOT_CLEARANCE_STD, FOOT_CLEARANCE_TANH_MULT, FOOT_CLEARANCE_TARGET};
+    let f = RewardFn::FootClearance { target: FOOT_CLEARANCE_TARGET, std: FOOT_CLEARANCE_STD, tanh_mult: FOOT_CLEARANCE_TANH_MULT };
+    let mut st = state();
+    // LF swings 0.10 m above a 0.14 m box at 1 m/s; RF stands on the ground (no speed); LH
+    // swings at the target height over the floor at 0.5 m/s; RH is still, in the air.
+    st.foot_pos = [[0.4, 0.2, 0.24], [0.4, -0.2, 0.03], [-0.4, 0.2, 0.15], [-0.4, -0.2, 0.3]];
+    st.foot_ground_height = [0.14, 0.0, 0.0, 0.0];
+    st.foot_vel = [[0.6, 0.8, 0.0], [0.0, 0.0, 0.0], [0.3, 0.4, 0.2], [0.0, 0.0, 0.5]];
+    let a = [0.0f32; 12];
+    let x = RewardInputs { state: &st, command: Command { vx: 1.0, wz: 0.0 }, action: &a, prev_action: &a, terminated: false };
+    let lf = (0.10f64 - FOOT_CLEARANCE_TARGET).powi(2) * (FOOT_CLEARANCE_TANH_MULT * 1.0).tanh();
+    let lh = (0.15f64 - FOOT_CLEARANCE_TARGET).powi(2) * (FOOT_CLEARANCE_TANH_MULT * 0.5).tanh();
+    close(f.eval(&x), (-(lf + lh) / FOOT_CLEARANCE_STD).exp());
+    // Every foot at the target or still: the full reward.
+    st.foot_pos[0][2] = 0.14 + FOOT_CLEARANCE_TARGET as f32;
+    st.foot_vel[2] = [0.0; 3];
+    let x = RewardInputs { state: &st, command: Command { vx: 1.0, wz: 0.0 }, action: &a, prev_action: &a, terminated: false };
+    close(f.eval(&x), 1.0);
+    // The table: the shipped one plus this row.
+    let t = RewardTable::paper_foot_clearance();
+    assert_eq!(t.terms.len(), RewardTable::paper().terms.len() + 1);
+    assert_eq!(t.terms.last().unwrap().name, "foot_clearance");
+    assert!(RewardTable::NAMES.iter().all(|n| RewardTable::by_name(n).is_some()));
+}
