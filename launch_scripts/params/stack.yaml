@@ -37,6 +37,7 @@ controller:
     cpu_affinity: []          # cores of the controller process (run_stack.sh --rt-core K: [K], the others elsewhere)
     thread_priority: 0        # SCHED_FIFO priority 1..99 of the control loop; 0: the normal scheduler
     lock_memory: false        # mlockall: no page faults in the loop
+    warm_up_lead_s: 0.001     # run the policy once this long before the next state is due (caches warm); 0: off
 bag_recorder:
   ros__parameters:
     topics: [/clock, /joint_states, /imu, /odom, /tf, /tf_static, /robot_description, /terrain/markers,

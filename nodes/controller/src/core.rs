@@ -195,6 +195,23 @@ impl ControllerCore {
 
     /// The answer to the newest step that is ready at `now` (complete, or its /imu or
     /// /odom timed out), with the log lines of what happened on the way.
+    /// Run the active policy once on the current input and discard what it says: brings
+    /// its ~0.9 MB of weights back into the caches shortly before the next state is due
+    /// (between two 50 Hz steps other work evicts them, and a cold inference takes 4-7x a
+    /// warm one: docs/benchmarks.md). Changes no state. Returns the inference time, us, or
+    /// None before the first observed state.
+    pub fn warm_up(&mut self) -> Option<f64> {
+        if self.policy_step.is_empty() {
+            return None;
+        }
+        let entry = &self.policies[self.active].entry;
+        let (vx, wz) = entry.clamp_command(self.command.vx, self.command.wz);
+        let obs = self.policy_step.input(Command { vx, wz });
+        let t0 = Instant::now();
+        let _ = self.policies[self.active].runtime.run(&obs);
+        Some(t0.elapsed().as_secs_f64() * 1e6)
+    }
+
     pub fn answer(&mut self, now: Instant, logs: &mut Vec<String>) -> Option<Answer> {
         let v = self.sync.next(now)?;
         let step = v.step;
@@ -286,6 +303,30 @@ mod tests {
         assert!(c.on_joint_state(js, now).is_none());
         c.on_imu(imu, now);
         c.on_odom(odom, now);
+    }
+
+    /// A cache warm-up runs the policy and changes nothing: the answers after it are those
+    /// of a controller that never warmed up.
+    #[test]
+    fn a_warm_up_changes_no_answer() {
+        let (mut plain, mut warmed) = (core(cfg()), core(cfg()));
+        assert!(warmed.warm_up().is_none(), "nothing observed yet");
+        let mut env = env();
+        let (t0, mut logs) = (Instant::now(), vec![]);
+        for step in 1..20u64 {
+            let t: Vec<f32> = loco_sim::patterns::trot_targets(step as f32 * 0.02).to_vec();
+            env.step(&t).unwrap();
+            for c in [&mut plain, &mut warmed] {
+                c.on_cmd_vel(0.8, 0.2, t0);
+                feed(c, env.state(), step, t0);
+            }
+            let a = plain.answer(t0, &mut logs).unwrap();
+            // Between the last answer and this step's (before the first: nothing observed).
+            assert_eq!(warmed.warm_up().is_some(), step > 1);
+            let b = warmed.answer(t0, &mut logs).unwrap();
+            assert_eq!((a.targets, a.given, a.policy_name), (b.targets, b.given, b.policy_name), "step {step}");
+            assert_eq!(plain.prev_action(), warmed.prev_action());
+        }
     }
 
     #[test]

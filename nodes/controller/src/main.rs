@@ -54,6 +54,10 @@ struct Params {
     cpu_affinity: Vec<usize>,
     thread_priority: i32,
     lock_memory: bool,
+    /// Run the policy once, its answer discarded, this long before the next state is due
+    /// (the period measured from the last steps; only when it is at least 4x this lead, so
+    /// never in lockstep): the weights are back in the caches when the state comes. 0: off.
+    warm_up_lead_s: f64,
 }
 
 impl Default for Params {
@@ -69,6 +73,7 @@ impl Default for Params {
             cpu_affinity: Vec::new(),
             thread_priority: 0,
             lock_memory: false,
+            warm_up_lead_s: 0.001,
         }
     }
 }
@@ -91,6 +96,9 @@ impl Params {
         }
         if self.inference_threads == 0 {
             return Err("parameter inference_threads must be >= 1".into());
+        }
+        if !(self.warm_up_lead_s.is_finite() && (0.0..=0.01).contains(&self.warm_up_lead_s)) {
+            return Err(format!("parameter warm_up_lead_s must be in [0, 0.01] s, got {}", self.warm_up_lead_s));
         }
         self.realtime().validate()
     }
@@ -237,6 +245,11 @@ fn run() -> Result<(), String> {
     // Per diagnostics period: answered steps, hold-pose answers, latency; the last stamp.
     let (mut diag_t, mut diag_steps, mut diag_holds, mut diag_lat) = (Instant::now(), 0u64, 0u64, Vec::<f64>::new());
     let mut last_stamp = m::Time::default();
+    // The cache warm-up (`warm_up_lead_s`): the state period, measured between answers,
+    // and when the next warm-up is due.
+    let warm_up_lead = Duration::from_secs_f64(p.warm_up_lead_s);
+    let mut warm_up = WarmUp::new(warm_up_lead);
+    let mut warm_ups = 0usize;
     loop {
         if diagnostics.due() {
             let rate = diag_steps as f64 / diag_t.elapsed().as_secs_f64().max(1e-6);
@@ -313,6 +326,7 @@ fn run() -> Result<(), String> {
         }
         if let Some(a) = answer {
             publish(&a);
+            warm_up.answered(t_ready);
             lat_us.push(t_ready.elapsed().as_secs_f64() * 1e6);
             diag_lat.push(t_ready.elapsed().as_secs_f64() * 1e6);
             diag_steps += 1;
@@ -322,14 +336,16 @@ fn run() -> Result<(), String> {
             if last_stats.elapsed() >= STATS_PERIOD {
                 log!(
                     NODE,
-                    "stats: {} steps, latency state->targets p50 {:.0} us p99 {:.0} us, inference p50 {:.0} us p99 {:.0} us, {} steps pending",
+                    "stats: {} steps, latency state->targets p50 {:.0} us p99 {:.0} us, inference p50 {:.0} us p99 {:.0} us, {} steps pending, {} cache warm-ups",
                     lat_us.len(),
                     pct(&mut lat_us, 0.5),
                     pct(&mut lat_us, 0.99),
                     pct(&mut inf_us, 0.5),
                     pct(&mut inf_us, 0.99),
-                    core.pending_steps()
+                    core.pending_steps(),
+                    warm_ups
                 );
+                warm_ups = 0;
                 lat_us.clear();
                 inf_us.clear();
                 last_stats = Instant::now();
@@ -340,17 +356,89 @@ fn run() -> Result<(), String> {
             log!(NODE, "{errors} messages could not be decoded and were dropped");
             errors = 0;
         }
+        if warm_up.due(Instant::now()) {
+            warm_ups += core.warm_up().is_some() as usize;
+            continue;
+        }
         if !got {
             // Until a message; at the latest in 5 ms for the timers (the /cmd_vel watchdog,
-            // a step whose /imu or /odom is late, diagnostics).
-            waiter.wait(Duration::from_millis(5));
+            // a step whose /imu or /odom is late, diagnostics), or at the warm-up.
+            waiter.wait(warm_up.wait_at_most(Instant::now(), Duration::from_millis(5)));
         }
+    }
+}
+
+/// When to warm the policy's caches: `lead` before the next state, the period being the
+/// mean interval between the last answers (an exponential average), and only while that
+/// period is at least 4 leads (not in lockstep, where the next state follows the targets).
+struct WarmUp {
+    lead: Duration,
+    last_answer: Option<Instant>,
+    period_s: Option<f64>,
+    due_at: Option<Instant>,
+}
+
+impl WarmUp {
+    fn new(lead: Duration) -> Self {
+        Self { lead, last_answer: None, period_s: None, due_at: None }
+    }
+
+    fn answered(&mut self, at: Instant) {
+        if let Some(prev) = self.last_answer {
+            let dt = at.duration_since(prev).as_secs_f64();
+            self.period_s = Some(self.period_s.map_or(dt, |p| 0.9 * p + 0.1 * dt));
+        }
+        self.last_answer = Some(at);
+        self.due_at = match self.period_s {
+            Some(p) if !self.lead.is_zero() && p >= 4.0 * self.lead.as_secs_f64() => Some(at + Duration::from_secs_f64(p) - self.lead),
+            _ => None,
+        };
+    }
+
+    /// Whether the warm-up is due now (once per step).
+    fn due(&mut self, now: Instant) -> bool {
+        if self.due_at.is_some_and(|t| now >= t) {
+            self.due_at = None;
+            return true;
+        }
+        false
+    }
+
+    /// How long to wait for messages: `longest`, or until the warm-up.
+    fn wait_at_most(&self, now: Instant, longest: Duration) -> Duration {
+        self.due_at.map_or(longest, |t| t.saturating_duration_since(now).min(longest))
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_warm_up_comes_a_lead_before_the_next_state_and_never_in_lockstep() {
+        let t0 = Instant::now();
+        let ms = |k: f64| t0 + Duration::from_secs_f64(k * 1e-3);
+        let mut w = WarmUp::new(Duration::from_millis(1));
+        w.answered(ms(0.0));
+        assert!(!w.due(ms(30.0)), "no period known yet");
+        w.answered(ms(20.0));
+        // Period 20 ms: due at 39 ms, once.
+        assert!(!w.due(ms(38.5)));
+        assert_eq!(w.wait_at_most(ms(38.5), Duration::from_millis(5)), Duration::from_micros(500));
+        assert!(w.due(ms(39.0)) && !w.due(ms(39.5)));
+        // Lockstep: answers 0.8 ms apart bring the period under 4 leads: no warm-up.
+        let mut l = WarmUp::new(Duration::from_millis(1));
+        for k in 0..60 {
+            l.answered(ms(0.8 * k as f64));
+        }
+        assert!(!l.due(ms(100.0)));
+        assert_eq!(l.wait_at_most(ms(100.0), Duration::from_millis(5)), Duration::from_millis(5));
+        // Off.
+        let mut off = WarmUp::new(Duration::ZERO);
+        off.answered(ms(0.0));
+        off.answered(ms(20.0));
+        assert!(!off.due(ms(60.0)));
+    }
 
     #[test]
     fn bad_timeouts_and_limits_are_refused_by_name() {
@@ -363,6 +451,8 @@ mod tests {
             ("inference_threads", Params { inference_threads: 0, ..Params::default() }),
             ("thread_priority", Params { thread_priority: 120, ..Params::default() }),
             ("cpu_affinity", Params { cpu_affinity: vec![4096], ..Params::default() }),
+            ("warm_up_lead_s", Params { warm_up_lead_s: -0.001, ..Params::default() }),
+            ("warm_up_lead_s", Params { warm_up_lead_s: f64::NAN, ..Params::default() }),
         ] {
             let e = p.validate().unwrap_err();
             assert!(e.contains(name), "{e}");
