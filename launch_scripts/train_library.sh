@@ -16,7 +16,9 @@
 # policies/training/<name>/.lock while it trains). Export a finished run with
 #   target/release/loco-train export --checkpoint policies/training/<name>/checkpoint.bin
 #
-# Priority: the classes whose ground the terrain-truth fix changed (2026-12-16: stone
+# Priority since 2026-12-18: the symmetric lineage (flat_sym and the specialists fine-tuned
+# from it with mirror augmentation, docs/training.md "From a symmetric start"), then the rest.
+# Earlier priority: the classes whose ground the terrain-truth fix changed (2026-12-16: stone
 # pits, box voids and wave troughs were filled at -1 cm, waves spawned the feet inside
 # the heightfield) come first; flat and flat_oil were trained on ground that did not change.
 # flat_oil is retrained because the physics moved to explicit Coriolis terms (2026-12-16,
@@ -37,7 +39,7 @@ while [ $# -gt 0 ]; do
   esac
 done
 
-library="generalist_distill boxes_v7 boxes_v6 waves_v5 boxes_v5 waves_v4 generalist_v3 generalist_v4 boxes_v3 waves_v3 flat_oil_v3 flat_v3 boxes_yaw_mirror boxes_yaw_cells boxes_v4 waves stepping_stones stepping_stones_v5 boxes generalist flat_oil"
+library="flat_sym boxes_sym waves_sym flat_oil_sym stepping_stones_sym generalist_distill boxes_v7 boxes_v6 waves_v5 boxes_v5 waves_v4 generalist_v3 generalist_v4 boxes_v3 waves_v3 flat_oil_v3 flat_v3 boxes_yaw_mirror boxes_yaw_cells boxes_v4 waves stepping_stones stepping_stones_v5 boxes generalist flat_oil"
 if [ -n "${runs:-}" ]; then
   for name in $runs; do
     [ -f "policies/training/$name/train.toml" ] || { echo "--runs: no run '$name' (no policies/training/$name/train.toml; runs: $library)" >&2; exit 2; }
