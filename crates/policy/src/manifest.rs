@@ -263,6 +263,13 @@ impl Manifest {
                     return Err(format!("policy '{}': {what} must be [min, max] with finite min <= max, got {r:?}", p.name));
                 }
             }
+            if let Some(q) = self.policies[..i].iter().find(|q| q.terrain == p.terrain && q.terrain_class().is_some()) {
+                return Err(format!(
+                    "policies '{}' and '{}' both claim terrain '{}': the selector would never run '{}'; give each class one \
+                     specialist (`loco-train export --terrain CLASS` sets the class an exported policy serves)",
+                    q.name, p.name, p.terrain, p.name
+                ));
+            }
             if p.terrain != GENERALIST_TERRAIN && TerrainClass::from_name(&p.terrain).is_none() {
                 return Err(format!(
                     "policy '{}': unknown terrain '{}' (expected one of {} or '{GENERALIST_TERRAIN}')",
@@ -381,6 +388,17 @@ mod tests {
             let e = Manifest::load(&path).unwrap_err().to_string();
             assert!(e.contains("finite min <= max") && e.contains("policy 'flat'"), "{e}");
         }
+        // Two specialists for one class: the selector would run only the first.
+        let mut twice = m.clone();
+        twice.upsert(c.entry("flat_copy", "flat", "flat_copy.onnx"));
+        assert!(twice.save(&path).is_err());
+        std::fs::write(&path, toml::to_string(&twice).unwrap()).unwrap();
+        let e = Manifest::load(&path).unwrap_err().to_string();
+        assert!(e.contains("'flat' and 'flat_copy' both claim terrain 'flat'") && e.contains("--terrain"), "{e}");
+        // Generalists are not specialists: two of them are allowed.
+        let mut two_generalists = m.clone();
+        two_generalists.upsert(c.entry("generalist_b", "all", "generalist_b.onnx"));
+        two_generalists.save(&path).unwrap();
         // The estimator entry round-trips, and one this build cannot read is refused.
         let mut with = m.clone();
         with.estimator = Some(EstimatorEntry {

@@ -76,6 +76,19 @@ pub fn export(checkpoint: &Path, policies_dir: &Path, name: &str, terrain: Optio
         Some(c) => c.name().to_string(),
         None => loco_policy::manifest::GENERALIST_TERRAIN.to_string(),
     });
+    // One specialist per class: the selector runs the first entry that claims a class, so a
+    // second one would sit in the library unused (and the class meant for it would run
+    // whichever policy claimed it first).
+    if let Some(other) = manifest.policies.iter().find(|p| p.name != name && p.terrain == terrain && p.terrain_class().is_some()) {
+        return Err(format!(
+            "{} already has '{}' as its {terrain} specialist; exporting '{name}' for terrain '{terrain}' (the checkpoint's \
+             training terrain unless --terrain says otherwise) would leave one of them unused by the selector; nothing was \
+             written. Pass --terrain CLASS for the class '{name}' is to serve, or export it as --name {}.",
+            manifest_path.display(),
+            other.name,
+            other.name
+        ));
+    }
     if let Some(old) = manifest.get(name) {
         let diff = contract.differences(old);
         if !diff.is_empty() {

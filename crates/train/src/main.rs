@@ -177,6 +177,11 @@ struct ExportArgs {
     /// Policy library directory.
     #[arg(long, default_value = "policies")]
     policies: PathBuf,
+    /// The class the policy serves in the library (a terrain class, or `all` for a
+    /// generalist); default: the class the checkpoint trained on. E.g. a flat policy
+    /// exported as the library's flat_oil specialist: --name flat_oil --terrain flat_oil.
+    #[arg(long)]
+    terrain: Option<String>,
 }
 
 #[derive(clap::Args)]
@@ -729,7 +734,10 @@ fn export(a: ExportArgs) -> Result<(), String> {
         Some(n) => n,
         None => Checkpoint::load(&a.checkpoint).map_err(|e| e.to_string())?.header.config.name,
     };
-    let r = loco_train::export::export(&a.checkpoint, &a.policies, &name, None)?;
+    if let Some(t) = &a.terrain {
+        parse_terrain(t)?;
+    }
+    let r = loco_train::export::export(&a.checkpoint, &a.policies, &name, a.terrain.as_deref())?;
     println!("{}", serde_json::to_string(&r).unwrap());
     Ok(())
 }

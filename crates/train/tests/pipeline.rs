@@ -122,6 +122,33 @@ fn smoke_train_resume_export_play() {
     assert_eq!(p["contact_frac"].as_array().unwrap().len(), 4);
     assert_eq!(p["touchdowns_per_s"].as_array().unwrap().len(), 4);
 
+    // The flat run under another name keeps its training class, which the library's
+    // 'flat' already serves: refused, nothing written; --terrain says which class it serves.
+    let manifest_before = std::fs::read_to_string(policies.join("manifest.toml")).unwrap();
+    let (ok, _, err) = run(bin()
+        .args(["export", "--checkpoint"])
+        .arg(out.join("checkpoint.bin"))
+        .args(["--name", "flat_oil", "--policies"])
+        .arg(&policies));
+    assert!(!ok && err.contains("already has 'flat' as its flat specialist") && err.contains("--terrain"), "{err}");
+    assert!(!policies.join("flat_oil.onnx").exists());
+    assert_eq!(std::fs::read_to_string(policies.join("manifest.toml")).unwrap(), manifest_before);
+    let (ok, _, err) = run(bin()
+        .args(["export", "--checkpoint"])
+        .arg(out.join("checkpoint.bin"))
+        .args(["--name", "flat_oil", "--terrain", "flat_oil", "--policies"])
+        .arg(&policies));
+    assert!(ok, "export --terrain failed: {err}");
+    let m = loco_policy::Manifest::load(&policies.join("manifest.toml")).unwrap();
+    assert_eq!(m.specialist_for(loco_sim::TerrainClass::FlatOil).unwrap().name, "flat_oil");
+    assert_eq!(m.specialist_for(loco_sim::TerrainClass::Flat).unwrap().name, "flat");
+    let (ok, _, err) = run(bin()
+        .args(["export", "--checkpoint"])
+        .arg(out.join("checkpoint.bin"))
+        .args(["--terrain", "lava", "--policies"])
+        .arg(&policies));
+    assert!(!ok && err.contains("unknown terrain 'lava'"), "{err}");
+
     // A manifest entry of the same name with another contract: refused, nothing overwritten.
     let manifest_path = policies.join("manifest.toml");
     let text = std::fs::read_to_string(&manifest_path).unwrap().replace("kp = 80.0", "kp = 40.0");
