@@ -35,8 +35,10 @@ for c in "${cands[@]}"; do
   ck="${c%%:*}"; name="${c##*:}"
   [ -f "$ck" ] || { echo "no checkpoint $ck" >&2; exit 2; }
   grep -q "^name = \"$name\"" policies/manifest.toml || { echo "'$name' is not a shipped policy (policies/manifest.toml)" >&2; exit 2; }
-  target/release/loco-train export --checkpoint "$ck" --name "$name" --policies "$out" >&2
-  terrain=$(awk -v n="$name" '$0 ~ "^name = \""n"\"" {f=1} f && /^terrain = / {gsub(/"/,"",$3); print $3; exit}' "$out/manifest.toml")
+  # The candidate serves the class of the entry it replaces, whatever it trained on.
+  serves=$(awk -v n="$name" '$0 ~ "^name = \""n"\"" {f=1} f && /^terrain = / {gsub(/"/,"",$3); print $3; exit}' "$out/manifest.toml")
+  target/release/loco-train export --checkpoint "$ck" --name "$name" --terrain "$serves" --policies "$out" >&2
+  terrain="$serves"
   [ "$terrain" = all ] && terrain=flat
   yaw_args+=("$out/$name.onnx:$terrain")
 done
