@@ -12,7 +12,7 @@ import rclpy
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from std_msgs.msg import String
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import JointState
 
@@ -237,9 +237,15 @@ def test_crossing_a_segment_changes_estimate_and_selection_in_the_bag(stack, nod
 def test_blind_estimation_across_a_boundary_changes_estimate_and_selection(stack, node, tmp_path):
     """`terrain_estimator` in mode proprioceptive: estimates from the robot's own state
     (a probability per class, nothing privileged read); flat is the estimate on the flat
-    start, waves in the waves (x = 5-10 m), and the selector follows them."""
+    start, waves in the waves (x = 5-10 m), and the selector follows them. Until the robot
+    walks the class is "unknown": standing says nothing about the ground, and nothing is
+    selected on it. The episode starts with its command (`--wait-for-command`, as the track
+    evaluation starts): otherwise the lockstep simulation stands for as long as discovery of
+    this test's publisher takes (0.5-11 s of sim time measured), and every shipped policy
+    steps and turns in place under a zero command (the generalist 0.9 rad in 10 s), so the
+    first meters would be a hard turn back to the centre line, read as oil or stones."""
     bag = tmp_path / "blind"
-    stack.full(mode="lockstep", record=bag, est_args=("--mode", "proprioceptive"))
+    stack.full(mode="lockstep", record=bag, ctl_args=("--wait-for-command",), est_args=("--mode", "proprioceptive"))
     wait_until(lambda: (bag / "metadata.yaml").exists(), 30, "the recorder to start")
     drive_along_centre_line(node, 9.0, stack=stack)
     stack.stop("sim_node")
@@ -250,6 +256,7 @@ def test_blind_estimation_across_a_boundary_changes_estimate_and_selection(stack
     est = msgs["/terrain/estimate"]
     assert len(est) > 100 and all(m.source == "proprioceptive" for m in est)
     assert all(len(m.probabilities) == 5 and abs(sum(m.probabilities) - 1) < 1e-3 for m in est)
+    assert (est[0].terrain, est[0].class_id, est[0].confidence) == ("unknown", 255, 0.0), est[0]
     # Where the robot was at each estimate (the simulator's /odom of the same stamp).
     x_at = {(o.header.stamp.sec, o.header.stamp.nanosec): o.pose.pose.position.x for o in msgs["/odom"]}
     on = lambda lo, hi: [m.terrain for m in est if lo <= x_at.get((m.header.stamp.sec, m.header.stamp.nanosec), -1) < hi]
@@ -259,6 +266,11 @@ def test_blind_estimation_across_a_boundary_changes_estimate_and_selection(stack
     assert most(flat) == "flat" and most(waves) == "waves", (flat, waves)
     sel = [m.terrain for m in msgs["/selector/active_policy"]]
     assert "flat" in sel and "waves" in sel[sel.index("flat"):], sel
+    # Nothing was selected on an "unknown" estimate: the first selection follows the first
+    # estimate made walking.
+    stamp = lambda m: (m.header.stamp.sec, m.header.stamp.nanosec)
+    first_walking = next(stamp(m) for m in est if m.terrain != "unknown")
+    assert stamp(msgs["/selector/active_policy"][0]) >= first_walking, (msgs["/selector/active_policy"][0], first_walking)
 
 
 def test_bag_metrics_agree_with_the_in_process_replay(stack, node, tmp_path):
@@ -494,17 +506,23 @@ def test_run_stack_respawns_a_dead_node_and_never_hangs_on_a_stuck_one(tmp_path,
 def test_node_logs_reach_rosout_with_their_severity(stack, node):
     from rcl_interfaces.msg import Log
     got = []
-    q = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    # Transient local, as the nodes' /rosout writers are (ros2-client: depth 1): a line
+    # logged before this subscription matched its writer still comes (the newest one).
+    q = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     node.create_subscription(Log, "/rosout", got.append, q)
     stack.full()
     wait_until(lambda: any(m.name == "controller" and "policies:" in m.msg for m in got), 30, "the controller's start line on /rosout", node)
     pub = cmd_pub(node)
-    drive(node, pub, float("nan"), 0.5)
-    wait_until(lambda: any(m.name == "controller" and "refused /cmd_vel" in m.msg and m.level == Log.WARN for m in got), 10,
-               "the refusal on /rosout as a warning", node)
+    # Keep sending until the refusal shows: the test's side sees the controller's
+    # subscription before the controller's side has matched this publisher (on 2 loaded
+    # cores, seconds later), and what was sent before that match is never delivered.
+    bad = Twist()
+    bad.linear.x = float("nan")
+    refused = lambda: any(m.name == "controller" and "refused /cmd_vel" in m.msg and m.level == Log.WARN for m in got)
+    wait_until(lambda: pub.publish(bad) or refused(), 30, "the refusal on /rosout as a warning", node, period=0.05)
     start = next(m for m in got if m.name == "controller" and "policies:" in m.msg)
     assert start.level == Log.INFO, start.level
-    assert {m.name for m in got} >= {"controller", "sim_node", "selector"}, {m.name for m in got}
+    wait_until(lambda: {m.name for m in got} >= {"controller", "sim_node", "selector"}, 30, "a line of every node", node)
 
 
 def test_a_best_effort_sensor_driver_is_answered(stack, node):

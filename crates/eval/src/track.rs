@@ -208,19 +208,28 @@ pub fn run_episode(
         let active = match fixed {
             Some(i) => i,
             None => {
+                // A blind estimate while the robot does not walk (the start) changes
+                // nothing, as in the ROS graph: the selection in force (before any, the
+                // default policy) stays.
                 let class = match (&mut blind, source) {
                     (Some((estimator, filter)), _) => {
                         estimator.observe(&ProprioFrame::from_state(s));
                         let p = estimator.probabilities().map_err(|e| e.to_string())?;
-                        filter.update(&p, t_step)?
+                        if estimator.walking() {
+                            Some(filter.update(&p, t_step)?)
+                        } else {
+                            filter.current()
+                        }
                     }
-                    (None, ClassSource::Privileged { lookahead_m }) => run.env.class_ahead(lookahead_m),
+                    (None, ClassSource::Privileged { lookahead_m }) => Some(run.env.class_ahead(lookahead_m)),
                     (None, ClassSource::Proprioceptive { .. }) => unreachable!("the estimator is loaded for this source"),
                 };
                 class_steps += 1;
-                class_right += (class == run.env.class_under_feet()) as u32;
-                selector.update(class, t_step);
-                selector.current().map(|c| c.policy_index).unwrap_or(0)
+                class_right += (class == Some(run.env.class_under_feet())) as u32;
+                if let Some(class) = class {
+                    selector.update(class, t_step);
+                }
+                selector.current().map_or(selector.default_policy(), |c| c.policy_index)
             }
         };
         if let Some(p) = previous.filter(|&p| p != active) {

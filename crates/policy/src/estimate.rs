@@ -26,6 +26,23 @@ pub fn most_probable(p: &ClassProbs) -> TerrainClass {
     TerrainClass::ALL[i]
 }
 
+/// The robot walks, for the blind estimator, when the base's planar speed stayed at or
+/// above this (m/s) through the whole window: then every frame the estimator reads is of
+/// walking, what its data hold (`loco-train estimator` walks at 0.5-2.0 m/s). Standing
+/// still, stepping in place, settling after a spawn or starting up under a zero command are
+/// outside the data, and what the estimator says then is noise that the selected policy
+/// confirms: in the ROS graph (tests/ros, a start standing under a zero command), the
+/// selection left flat for waves or boxes within the first 1.3 s of sim time in 6 of 14
+/// runs, and held the wrong class over most of the flat start in 3. The shipped policies'
+/// slowest frame walking at 0.5 m/s is 0.32-0.50 m/s; standing frames reach 0.14-0.32 m/s
+/// (the spawn's settling) but never for a whole window
+/// (`cargo run --release -p loco-policy --example walking_speed`).
+pub const MIN_WALKING_SPEED: f32 = 0.2;
+/// `TerrainEstimate.class_id` (and `terrain` "unknown") of a blind estimate made while the
+/// robot does not walk ([`BlindEstimator::walking`]): the selector keeps what it has.
+pub const NOT_WALKING_CLASS_ID: u8 = u8::MAX;
+pub const NOT_WALKING_TERRAIN: &str = "unknown";
+
 /// The library's estimator with its own window of frames.
 pub struct BlindEstimator {
     onnx: OnnxEstimator,
@@ -62,6 +79,13 @@ impl BlindEstimator {
     /// The state of one policy step.
     pub fn observe(&mut self, frame: &ProprioFrame) {
         self.window.push(frame);
+    }
+
+    /// Whether the robot walked through the whole window (planar speed at least
+    /// [`MIN_WALKING_SPEED`] in every frame): only then do the probabilities say something
+    /// about the ground, and only then may a class be taken from them.
+    pub fn walking(&self) -> bool {
+        self.window.min_planar_speed() >= MIN_WALKING_SPEED
     }
 
     /// The probabilities on the frames observed so far (the window is filled with the

@@ -12,6 +12,8 @@ use loco_sim::RobotState;
 use crate::error::{PolicyError, PolicyResult};
 
 pub const FRAME_DIM: usize = 33;
+/// Where a frame's base linear velocity (x, y, z in the base frame) starts.
+const BASE_LIN_VEL_OFFSET: usize = 27;
 pub const HISTORY_LEN: usize = 15;
 pub const COMMAND_DIM: usize = 2;
 pub const ACTION_DIM: usize = NUM_JOINTS;
@@ -70,7 +72,7 @@ impl ProprioFrame {
             o[NUM_JOINTS + j] = self.joint_vel[j];
         }
         o[24..27].copy_from_slice(&self.projected_gravity);
-        o[27..30].copy_from_slice(&self.base_lin_vel);
+        o[BASE_LIN_VEL_OFFSET..BASE_LIN_VEL_OFFSET + 3].copy_from_slice(&self.base_lin_vel);
         o[30..33].copy_from_slice(&self.base_ang_vel);
         o
     }
@@ -133,6 +135,15 @@ impl FrameWindow {
             self.frames[self.head] = v;
             self.head = (self.head + 1) % self.frames.len();
         }
+    }
+
+    /// The slowest planar speed of the base over the frames held (the norm of its x-y
+    /// velocity in the base frame, m/s); 0 before the first push.
+    pub fn min_planar_speed(&self) -> f32 {
+        if !self.started {
+            return 0.0;
+        }
+        self.frames.iter().map(|f| f[BASE_LIN_VEL_OFFSET].hypot(f[BASE_LIN_VEL_OFFSET + 1])).fold(f32::INFINITY, f32::min)
     }
 
     /// Write the frames, oldest first, into `out` (`dim()` values).
@@ -205,6 +216,28 @@ impl ObservationHistory {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+
+    #[test]
+    fn min_planar_speed_is_the_slowest_frame_of_the_window() {
+        let mut w = FrameWindow::new(3);
+        assert_eq!(w.min_planar_speed(), 0.0, "nothing observed yet");
+        let moving = |vx: f32, vy: f32| ProprioFrame {
+            joint_pos: [0.0; NUM_JOINTS],
+            joint_vel: [0.0; NUM_JOINTS],
+            projected_gravity: [0.0, 0.0, -1.0],
+            base_lin_vel: [vx, vy, 5.0],
+            base_ang_vel: [0.0; 3],
+        };
+        w.push(&moving(3.0, 4.0));
+        assert_eq!(w.min_planar_speed(), 5.0, "the first frame fills the window; z is not planar");
+        w.push(&moving(0.6, 0.8));
+        w.push(&moving(2.0, 0.0));
+        assert_eq!(w.min_planar_speed(), 1.0);
+        for _ in 0..3 {
+            w.push(&moving(2.0, 0.0));
+        }
+        assert_eq!(w.min_planar_speed(), 2.0, "the slow frame left the window");
+    }
 
     /// A frame whose every value moves with `x` (upright), for the tests of this crate.
     pub(crate) fn frame(x: f32) -> ProprioFrame {

@@ -45,11 +45,12 @@ impl Selector {
         if let Some(p) = self.manifest.specialist_for(class) {
             return (self.manifest.index_of(&p.name).unwrap(), false);
         }
-        (self.default_index(), true)
+        (self.default_policy(), true)
     }
 
-    /// The manifest's default policy, else its generalist, else its first.
-    fn default_index(&self) -> usize {
+    /// The manifest's default policy, else its generalist, else its first: what serves
+    /// before the first selection and after a lost estimate.
+    pub fn default_policy(&self) -> usize {
         let default = self.manifest.default_policy.as_deref().and_then(|d| self.manifest.index_of(d));
         let generalist = self.manifest.policies.iter().position(|p| p.is_generalist());
         default.or(generalist).unwrap_or(0)
@@ -89,7 +90,7 @@ impl Selector {
             return None;
         }
         self.candidate = None;
-        self.select(self.default_index(), None, true);
+        self.select(self.default_policy(), None, true);
         self.current.as_ref()
     }
 

@@ -8,7 +8,8 @@
 //! class) go through `loco_policy::estimate::ClassFilter` first: probabilities smoothed
 //! over `smoothing_s`, and a new class taken only when it leads the current one by
 //! `hysteresis`. The privileged class is the truth, so it is taken as it comes (the
-//! dwell applies to both).
+//! dwell applies to both). A blind estimate made while the robot does not walk (class
+//! "unknown", `loco_policy::estimate::NOT_WALKING_CLASS_ID`) keeps the selection in force.
 //!
 //! A silent estimator (dead, stalled, disconnected) must not leave a specialist in charge
 //! of ground it was not chosen for: when the robot's clock (the stamps of its
@@ -20,7 +21,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use clap::Parser;
-use loco_policy::estimate::ClassFilter;
+use loco_policy::estimate::{ClassFilter, NOT_WALKING_CLASS_ID};
 use loco_policy::selector::Selector;
 use loco_policy::Manifest;
 use loco_ros::{log, qos, take_all, RosNode};
@@ -103,6 +104,8 @@ fn run() -> Result<(), String> {
     let mut last_stamp = m::Time::default();
     // Robot time of the last estimate (or of the first /joint_states seen, before any).
     let mut last_estimate_s: Option<f64> = None;
+    // The newest estimate was a blind one made while the robot does not walk.
+    let mut not_walking = false;
     let publish = |sel: &loco_policy::selector::Selection, stamp: m::Time| {
         let _ = out.publish(m::PolicySelection {
             header: m::Header { stamp, frame_id: String::new() },
@@ -121,6 +124,9 @@ fn run() -> Result<(), String> {
             let lost = selector.current().is_some_and(|c| c.terrain.is_none());
             let (level, message) = match selector.current() {
                 _ if lost => (loco_ros::Level::Warn, "no /terrain/estimate: the default policy serves".to_string()),
+                None if not_walking => {
+                    (loco_ros::Level::Ok, "the robot stands: no blind estimate yet, the default policy serves".to_string())
+                }
                 None => (loco_ros::Level::Ok, "waiting for /terrain/estimate".to_string()),
                 Some(c) if c.fallback => {
                     (loco_ros::Level::Ok, format!("no specialist for {}: default policy", c.terrain.map_or("?", |t| t.name())))
@@ -155,6 +161,16 @@ fn run() -> Result<(), String> {
         }
         let msgs = take_all(&est, &mut errors);
         for e in &msgs {
+            if e.source == "proprioceptive" && e.class_id == NOT_WALKING_CLASS_ID {
+                // The robot does not walk: the estimate is alive but says nothing about the
+                // ground. The selection in force (before any, the controller's default)
+                // stays, and the filter is not fed the network's guess.
+                last_stamp = e.header.stamp;
+                last_estimate_s = Some(e.header.stamp.as_secs());
+                not_walking = true;
+                continue;
+            }
+            not_walking = false;
             let class = if e.source == "proprioceptive" {
                 match filter.update(&e.probabilities, e.header.stamp.as_secs()) {
                     Ok(c) => c,

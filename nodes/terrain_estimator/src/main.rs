@@ -7,7 +7,9 @@
 //!   (`[estimator]` of the policy manifest, `loco_policy::estimate::BlindEstimator`) reads
 //!   the last frames of /joint_states, /imu and /odom (matched per step as the controller
 //!   matches them, `loco_ros::step_sync`) and publishes the probability of every class;
-//!   the selector smooths them with hysteresis. Nothing privileged is read.
+//!   the selector smooths them with hysteresis. Nothing privileged is read. While the
+//!   robot does not walk (`loco_policy::estimate::MIN_WALKING_SPEED`) the class is
+//!   "unknown" (id 255): standing still tells nothing about the ground.
 //!
 //! Asking for a mode that does not exist, or `proprioceptive` with a manifest that has no
 //! estimator, is an error at start.
@@ -16,7 +18,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use clap::Parser;
-use loco_policy::estimate::{most_probable, BlindEstimator, ClassProbs};
+use loco_policy::estimate::{most_probable, BlindEstimator, ClassProbs, NOT_WALKING_CLASS_ID, NOT_WALKING_TERRAIN};
 use loco_policy::Manifest;
 use loco_ros::robot_state::{frame, step_of};
 use loco_ros::step_sync::StepSync;
@@ -90,7 +92,7 @@ impl Proprioceptive {
         };
         self.estimator.observe(&f);
         match self.estimator.probabilities() {
-            Ok(p) => Some(estimate(&p, v.joints.header.stamp)),
+            Ok(p) => Some(estimate(&p, self.estimator.walking(), v.joints.header.stamp)),
             Err(e) => {
                 logs.push(format!("step {}: estimator failed ({e}): no estimate", v.step));
                 None
@@ -99,13 +101,18 @@ impl Proprioceptive {
     }
 }
 
-fn estimate(p: &ClassProbs, stamp: m::Time) -> m::TerrainEstimate {
+/// The estimate of probabilities `p`. While the robot does not walk the probabilities are
+/// published as the network gave them (for monitoring) under class "unknown", confidence
+/// 0: the selector keeps the selection it has.
+fn estimate(p: &ClassProbs, walking: bool, stamp: m::Time) -> m::TerrainEstimate {
     let c = most_probable(p);
+    let (terrain, class_id, confidence) =
+        if walking { (c.name(), c.id(), p[c.id() as usize]) } else { (NOT_WALKING_TERRAIN, NOT_WALKING_CLASS_ID, 0.0) };
     m::TerrainEstimate {
         header: m::Header { stamp, frame_id: String::new() },
-        terrain: c.name().into(),
-        class_id: c.id(),
-        confidence: p[c.id() as usize],
+        terrain: terrain.into(),
+        class_id,
+        confidence,
         probabilities: p.to_vec(),
         source: "proprioceptive".into(),
     }
@@ -248,29 +255,35 @@ fn run() -> Result<(), String> {
 mod tests {
     use super::*;
     use loco_policy::ProprioFrame;
+    use loco_policy::{drive::CourseRun, Command};
     use loco_ros::robot_state::messages_of;
-    use loco_sim::{EnvConfig, RobotModel, Scenario, SimEnv, TerrainClass, TerrainParams};
+    use loco_sim::{RobotModel, Track};
 
     fn shipped() -> Manifest {
         Manifest::load(&loco_sim::repo_root().join("policies/manifest.toml")).unwrap()
     }
 
     /// From messages, the node's estimates are those of the estimator on the simulator's
-    /// own states (the in-process track's), bit for bit; a step without its /imu gives
-    /// none; stamps going back reset the window.
+    /// own states (the in-process track's), bit for bit; while the robot stands they are
+    /// "unknown" (the probabilities still published), once it walks they name the most
+    /// probable class; a step without its /imu gives none; stamps going back reset the
+    /// window.
     #[test]
     fn estimates_from_messages_are_the_in_process_ones_and_gaps_and_restarts_are_handled() {
         let manifest = shipped();
         let mut node = Proprioceptive::new(BlindEstimator::load(&manifest, 1).unwrap(), Duration::from_millis(100));
         let mut reference = BlindEstimator::load(&manifest, 1).unwrap();
         let model = std::sync::Arc::new(RobotModel::anymal_d().unwrap());
-        let sc = Scenario::patch(TerrainParams::nominal(TerrainClass::Flat), 8.0, 3).unwrap();
-        let mut env = SimEnv::new(model, sc, EnvConfig::default(), 3).unwrap();
+        let track = Track::multi_terrain().unwrap();
+        let mut run = CourseRun::new(model, &track, &manifest, (0.0, 0.0), 3).unwrap();
+        let flat = manifest.index_of("flat").unwrap();
         let t0 = Instant::now();
         let mut logs = Vec::new();
-        for k in 0..40u64 {
-            let targets = loco_sim::patterns::trot_targets(k as f32 * 0.02);
-            let s = env.step(&targets).unwrap().clone();
+        let (mut walked, mut stood) = (0, 0);
+        // One second standing (zero command), then 2 s at 1 m/s.
+        for k in 0..150u64 {
+            let vx = if k < 50 { 0.0 } else { 1.0 };
+            let s = run.step(Some(flat), Command { vx, wz: 0.0 }).unwrap().clone();
             let (js, imu, odom) = messages_of(&s, 100 + k);
             let now = t0 + Duration::from_millis(20 * k);
             node.sync.joints(100 + k, js, now);
@@ -280,16 +293,25 @@ mod tests {
             reference.observe(&ProprioFrame::from_state(&s));
             let want = reference.probabilities().unwrap();
             assert_eq!(e.probabilities, want.to_vec(), "step {k}");
-            assert_eq!((e.source.as_str(), e.class_id), ("proprioceptive", most_probable(&want).id()));
-            assert_eq!(e.confidence, want[e.class_id as usize]);
+            assert_eq!(e.source, "proprioceptive");
+            if reference.walking() {
+                let c = most_probable(&want);
+                assert_eq!((e.terrain.as_str(), e.class_id, e.confidence), (c.name(), c.id(), want[c.id() as usize]), "step {k}");
+                walked += 1;
+            } else {
+                assert_eq!((e.terrain.as_str(), e.class_id, e.confidence), ("unknown", NOT_WALKING_CLASS_ID, 0.0), "step {k}");
+                assert!(k < 100, "step {k}: still not walking 1 s after the command");
+                stood += 1;
+            }
         }
+        assert!(stood >= 50 && walked >= 50, "the run stands, then walks: {stood} standing, {walked} walking estimates");
         assert!(logs.is_empty(), "{logs:?}");
         // A step whose /imu never comes: after the timeout, no estimate, said once.
-        let s = env.state().clone();
-        let (js, _, odom) = messages_of(&s, 140);
-        let late = t0 + Duration::from_secs(1);
-        node.sync.joints(140, js, late);
-        node.sync.odom(140, odom, late);
+        let s = run.env.state().clone();
+        let (js, _, odom) = messages_of(&s, 260);
+        let late = t0 + Duration::from_secs(4);
+        node.sync.joints(260, js, late);
+        node.sync.odom(260, odom, late);
         assert!(node.next(late, &mut logs).is_none());
         assert!(node.next(late + Duration::from_millis(150), &mut logs).is_none());
         assert!(logs.len() == 1 && logs[0].contains("/imu or /odom missing"), "{logs:?}");
