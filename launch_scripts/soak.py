@@ -90,6 +90,16 @@ def analyse_bag(bag):
     }
 
 
+def stop_stack(stack):
+    """SIGINT to the launcher's process group (every node), SIGKILL after 30 s."""
+    if stack.poll() is None:
+        os.killpg(stack.pid, signal.SIGINT)
+    try:
+        stack.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        os.killpg(stack.pid, signal.SIGKILL)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("minutes", type=float)
@@ -110,10 +120,17 @@ def main():
     last = {"odom": None}
     node.create_subscription(Odometry, "/odom", lambda m: last.__setitem__("odom", m), 10)
     t0 = time.time()
+    # Discovery between this process (Fast DDS) and the nodes (RustDDS) took over 60 s
+    # once on 2 cores loaded by other work (CI, 2026-12-21): wait up to 120 s, and say
+    # what was seen if nothing came.
     while last["odom"] is None:
         rclpy.spin_once(node, timeout_sec=0.1)
-        if time.time() - t0 > 60 or stack.poll() is not None:
-            raise SystemExit("the stack did not come up (see stack.log)")
+        if time.time() - t0 > 120 or stack.poll() is not None:
+            seen = sorted(n for n, _ in node.get_topic_names_and_types())
+            stop_stack(stack)
+            raise SystemExit(f"the stack did not come up (see stack.log): no /odom after {time.time() - t0:.0f} s; "
+                             f"stack {'exited ' + str(stack.returncode) if stack.poll() is not None else 'running'}; "
+                             f"/odom publishers seen {node.count_publishers('/odom')}; topics seen {seen}")
     series, falls, died = [], 0, []
     start, next_sample, fallen_since = time.time(), 0.0, None
     prev_cpu = {}
@@ -147,11 +164,7 @@ def main():
             next_sample += 5.0
     node.destroy_node()
     rclpy.shutdown()
-    os.killpg(stack.pid, signal.SIGINT)
-    try:
-        stack.wait(timeout=30)
-    except subprocess.TimeoutExpired:
-        os.killpg(stack.pid, signal.SIGKILL)
+    stop_stack(stack)
     bag_stats = analyse_bag(bag)
     per_node = {}
     for n in NODES:
