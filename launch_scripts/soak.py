@@ -127,10 +127,11 @@ def main():
         rclpy.spin_once(node, timeout_sec=0.1)
         if time.time() - t0 > 120 or stack.poll() is not None:
             seen = sorted(n for n, _ in node.get_topic_names_and_types())
+            state = f"exited {stack.returncode}" if stack.poll() is not None else "running (stopped now)"
+            publishers = node.count_publishers("/odom")
             stop_stack(stack)
             raise SystemExit(f"the stack did not come up (see stack.log): no /odom after {time.time() - t0:.0f} s; "
-                             f"stack {'exited ' + str(stack.returncode) if stack.poll() is not None else 'running'}; "
-                             f"/odom publishers seen {node.count_publishers('/odom')}; topics seen {seen}")
+                             f"stack {state}; /odom publishers seen {publishers}; topics seen {seen}")
     series, falls, died = [], 0, []
     start, next_sample, fallen_since = time.time(), 0.0, None
     prev_cpu = {}
