@@ -12,8 +12,11 @@ use loco_sim::RobotState;
 use crate::error::{PolicyError, PolicyResult};
 
 pub const FRAME_DIM: usize = 33;
-/// Where a frame's base linear velocity (x, y, z in the base frame) starts.
-const BASE_LIN_VEL_OFFSET: usize = 27;
+/// Where a frame's projected gravity, base linear velocity and base angular velocity
+/// (3 values each, base frame) start; joint positions and velocities come first.
+const GRAVITY_OFFSET: usize = 2 * NUM_JOINTS;
+const BASE_LIN_VEL_OFFSET: usize = GRAVITY_OFFSET + 3;
+const BASE_ANG_VEL_OFFSET: usize = BASE_LIN_VEL_OFFSET + 3;
 pub const HISTORY_LEN: usize = 15;
 pub const COMMAND_DIM: usize = 2;
 pub const ACTION_DIM: usize = NUM_JOINTS;
@@ -71,9 +74,9 @@ impl ProprioFrame {
             o[j] = self.joint_pos[j] - DEFAULT_JOINT_POS[j];
             o[NUM_JOINTS + j] = self.joint_vel[j];
         }
-        o[24..27].copy_from_slice(&self.projected_gravity);
+        o[GRAVITY_OFFSET..GRAVITY_OFFSET + 3].copy_from_slice(&self.projected_gravity);
         o[BASE_LIN_VEL_OFFSET..BASE_LIN_VEL_OFFSET + 3].copy_from_slice(&self.base_lin_vel);
-        o[30..33].copy_from_slice(&self.base_ang_vel);
+        o[BASE_ANG_VEL_OFFSET..BASE_ANG_VEL_OFFSET + 3].copy_from_slice(&self.base_ang_vel);
         o
     }
 
