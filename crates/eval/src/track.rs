@@ -19,7 +19,7 @@ use crate::bag::StepInput;
 use crate::metrics::{Sample, Trial, TrialMetrics};
 
 /// Selector dwell time, s (the selector node's default).
-pub const DWELL_S: f64 = 0.2;
+pub const DWELL_S: f64 = loco_policy::selector::DEFAULT_DWELL_S;
 
 /// Where the selector's class comes from.
 #[derive(Clone, Copy, Debug, PartialEq)]

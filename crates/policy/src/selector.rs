@@ -5,6 +5,11 @@ use loco_sim::TerrainClass;
 
 use crate::manifest::Manifest;
 
+/// The selector's dwell time, s: a new class must be reported this long before its
+/// specialist takes over. The selector node's default, and what `loco-eval track`, the
+/// estimator's evaluation and training's handover episodes use, so all switch alike.
+pub const DEFAULT_DWELL_S: f64 = 0.2;
+
 #[derive(Clone, Debug, PartialEq)]
 pub struct Selection {
     pub policy_index: usize,

@@ -168,15 +168,22 @@ pub struct Teachers {
 impl Teachers {
     /// Load every teacher of `cfg` (paths relative to the repository root).
     pub fn load(cfg: &DistillConfig) -> Result<Self, String> {
+        Self::load_named(&cfg.teachers, "[distill.teachers]")
+    }
+
+    /// Load a policy per class from `loco-train` checkpoints named by class name (paths
+    /// relative to the repository root); errors start with `table`, the recipe table that
+    /// named them.
+    pub fn load_named(checkpoints: &BTreeMap<String, PathBuf>, table: &str) -> Result<Self, String> {
         let mut by_class: Vec<Option<Teacher>> = vec![None; TerrainClass::COUNT];
-        for (name, path) in &cfg.teachers {
-            let class = TerrainClass::from_name(name).ok_or_else(|| format!("[distill.teachers]: unknown terrain class '{name}'"))?;
+        for (name, path) in checkpoints {
+            let class = TerrainClass::from_name(name).ok_or_else(|| format!("{table}: unknown terrain class '{name}'"))?;
             let full = if path.is_absolute() { path.clone() } else { loco_sim::repo_root().join(path) };
-            let ck = Checkpoint::load(&full).map_err(|e| format!("[distill.teachers] {name}: {e}"))?;
+            let ck = Checkpoint::load(&full).map_err(|e| format!("{table} {name}: {e}"))?;
             let dims = &ck.ppo.ac.actor.dims;
             if dims.first() != Some(&OBS_DIM) || dims.last() != Some(&NUM_JOINTS) {
                 return Err(format!(
-                    "[distill.teachers] {name}: {} maps {:?} inputs to {:?} actions, the contract is {OBS_DIM} -> {NUM_JOINTS}",
+                    "{table} {name}: {} maps {:?} inputs to {:?} actions, the contract is {OBS_DIM} -> {NUM_JOINTS}",
                     full.display(),
                     dims.first(),
                     dims.last()
@@ -186,6 +193,11 @@ impl Teachers {
                 Some(Teacher { normalizer: ck.header.normalizer, actor: ck.ppo.ac.actor, source: full.display().to_string() });
         }
         Ok(Self { by_class })
+    }
+
+    /// The policy of `class`, if one was loaded.
+    pub fn get(&self, class: TerrainClass) -> Option<&Teacher> {
+        self.by_class[class.id() as usize].as_ref()
     }
 
     /// Teachers from memory (tests).

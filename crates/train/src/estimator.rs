@@ -47,7 +47,7 @@ const COURSE_WIDTH: f32 = 4.0;
 /// Speeds an episode is driven at, m/s (the track protocol's, up to 2).
 const SPEEDS: [f32; 4] = [0.5, 1.0, 1.5, 2.0];
 /// Selector dwell, s (the selector node's default).
-const DWELL_S: f64 = 0.2;
+const DWELL_S: f64 = loco_policy::selector::DEFAULT_DWELL_S;
 
 /// What the data's courses are made of: `segments` segments per course, each class's
 /// parameters drawn from `ranges` (`loco-train estimator --ranges FILE`; the training

@@ -6,6 +6,7 @@
 //! - [`curriculum`]: the paper's grid velocity curriculum (Algorithm 1).
 //! - [`difficulty`]: the terrain difficulty curriculum (levels per env; recipes opt in).
 //! - [`distill`]: DAgger distillation of the specialists into one blind policy (recipes opt in).
+//! - [`handover`]: crossing episodes whose stripe a frozen neighbour walks (recipes opt in).
 //! - [`task`]: N robots on randomised terrain: commands, observations, rewards, resets.
 //! - [`privileged`]: what the critic may know and the robot cannot sense (asymmetric critic).
 //! - [`trainer`]: the loop (collect, update, log), [`checkpoint`], [`normalizer`].
@@ -21,6 +22,7 @@ pub mod difficulty;
 pub mod distill;
 pub mod estimator;
 pub mod export;
+pub mod handover;
 pub mod nn;
 pub mod normalizer;
 pub mod onnx;

@@ -402,6 +402,7 @@ fn train(a: TrainArgs) -> Result<(), String> {
                 changed.clear();
             }
             changed.extend(config_differences("distill", &ck.header.config.distill, &r.distill));
+            changed.extend(config_differences("handover", &ck.header.config.handover, &r.handover));
             if !changed.is_empty() {
                 return Err(format!(
                     "--resume: the recipe no longer describes the run in {} (checkpoint -> recipe): {}; restore the recipe, or train the change as a new run (another --out)",
@@ -435,6 +436,7 @@ fn train(a: TrainArgs) -> Result<(), String> {
             git_revision: loco_train::git_revision(),
             init_from: None,
             distill: recipe.as_ref().and_then(|r| r.distill.clone()),
+            handover: recipe.as_ref().and_then(|r| r.handover.clone()),
         };
         match &a.init_from {
             Some(p) => {
@@ -446,6 +448,7 @@ fn train(a: TrainArgs) -> Result<(), String> {
     };
     trainer.cfg.ppo.validate()?;
     trainer.load_teachers()?;
+    trainer.load_drivers()?;
     std::fs::create_dir_all(&out).map_err(|e| format!("{}: {e}", out.display()))?;
     let mut log = CsvLog::open(&files.log(), &trainer.term_names, a.resume.then_some(trainer.iteration))
         .map_err(|e| format!("{}: {e}", files.log().display()))?;
@@ -781,6 +784,7 @@ fn bench(a: BenchArgs) -> Result<(), String> {
         git_revision: String::new(),
         init_from: None,
         distill: None,
+        handover: None,
     };
     let mut t = Trainer::new(load_model()?, cfg).map_err(|e| e.to_string())?;
     // One warm-up iteration (allocations, page faults), then measure.

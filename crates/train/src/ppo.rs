@@ -468,6 +468,11 @@ pub struct Rollout {
     pub dones: Vec<bool>,
     pub mean: Vec<f32>,
     pub std: Vec<f32>,
+    /// Per row, whether the action the env executed was this policy's sample (`actions`);
+    /// false where another policy drove (a handover episode's driver, `crate::handover`).
+    /// Those rows get no advantage: the update learns nothing from another policy's
+    /// choices. Empty: every row is the policy's.
+    pub acted: Vec<bool>,
 }
 
 impl Rollout {
@@ -496,12 +501,27 @@ impl Rollout {
         self.dones.clear();
         self.mean.clear();
         self.std.clear();
+        self.acted.clear();
     }
     pub fn len(&self) -> usize {
         self.values.len()
     }
     pub fn is_empty(&self) -> bool {
         self.values.is_empty()
+    }
+}
+
+/// Batch-normalise the advantages over the rows the policy acted on (`acted`; empty: all)
+/// and give the other rows none, so they add nothing to the policy gradient.
+pub fn normalize_advantages(adv: &mut [f32], acted: &[bool]) {
+    assert!(acted.is_empty() || acted.len() == adv.len(), "one acted flag per row");
+    let own = |i: usize| acted.is_empty() || acted[i];
+    let rows: Vec<f64> = (0..adv.len()).filter(|&i| own(i)).map(|i| adv[i] as f64).collect();
+    let n = rows.len() as f64;
+    let mean = rows.iter().sum::<f64>() / n.max(1.0);
+    let std = (rows.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0)).sqrt();
+    for (i, a) in adv.iter_mut().enumerate() {
+        *a = if own(i) { ((*a as f64 - mean) / (std + 1e-8)) as f32 } else { 0.0 };
     }
 }
 
@@ -704,11 +724,7 @@ impl Ppo {
         assert!(!asymmetric || mirror.is_none_or(|m| m.critic.is_some()), "an asymmetric critic's rows need the critic's mirror");
         let (mut adv, returns) =
             compute_gae(&ro.rewards, &ro.dones, &ro.values, last_values, ro.envs, self.cfg.gamma as f32, self.cfg.lambda as f32);
-        let mean_adv = adv.iter().map(|&a| a as f64).sum::<f64>() / n as f64;
-        let std_adv = (adv.iter().map(|&a| (a as f64 - mean_adv).powi(2)).sum::<f64>() / (n as f64 - 1.0).max(1.0)).sqrt();
-        for a in &mut adv {
-            *a = ((*a as f64 - mean_adv) / (std_adv + 1e-8)) as f32;
-        }
+        normalize_advantages(&mut adv, &ro.acted);
         let mirrored = mirror.filter(|_| self.cfg.mirror_augmentation).map(|m| self.mirror_rollout(ro, m));
         let mb = n / self.cfg.minibatches;
         let mut stats = UpdateStats { lr_min_seen: self.learning_rate, lr_max_seen: self.learning_rate, ..Default::default() };
@@ -832,6 +848,21 @@ impl Ppo {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn advantages_normalise_over_the_policys_own_rows_only() {
+        let raw = [1.0f32, -2.0, 3.0, 10.0, 0.5];
+        let mut all = raw;
+        normalize_advantages(&mut all, &[]);
+        let mean = all.iter().sum::<f32>() / 5.0;
+        assert!(mean.abs() < 1e-6, "empty mask: every row, mean 0 ({all:?})");
+        let mut masked = raw;
+        normalize_advantages(&mut masked, &[true, true, true, false, true]);
+        assert_eq!(masked[3], 0.0, "a row another policy drove gets no advantage");
+        let mut own = [1.0f32, -2.0, 3.0, 0.5];
+        normalize_advantages(&mut own, &[]);
+        assert_eq!([masked[0], masked[1], masked[2], masked[4]], own, "the rest as if the driven row were not there");
+    }
 
     #[test]
     fn gae_on_a_known_sequence() {

@@ -19,6 +19,8 @@
 //! [distill]                                  # DAgger from teachers first (crate::distill)
 //! iterations = 300
 //! teachers = { waves = "policies/waves/checkpoint.bin" }
+//! [handover]                                 # neighbours walk the crossings' stripes (crate::handover)
+//! drivers = { waves = "policies/waves/checkpoint.bin" }
 //! ```
 //! Unknown keys, at any depth, are errors naming the key and what is known there.
 //!
@@ -63,6 +65,9 @@ pub struct Recipe {
     /// `[distill]`: distil teacher policies for the run's first iterations
     /// ([`crate::distill::DistillConfig`]).
     pub distill: Option<crate::distill::DistillConfig>,
+    /// `[handover]`: frozen neighbours walk the crossings' stripes
+    /// ([`crate::handover::HandoverConfig`]).
+    pub handover: Option<crate::handover::HandoverConfig>,
 }
 
 /// Settings that held for the first iterations of a run only.

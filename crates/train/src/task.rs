@@ -303,7 +303,17 @@ impl LocomotionTask {
 
     /// Apply actions ([N, 12]), step physics, compute rewards, reset finished envs.
     pub fn step(&mut self, actions: &[f32]) -> SimResult<StepResult> {
+        self.step_truncating(actions, &[])
+    }
+
+    /// [`Self::step`], and the envs flagged in `truncate` (empty: none) that did not fall end
+    /// their episode as a time-out (bootstrapped, not a failure) without feeding the
+    /// velocity grid, the difficulty levels or the episode statistics (`StepResult::ended`): a handover episode
+    /// whose driver never handed over (`crate::handover`), where the learner has nothing to
+    /// learn and nothing to be judged on.
+    pub fn step_truncating(&mut self, actions: &[f32], truncate: &[bool]) -> SimResult<StepResult> {
         let n = self.slots.len();
+        assert!(truncate.is_empty() || truncate.len() == n, "one truncate flag per env");
         if let Some(k) = actions.iter().position(|a| !a.is_finite()) {
             return Err(loco_sim::SimError::InvalidAction(format!(
                 "the policy produced a non-finite action ({}) for env {}: the network has diverged",
@@ -372,17 +382,23 @@ impl LocomotionTask {
         let mut to_reset = Vec::new();
         for (i, &(r, fell, timeout)) in per_env.iter().enumerate() {
             result.rewards[i] = r;
+            let truncated = !fell && !timeout && truncate.get(i).copied().unwrap_or(false);
+            let timeout = timeout || truncated;
             if fell || timeout {
                 result.dones[i] = true;
                 result.timeouts[i] = timeout;
-                if timeout {
+                if timeout && !truncated {
                     self.feed_curriculum(i);
                 }
                 let s = &self.slots[i];
-                result.ended.push(EpisodeEnd { ret: s.episode_return, length: s.episode_step, fell, term_sums: s.term_sums.clone() });
+                if !truncated {
+                    result.ended.push(EpisodeEnd { ret: s.episode_return, length: s.episode_step, fell, term_sums: s.term_sums.clone() });
+                }
                 result.final_obs.push((i, s.policy_step.input(s.command)));
                 let outcome = EpisodeOutcome { fell, progress: s.progress as f32, commanded: s.commanded as f32 };
-                self.difficulty.on_episode_end(i, self.patch_class(i), outcome);
+                if !truncated {
+                    self.difficulty.on_episode_end(i, self.patch_class(i), outcome);
+                }
                 self.venv.env_mut(i).difficulty = self.difficulty.difficulties(i);
                 to_reset.push((i, Self::env_seed(self.seed, self.resets)));
                 self.resets += 1;

@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 use crate::checkpoint::{Checkpoint, Header};
 use crate::curriculum::GridCurriculum;
 use crate::distill::{regression_step, Dataset, DistillConfig, Teachers};
+use crate::handover::{HandoverConfig, Handovers};
 use crate::normalizer::Normalizer;
 use crate::ppo::{Mirrors, NormalizedMirror, Ppo, PpoConfig, Rollout, UpdateStats};
 use crate::privileged::{critic_input_mirror, PRIVILEGED_DIM};
@@ -40,6 +41,10 @@ pub struct TrainConfig {
     /// recipe; `crate::distill`). None: PPO from the first iteration.
     #[serde(default)]
     pub distill: Option<DistillConfig>,
+    /// Handover episodes: frozen neighbours walk the crossings' stripes (`[handover]` of a
+    /// recipe; `crate::handover`). None: the learner walks them.
+    #[serde(default)]
+    pub handover: Option<HandoverConfig>,
 }
 
 /// Where a fine-tuned run started: recorded so the manifest can count the whole
@@ -108,6 +113,8 @@ pub struct IterationLog {
     /// The student's error by the class of the teacher that labelled the row
     /// ([`TerrainClass::ALL`] order; 0 where no row had that class).
     pub student_error_by_class: [f64; loco_sim::TerrainClass::COUNT],
+    /// Handover episodes: the share of the rollout's rows a driver acted on (0 without).
+    pub handover_share: f64,
 }
 
 pub struct Trainer {
@@ -133,6 +140,8 @@ pub struct Trainer {
     pub last_terms: Vec<f64>,
     /// The teachers of a distillation run ([`Trainer::load_teachers`]) and its dataset.
     teachers: Option<Teachers>,
+    /// The drivers of a handover run ([`Trainer::load_drivers`]).
+    handovers: Option<Handovers>,
     dataset: Dataset,
     /// The last distillation rollout's student error by class (for the log).
     student_error_by_class: [f64; loco_sim::TerrainClass::COUNT],
@@ -258,6 +267,7 @@ impl Trainer {
             tracking_error_sums: [0.0; 2],
             recent: Vec::new(),
             teachers: None,
+            handovers: None,
             dataset: Dataset::new(0),
             student_error_by_class: Default::default(),
         }
@@ -274,6 +284,21 @@ impl Trainer {
             self.dataset = Dataset::new(d.dataset_rollouts);
         }
         Ok(())
+    }
+
+    /// Load the drivers of a handover run (`cfg.handover`; nothing without one), after
+    /// checking the config against the run's terrain and crossings.
+    pub fn load_drivers(&mut self) -> Result<(), String> {
+        if let Some(h) = &self.cfg.handover {
+            h.validate(self.cfg.task.terrain, &self.cfg.task.crossings)?;
+            self.handovers = Some(Handovers::load(h, self.task.len())?);
+        }
+        Ok(())
+    }
+
+    /// Use these drivers instead of loading the configured ones (tests).
+    pub fn set_handovers(&mut self, handovers: Handovers) {
+        self.handovers = Some(handovers);
     }
 
     /// Use these teachers instead of loading the configured ones (tests).
@@ -351,7 +376,24 @@ impl Trainer {
             if let Some(c) = &critic_obs {
                 self.rollout.critic_obs.extend_from_slice(c);
             }
-            let res = self.task.step(&acted.actions)?;
+            let res = match self.handovers.as_mut() {
+                None => self.task.step(&acted.actions)?,
+                Some(h) => {
+                    // The rollout keeps the learner's sample; the env runs the driver's action
+                    // where a driver serves (crate::handover).
+                    let classes: Vec<loco_sim::TerrainClass> = self.task.venv.states().map(|s| s.terrain_class).collect();
+                    let mut executed = acted.actions.clone();
+                    let drive = h.drive(&classes, &self.obs_raw, &mut executed);
+                    self.rollout.acted.extend_from_slice(&drive.learner);
+                    let res = self.task.step_truncating(&executed, &drive.truncate)?;
+                    for (i, done) in res.dones.iter().enumerate() {
+                        if *done {
+                            h.episode_ended(i);
+                        }
+                    }
+                    res
+                }
+            };
             // Time-outs are not failures: they bootstrap with the value.
             self.push_rewards(&res, &acted.values);
             self.rollout.obs.extend_from_slice(&obs);
@@ -592,6 +634,7 @@ impl Trainer {
             imitation_loss: distilled[1],
             student_error: distilled[2],
             student_error_by_class: if distilled[1] > 0.0 { self.student_error_by_class } else { Default::default() },
+            handover_share: self.rollout.acted.iter().filter(|a| !**a).count() as f64 / n,
         })
     }
 }
@@ -659,7 +702,7 @@ impl CsvLog {
                     mean_step_reward,learning_rate,lr_min,lr_max,kl,surrogate,value_loss,entropy,clip_fraction,grad_norm,\
                     action_std,unlocked_cells,vx_min,vx_max,wz_min,wz_max,mean_difficulty,full_difficulty_share,vx_error,wz_error,\
                     teacher_share,imitation_loss,student_error,student_error_flat,student_error_flat_oil,student_error_waves,\
-                    student_error_stepping_stones,student_error_boxes,mirror_kl,mirror_clip_fraction,mirror_error,mirror_loss";
+                    student_error_stepping_stones,student_error_boxes,mirror_kl,mirror_clip_fraction,mirror_error,mirror_loss,handover_share";
         let terms: Vec<String> = term_names.iter().map(|t| format!("rew_{t}")).collect();
         format!("{base},{}", terms.join(","))
     }
@@ -668,7 +711,7 @@ impl CsvLog {
         let t: Vec<String> = terms.iter().map(|v| format!("{v:.5}")).collect();
         writeln!(
             self.file,
-            "{},{},{:.2},{:.3},{:.3},{:.1},{:.4},{:.3},{:.4},{},{:.5},{:.3e},{:.3e},{:.3e},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.3},{:.5},{:.5},{},{:.5},{:.4},{:.4},{:.5},{}",
+            "{},{},{:.2},{:.3},{:.3},{:.1},{:.4},{:.3},{:.4},{},{:.5},{:.3e},{:.3e},{:.3e},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.3},{:.5},{:.5},{},{:.5},{:.4},{:.4},{:.5},{:.4},{}",
             l.iteration,
             l.samples,
             l.wall_s,
@@ -707,6 +750,7 @@ impl CsvLog {
             l.mirror_clip_fraction,
             l.mirror_error,
             l.mirror_loss,
+            l.handover_share,
             t.join(",")
         )?;
         self.file.flush()

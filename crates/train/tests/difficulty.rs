@@ -106,6 +106,7 @@ fn tiny_run(name: &str, task: TaskConfig, seed: u64) -> loco_train::trainer::Tra
         git_revision: String::new(),
         init_from: None,
         distill: None,
+        handover: None,
     }
 }
 

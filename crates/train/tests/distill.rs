@@ -45,6 +45,7 @@ fn config(distill_iterations: u64) -> TrainConfig {
             learning_rate: 3e-3,
             spawn_pad_teacher: None,
         }),
+        handover: None,
     }
 }
 

@@ -32,6 +32,7 @@ fn config(privileged: bool) -> TrainConfig {
         git_revision: String::new(),
         init_from: None,
         distill: None,
+        handover: None,
     }
 }
 

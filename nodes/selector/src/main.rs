@@ -60,7 +60,7 @@ impl Default for Params {
     fn default() -> Self {
         Self {
             manifest: "policies/manifest.toml".into(),
-            dwell_s: 0.2,
+            dwell_s: loco_policy::selector::DEFAULT_DWELL_S,
             republish_period_s: 1.0,
             estimate_timeout_s: 0.5,
             smoothing_s: loco_policy::estimate::DEFAULT_SMOOTHING_S,
