@@ -209,24 +209,26 @@ pub fn run_episode(
             Some(i) => i,
             None => {
                 // A blind estimate while the robot does not walk (the start) changes
-                // nothing, as in the ROS graph: the selection in force (before any, the
-                // default policy) stays.
-                let class = match (&mut blind, source) {
+                // nothing, as in the ROS graph (nodes/selector): neither the filter nor the
+                // selector is fed, so the selection in force (before any, the default
+                // policy) stays and a pending dwell goes on. `class` is what the class
+                // statistics count.
+                let (class, feed) = match (&mut blind, source) {
                     (Some((estimator, filter)), _) => {
                         estimator.observe(&ProprioFrame::from_state(s));
                         let p = estimator.probabilities().map_err(|e| e.to_string())?;
                         if estimator.walking() {
-                            Some(filter.update(&p, t_step)?)
+                            (Some(filter.update(&p, t_step)?), true)
                         } else {
-                            filter.current()
+                            (filter.current(), false)
                         }
                     }
-                    (None, ClassSource::Privileged { lookahead_m }) => Some(run.env.class_ahead(lookahead_m)),
+                    (None, ClassSource::Privileged { lookahead_m }) => (Some(run.env.class_ahead(lookahead_m)), true),
                     (None, ClassSource::Proprioceptive { .. }) => unreachable!("the estimator is loaded for this source"),
                 };
                 class_steps += 1;
                 class_right += (class == Some(run.env.class_under_feet())) as u32;
-                if let Some(class) = class {
+                if let Some(class) = class.filter(|_| feed) {
                     selector.update(class, t_step);
                 }
                 selector.current().map_or(selector.default_policy(), |c| c.policy_index)

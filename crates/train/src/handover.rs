@@ -1,8 +1,9 @@
 //! Handover episodes (`[handover]` of a recipe): in a specialist's crossing episodes
 //! (`[task.crossings]`, an episode that starts on a stripe of another class), the stripe is
 //! walked by that class's own policy, a frozen *driver*, and the specialist in training
-//! takes over when the selector would hand over to it: once the class under the base has
-//! been the specialist's for the selector's dwell ([`loco_policy::selector::DEFAULT_DWELL_S`]).
+//! takes over when the selector would hand over to it: once the class under the base (or a
+//! look-ahead point, `lookahead_m`) has been the specialist's for the selector's dwell
+//! ([`loco_policy::selector::DEFAULT_DWELL_S`]).
 //!
 //! Why: on the track a specialist takes over from its neighbour, in the state that
 //! neighbour's gait leaves it in (feet placed as the waves policy places them, its last
@@ -41,6 +42,11 @@ pub struct HandoverConfig {
     /// nothing it learns from.
     #[serde(default = "default_max_drive_s")]
     pub max_drive_s: f64,
+    /// The selector's rule the handover follows: the class this far ahead of the base along
+    /// its heading, m (`loco-eval track --lookahead`; 0, the default: under the base, the
+    /// paper's rule). A policy trained for one rule is evaluated with it.
+    #[serde(default)]
+    pub lookahead_m: f32,
 }
 
 fn default_max_drive_s() -> f64 {
@@ -69,6 +75,9 @@ impl HandoverConfig {
         }
         if self.drivers.is_empty() {
             return Err("[handover.drivers]: name at least one driver (class = checkpoint)".into());
+        }
+        if !(self.lookahead_m.is_finite() && self.lookahead_m.abs() <= 2.0) {
+            return Err(format!("[handover] lookahead_m must be within [-2, 2] m, got {}", self.lookahead_m));
         }
         if !(self.max_drive_s.is_finite() && self.max_drive_s > 0.0) {
             return Err(format!("[handover] max_drive_s must be a duration > 0 s, got {}", self.max_drive_s));
@@ -115,6 +124,7 @@ pub struct Handovers {
     drivers: Teachers,
     dwell_steps: u32,
     max_drive_steps: u32,
+    lookahead_m: f32,
     envs: Vec<EnvSelection>,
     /// Per env, the steps its driver has acted without a break.
     driven: Vec<u32>,
@@ -129,13 +139,15 @@ pub struct Drive {
 }
 
 impl Handovers {
-    /// Durations are rounded to whole policy steps.
+    /// Durations are rounded to whole policy steps. The selection follows the class under
+    /// the base ([`Self::with_lookahead`] for another rule).
     pub fn new(drivers: Teachers, envs: usize, dwell_s: f64, max_drive_s: f64) -> Self {
         let steps = |s: f64| (s / POLICY_DT as f64).round() as u32;
         Self {
             drivers,
             dwell_steps: steps(dwell_s),
             max_drive_steps: steps(max_drive_s).max(1),
+            lookahead_m: 0.0,
             envs: vec![EnvSelection::default(); envs],
             driven: vec![0; envs],
         }
@@ -144,10 +156,21 @@ impl Handovers {
     /// Load the drivers of `cfg`.
     pub fn load(cfg: &HandoverConfig, envs: usize) -> Result<Self, String> {
         let drivers = Teachers::load_named(&cfg.drivers, "[handover.drivers]")?;
-        Ok(Self::new(drivers, envs, loco_policy::selector::DEFAULT_DWELL_S, cfg.max_drive_s))
+        Ok(Self::new(drivers, envs, loco_policy::selector::DEFAULT_DWELL_S, cfg.max_drive_s).with_lookahead(cfg.lookahead_m))
     }
 
-    /// One step: `classes[i]` is the class under env i's base. Overwrites the actions of
+    /// Select by the class `lookahead_m` ahead of the base along its heading.
+    pub fn with_lookahead(self, lookahead_m: f32) -> Self {
+        Self { lookahead_m, ..self }
+    }
+
+    /// Where the class that selects is read: this far ahead of the base, m.
+    pub fn lookahead_m(&self) -> f32 {
+        self.lookahead_m
+    }
+
+    /// One step: `classes[i]` is env i's class by the selector's rule (under the base, or
+    /// [`Self::lookahead_m`] ahead). Overwrites the actions of
     /// the envs a driver serves this step with the driver's mean action on `raw_obs` (the
     /// raw observation rows); says who acted and which episodes to end.
     pub fn drive(&mut self, classes: &[TerrainClass], raw_obs: &[f32], actions: &mut [f32]) -> Drive {
@@ -208,7 +231,7 @@ mod tests {
 
     #[test]
     fn validation_names_what_is_wrong() {
-        let cfg = HandoverConfig { drivers: BTreeMap::from([("waves".to_string(), "w.bin".into())]), max_drive_s: 4.0 };
+        let cfg = HandoverConfig { drivers: BTreeMap::from([("waves".to_string(), "w.bin".into())]), max_drive_s: 4.0, lookahead_m: 0.0 };
         let crossings = loco_sim::Crossings { share: 0.5, ..Default::default() };
         assert!(cfg.validate(Some(Boxes), &crossings).is_ok());
         assert!(cfg.validate(None, &crossings).unwrap_err().contains("specialist run"));
@@ -219,6 +242,8 @@ mod tests {
         let typo = HandoverConfig { drivers: BTreeMap::from([("wave".to_string(), "w.bin".into())]), ..cfg.clone() };
         assert!(typo.validate(Some(Boxes), &crossings).unwrap_err().contains("unknown terrain class 'wave'"));
         let forever = HandoverConfig { max_drive_s: f64::INFINITY, ..cfg };
-        assert!(forever.validate(Some(Boxes), &crossings).unwrap_err().contains("max_drive_s"));
+        assert!(forever.clone().validate(Some(Boxes), &crossings).unwrap_err().contains("max_drive_s"));
+        let far = HandoverConfig { lookahead_m: 5.0, max_drive_s: 4.0, ..forever };
+        assert!(far.validate(Some(Boxes), &crossings).unwrap_err().contains("lookahead_m"));
     }
 }

@@ -381,7 +381,7 @@ impl Trainer {
                 Some(h) => {
                     // The rollout keeps the learner's sample; the env runs the driver's action
                     // where a driver serves (crate::handover).
-                    let classes: Vec<loco_sim::TerrainClass> = self.task.venv.states().map(|s| s.terrain_class).collect();
+                    let classes: Vec<loco_sim::TerrainClass> = (0..n).map(|i| self.task.venv.env(i).class_ahead(h.lookahead_m())).collect();
                     let mut executed = acted.actions.clone();
                     let drive = h.drive(&classes, &self.obs_raw, &mut executed);
                     self.rollout.acted.extend_from_slice(&drive.learner);

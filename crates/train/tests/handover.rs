@@ -46,6 +46,7 @@ fn config() -> TrainConfig {
         handover: Some(HandoverConfig {
             drivers: BTreeMap::from([("waves".to_string(), "unused: the test sets its driver".into())]),
             max_drive_s: 4.0,
+            lookahead_m: 0.0,
         }),
     }
 }
@@ -94,6 +95,22 @@ fn a_driver_that_never_hands_over_ends_its_episode_as_a_time_out() {
     assert!(on_stripe > 0);
     assert_eq!(l.episodes, 0, "no episode of the learner's ended: the truncated ones are not in its statistics");
     assert!(l.handover_share < on_stripe as f64 / ENVS as f64, "the stripe's episodes ended and the next were partly the learner's");
+}
+
+#[test]
+fn with_a_lookahead_the_class_ahead_of_the_base_selects() {
+    // Every episode on a stripe; looking 2 m ahead, the bases facing an edge nearer than
+    // that see boxes and start with the learner (the first class decides at once).
+    let share_with = |lookahead_m: f32| {
+        let mut cfg = config();
+        cfg.task.crossings.share = 1.0;
+        let mut t = Trainer::new(model(), cfg).unwrap();
+        t.set_handovers(crouching_waves_driver(4.0).with_lookahead(lookahead_m));
+        t.iterate().unwrap().handover_share
+    };
+    assert_eq!(share_with(0.0), 1.0, "under the base: the stripe, the driver everywhere");
+    let ahead = share_with(2.0);
+    assert!(ahead > 0.0 && ahead < 1.0, "2 m ahead: some bases see boxes ({ahead})");
 }
 
 #[test]
