@@ -87,6 +87,48 @@ pub struct TaskConfig {
     /// paper's single cell at (0, 0) (off by default; a new run ignores it).
     #[serde(default)]
     pub inherit_velocity_grid: bool,
+    /// A share of the commands drawn as the track's (off by default).
+    #[serde(default)]
+    pub forward_commands: ForwardCommands,
+}
+
+/// `[task.forward_commands]`: with probability `share`, a command is drawn as the track
+/// protocol drives the robot (forward at a constant speed, small heading corrections:
+/// `vx ~ U(vx)`, `wz ~ U(-wz_max, wz_max)`) instead of from the velocity grid. Why: the grid
+/// spreads commands over [-2.5, 2.5] x [-3, 3], so forward walking at the track's speeds
+/// is a few percent of what a specialist trains on, and the fine-tunes' track figure fell
+/// while their training return rose (docs/training.md "Handover episodes"). These commands
+/// do not feed the grid (it did not draw them); `share = 0`, the default, draws no random
+/// numbers, so runs without it are bit for bit what they were.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ForwardCommands {
+    pub share: f32,
+    pub vx: [f32; 2],
+    pub wz_max: f32,
+}
+
+impl Default for ForwardCommands {
+    fn default() -> Self {
+        Self { share: 0.0, vx: [0.3, 2.5], wz_max: 0.5 }
+    }
+}
+
+impl ForwardCommands {
+    /// Errors naming the field at fault.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(0.0..=1.0).contains(&self.share) {
+            return Err(format!("forward_commands.share must be in [0, 1], got {}", self.share));
+        }
+        let [lo, hi] = self.vx;
+        if !(lo.is_finite() && hi.is_finite() && lo <= hi && lo.abs() <= 5.0 && hi.abs() <= 5.0) {
+            return Err(format!("forward_commands.vx must be [min, max] with min <= max within +-5 m/s, got {:?}", self.vx));
+        }
+        if !(self.wz_max.is_finite() && (0.0..=5.0).contains(&self.wz_max)) {
+            return Err(format!("forward_commands.wz_max must be in [0, 5] rad/s, got {}", self.wz_max));
+        }
+        Ok(())
+    }
 }
 
 impl TaskConfig {
@@ -107,6 +149,7 @@ impl TaskConfig {
             difficulty: DifficultyConfig::default(),
             crossings: Crossings::default(),
             inherit_velocity_grid: false,
+            forward_commands: ForwardCommands::default(),
         }
     }
     pub fn episode_steps(&self) -> u32 {
@@ -131,6 +174,8 @@ struct Slot {
     sum_vx: f64,
     sum_wz: f64,
     err_n: u32,
+    /// Whether the command came from the velocity grid (and so feeds it back).
+    grid_command: bool,
     /// Forward progress signed by the command and the commanded distance (integrals of
     /// sign(cmd vx) vx and |cmd vx| over the episode, m): the difficulty curriculum's input.
     progress: f64,
@@ -184,6 +229,7 @@ impl LocomotionTask {
     ) -> SimResult<Self> {
         cfg.difficulty.validate().map_err(loco_sim::SimError::TerrainParams)?;
         cfg.crossings.validate()?;
+        cfg.forward_commands.validate().map_err(loco_sim::SimError::TerrainParams)?;
         let scenario = Scenario::Randomized {
             ranges: cfg.ranges.clone(),
             class: cfg.terrain,
@@ -240,16 +286,25 @@ impl LocomotionTask {
     }
 
     fn new_command(&mut self, i: usize) {
+        let fc = &self.cfg.forward_commands;
+        let mut grid_command = false;
         let (vx, wz) = match self.difficulty.climb_command(i, self.patch_class(i)) {
             // Below the top terrain level: walk at moderate speeds (the terrain is the lesson).
             Some([vx_max, wz_max]) => (self.rng.random_range(-vx_max..=vx_max), self.rng.random_range(-wz_max..=wz_max)),
-            None => match self.cfg.command_sampling {
-                CommandSampling::BoundingBox => self.curriculum.sample(&mut self.rng),
-                CommandSampling::UnlockedCells => self.curriculum.sample_unlocked(&mut self.rng),
-            },
+            None if fc.share > 0.0 && self.rng.random::<f32>() < fc.share => {
+                (self.rng.random_range(fc.vx[0]..=fc.vx[1]), self.rng.random_range(-fc.wz_max..=fc.wz_max))
+            }
+            None => {
+                grid_command = true;
+                match self.cfg.command_sampling {
+                    CommandSampling::BoundingBox => self.curriculum.sample(&mut self.rng),
+                    CommandSampling::UnlockedCells => self.curriculum.sample_unlocked(&mut self.rng),
+                }
+            }
         };
         let s = &mut self.slots[i];
         s.command = Command { vx, wz };
+        s.grid_command = grid_command;
         s.command_step = 0;
         s.err_vx = 0.0;
         s.err_wz = 0.0;
@@ -276,7 +331,7 @@ impl LocomotionTask {
     /// Feed the finished command interval of env i to the curriculum.
     fn feed_curriculum(&mut self, i: usize) {
         let s = &self.slots[i];
-        if s.err_n as f32 * POLICY_DT >= 1.0 && self.difficulty.feeds_velocity_grid(i, self.patch_class(i)) {
+        if s.grid_command && s.err_n as f32 * POLICY_DT >= 1.0 && self.difficulty.feeds_velocity_grid(i, self.patch_class(i)) {
             let n = s.err_n as f64;
             let e = match self.cfg.curriculum_error {
                 CurriculumError::MeanAbsolute => ((s.err_vx / n) as f32, (s.err_wz / n) as f32),
