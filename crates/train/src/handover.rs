@@ -47,6 +47,12 @@ pub struct HandoverConfig {
     /// paper's rule). A policy trained for one rule is evaluated with it.
     #[serde(default)]
     pub lookahead_m: f32,
+    /// An episode a driver started ends as a time-out once the learner has walked this long
+    /// after taking over (s; None, the default: it runs its full length). The handover is
+    /// what these episodes are for: a 20 s episode holds one, so ending them early puts
+    /// several times as many into the same samples.
+    #[serde(default)]
+    pub learner_s: Option<f64>,
 }
 
 fn default_max_drive_s() -> f64 {
@@ -78,6 +84,9 @@ impl HandoverConfig {
         }
         if !(self.lookahead_m.is_finite() && self.lookahead_m.abs() <= 2.0) {
             return Err(format!("[handover] lookahead_m must be within [-2, 2] m, got {}", self.lookahead_m));
+        }
+        if let Some(l) = self.learner_s.filter(|l| !(l.is_finite() && *l > 0.0)) {
+            return Err(format!("[handover] learner_s must be a duration > 0 s, got {l}"));
         }
         if !(self.max_drive_s.is_finite() && self.max_drive_s > 0.0) {
             return Err(format!("[handover] max_drive_s must be a duration > 0 s, got {}", self.max_drive_s));
@@ -128,6 +137,11 @@ pub struct Handovers {
     envs: Vec<EnvSelection>,
     /// Per env, the steps its driver has acted without a break.
     driven: Vec<u32>,
+    /// [`HandoverConfig::learner_s`] in steps.
+    learner_steps: Option<u32>,
+    /// Per env, the steps the learner has acted since it took over from a driver in this
+    /// episode (None: no driver has acted in it yet).
+    since_handover: Vec<Option<u32>>,
 }
 
 /// Who acted in each env this step, and which episodes to end ([`Handovers::drive`]).
@@ -150,13 +164,22 @@ impl Handovers {
             lookahead_m: 0.0,
             envs: vec![EnvSelection::default(); envs],
             driven: vec![0; envs],
+            learner_steps: None,
+            since_handover: vec![None; envs],
         }
     }
 
     /// Load the drivers of `cfg`.
     pub fn load(cfg: &HandoverConfig, envs: usize) -> Result<Self, String> {
         let drivers = Teachers::load_named(&cfg.drivers, "[handover.drivers]")?;
-        Ok(Self::new(drivers, envs, loco_policy::selector::DEFAULT_DWELL_S, cfg.max_drive_s).with_lookahead(cfg.lookahead_m))
+        Ok(Self::new(drivers, envs, loco_policy::selector::DEFAULT_DWELL_S, cfg.max_drive_s)
+            .with_lookahead(cfg.lookahead_m)
+            .with_learner_s(cfg.learner_s))
+    }
+
+    /// End a driver's episode `learner_s` after the learner took over (None: never).
+    pub fn with_learner_s(self, learner_s: Option<f64>) -> Self {
+        Self { learner_steps: learner_s.map(|s| ((s / POLICY_DT as f64).round() as u32).max(1)), ..self }
     }
 
     /// Select by the class `lookahead_m` ahead of the base along its heading.
@@ -193,10 +216,18 @@ impl Handovers {
                 learner[i] = false;
             }
         }
-        for (d, &l) in self.driven.iter_mut().zip(&learner) {
+        for ((d, since), &l) in self.driven.iter_mut().zip(self.since_handover.iter_mut()).zip(&learner) {
             *d = if l { 0 } else { *d + 1 };
+            // Counting from the first learner step after a driver's.
+            *since = match (*since, l) {
+                (_, false) => Some(0),
+                (Some(k), true) => Some(k + 1),
+                (None, true) => None,
+            };
         }
-        let truncate = self.driven.iter().map(|&d| d >= self.max_drive_steps).collect();
+        let done_after = |since: &Option<u32>| matches!((since, self.learner_steps), (Some(k), Some(n)) if *k >= n);
+        let truncate =
+            self.driven.iter().zip(&self.since_handover).map(|(&d, since)| d >= self.max_drive_steps || done_after(since)).collect();
         Drive { learner, truncate }
     }
 
@@ -204,6 +235,7 @@ impl Handovers {
     pub fn episode_ended(&mut self, i: usize) {
         self.envs[i] = EnvSelection::default();
         self.driven[i] = 0;
+        self.since_handover[i] = None;
     }
 }
 
@@ -230,8 +262,36 @@ mod tests {
     }
 
     #[test]
+    fn a_driven_episode_ends_learner_s_after_the_handover_and_a_plain_one_never() {
+        use rand::SeedableRng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let actor = crate::nn::Mlp::<f32>::new(&[OBS_DIM, 4, NUM_JOINTS], 1.0, &mut rng);
+        let driver = crate::distill::Teacher { normalizer: crate::normalizer::Normalizer::new(OBS_DIM), actor, source: "w".into() };
+        let drivers = Teachers::from_parts(vec![(Waves, driver)]);
+        // Dwell 0 (a new class selects at once), learner_s 2 steps, no drive cap to speak of.
+        let mut h = Handovers::new(drivers, 2, 0.0, 100.0).with_learner_s(Some(2.0 * POLICY_DT as f64));
+        let obs = vec![0.0f32; 2 * OBS_DIM];
+        let mut actions = vec![0.0f32; 2 * NUM_JOINTS];
+        // Env 0 starts on the stripe and walks onto boxes at step 2; env 1 is on boxes throughout.
+        let trace = [(Waves, false), (Waves, false), (Boxes, false), (Boxes, true), (Boxes, false)];
+        for (k, &(c0, want_truncate)) in trace.iter().enumerate() {
+            let d = h.drive(&[c0, Boxes], &obs, &mut actions);
+            assert_eq!(d.learner, [c0 == Boxes, true], "step {k}");
+            assert_eq!(d.truncate, [want_truncate, false], "step {k}");
+            if d.truncate[0] {
+                h.episode_ended(0);
+            }
+        }
+    }
+
+    #[test]
     fn validation_names_what_is_wrong() {
-        let cfg = HandoverConfig { drivers: BTreeMap::from([("waves".to_string(), "w.bin".into())]), max_drive_s: 4.0, lookahead_m: 0.0 };
+        let cfg = HandoverConfig {
+            drivers: BTreeMap::from([("waves".to_string(), "w.bin".into())]),
+            max_drive_s: 4.0,
+            lookahead_m: 0.0,
+            learner_s: None,
+        };
         let crossings = loco_sim::Crossings { share: 0.5, ..Default::default() };
         assert!(cfg.validate(Some(Boxes), &crossings).is_ok());
         assert!(cfg.validate(None, &crossings).unwrap_err().contains("specialist run"));
@@ -244,6 +304,8 @@ mod tests {
         let forever = HandoverConfig { max_drive_s: f64::INFINITY, ..cfg };
         assert!(forever.clone().validate(Some(Boxes), &crossings).unwrap_err().contains("max_drive_s"));
         let far = HandoverConfig { lookahead_m: 5.0, max_drive_s: 4.0, ..forever };
-        assert!(far.validate(Some(Boxes), &crossings).unwrap_err().contains("lookahead_m"));
+        assert!(far.clone().validate(Some(Boxes), &crossings).unwrap_err().contains("lookahead_m"));
+        let never = HandoverConfig { lookahead_m: 0.0, learner_s: Some(0.0), ..far };
+        assert!(never.validate(Some(Boxes), &crossings).unwrap_err().contains("learner_s"));
     }
 }

@@ -47,6 +47,7 @@ fn config() -> TrainConfig {
             drivers: BTreeMap::from([("waves".to_string(), "unused: the test sets its driver".into())]),
             max_drive_s: 4.0,
             lookahead_m: 0.0,
+            learner_s: None,
         }),
     }
 }
