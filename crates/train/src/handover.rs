@@ -148,7 +148,8 @@ pub struct Handovers {
 pub struct Drive {
     /// Whether the learner's action stands (false: a driver's replaced it).
     pub learner: Vec<bool>,
-    /// Envs whose driver has acted for `max_drive_s`: end their episode (a time-out).
+    /// Envs to end as a time-out: a driver has acted for `max_drive_s` without a break, or
+    /// the learner has walked `learner_s` since it took over.
     pub truncate: Vec<bool>,
 }
 
@@ -193,9 +194,9 @@ impl Handovers {
     }
 
     /// One step: `classes[i]` is env i's class by the selector's rule (under the base, or
-    /// [`Self::lookahead_m`] ahead). Overwrites the actions of
-    /// the envs a driver serves this step with the driver's mean action on `raw_obs` (the
-    /// raw observation rows); says who acted and which episodes to end.
+    /// [`Self::lookahead_m`] ahead). Overwrites the actions of the envs a driver serves this
+    /// step with the driver's mean action on `raw_obs` (the raw observation rows); says who
+    /// acted and which episodes to end.
     pub fn drive(&mut self, classes: &[TerrainClass], raw_obs: &[f32], actions: &mut [f32]) -> Drive {
         assert_eq!(classes.len(), self.envs.len(), "one class per env");
         let selected: Vec<TerrainClass> = self.envs.iter_mut().zip(classes).map(|(e, &c)| e.update(c, self.dwell_steps)).collect();
