@@ -157,6 +157,19 @@ impl Teacher {
         debug_assert_eq!(a.len(), n * NUM_JOINTS);
         a
     }
+
+    /// Its mean actions for rows `rows` of the raw observations `raw`, written to the same
+    /// rows of `out` ([N, 12]); the other rows are left as they are.
+    pub fn act_on_rows(&self, raw: &[f32], rows: &[usize], out: &mut [f32]) {
+        let mut x = Vec::with_capacity(rows.len() * OBS_DIM);
+        for &i in rows {
+            x.extend_from_slice(&raw[i * OBS_DIM..(i + 1) * OBS_DIM]);
+        }
+        let a = self.actions(&x, rows.len());
+        for (k, &i) in rows.iter().enumerate() {
+            out[i * NUM_JOINTS..(i + 1) * NUM_JOINTS].copy_from_slice(&a[k * NUM_JOINTS..(k + 1) * NUM_JOINTS]);
+        }
+    }
 }
 
 /// The teachers, by class id.
@@ -223,14 +236,7 @@ impl Teachers {
             let teacher = self.by_class[class.id() as usize]
                 .as_ref()
                 .ok_or_else(|| format!("no teacher for class {} (add it to [distill.teachers])", class.name()))?;
-            let mut x = Vec::with_capacity(rows.len() * OBS_DIM);
-            for &i in &rows {
-                x.extend_from_slice(&raw[i * OBS_DIM..(i + 1) * OBS_DIM]);
-            }
-            let a = teacher.actions(&x, rows.len());
-            for (k, &i) in rows.iter().enumerate() {
-                out[i * NUM_JOINTS..(i + 1) * NUM_JOINTS].copy_from_slice(&a[k * NUM_JOINTS..(k + 1) * NUM_JOINTS]);
-            }
+            teacher.act_on_rows(raw, &rows, &mut out);
         }
         Ok(out)
     }

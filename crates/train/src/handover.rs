@@ -21,8 +21,7 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use loco_policy::OBS_DIM;
-use loco_sim::spec::{NUM_JOINTS, POLICY_DT};
+use loco_sim::spec::POLICY_DT;
 use loco_sim::TerrainClass;
 use serde::{Deserialize, Serialize};
 
@@ -207,13 +206,8 @@ impl Handovers {
             if rows.is_empty() {
                 continue;
             }
-            let mut x = Vec::with_capacity(rows.len() * OBS_DIM);
+            driver.act_on_rows(raw_obs, &rows, actions);
             for &i in &rows {
-                x.extend_from_slice(&raw_obs[i * OBS_DIM..(i + 1) * OBS_DIM]);
-            }
-            let a = driver.actions(&x, rows.len());
-            for (k, &i) in rows.iter().enumerate() {
-                actions[i * NUM_JOINTS..(i + 1) * NUM_JOINTS].copy_from_slice(&a[k * NUM_JOINTS..(k + 1) * NUM_JOINTS]);
                 learner[i] = false;
             }
         }
@@ -243,6 +237,8 @@ impl Handovers {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use loco_policy::OBS_DIM;
+    use loco_sim::spec::NUM_JOINTS;
     use loco_sim::TerrainClass::{Boxes, Waves};
 
     #[test]
