@@ -59,32 +59,15 @@ fn build_region(world: &mut PhysicsWorld, r: &Region, tag: u128, analytic_wave_f
     match &r.surface {
         Surface::Flat { z } => insert_box(world, slab(&rect, *z), r.friction, tag),
         Surface::Waves { amplitude, wavelength, phase_x, phase_y, taper, pad } => {
-            let cell = waves_cell(*amplitude, *wavelength, *taper);
-            let nx = ((rect.width() / cell).ceil() as usize).max(1) + 1;
-            let ny = ((rect.depth() / cell).ceil() as usize).max(1) + 1;
-            // parry heightfields are Y-up: local (x, y=height, z). Rotating +90 deg about X
-            // maps local y -> world z and local z -> world -y. Rows advance along local z.
-            let mut heights = Array2::zeros(ny, nx);
-            for i in 0..ny {
-                let local_z = -0.5 * rect.depth() + i as f32 * rect.depth() / (ny - 1) as f32;
-                let y = 0.5 * (rect.y0 + rect.y1) - local_z;
-                for j in 0..nx {
-                    let x = rect.x0 + j as f32 * rect.width() / (nx - 1) as f32;
-                    heights[(i, j)] = r.height_at(x, y);
-                }
+            // One heightfield per tile, each as coarse as its own curvature allows: the
+            // tapers (x edges, around the pad) bend the surface several times more than
+            // the open waves, which a single uniform grid had to resolve everywhere.
+            let mut n = 0;
+            for (tile, tapered) in wave_tiles(&rect, *taper, pad.as_ref()) {
+                let cell = if tapered { waves_cell(*amplitude, *wavelength, *taper) } else { waves_cell(*amplitude, *wavelength, 0.0) };
+                world.insert_collider(wave_heightfield(r, &tile, cell, analytic_wave_feet, tag), None);
+                n += 1;
             }
-            let pose = Pose::from_parts(
-                Vector::new(0.5 * (rect.x0 + rect.x1), 0.5 * (rect.y0 + rect.y1), 0.0),
-                Rotation::from_axis_angle(Vector::X, std::f32::consts::FRAC_PI_2),
-            );
-            let c = ColliderBuilder::heightfield(heights, Vector::new(rect.width(), 1.0, rect.depth()))
-                .position(pose)
-                .friction(r.friction)
-                .friction_combine_rule(CoefficientCombineRule::Multiply)
-                .collision_groups(wave_heightfield_groups(!analytic_wave_feet))
-                .user_data(tag);
-            world.insert_collider(c, None);
-            let mut n = 1;
             if analytic_wave_feet {
                 let surface = WaveSurface {
                     rect,
@@ -125,6 +108,84 @@ fn build_region(world: &mut PhysicsWorld, r: &Region, tag: u128, analytic_wave_f
     }
 }
 
+/// A heightfield over `tile` (part of waves region `r`) sampling [`Region::height_at`]
+/// every `cell` or closer, its vertices on the tile's edges.
+fn wave_heightfield(r: &Region, tile: &Rect, cell: f32, analytic_wave_feet: bool, tag: u128) -> ColliderBuilder {
+    let nx = ((tile.width() / cell).ceil() as usize).max(1) + 1;
+    let ny = ((tile.depth() / cell).ceil() as usize).max(1) + 1;
+    // parry heightfields are Y-up: local (x, y=height, z). Rotating +90 deg about X
+    // maps local y -> world z and local z -> world -y. Rows advance along local z.
+    let mut heights = Array2::zeros(ny, nx);
+    for i in 0..ny {
+        let local_z = -0.5 * tile.depth() + i as f32 * tile.depth() / (ny - 1) as f32;
+        let y = 0.5 * (tile.y0 + tile.y1) - local_z;
+        for j in 0..nx {
+            let x = tile.x0 + j as f32 * tile.width() / (nx - 1) as f32;
+            heights[(i, j)] = r.height_at(x, y);
+        }
+    }
+    let pose = Pose::from_parts(
+        Vector::new(0.5 * (tile.x0 + tile.x1), 0.5 * (tile.y0 + tile.y1), 0.0),
+        Rotation::from_axis_angle(Vector::X, std::f32::consts::FRAC_PI_2),
+    );
+    ColliderBuilder::heightfield(heights, Vector::new(tile.width(), 1.0, tile.depth()))
+        .position(pose)
+        .friction(r.friction)
+        .friction_combine_rule(CoefficientCombineRule::Multiply)
+        .collision_groups(wave_heightfield_groups(!analytic_wave_feet))
+        .user_data(tag)
+}
+
+/// The waves region `rect` cut into tiles, each flagged when a taper (within `taper` of
+/// the x edges, or around the spawn `pad` and off it) bends the surface there: the cuts
+/// run where a taper begins or ends, and tiles of one column with the same flag merge.
+/// The tiles cover `rect` exactly, edge to edge.
+pub fn wave_tiles(rect: &Rect, taper: f32, pad: Option<&Rect>) -> Vec<(Rect, bool)> {
+    let mut xs = vec![rect.x0, rect.x1, rect.x0 + taper, rect.x1 - taper];
+    let mut ys = vec![rect.y0, rect.y1];
+    if let Some(p) = pad {
+        xs.extend([p.x0 - taper, p.x0, p.x1, p.x1 + taper]);
+        ys.extend([p.y0 - taper, p.y0, p.y1, p.y1 + taper]);
+    }
+    let cuts = |v: &mut Vec<f32>, lo: f32, hi: f32| {
+        v.retain(|c| c.is_finite() && *c >= lo && *c <= hi);
+        v.sort_by(f32::total_cmp);
+        v.dedup_by(|a, b| (*a - *b).abs() < 1e-4);
+    };
+    cuts(&mut xs, rect.x0, rect.x1);
+    cuts(&mut ys, rect.y0, rect.y1);
+    let tapered = |t: &Rect| {
+        let near_edge = taper > 0.0 && (t.x0 < rect.x0 + taper || t.x1 > rect.x1 - taper);
+        let around_pad = pad.is_some_and(|p| {
+            let inside = t.x0 >= p.x0 && t.x1 <= p.x1 && t.y0 >= p.y0 && t.y1 <= p.y1;
+            let near = t.x0 < p.x1 + taper && t.x1 > p.x0 - taper && t.y0 < p.y1 + taper && t.y1 > p.y0 - taper;
+            near && !inside
+        });
+        near_edge || around_pad
+    };
+    let mut tiles = Vec::new();
+    for xw in xs.windows(2) {
+        let mut run: Option<(Rect, bool)> = None;
+        for yw in ys.windows(2) {
+            let t = Rect { x0: xw[0], x1: xw[1], y0: yw[0], y1: yw[1] };
+            let flag = tapered(&t);
+            run = match run {
+                Some((mut r, f)) if f == flag => {
+                    r.y1 = t.y1;
+                    Some((r, f))
+                }
+                Some(done) => {
+                    tiles.push(done);
+                    Some((t, flag))
+                }
+                None => Some((t, flag)),
+            };
+        }
+        tiles.extend(run);
+    }
+    tiles
+}
+
 /// Heightfield cell for waves of amplitude `a`, wavelength `l` and edge taper `taper`:
 /// fine enough that the flat triangles stay within [`WAVES_MAX_INTERPOLATION_ERROR`] of
 /// the analytic surface. Linear interpolation over a cell of side h (its diagonal
@@ -157,5 +218,45 @@ pub fn ground_collider_name(terrain: &Terrain, tag: u128) -> String {
             Some(r) => format!("region {} ({})", t - 1, r.class),
             None => format!("unknown collider tag {t}"),
         },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Whether a taper bends the surface at (x, y): within `taper` of an x edge, or within
+    /// `taper` of the pad and off it (terrain.rs, `waves_height_and_slope`).
+    fn in_taper(rect: &Rect, taper: f32, pad: &Rect, x: f32, y: f32) -> bool {
+        let near_edge = x < rect.x0 + taper || x > rect.x1 - taper;
+        let near_pad = x > pad.x0 - taper && x < pad.x1 + taper && y > pad.y0 - taper && y < pad.y1 + taper;
+        near_edge || (near_pad && !pad.contains(x, y))
+    }
+
+    #[test]
+    fn wave_tiles_cover_the_region_once_and_flag_every_tapered_point() {
+        let rect = Rect { x0: -6.0, x1: 6.0, y0: -6.0, y1: 6.0 };
+        let pad = Rect::centered(1.6, 1.2);
+        let taper = 0.5;
+        let tiles = wave_tiles(&rect, taper, Some(&pad));
+        let area: f32 = tiles.iter().map(|(t, _)| t.width() * t.depth()).sum();
+        assert!((area - 144.0).abs() < 1e-3, "tiles cover {area} m^2 of 144");
+        // Every sample point lies in exactly one tile (off the cut lines), and a tile left
+        // coarse holds no point where a taper bends the surface.
+        for i in 0..240 {
+            for j in 0..240 {
+                let (x, y) = (-6.0 + (i as f32 + 0.5) * 0.05, -6.0 + (j as f32 + 0.5) * 0.05);
+                let holding: Vec<_> = tiles.iter().filter(|(t, _)| t.contains(x, y)).collect();
+                assert_eq!(holding.len(), 1, "({x}, {y}) lies in {} tiles", holding.len());
+                if in_taper(&rect, taper, &pad, x, y) {
+                    assert!(holding[0].1, "({x}, {y}) bends with the taper but its tile {:?} is coarse", holding[0].0);
+                }
+            }
+        }
+        // The open waves are most of the patch: what the tiling is for.
+        let coarse: f32 = tiles.iter().filter(|(_, f)| !f).map(|(t, _)| t.width() * t.depth()).sum();
+        assert!(coarse > 0.7 * area, "only {coarse} m^2 left coarse");
+        // Without a pad only the x edges taper: three columns.
+        assert_eq!(wave_tiles(&rect, taper, None).len(), 3);
     }
 }

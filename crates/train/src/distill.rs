@@ -19,7 +19,7 @@
 //! (the run's `iterations` beyond the distillation's), from the distilled actor.
 
 use std::collections::{BTreeMap, VecDeque};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use loco_policy::OBS_DIM;
 use loco_sim::spec::NUM_JOINTS;
@@ -149,6 +149,24 @@ pub struct Teacher {
 }
 
 impl Teacher {
+    /// The actor and normaliser of a `loco-train` checkpoint (a path relative to the
+    /// repository root, or absolute), checked against the policy contract; errors start
+    /// with `what`, the setting that named it.
+    pub fn load(path: &Path, what: &str) -> Result<Self, String> {
+        let full = if path.is_absolute() { path.to_path_buf() } else { loco_sim::repo_root().join(path) };
+        let ck = Checkpoint::load(&full).map_err(|e| format!("{what}: {e}"))?;
+        let dims = &ck.ppo.ac.actor.dims;
+        if dims.first() != Some(&OBS_DIM) || dims.last() != Some(&NUM_JOINTS) {
+            return Err(format!(
+                "{what}: {} maps {:?} inputs to {:?} actions, the contract is {OBS_DIM} -> {NUM_JOINTS}",
+                full.display(),
+                dims.first(),
+                dims.last()
+            ));
+        }
+        Ok(Teacher { normalizer: ck.header.normalizer, actor: ck.ppo.ac.actor, source: full.display().to_string() })
+    }
+
     /// Mean actions for `n` raw (unnormalised) observation rows.
     pub fn actions(&self, raw: &[f32], n: usize) -> Vec<f32> {
         let mut x = raw.to_vec();
@@ -191,19 +209,7 @@ impl Teachers {
         let mut by_class: Vec<Option<Teacher>> = vec![None; TerrainClass::COUNT];
         for (name, path) in checkpoints {
             let class = TerrainClass::from_name(name).ok_or_else(|| format!("{table}: unknown terrain class '{name}'"))?;
-            let full = if path.is_absolute() { path.clone() } else { loco_sim::repo_root().join(path) };
-            let ck = Checkpoint::load(&full).map_err(|e| format!("{table} {name}: {e}"))?;
-            let dims = &ck.ppo.ac.actor.dims;
-            if dims.first() != Some(&OBS_DIM) || dims.last() != Some(&NUM_JOINTS) {
-                return Err(format!(
-                    "{table} {name}: {} maps {:?} inputs to {:?} actions, the contract is {OBS_DIM} -> {NUM_JOINTS}",
-                    full.display(),
-                    dims.first(),
-                    dims.last()
-                ));
-            }
-            by_class[class.id() as usize] =
-                Some(Teacher { normalizer: ck.header.normalizer, actor: ck.ppo.ac.actor, source: full.display().to_string() });
+            by_class[class.id() as usize] = Some(Teacher::load(path, &format!("{table} {name}"))?);
         }
         Ok(Self { by_class })
     }

@@ -449,6 +449,7 @@ fn train(a: TrainArgs) -> Result<(), String> {
     trainer.cfg.ppo.validate()?;
     trainer.load_teachers()?;
     trainer.load_drivers()?;
+    trainer.load_anchor()?;
     std::fs::create_dir_all(&out).map_err(|e| format!("{}: {e}", out.display()))?;
     let mut log = CsvLog::open(&files.log(), &trainer.term_names, a.resume.then_some(trainer.iteration))
         .map_err(|e| format!("{}: {e}", files.log().display()))?;

@@ -72,6 +72,17 @@ pub struct PpoConfig {
     /// so its mirrored rows are states it never meets and PPO clips most of them.
     #[serde(default)]
     pub mirror_loss_coef: f64,
+    /// A fine-tune's anchor: a frozen policy (a `loco-train` checkpoint, relative to the
+    /// repository root; usually the run's base) whose mean action the actor is pulled
+    /// towards, `anchor_coef * mean((mu(o) - mu_anchor(o))^2)` over the rollout's rows (raw
+    /// action units), so the fine-tune learns its ground without drifting from the gait
+    /// its neighbours on the track hand over to and take over from (docs/training.md,
+    /// "Anchored fine-tunes"). None: no anchor.
+    #[serde(default)]
+    pub anchor_checkpoint: Option<std::path::PathBuf>,
+    /// The anchor's weight (0 without `anchor_checkpoint`).
+    #[serde(default)]
+    pub anchor_coef: f64,
 }
 
 impl PpoConfig {
@@ -92,6 +103,16 @@ impl PpoConfig {
         }
         if self.mirror_loss_coef > 0.0 && !self.mirror_augmentation {
             return Err("ppo.mirror_loss_coef needs ppo.mirror_augmentation = true (the loss is taken on the mirrored rows)".into());
+        }
+        if !(self.anchor_coef.is_finite() && self.anchor_coef >= 0.0) {
+            return Err(format!("ppo.anchor_coef must be a finite number >= 0, got {}", self.anchor_coef));
+        }
+        match (&self.anchor_checkpoint, self.anchor_coef > 0.0) {
+            (Some(path), false) => {
+                return Err(format!("ppo.anchor_checkpoint ({}) needs ppo.anchor_coef > 0 (the anchor's weight)", path.display()))
+            }
+            (None, true) => return Err("ppo.anchor_coef needs ppo.anchor_checkpoint (the policy to anchor to)".into()),
+            _ => {}
         }
         Ok(())
     }
@@ -151,6 +172,8 @@ impl Default for PpoConfig {
             fine_tune_std: 0.0,
             kl_rows: KlRows::Rollout,
             mirror_loss_coef: 0.0,
+            anchor_checkpoint: None,
+            anchor_coef: 0.0,
         }
     }
 }
@@ -251,6 +274,9 @@ pub struct Batch<'a, T> {
     /// The action mirror (source joint, sign) for the mirror loss
     /// ([`PpoConfig::mirror_loss_coef`]); mirrored row `rollout_rows + r` is the image of row `r`.
     pub action_mirror: Option<(&'a [usize], &'a [f32])>,
+    /// The anchor policy's mean action on each of the first `rollout_rows` rows
+    /// ([`PpoConfig::anchor_coef`]); None: no anchor term.
+    pub anchor_mean: Option<&'a [T]>,
 }
 
 #[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
@@ -269,6 +295,8 @@ pub struct LossStats {
     pub mirror_clip_fraction: f64,
     /// The mirror loss before its coefficient (0 when off).
     pub mirror_loss: f64,
+    /// The anchor loss before its coefficient (0 when off).
+    pub anchor_loss: f64,
 }
 
 const HALF_LN_2PI: f64 = 0.918_938_533_204_672_7;
@@ -369,6 +397,20 @@ pub fn ppo_loss<T: Real>(ac: &ActorCritic<T>, b: &Batch<T>, cfg: &PpoConfig) -> 
                 }
                 mirror_loss /= (rows * na) as f64;
             }
+            // The anchor loss: mean squared difference, over the rollout's rows and joints,
+            // between the actor's mean and the frozen anchor's (no gradient into the anchor).
+            let mut anchor_loss = 0.0;
+            if let (Some(anchor), true) = (b.anchor_mean, cfg.anchor_coef > 0.0) {
+                let rows = b.rollout_rows.min(n);
+                assert_eq!(anchor.len(), rows * na, "one anchor mean per rollout row and joint");
+                let g = T::from_f64(2.0 * cfg.anchor_coef / (rows * na) as f64);
+                for (k, target) in anchor.iter().enumerate() {
+                    let diff = mu[k] - *target;
+                    anchor_loss += diff.to_f64() * diff.to_f64();
+                    d_mu[k] += g * diff;
+                }
+                anchor_loss /= (rows * na) as f64;
+            }
             // Entropy of a diagonal Gaussian: sum_j (log s_j + 0.5 ln(2 pi e)); its
             // gradient w.r.t. each log s_j is 1.
             let entropy: f64 = ac.log_std.iter().map(|l| l.to_f64() + HALF_LN_2PI + 0.5).sum();
@@ -381,7 +423,7 @@ pub fn ppo_loss<T: Real>(ac: &ActorCritic<T>, b: &Batch<T>, cfg: &PpoConfig) -> 
             let per = |x: f64, rows: usize| if rows == 0 { 0.0 } else { x / rows as f64 };
             let kls = [per(kl_rollout, nr), per(kl - kl_rollout, nm), kl / n as f64];
             let clips = [per(clipped_rollout as f64, nr), per((clipped - clipped_rollout) as f64, nm)];
-            (surr / n as f64, kls, clips, mirror_loss, entropy, g_actor, d_ls)
+            (surr / n as f64, kls, clips, [mirror_loss, anchor_loss], entropy, g_actor, d_ls)
         },
         || {
             let (v, cache) = ac.critic.forward(b.critic_obs, n);
@@ -412,10 +454,25 @@ pub fn ppo_loss<T: Real>(ac: &ActorCritic<T>, b: &Batch<T>, cfg: &PpoConfig) -> 
             (vloss / n as f64, g_critic)
         },
     );
-    let (surrogate, [kl, mirror_kl, kl_all], [clip_fraction, mirror_clip_fraction], mirror_loss, entropy, g_actor, g_ls) = actor_part;
+    let (surrogate, [kl, mirror_kl, kl_all], [clip_fraction, mirror_clip_fraction], [mirror_loss, anchor_loss], entropy, g_actor, g_ls) =
+        actor_part;
     let (value, g_critic) = critic_part;
-    let total = surrogate + cfg.value_coef * value - cfg.entropy_coef * entropy + cfg.mirror_loss_coef * mirror_loss;
-    let stats = LossStats { total, surrogate, value, entropy, kl, mirror_kl, kl_all, clip_fraction, mirror_clip_fraction, mirror_loss };
+    let total = surrogate + cfg.value_coef * value - cfg.entropy_coef * entropy
+        + cfg.mirror_loss_coef * mirror_loss
+        + cfg.anchor_coef * anchor_loss;
+    let stats = LossStats {
+        total,
+        surrogate,
+        value,
+        entropy,
+        kl,
+        mirror_kl,
+        kl_all,
+        clip_fraction,
+        mirror_clip_fraction,
+        mirror_loss,
+        anchor_loss,
+    };
     (stats, Grads { actor: g_actor, critic: g_critic, log_std: g_ls })
 }
 
@@ -473,6 +530,9 @@ pub struct Rollout {
     /// Those rows get no advantage: the update learns nothing from another policy's
     /// choices. Empty: every row is the policy's.
     pub acted: Vec<bool>,
+    /// Per row, the anchor policy's mean action ([`PpoConfig::anchor_checkpoint`]), laid out
+    /// like `mean`. Empty: no anchor.
+    pub anchor_mean: Vec<f32>,
 }
 
 impl Rollout {
@@ -502,6 +562,7 @@ impl Rollout {
         self.mean.clear();
         self.std.clear();
         self.acted.clear();
+        self.anchor_mean.clear();
     }
     pub fn len(&self) -> usize {
         self.values.len()
@@ -618,6 +679,8 @@ pub struct UpdateStats {
     pub mirror_clip_fraction: f64,
     pub mirror_error: f64,
     pub mirror_loss: f64,
+    /// The anchor loss before its coefficient, a minibatch mean (0 without an anchor).
+    pub anchor_loss: f64,
     pub grad_norm: f64,
     /// Learning rate after the update (KL-adapted per minibatch).
     pub learning_rate: f64,
@@ -733,6 +796,9 @@ impl Ppo {
         let (mut g_obs, mut g_act, mut g_lp, mut g_val, mut g_adv, mut g_ret, mut g_mu, mut g_std) =
             (vec![], vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
         let mut g_cobs: Vec<f32> = vec![];
+        let mut g_anchor: Vec<f32> = vec![];
+        let anchored = self.cfg.anchor_coef > 0.0;
+        assert!(!anchored || ro.anchor_mean.len() == n * na, "an anchored update needs the anchor's mean on every rollout row");
         for _ in 0..self.cfg.epochs {
             let mut perm: Vec<usize> = (0..n).collect();
             for i in (1..n).rev() {
@@ -748,7 +814,11 @@ impl Ppo {
                 g_ret.clear();
                 g_mu.clear();
                 g_std.clear();
+                g_anchor.clear();
                 for &i in chunk {
+                    if anchored {
+                        g_anchor.extend_from_slice(&ro.anchor_mean[i * na..(i + 1) * na]);
+                    }
                     g_obs.extend_from_slice(&ro.obs[i * od..(i + 1) * od]);
                     if asymmetric {
                         g_cobs.extend_from_slice(&ro.critic_obs[i * cd..(i + 1) * cd]);
@@ -789,6 +859,7 @@ impl Ppo {
                     n: g_lp.len(),
                     rollout_rows: chunk.len(),
                     action_mirror: mirror.map(|m| m.obs.action_mirror()),
+                    anchor_mean: anchored.then_some(&g_anchor[..]),
                 };
                 let (ls, mut grads) = ppo_loss(&self.ac, &batch, &self.cfg);
                 // KL-adaptive learning rate, before the step (as rsl_rl).
@@ -821,6 +892,7 @@ impl Ppo {
                 stats.mirror_kl += ls.mirror_kl;
                 stats.mirror_clip_fraction += ls.mirror_clip_fraction;
                 stats.mirror_loss += ls.mirror_loss;
+                stats.anchor_loss += ls.anchor_loss;
                 stats.grad_norm += norm;
                 passes += 1.0;
             }
@@ -834,6 +906,7 @@ impl Ppo {
             &mut stats.mirror_kl,
             &mut stats.mirror_clip_fraction,
             &mut stats.mirror_loss,
+            &mut stats.anchor_loss,
             &mut stats.grad_norm,
         ] {
             *v /= passes;

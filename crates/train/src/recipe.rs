@@ -133,21 +133,34 @@ pub fn ranges_from_file(path: &Path) -> Result<loco_sim::TerrainRanges, String> 
 }
 
 /// `base` with the values of `over` written into it, key by key (tables recursively).
+/// A setting that is `None` in `base` has no TOML value to overwrite, so the key set comes
+/// from its JSON form too (where it is `null`): optional settings can be given, unknown
+/// ones are still refused.
 fn overridden<T: Serialize + for<'de> Deserialize<'de>>(base: &T, over: &toml::Table, at: &str) -> Result<T, String> {
     let mut value = toml::Table::try_from(base).map_err(|e| format!("[{at}]: {e}"))?;
-    merge(&mut value, over, at)?;
+    let keys = serde_json::to_value(base).unwrap_or(serde_json::Value::Null);
+    merge(&mut value, over, &keys, at)?;
     value.try_into().map_err(|e: toml::de::Error| format!("[{at}]: {e}"))
 }
 
-fn merge(into: &mut toml::Table, over: &toml::Table, at: &str) -> Result<(), String> {
+fn merge(into: &mut toml::Table, over: &toml::Table, keys: &serde_json::Value, at: &str) -> Result<(), String> {
     for (key, v) in over {
         let path = format!("{at}.{key}");
+        let optional = keys.get(key).is_some_and(serde_json::Value::is_null);
+        if !into.contains_key(key) && optional {
+            into.insert(key.clone(), v.clone());
+            continue;
+        }
         let Some(slot) = into.get_mut(key) else {
-            let known: Vec<&str> = into.keys().map(String::as_str).collect();
+            let mut known: Vec<&str> = into.keys().map(String::as_str).collect();
+            if let Some(all) = keys.as_object() {
+                known.extend(all.iter().filter(|(_, v)| v.is_null()).map(|(k, _)| k.as_str()));
+                known.sort();
+            }
             return Err(format!("unknown setting '{path}' (known here: {})", known.join(", ")));
         };
         match (slot, v) {
-            (toml::Value::Table(t), toml::Value::Table(o)) => merge(t, o, &path)?,
+            (toml::Value::Table(t), toml::Value::Table(o)) => merge(t, o, keys.get(key).unwrap_or(&serde_json::Value::Null), &path)?,
             (slot, v) => *slot = v.clone(),
         }
     }
@@ -191,6 +204,18 @@ mod tests {
         let ppo = r.ppo_config_at(&PpoConfig::default(), 0).unwrap();
         assert_eq!(ppo.entropy_coef, 0.003);
         assert_eq!(PpoConfig { entropy_coef: PpoConfig::default().entropy_coef, ..ppo }, PpoConfig::default());
+    }
+
+    /// A setting that defaults to none (`[ppo] anchor_checkpoint`) can be given; a misspelt
+    /// one is still refused, and the error lists the optional ones too.
+    #[test]
+    fn optional_settings_can_be_given_and_misspelt_ones_are_refused() {
+        let r = parse("terrain = 'boxes'\n[ppo]\nanchor_checkpoint = 'a/checkpoint.bin'\nanchor_coef = 0.5\n");
+        let ppo = r.ppo_config_at(&PpoConfig::default(), 0).unwrap();
+        assert_eq!(ppo.anchor_checkpoint.as_deref(), Some(Path::new("a/checkpoint.bin")));
+        assert_eq!(ppo.anchor_coef, 0.5);
+        let e = parse("terrain = 'boxes'\n[ppo]\nanchor_checkpont = 'a.bin'\n").ppo_config_at(&PpoConfig::default(), 0).unwrap_err();
+        assert!(e.contains("ppo.anchor_checkpont") && e.contains("anchor_checkpoint"), "{e}");
     }
 
     #[test]

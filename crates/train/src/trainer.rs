@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::checkpoint::{Checkpoint, Header};
 use crate::curriculum::GridCurriculum;
-use crate::distill::{regression_step, Dataset, DistillConfig, Teachers};
+use crate::distill::{regression_step, Dataset, DistillConfig, Teacher, Teachers};
 use crate::handover::{HandoverConfig, Handovers};
 use crate::normalizer::Normalizer;
 use crate::ppo::{Mirrors, NormalizedMirror, Ppo, PpoConfig, Rollout, UpdateStats};
@@ -115,6 +115,8 @@ pub struct IterationLog {
     pub student_error_by_class: [f64; loco_sim::TerrainClass::COUNT],
     /// Handover episodes: the share of the rollout's rows a driver acted on (0 without).
     pub handover_share: f64,
+    /// Anchored fine-tunes: the anchor loss before its coefficient (0 without an anchor).
+    pub anchor_loss: f64,
 }
 
 pub struct Trainer {
@@ -142,6 +144,8 @@ pub struct Trainer {
     teachers: Option<Teachers>,
     /// The drivers of a handover run ([`Trainer::load_drivers`]).
     handovers: Option<Handovers>,
+    /// The frozen policy an anchored fine-tune is pulled towards ([`Trainer::load_anchor`]).
+    anchor: Option<Teacher>,
     dataset: Dataset,
     /// The last distillation rollout's student error by class (for the log).
     student_error_by_class: [f64; loco_sim::TerrainClass::COUNT],
@@ -268,6 +272,7 @@ impl Trainer {
             recent: Vec::new(),
             teachers: None,
             handovers: None,
+            anchor: None,
             dataset: Dataset::new(0),
             student_error_by_class: Default::default(),
         }
@@ -294,6 +299,20 @@ impl Trainer {
             self.handovers = Some(Handovers::load(h, self.task.len())?);
         }
         Ok(())
+    }
+
+    /// Load the anchor of an anchored fine-tune (`[ppo] anchor_checkpoint`; nothing without).
+    pub fn load_anchor(&mut self) -> Result<(), String> {
+        self.anchor = match &self.cfg.ppo.anchor_checkpoint {
+            Some(path) => Some(Teacher::load(path, "ppo.anchor_checkpoint")?),
+            None => None,
+        };
+        Ok(())
+    }
+
+    /// Use this anchor instead of loading the configured one (tests).
+    pub fn set_anchor(&mut self, anchor: Teacher) {
+        self.anchor = Some(anchor);
     }
 
     /// Use these drivers instead of loading the configured ones (tests).
@@ -373,6 +392,9 @@ impl Trainer {
         for step in 0..self.cfg.steps_per_env {
             let (obs, critic_obs) = self.observe_rollout_step(step);
             let acted = self.ppo.act(&obs, critic_obs.as_deref(), n, &mut self.rng);
+            if let Some(anchor) = &self.anchor {
+                self.rollout.anchor_mean.extend(anchor.actions(&self.obs_raw, n));
+            }
             if let Some(c) = &critic_obs {
                 self.rollout.critic_obs.extend_from_slice(c);
             }
@@ -635,6 +657,7 @@ impl Trainer {
             student_error: distilled[2],
             student_error_by_class: if distilled[1] > 0.0 { self.student_error_by_class } else { Default::default() },
             handover_share: self.rollout.acted.iter().filter(|a| !**a).count() as f64 / n,
+            anchor_loss: st.anchor_loss,
         })
     }
 }
@@ -702,7 +725,7 @@ impl CsvLog {
                     mean_step_reward,learning_rate,lr_min,lr_max,kl,surrogate,value_loss,entropy,clip_fraction,grad_norm,\
                     action_std,unlocked_cells,vx_min,vx_max,wz_min,wz_max,mean_difficulty,full_difficulty_share,vx_error,wz_error,\
                     teacher_share,imitation_loss,student_error,student_error_flat,student_error_flat_oil,student_error_waves,\
-                    student_error_stepping_stones,student_error_boxes,mirror_kl,mirror_clip_fraction,mirror_error,mirror_loss,handover_share";
+                    student_error_stepping_stones,student_error_boxes,mirror_kl,mirror_clip_fraction,mirror_error,mirror_loss,handover_share,anchor_loss";
         let terms: Vec<String> = term_names.iter().map(|t| format!("rew_{t}")).collect();
         format!("{base},{}", terms.join(","))
     }
@@ -711,7 +734,7 @@ impl CsvLog {
         let t: Vec<String> = terms.iter().map(|v| format!("{v:.5}")).collect();
         writeln!(
             self.file,
-            "{},{},{:.2},{:.3},{:.3},{:.1},{:.4},{:.3},{:.4},{},{:.5},{:.3e},{:.3e},{:.3e},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.3},{:.5},{:.5},{},{:.5},{:.4},{:.4},{:.5},{:.4},{}",
+            "{},{},{:.2},{:.3},{:.3},{:.1},{:.4},{:.3},{:.4},{},{:.5},{:.3e},{:.3e},{:.3e},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.3},{:.5},{:.5},{},{:.5},{:.4},{:.4},{:.5},{:.4},{:.5},{}",
             l.iteration,
             l.samples,
             l.wall_s,
@@ -751,6 +774,7 @@ impl CsvLog {
             l.mirror_error,
             l.mirror_loss,
             l.handover_share,
+            l.anchor_loss,
             t.join(",")
         )?;
         self.file.flush()

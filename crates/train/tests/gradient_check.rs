@@ -18,6 +18,8 @@ struct Data {
     ret: Vec<f64>,
     old_mu: Vec<f64>,
     old_std: Vec<f64>,
+    /// An anchor policy's means on the rollout rows (`[ppo] anchor_coef`).
+    anchor_mu: Vec<f64>,
     n: usize,
 }
 
@@ -44,7 +46,8 @@ fn data(ac: &ActorCritic<f64>, n: usize, rng: &mut ChaCha8Rng) -> Data {
     let ret: Vec<f64> = v.iter().map(|x| x + rng.random_range(-1.0..1.0)).collect();
     let old_mu = mu.iter().map(|m| m + rng.random_range(-0.1..0.1)).collect();
     let old_std = (0..n * na).map(|i| std[i % na] * 1.1).collect();
-    Data { obs, critic_obs, actions, old_lp, old_v, adv, ret, old_mu, old_std, n }
+    let anchor_mu = mu.iter().map(|m| m + rng.random_range(-0.5..0.5)).collect();
+    Data { obs, critic_obs, actions, old_lp, old_v, adv, ret, old_mu, old_std, anchor_mu, n }
 }
 
 fn loss(ac: &ActorCritic<f64>, d: &Data, cfg: &PpoConfig) -> f64 {
@@ -57,6 +60,8 @@ const ACTION_MIRROR: ([usize; 3], [f32; 3]) = ([1, 0, 2], [1.0, 1.0, -1.0]);
 
 fn batch<'a>(d: &'a Data, cfg: &PpoConfig) -> Batch<'a, f64> {
     let mirrored = cfg.mirror_loss_coef > 0.0;
+    let rollout_rows = if mirrored { d.n / 2 } else { d.n };
+    let na = d.anchor_mu.len() / d.n;
     Batch {
         obs: &d.obs,
         critic_obs: &d.critic_obs,
@@ -68,8 +73,9 @@ fn batch<'a>(d: &'a Data, cfg: &PpoConfig) -> Batch<'a, f64> {
         old_mean: &d.old_mu,
         old_std: &d.old_std,
         n: d.n,
-        rollout_rows: if mirrored { d.n / 2 } else { d.n },
+        rollout_rows,
         action_mirror: mirrored.then_some((&ACTION_MIRROR.0[..], &ACTION_MIRROR.1[..])),
+        anchor_mean: (cfg.anchor_coef > 0.0).then_some(&d.anchor_mu[..rollout_rows * na]),
     }
 }
 
@@ -109,6 +115,45 @@ fn the_mirror_loss_gradient_matches_finite_differences() {
     assert!((with.kl_all - (with.kl + with.mirror_kl) / 2.0).abs() < 1e-9, "{with:?}");
     assert!((without.kl - without.kl_all).abs() < 1e-12 && without.mirror_kl == 0.0);
     finite_difference_check(ac, &cfg, &mut rng);
+}
+
+/// The anchor loss (`[ppo] anchor_coef`) adds its exact gradient, on the rollout's rows
+/// only when the batch also carries mirrored ones; it is nil at the anchor itself.
+#[test]
+fn the_anchor_loss_gradient_matches_finite_differences() {
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let anchored = |coef: f64, mirror: bool| PpoConfig {
+        anchor_checkpoint: Some("anchor.bin".into()),
+        anchor_coef: coef,
+        mirror_augmentation: mirror,
+        mirror_loss_coef: if mirror { 0.3 } else { 0.0 },
+        ..PpoConfig::default()
+    };
+    let ac: ActorCritic<f64> = ActorCritic::new(6, 3, &[8, 7, 5], 0.8, &mut rng);
+    let mut d = data(&ac, 40, &mut rng);
+    let cfg = anchored(0.9, false);
+    let (with, _) = ppo_loss(&ac, &batch(&d, &cfg), &cfg);
+    let (without, _) = ppo_loss(&ac, &batch(&d, &PpoConfig::default()), &PpoConfig::default());
+    assert!(with.anchor_loss > 0.0 && without.anchor_loss == 0.0);
+    assert!((with.total - without.total - 0.9 * with.anchor_loss).abs() < 1e-9, "{with:?} {without:?}");
+    let at_anchor = ac.actor.predict(&d.obs, d.n);
+    d.anchor_mu = at_anchor;
+    assert!(ppo_loss(&ac, &batch(&d, &cfg), &cfg).0.anchor_loss < 1e-20);
+    finite_difference_check(ac.clone(), &cfg, &mut rng);
+    finite_difference_check(ac, &anchored(0.9, true), &mut rng);
+}
+
+/// An anchor needs its weight and a weight its anchor.
+#[test]
+fn an_anchor_without_its_weight_or_a_weight_without_its_anchor_is_refused() {
+    let e = PpoConfig { anchor_coef: 0.5, ..PpoConfig::default() }.validate().unwrap_err();
+    assert!(e.contains("anchor_checkpoint"), "{e}");
+    let e = PpoConfig { anchor_checkpoint: Some("a.bin".into()), ..PpoConfig::default() }.validate().unwrap_err();
+    assert!(e.contains("anchor_coef"), "{e}");
+    let e =
+        PpoConfig { anchor_checkpoint: Some("a.bin".into()), anchor_coef: f64::INFINITY, ..PpoConfig::default() }.validate().unwrap_err();
+    assert!(e.contains("anchor_coef"), "{e}");
+    PpoConfig { anchor_checkpoint: Some("a.bin".into()), anchor_coef: 0.5, ..PpoConfig::default() }.validate().unwrap();
 }
 
 /// A critic widened with zero weights on new inputs computes the values it did.
@@ -194,6 +239,7 @@ fn f32_gradient_agrees_with_f64() {
         n: d.n,
         rollout_rows: d.n,
         action_mirror: None,
+        anchor_mean: None,
     };
     let g32 = ppo_loss(&ac32, &b32, &cfg).1;
     let scale = g64.norm();

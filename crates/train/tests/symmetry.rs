@@ -163,6 +163,7 @@ fn the_mirror_diagnostics_and_the_mirror_loss() {
             n: 2 * n,
             rollout_rows: n,
             action_mirror: Some(m.action_mirror()),
+            anchor_mean: None,
         };
         let (stats, grads) = ppo_loss(&ac, &batch, &cfg);
         losses.push(stats.mirror_loss);
