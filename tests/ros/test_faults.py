@@ -42,19 +42,29 @@ def test_a_killed_controller_leaves_the_robot_crouched_and_up_and_a_restarted_on
         drive(node, pub, 0.8, 0.1)
         assert not_fallen(odom), f"the robot fell after its controller died (base at {odom.last.pose.pose.position.z:.2f} m)"
     assert abs(odom.last.twist.twist.linear.x) < 0.2, f"still moving at {odom.last.twist.twist.linear.x:.2f} m/s"
-    # A new controller: walking again within 1 s of its first targets.
+    # A new controller: walking again within 1 s of robot time once it can act, that is once
+    # the simulator takes its targets and it has the command (its first /cmd_vel is logged).
+    # Robot time (the /odom stamps), not wall time: on two loaded cores (CI) the simulator
+    # may run under real time and discovery of the new participant takes what it takes;
+    # neither is the controller's resume time.
     receiving = stack.log("sim_node").count("receiving /joint_targets")
     stack.start("controller", "--manifest", MANIFEST, key="controller_restarted")
     m = Twist()
     m.linear.x = 0.8
-    wait_until(lambda: stack.log("sim_node").count("receiving /joint_targets") > receiving or pub.publish(m), 30,
-               "the restarted controller's first targets", node)
-    t_first = time.time()
-    wait_until(lambda: abs(odom.last.twist.twist.linear.x) > 0.3 or pub.publish(m), 1.0,
-               "walking within 1 s of the restarted controller's first targets", node)
-    resume_s = time.time() - t_first
+    wait_until(lambda: (stack.log("sim_node").count("receiving /joint_targets") > receiving
+                        and "first /cmd_vel" in stack.log("controller_restarted")) or pub.publish(m), 30,
+               "the restarted controller's first targets and its first /cmd_vel", node)
+    def stamp():
+        return odom.last.header.stamp.sec + 1e-9 * odom.last.header.stamp.nanosec
+
+    t_ready = stamp()
+    wait_until(lambda: abs(odom.last.twist.twist.linear.x) > 0.3 or stamp() - t_ready > 1.0 or pub.publish(m), 30,
+               "walking or 1 s of robot time after the restarted controller could act", node)
+    resume_s = stamp() - t_ready
+    assert abs(odom.last.twist.twist.linear.x) > 0.3, \
+        f"not walking 1 s (robot time) after the restarted controller could act: {odom.last.twist.twist.linear.x:.2f} m/s"
     walk(node, pub, odom, 2.0)
-    print(f"safe crouch {hold_s:.2f} s after the kill; walking {resume_s:.2f} s after the new controller's first targets")
+    print(f"safe crouch {hold_s:.2f} s after the kill; walking {resume_s:.2f} s (robot time) after the new controller could act")
 
 
 def test_a_restarted_simulator_is_followed_by_the_controller(stack, node):

@@ -127,23 +127,24 @@ impl ControllerCore {
             return Some(format!("refused /cmd_vel (vx {vx}, wz {wz}): beyond +-{limit} ; keeping the last valid command"));
         }
         self.command = Command { vx: vx as f32, wz: wz as f32 };
+        let first = self.last_cmd.is_none();
         self.last_cmd = Some(now);
         let e = self.active();
         let (cvx, cwz) = e.clamp_command(vx as f32, wz as f32);
-        let mut log = None;
+        let mut facts = Vec::new();
         if (cvx as f64 - vx).abs() > 1e-6 || (cwz as f64 - wz).abs() > 1e-6 {
-            log = Some(format!("/cmd_vel (vx {vx:.2}, wz {wz:.2}) clamped to policy '{}' range: (vx {cvx:.2}, wz {cwz:.2})", e.name));
+            facts.push(format!("/cmd_vel (vx {vx:.2}, wz {wz:.2}) clamped to policy '{}' range: (vx {cvx:.2}, wz {cwz:.2})", e.name));
+        }
+        // The first command is logged: until it arrives the robot stands (zero command), and
+        // an operator who sees it not move asks first whether /cmd_vel was ever matched.
+        if first {
+            facts.push(format!("first /cmd_vel: command (vx {cvx:.2}, wz {cwz:.2})"));
         }
         if self.watchdog_tripped {
             self.watchdog_tripped = false;
-            // Both facts, as the node logged them before the core existed.
-            let back = format!("/cmd_vel back: command (vx {cvx:.2}, wz {cwz:.2})");
-            log = Some(match log {
-                Some(clamped) => format!("{clamped}; {back}"),
-                None => back,
-            });
+            facts.push(format!("/cmd_vel back: command (vx {cvx:.2}, wz {cwz:.2})"));
         }
-        log
+        (!facts.is_empty()).then(|| facts.join("; "))
     }
 
     /// The /cmd_vel watchdog at `now`. Returns the log line when it trips.
@@ -364,8 +365,9 @@ mod tests {
         assert!(c.on_cmd_vel(f64::NAN, 0.0, t0).unwrap().contains("non-finite"));
         assert!(c.on_cmd_vel(1e6, 0.0, t0).unwrap().contains("refused"));
         assert_eq!(c.command(), Command::default(), "refused commands change nothing");
-        assert!(c.on_cmd_vel(0.5, 0.2, t0).is_none());
+        assert!(c.on_cmd_vel(0.5, 0.2, t0).unwrap().contains("first /cmd_vel"), "the first valid command is logged");
         assert_eq!(c.command(), Command { vx: 0.5, wz: 0.2 });
+        assert!(c.on_cmd_vel(0.5, 0.2, t0).is_none(), "later ones in range are not");
         let vx_max = c.active().vx_range[1] as f64;
         assert!(c.on_cmd_vel(vx_max + 2.0, 0.0, t0).unwrap().contains("clamped"));
         assert!(c.check_watchdog(t0 + Duration::from_millis(400)).is_none());
