@@ -39,7 +39,7 @@ while [ $# -gt 0 ]; do
   esac
 done
 
-library="flat_sym boxes_sym waves_sym flat_oil_sym boxes_sym_high boxes_sym_high_nomirror waves_sym_high generalist_sym_distill stepping_stones_sym_grid boxes_sym_v2 boxes_sym_cross boxes_sym_handover boxes_sym_handover_nm waves_sym_cross_boxes waves_sym_cross_boxes_s2 waves_sym_cross_boxes_share05 flat_sym_cross_stones boxes_sym_anchor boxes_sym_anchor5 boxes_sym_cross_s2 boxes_sym_anchor_grid boxes_sym_fwd boxes_sym_handover_short flat_oil_sym_handover flat_oil_sym_nm stepping_stones_sym generalist_distill boxes_v7 boxes_v6 waves_v5 boxes_v5 waves_v4 generalist_v3 generalist_v4 boxes_v3 waves_v3 flat_oil_v3 flat_v3 boxes_yaw_mirror boxes_yaw_cells boxes_v4 waves stepping_stones stepping_stones_v5 boxes generalist flat_oil"
+library="generalist_sym_distill_v2 boxes_sym_anchor_grid_s2 flat_sym boxes_sym waves_sym flat_oil_sym boxes_sym_high boxes_sym_high_nomirror waves_sym_high generalist_sym_distill stepping_stones_sym_grid boxes_sym_v2 boxes_sym_cross boxes_sym_handover boxes_sym_handover_nm waves_sym_cross_boxes waves_sym_cross_boxes_s2 waves_sym_cross_boxes_share05 flat_sym_cross_stones boxes_sym_anchor boxes_sym_anchor5 boxes_sym_cross_s2 boxes_sym_anchor_grid boxes_sym_fwd boxes_sym_handover_short flat_oil_sym_handover flat_oil_sym_nm stepping_stones_sym generalist_distill boxes_v7 boxes_v6 waves_v5 boxes_v5 waves_v4 generalist_v3 generalist_v4 boxes_v3 waves_v3 flat_oil_v3 flat_v3 boxes_yaw_mirror boxes_yaw_cells boxes_v4 waves stepping_stones stepping_stones_v5 boxes generalist flat_oil"
 if [ -n "${runs:-}" ]; then
   for name in $runs; do
     [ -f "policies/training/$name/train.toml" ] || { echo "--runs: no run '$name' (no policies/training/$name/train.toml; runs: $library)" >&2; exit 2; }
