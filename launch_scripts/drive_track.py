@@ -4,8 +4,10 @@
 Publishes /cmd_vel at 20 Hz: constant vx, and a P controller on heading and
 lateral offset (from /odom) that keeps the robot on the track's centre line
 (y = 0, heading +x), as in the paper's track evaluation. Stops at the end of the
-track, on a fall, or after --timeout seconds of sim time, then prints a JSON
-summary. With --bag, the summary adds what the recorded bag holds (read with
+track, on a fall (tilt over 60 deg), when the robot stops making progress (under
+0.5 m in 10 s of sim time: down between boxes, or stuck at an edge), or after --timeout
+seconds of sim time, then prints a JSON summary. Whether it fell is the simulator's rule,
+which measures the base over the ground: `loco-eval bag` applies it to the recorded run. With --bag, the summary adds what the recorded bag holds (read with
 rosbags after the recorder has finished: pass --bag only from run_demo.sh).
 """
 import argparse
@@ -59,11 +61,27 @@ class Driver(Node):
         return m
 
 
-def fallen(m):
+# No progress: under NO_PROGRESS_M along x within the last NO_PROGRESS_S of sim time.
+NO_PROGRESS_S = 10.0
+NO_PROGRESS_M = 0.5
+
+
+def tipped(m):
+    """The tilt half of the simulator's fall rule (`loco_sim::pose_fallen`: tilt over 60 deg).
+    Its other half, the base under 0.2 m over the ground, needs the ground height, which
+    this driver does not know: a robot down that way stops making progress instead, and
+    `loco-eval bag` scores the fall from the bag."""
     q = m.pose.pose.orientation
     # Body z axis' world z component (cos of tilt).
-    up = 1 - 2 * (q.x * q.x + q.y * q.y)
-    return up < 0.5 or m.pose.pose.position.z < 0.25
+    return 1 - 2 * (q.x * q.x + q.y * q.y) < 0.5
+
+
+def no_progress(samples, t):
+    """Whether x advanced under NO_PROGRESS_M over the last NO_PROGRESS_S (sim time)."""
+    if t - samples[0][0] < NO_PROGRESS_S:
+        return False
+    back = next(s for s in reversed(samples) if t - s[0] >= NO_PROGRESS_S)
+    return samples[-1][1] - back[1] < NO_PROGRESS_M
 
 
 def main():
@@ -92,8 +110,11 @@ def main():
         if d.samples[-1][1] >= d.end_x:
             outcome = "finished"
             break
-        if fallen(d.odom):
+        if tipped(d.odom):
             outcome = "fell"
+            break
+        if no_progress(d.samples, t):
+            outcome = "no_progress"
             break
         if t - d.start[0] > a.timeout:
             break
