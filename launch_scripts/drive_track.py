@@ -7,8 +7,9 @@ lateral offset (from /odom) that keeps the robot on the track's centre line
 track, on a fall (tilt over 60 deg), when the robot stops making progress (under
 0.5 m in 10 s of sim time: down between boxes, or stuck at an edge), or after --timeout
 seconds of sim time, then prints a JSON summary. Whether it fell is the simulator's rule,
-which measures the base over the ground: `loco-eval bag` applies it to the recorded run. With --bag, the summary adds what the recorded bag holds (read with
-rosbags after the recorder has finished: pass --bag only from run_demo.sh).
+which measures the base over the ground: `loco-eval bag` applies it to the recorded run.
+With --bag, the summary adds what the recorded bag holds (read with rosbags after the
+recorder has finished: pass --bag only from run_demo.sh).
 """
 import argparse
 import json
