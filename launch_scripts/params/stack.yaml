@@ -25,6 +25,7 @@ selector:
     estimate_timeout_s: 0.5   # robot time without /terrain/estimate -> the default policy
     smoothing_s: 0.1          # proprioceptive estimates: smoothing of the class probabilities
     hysteresis: 0.2           # proprioceptive estimates: lead a new class needs over the current one
+    min_confidence: 0.7       # proprioceptive estimates: below this smoothed probability the default policy serves
 controller:
   ros__parameters:
     manifest: policies/manifest.toml

@@ -421,7 +421,7 @@ def test_bad_values_are_refused_by_name_before_anything_is_written(tmp_path):
                            capture_output=True, text=True, timeout=30)
         assert r.returncode == 2 and "--rate" in r.stderr and "panicked" not in r.stderr, (rate, r.stderr)
     # Blind estimation: a library without an [estimator] stops the estimator node at start,
-    # saying how to train one; a hysteresis outside [0, 1) stops the selector.
+    # saying how to train one; a hysteresis or minimum confidence outside [0, 1) stops the selector.
     text = Path(MANIFEST).read_text()
     assert "\n[estimator]" in text, "the shipped library has an estimator"
     bare = tmp_path / "no_estimator"
@@ -432,9 +432,11 @@ def test_bad_values_are_refused_by_name_before_anything_is_written(tmp_path):
     assert r.returncode != 0 and "loco-train estimator --install" in r.stderr, r.stderr
     r = subprocess.run([str(BIN / "terrain_estimator"), "--mode", "psychic"], capture_output=True, text=True, timeout=30)
     assert r.returncode != 0 and "unknown mode 'psychic'" in r.stderr, r.stderr
-    params.write_text("selector:\n  ros__parameters:\n    hysteresis: 1.5\n")
-    r = subprocess.run([str(BIN / "selector"), "--params", str(params), "--manifest", str(MANIFEST)], capture_output=True, text=True, timeout=30)
-    assert r.returncode != 0 and "hysteresis" in r.stderr, r.stderr
+    for bad in ("hysteresis: 1.5", "min_confidence: -0.5"):
+        params.write_text(f"selector:\n  ros__parameters:\n    {bad}\n")
+        r = subprocess.run([str(BIN / "selector"), "--params", str(params), "--manifest", str(MANIFEST)],
+                           capture_output=True, text=True, timeout=30)
+        assert r.returncode != 0 and bad.split(":")[0] in r.stderr, (bad, r.stderr)
     existing = tmp_path / "existing_bag"
     existing.mkdir()
     (existing / "keep.txt").write_text("data")

@@ -137,6 +137,11 @@ struct TrackArgs {
     /// current one.
     #[arg(long, default_value_t = loco_policy::estimate::DEFAULT_HYSTERESIS)]
     hysteresis: f32,
+    /// Proprioceptive selector: the smoothed probability the estimated class needs for its
+    /// specialist to be chosen; below it the default policy (the generalist) serves (0:
+    /// always the estimated class's specialist).
+    #[arg(long, default_value_t = loco_policy::estimate::DEFAULT_MIN_CONFIDENCE)]
+    min_confidence: f32,
     /// Also write each trial as a replay page (`loco-eval view`'s HTML, from the
     /// simulator's own state): DIR/track_<controller>_v<speed>_<trial>.html, 4-13 MB each.
     #[arg(long)]
@@ -646,6 +651,7 @@ fn run_track(
                 switches: ep.switches,
                 class_steps: ep.class_steps,
                 class_right: ep.class_right,
+                unsure_steps: ep.unsure_steps,
             })
         })
         .collect::<Result<_, String>>()?;
@@ -713,8 +719,8 @@ fn track(a: TrackArgs) -> Result<(), String> {
         }
         "proprioceptive" => {
             // The filter's own checks, before the trials.
-            loco_policy::estimate::ClassFilter::new(a.smoothing_s, a.hysteresis)?;
-            ClassSource::Proprioceptive { smoothing_s: a.smoothing_s, hysteresis: a.hysteresis }
+            loco_policy::estimate::ClassFilter::new(a.smoothing_s, a.hysteresis)?.with_min_confidence(a.min_confidence)?;
+            ClassSource::Proprioceptive { smoothing_s: a.smoothing_s, hysteresis: a.hysteresis, min_confidence: a.min_confidence }
         }
         other => return Err(format!("unknown --estimator '{other}': privileged or proprioceptive")),
     };
@@ -764,6 +770,11 @@ fn track(a: TrackArgs) -> Result<(), String> {
                 sw.total.falls_within,
                 100.0 * sw.total.fall_share().unwrap_or(0.0),
                 sw.class_accuracy.map(|a| format!("; class right under the feet in {:.1}% of steps", 100.0 * a)).unwrap_or_default()
+                    + &sw
+                        .unsure_share
+                        .filter(|&u| u > 0.0)
+                        .map(|u| format!("; the default policy served while unsure in {:.1}%", 100.0 * u))
+                        .unwrap_or_default()
             );
         }
         println!("{:.1} s; files in {}", r.wall_s, dir.display());
@@ -869,6 +880,7 @@ fn report_cmd(a: ReportArgs) -> Result<(), String> {
             let p = ClassSource::Proprioceptive {
                 smoothing_s: loco_policy::estimate::DEFAULT_SMOOTHING_S,
                 hysteresis: loco_policy::estimate::DEFAULT_HYSTERESIS,
+                min_confidence: loco_policy::estimate::DEFAULT_MIN_CONFIDENCE,
             };
             ("selector", p)
         } else {

@@ -267,19 +267,21 @@ pub fn markdown(manifest: &Manifest, plan: &ReportPlan, sweeps: &[SweepResult], 
     let selectors: Vec<&TrackView> = tracks.iter().filter(|t| t.switching.class_accuracy.is_some()).collect();
     if !selectors.is_empty() {
         s += &format!(
-            "Switching (issue 17): `selector` chooses on the privileged class, `{BLIND_SELECTOR}` on the blind estimator (`policies/manifest.toml` `[estimator]`, smoothed with hysteresis). Class right: share of steps whose class (before the dwell) was the class under the feet. A fall after a switch: the trial fell within {} s of the first step of the new policy.\n\n",
+            "Switching (issue 17): `selector` chooses on the privileged class, `{BLIND_SELECTOR}` on the blind estimator (`policies/manifest.toml` `[estimator]`, smoothed with hysteresis; while its class's smoothed probability is under {} the default policy serves). Class right: share of steps whose class (before the dwell) was the class under the feet. Unsure: share of steps the default policy served because the estimate was unsure. A fall after a switch: the trial fell within {} s of the first step of the new policy.\n\n",
+            loco_policy::estimate::DEFAULT_MIN_CONFIDENCE,
             crate::track::SWITCH_FALL_WINDOW_S
         );
-        s += "| controller | class right | switches | falls within 1 s | share | by speed (switches / falls) | most frequent pairs (switches / falls) |\n|---|---|---|---|---|---|---|\n";
+        s += "| controller | class right | unsure | switches | falls within 1 s | share | by speed (switches / falls) | most frequent pairs (switches / falls) |\n|---|---|---|---|---|---|---|---|\n";
         for t in selectors {
             let w = t.switching;
             let by_speed: Vec<String> = w.by_speed.iter().map(|(v, c)| format!("{v:.1}: {}/{}", c.switches, c.falls_within)).collect();
             let pairs: Vec<String> =
                 w.by_pair.iter().take(4).map(|(f, to, c)| format!("{f}->{to} {}/{}", c.switches, c.falls_within)).collect();
             s += &format!(
-                "| {} | {} | {} | {} | {} | {} | {} |\n",
+                "| {} | {} | {} | {} | {} | {} | {} | {} |\n",
                 t.controller,
                 w.class_accuracy.map(pct).unwrap_or("-".into()),
+                w.unsure_share.map(pct).unwrap_or("-".into()),
                 w.total.switches,
                 w.total.falls_within,
                 w.total.fall_share().map(pct).unwrap_or("-".into()),

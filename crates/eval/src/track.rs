@@ -30,7 +30,7 @@ pub enum ClassSource {
     /// The library's blind estimator on the robot's frames, through the class filter
     /// (`loco_policy::estimate`), as the `terrain_estimator` node in `mode: proprioceptive`
     /// and the `selector` node run it.
-    Proprioceptive { smoothing_s: f64, hysteresis: f32 },
+    Proprioceptive { smoothing_s: f64, hysteresis: f32, min_confidence: f32 },
 }
 
 impl ClassSource {
@@ -70,6 +70,9 @@ pub struct Episode {
     /// was the class under the feet.
     pub class_steps: u32,
     pub class_right: u32,
+    /// Blind selector only: steps the default policy served because the estimate was
+    /// unsure (under the filter's minimum confidence).
+    pub unsure_steps: u32,
 }
 
 /// One trial of a track run, as the CSV, the JSON, the shards and the report hold it.
@@ -81,6 +84,8 @@ pub struct TrialResult {
     pub switches: Vec<Switch>,
     pub class_steps: u32,
     pub class_right: u32,
+    #[serde(default)]
+    pub unsure_steps: u32,
 }
 
 /// Switches, and those a fall followed within [`SWITCH_FALL_WINDOW_S`].
@@ -110,14 +115,19 @@ pub struct SwitchingSummary {
     pub total: SwitchCount,
     /// Selector runs: share of steps whose class was the class under the feet.
     pub class_accuracy: Option<f64>,
+    /// Selector runs: share of steps the default policy served because the blind estimate
+    /// was unsure.
+    #[serde(default)]
+    pub unsure_share: Option<f64>,
 }
 
 pub fn switching_summary(trials: &[TrialResult], speeds: &[f64]) -> SwitchingSummary {
     let mut out = SwitchingSummary { by_speed: speeds.iter().map(|&v| (v, SwitchCount::default())).collect(), ..Default::default() };
-    let (mut steps, mut right) = (0u64, 0u64);
+    let (mut steps, mut right, mut unsure) = (0u64, 0u64, 0u64);
     for t in trials {
         steps += t.class_steps as u64;
         right += t.class_right as u64;
+        unsure += t.unsure_steps as u64;
         for s in &t.switches {
             out.total.add(s);
             if let Some((_, c)) = out.by_speed.iter_mut().find(|(v, _)| v.to_bits() == t.vx.to_bits()) {
@@ -135,6 +145,7 @@ pub fn switching_summary(trials: &[TrialResult], speeds: &[f64]) -> SwitchingSum
     }
     out.by_pair.sort_by(|a, b| b.2.switches.cmp(&a.2.switches).then_with(|| (&a.0, &a.1).cmp(&(&b.0, &b.1))));
     out.class_accuracy = (steps > 0).then(|| right as f64 / steps as f64);
+    out.unsure_share = (steps > 0).then(|| unsure as f64 / steps as f64);
     out
 }
 
@@ -186,14 +197,15 @@ pub fn run_episode(
         Controller::Fixed(_) => ClassSource::Privileged { lookahead_m: 0.0 },
     };
     let mut blind = match source {
-        ClassSource::Proprioceptive { smoothing_s, hysteresis } if fixed.is_none() => {
-            Some((BlindEstimator::load(manifest, 1).map_err(|e| e.to_string())?, ClassFilter::new(smoothing_s, hysteresis)?))
-        }
+        ClassSource::Proprioceptive { smoothing_s, hysteresis, min_confidence } if fixed.is_none() => Some((
+            BlindEstimator::load(manifest, 1).map_err(|e| e.to_string())?,
+            ClassFilter::new(smoothing_s, hysteresis)?.with_min_confidence(min_confidence)?,
+        )),
         _ => None,
     };
     let mut selector = Selector::new(manifest.clone(), DWELL_S)?;
     let mut run = CourseRun::new(model, track, manifest, spawn_offset, seed)?;
-    let (mut switches, mut class_steps, mut class_right) = (Vec::new(), 0u32, 0u32);
+    let (mut switches, mut class_steps, mut class_right, mut unsure_steps) = (Vec::new(), 0u32, 0u32, 0u32);
     let mut previous: Option<usize> = None;
     // The policy before the last switch and the step of the switch (action blending).
     let mut last_switch: Option<(usize, usize)> = None;
@@ -213,24 +225,32 @@ pub fn run_episode(
                 // selector is fed, so the selection in force (before any, the default
                 // policy) stays and a pending dwell goes on. `class` is what the class
                 // statistics count.
-                let (class, feed) = match (&mut blind, source) {
+                let (class, feed, confident) = match (&mut blind, source) {
                     (Some((estimator, filter)), _) => {
                         estimator.observe(&ProprioFrame::from_state(s));
                         let p = estimator.probabilities().map_err(|e| e.to_string())?;
                         if estimator.walking() {
-                            (Some(filter.update(&p, t_step)?), true)
+                            let class = filter.update(&p, t_step)?;
+                            (Some(class), true, filter.confident())
                         } else {
-                            (filter.current(), false)
+                            (filter.current(), false, true)
                         }
                     }
-                    (None, ClassSource::Privileged { lookahead_m }) => (Some(run.env.class_ahead(lookahead_m)), true),
+                    (None, ClassSource::Privileged { lookahead_m }) => (Some(run.env.class_ahead(lookahead_m)), true, true),
                     (None, ClassSource::Proprioceptive { .. }) => unreachable!("the estimator is loaded for this source"),
                 };
                 class_steps += 1;
                 class_right += (class == Some(run.env.class_under_feet())) as u32;
-                if let Some(class) = class.filter(|_| feed) {
-                    selector.update(class, t_step);
+                match class.filter(|_| feed) {
+                    Some(_) if !confident => {
+                        selector.estimate_uncertain();
+                    }
+                    Some(class) => {
+                        selector.update(class, t_step);
+                    }
+                    None => {}
                 }
+                unsure_steps += selector.current().is_some_and(|c| c.uncertain) as u32;
                 selector.current().map_or(selector.default_policy(), |c| c.policy_index)
             }
         };
@@ -261,7 +281,7 @@ pub fn run_episode(
         }
     }
     judge_switches(&mut switches, &trial);
-    Ok(Episode { trial, switches, class_steps, class_right })
+    Ok(Episode { trial, switches, class_steps, class_right, unsure_steps })
 }
 
 /// Replay a recorded run in-process: at step k the policy and command the
@@ -299,7 +319,7 @@ pub fn replay_episode(
         }
     }
     judge_switches(&mut switches, &trial);
-    Ok(Episode { trial, switches, class_steps: 0, class_right: 0 })
+    Ok(Episode { trial, switches, class_steps: 0, class_right: 0, unsure_steps: 0 })
 }
 
 #[cfg(test)]
@@ -328,14 +348,23 @@ mod tests {
         judge_switches(&mut a, &fell);
         let m = crate::metrics::trial_metrics(&fell, 0.02);
         let trials = vec![
-            TrialResult { vx: 1.0, trial: 0, metrics: m, switches: a, class_steps: 100, class_right: 90 },
-            TrialResult { vx: 2.0, trial: 0, metrics: m, switches: vec![sw(1.0, "flat", "boxes")], class_steps: 100, class_right: 70 },
+            TrialResult { vx: 1.0, trial: 0, metrics: m, switches: a, class_steps: 100, class_right: 90, unsure_steps: 10 },
+            TrialResult {
+                vx: 2.0,
+                trial: 0,
+                metrics: m,
+                switches: vec![sw(1.0, "flat", "boxes")],
+                class_steps: 100,
+                class_right: 70,
+                unsure_steps: 0,
+            },
         ];
         let s = switching_summary(&trials, &[1.0, 2.0]);
         assert_eq!(s.total, SwitchCount { switches: 4, falls_within: 1 });
         assert_eq!(s.by_speed[0].1, SwitchCount { switches: 3, falls_within: 1 });
         assert_eq!(s.by_pair[0], ("flat".to_string(), "boxes".to_string(), SwitchCount { switches: 2, falls_within: 0 }));
         assert_eq!(s.class_accuracy, Some(0.8));
+        assert_eq!(s.unsure_share, Some(0.05));
     }
 
     #[test]

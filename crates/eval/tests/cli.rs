@@ -280,6 +280,7 @@ fn unknown_inputs_are_clear_errors() {
         (&["track", "--estimator", "oracle", "--quick"], "unknown --estimator 'oracle': privileged or proprioceptive"),
         (&["track", "--estimator", "proprioceptive", "--lookahead", "0.3", "--quick"], "--lookahead is the privileged selector's"),
         (&["track", "--estimator", "proprioceptive", "--hysteresis", "1.5", "--quick"], "hysteresis must be in [0, 1)"),
+        (&["track", "--estimator", "proprioceptive", "--min-confidence", "1", "--quick"], "minimum confidence must be in [0, 1), got 1"),
         (&["track", "--blend-steps", "51", "--quick"], "--blend-steps must be at most 50"),
     ];
     for (args, want) in cases {

@@ -114,6 +114,11 @@ pub const DEFAULT_SMOOTHING_S: f64 = 0.1;
 /// Default hysteresis: a new class must lead the current one by this much (smoothed).
 pub const DEFAULT_HYSTERESIS: f32 = 0.2;
 
+/// Default minimum confidence: the smoothed probability the class in force needs for its
+/// specialist to serve; below it the selector serves the generalist (docs/estimation.md,
+/// "Unsure estimates").
+pub const DEFAULT_MIN_CONFIDENCE: f32 = 0.7;
+
 /// Smoothed probabilities with hysteresis: the class changes only when another one leads
 /// the current one by `hysteresis` in probabilities smoothed over `smoothing_s`, so one
 /// wrong step, or two classes near a tie, cannot flip it back and forth. The selector's
@@ -125,6 +130,7 @@ pub struct ClassFilter {
     smoothed: ClassProbs,
     last_t: Option<f64>,
     current: Option<TerrainClass>,
+    min_confidence: f32,
 }
 
 impl ClassFilter {
@@ -135,7 +141,24 @@ impl ClassFilter {
         if !(hysteresis.is_finite() && (0.0..1.0).contains(&hysteresis)) {
             return Err(format!("hysteresis must be in [0, 1), got {hysteresis}"));
         }
-        Ok(Self { smoothing_s, hysteresis, smoothed: [0.0; TerrainClass::COUNT], last_t: None, current: None })
+        Ok(Self { smoothing_s, hysteresis, smoothed: [0.0; TerrainClass::COUNT], last_t: None, current: None, min_confidence: 0.0 })
+    }
+
+    /// The smoothed probability the class in force needs for the estimate to be acted on
+    /// ([`confident`](Self::confident)); 0 (the default) acts on every estimate.
+    pub fn with_min_confidence(mut self, min_confidence: f32) -> Result<Self, String> {
+        if !(min_confidence.is_finite() && (0.0..1.0).contains(&min_confidence)) {
+            return Err(format!("minimum confidence must be in [0, 1), got {min_confidence}"));
+        }
+        self.min_confidence = min_confidence;
+        Ok(self)
+    }
+
+    /// Whether the class in force holds at least the minimum confidence (smoothed): below
+    /// it the estimate is too unsure to pick a specialist by, and the selector serves its
+    /// default policy (the generalist) instead.
+    pub fn confident(&self) -> bool {
+        self.current.is_some_and(|c| self.smoothed[c.id() as usize] >= self.min_confidence)
     }
 
     /// Start over: the next probabilities decide at once.
@@ -226,5 +249,25 @@ mod tests {
             assert_eq!(raw.update(&onehot(c), k as f64 * dt).unwrap(), c);
         }
         assert!(ClassFilter::new(f64::NAN, 0.2).is_err() && ClassFilter::new(0.1, 1.0).is_err());
+    }
+
+    #[test]
+    fn an_estimate_under_the_minimum_confidence_is_unsure_and_a_clear_one_is_not() {
+        let mut f = ClassFilter::new(0.0, 0.2).unwrap().with_min_confidence(0.7).unwrap();
+        assert!(!f.confident(), "no estimate yet: nothing to be sure of");
+        f.update(&onehot(TerrainClass::Boxes), 0.0).unwrap();
+        assert!(f.confident());
+        // Boxes still leads (no other class by 0.2), but at 0.5 it is not sure.
+        assert_eq!(f.update(&[0.0, 0.0, 0.0, 0.5, 0.5], 0.02).unwrap(), TerrainClass::Boxes);
+        assert!(!f.confident());
+        f.update(&[0.0, 0.0, 0.0, 0.25, 0.75], 0.04).unwrap();
+        assert!(f.confident());
+        // The default acts on every estimate; out-of-range confidences are refused.
+        let mut any = ClassFilter::new(0.0, 0.2).unwrap();
+        any.update(&[0.2; TerrainClass::COUNT], 0.0).unwrap();
+        assert!(any.confident());
+        for bad in [f32::NAN, -0.1, 1.0] {
+            assert!(ClassFilter::new(0.1, 0.2).unwrap().with_min_confidence(bad).is_err(), "{bad}");
+        }
     }
 }

@@ -15,11 +15,14 @@ pub struct Selection {
     pub policy_index: usize,
     pub policy_name: String,
     /// The class the policy was chosen for; None when the estimate was lost
-    /// ([`Selector::estimate_lost`]).
+    /// ([`Selector::estimate_lost`]) or too unsure ([`Selector::estimate_uncertain`]).
     pub terrain: Option<TerrainClass>,
-    /// True when the default policy was chosen because the class has no specialist or
-    /// the estimate was lost.
+    /// True when the default policy was chosen because the class has no specialist, the
+    /// estimate was lost or it is too unsure.
     pub fallback: bool,
+    /// True when the default policy serves because the (blind) estimate is too unsure to
+    /// choose a specialist by ([`Selector::estimate_uncertain`]).
+    pub uncertain: bool,
     pub switch_count: u32,
 }
 
@@ -63,8 +66,10 @@ impl Selector {
 
     /// Feed one estimate at time `t` (s). Returns the new selection when it changed.
     pub fn update(&mut self, class: TerrainClass, t: f64) -> Option<&Selection> {
-        // Before the first estimate, and after a lost one, the first estimate decides at once.
-        let first = self.current.as_ref().is_none_or(|c| c.terrain.is_none());
+        // Before the first estimate, and after a lost one, the first estimate decides at
+        // once. After an unsure one the dwell applies: a class the estimator has just become
+        // sure of is the kind of noisy estimate the dwell is for.
+        let first = self.current.as_ref().is_none_or(|c| c.terrain.is_none() && !c.uncertain);
         if !first && self.current.as_ref().unwrap().terrain == Some(class) {
             self.candidate = None;
             return None;
@@ -81,7 +86,7 @@ impl Selector {
         }
         self.candidate = None;
         let (index, fallback) = self.choose(class);
-        self.select(index, Some(class), fallback);
+        self.select(index, Some(class), fallback, false);
         self.current.as_ref()
     }
 
@@ -91,15 +96,31 @@ impl Selector {
     /// once: the dwell guards against a noisy estimate, not against a returning one).
     /// Returns the new selection when it changed.
     pub fn estimate_lost(&mut self) -> Option<&Selection> {
-        if self.current.as_ref().is_some_and(|c| c.terrain.is_none()) {
+        if self.current.as_ref().is_some_and(|c| c.terrain.is_none() && !c.uncertain) {
             return None;
         }
         self.candidate = None;
-        self.select(self.default_policy(), None, true);
+        self.select(self.default_policy(), None, true, false);
         self.current.as_ref()
     }
 
-    fn select(&mut self, index: usize, terrain: Option<TerrainClass>, fallback: bool) {
+    /// The (blind) estimate is too unsure to choose a specialist by (its smoothed
+    /// probability under the filter's minimum confidence,
+    /// [`ClassFilter::confident`](crate::estimate::ClassFilter::confident)): the default
+    /// policy (the generalist, trained on every class) serves until the estimate is sure
+    /// again, when [`update`](Self::update) picks after the dwell. A specialist on ground
+    /// it was not trained for falls more often than the generalist does (docs/estimation.md,
+    /// "Unsure estimates"). Returns the new selection when it changed.
+    pub fn estimate_uncertain(&mut self) -> Option<&Selection> {
+        if self.current.as_ref().is_some_and(|c| c.uncertain) {
+            return None;
+        }
+        self.candidate = None;
+        self.select(self.default_policy(), None, true, true);
+        self.current.as_ref()
+    }
+
+    fn select(&mut self, index: usize, terrain: Option<TerrainClass>, fallback: bool, uncertain: bool) {
         let changed_policy = self.current.as_ref().map(|c| c.policy_index != index).unwrap_or(true);
         if changed_policy && self.current.is_some() {
             self.switches += 1;
@@ -109,6 +130,7 @@ impl Selector {
             policy_name: self.manifest.policies[index].name.clone(),
             terrain,
             fallback,
+            uncertain,
             switch_count: self.switches,
         });
     }
@@ -157,5 +179,25 @@ mod tests {
         // Estimates are back: no dwell, the specialist at once.
         let sel = s.update(TerrainClass::FlatOil, 5.0).unwrap();
         assert_eq!((sel.policy_name.as_str(), sel.terrain, sel.fallback, sel.switch_count), ("oil", Some(TerrainClass::FlatOil), false, 2));
+    }
+
+    #[test]
+    fn an_unsure_estimate_hands_over_to_the_default_and_a_sure_one_takes_back_after_the_dwell() {
+        let mut s = Selector::new(manifest(), 0.3).unwrap();
+        assert_eq!(s.update(TerrainClass::FlatOil, 0.0).unwrap().policy_name, "oil");
+        let sel = s.estimate_uncertain().unwrap().clone();
+        assert_eq!((sel.policy_name.as_str(), sel.terrain, sel.fallback, sel.uncertain), ("generalist", None, true, true));
+        assert!(s.estimate_uncertain().is_none(), "unsure once, reported once");
+        // Sure again: the dwell applies, unlike after a lost estimate.
+        assert!(s.update(TerrainClass::FlatOil, 1.0).is_none());
+        assert!(s.update(TerrainClass::FlatOil, 1.2).is_none());
+        let sel = s.update(TerrainClass::FlatOil, 1.31).unwrap();
+        assert_eq!((sel.policy_name.as_str(), sel.uncertain, sel.switch_count), ("oil", false, 2));
+        // Unsure before any selection: the default serves, with no switch counted.
+        let mut s = Selector::new(manifest(), 0.3).unwrap();
+        let sel = s.estimate_uncertain().unwrap();
+        assert_eq!((sel.policy_name.as_str(), sel.switch_count), ("generalist", 0));
+        // A lost estimate is not an unsure one: it is reported as lost.
+        assert!(!s.estimate_lost().unwrap().uncertain);
     }
 }

@@ -178,3 +178,122 @@ impl Checkpoint {
         Ok(Self { header, ppo, obs_sample })
     }
 }
+
+/// Weight averaging (a "model soup", stochastic weight averaging's offline form): the
+/// networks of several checkpoints of one lineage averaged parameter by parameter, in the
+/// input space of the last one. Each network sees its inputs through its own normaliser,
+/// so before averaging every first layer is rewritten, exactly, for the last checkpoint's
+/// normaliser: `W (x - m_i) / s_i + b = W' (x - m) / s + b'` with `W' = W diag(s / s_i)`
+/// and `b' = b + W (m - m_i) / s_i`. Everything else (counters, curriculum, optimiser
+/// moments, configuration) is the last checkpoint's: the average is a policy to export
+/// and judge, and a run resumed from it goes on from the last checkpoint's state.
+pub fn average(checkpoints: &[Checkpoint]) -> Result<Checkpoint, String> {
+    let last = checkpoints.last().ok_or("averaging needs at least one checkpoint")?;
+    let h = &last.header;
+    for (i, c) in checkpoints.iter().enumerate() {
+        if c.header.actor_dims != h.actor_dims || c.header.critic_dims != h.critic_dims {
+            return Err(format!(
+                "checkpoint {} has networks {:?} / {:?}, the last one {:?} / {:?}: only networks of one shape average",
+                i + 1,
+                c.header.actor_dims,
+                c.header.critic_dims,
+                h.actor_dims,
+                h.critic_dims
+            ));
+        }
+        if c.header.privileged_normalizer.is_some() != h.privileged_normalizer.is_some() {
+            return Err(format!("checkpoint {} and the last one differ in having a privileged critic", i + 1));
+        }
+    }
+    // (normaliser, first input) of each normalised block of an input row.
+    let blocks = |c: &Checkpoint| -> Vec<(Normalizer, usize)> {
+        let mut b = vec![(c.header.normalizer.clone(), 0)];
+        if let Some(p) = &c.header.privileged_normalizer {
+            b.push((p.clone(), c.header.normalizer.dim()));
+        }
+        b
+    };
+    let target = blocks(last);
+    let n = checkpoints.len() as f32;
+    let mut avg = Checkpoint { header: h.clone(), ppo: last.ppo.clone(), obs_sample: last.obs_sample.clone() };
+    avg.ppo.ac.actor.params.iter_mut().for_each(|v| *v = 0.0);
+    avg.ppo.ac.critic.params.iter_mut().for_each(|v| *v = 0.0);
+    avg.ppo.ac.log_std.iter_mut().for_each(|v| *v = 0.0);
+    for c in checkpoints {
+        let from = blocks(c);
+        let actor = rebase_first_layer(&c.ppo.ac.actor, &from[..1], &target[..1]);
+        let critic = rebase_first_layer(&c.ppo.ac.critic, &from, &target);
+        for (a, v) in avg.ppo.ac.actor.params.iter_mut().zip(&actor.params) {
+            *a += v / n;
+        }
+        for (a, v) in avg.ppo.ac.critic.params.iter_mut().zip(&critic.params) {
+            *a += v / n;
+        }
+        for (a, v) in avg.ppo.ac.log_std.iter_mut().zip(&c.ppo.ac.log_std) {
+            *a += v / n;
+        }
+    }
+    Ok(avg)
+}
+
+/// The network `net` that reads its input normalised block by block by `from` ((normaliser,
+/// first input) per block), rewritten to read it normalised by `to` and compute the same
+/// function of the raw input: `W' = W diag(s / s_i)`, `b' = b + W (m - m_i) / s_i`.
+pub fn rebase_first_layer(net: &Mlp<f32>, from: &[(Normalizer, usize)], to: &[(Normalizer, usize)]) -> Mlp<f32> {
+    let mut net = Mlp { dims: net.dims.clone(), params: net.params.clone() };
+    let (inputs, out) = (net.dims[0], net.dims[1]);
+    let (mut scale, mut shift) = (vec![1.0f32; inputs], vec![0.0f32; inputs]);
+    for ((n_i, start), (n, _)) in from.iter().zip(to) {
+        let ((m_i, s_i), (m, s)) = (n_i.affine(), n.affine());
+        for j in 0..n.dim().min(inputs.saturating_sub(*start)) {
+            scale[start + j] = s[j] / s_i[j];
+            shift[start + j] = (m[j] - m_i[j]) / s_i[j];
+        }
+    }
+    let (w, b) = net.params.split_at_mut(out * inputs);
+    for o in 0..out {
+        let row = &mut w[o * inputs..(o + 1) * inputs];
+        b[o] += row.iter().zip(&shift).map(|(w, d)| w * d).sum::<f32>();
+        for (w, k) in row.iter_mut().zip(&scale) {
+            *w *= k;
+        }
+    }
+    net
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn a_rebased_network_computes_the_same_function_of_the_raw_input() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let net = Mlp::<f32>::new(&[6, 8, 2], 1.0, &mut rng);
+        let stats = |rng: &mut rand::rngs::StdRng, dim: usize| {
+            let mut n = Normalizer::new(dim);
+            let rows: Vec<f32> = (0..dim * 50).map(|i| rng.random_range(-2.0..2.0) * (1 + i % dim) as f32 + i as f32 % 3.0).collect();
+            n.update(&rows, 50);
+            n
+        };
+        // Two blocks (an actor's inputs and a privileged critic's extra ones), each with
+        // other statistics before and after.
+        let from = [(stats(&mut rng, 4), 0), (stats(&mut rng, 2), 4)];
+        let to = [(stats(&mut rng, 4), 0), (stats(&mut rng, 2), 4)];
+        let re = rebase_first_layer(&net, &from, &to);
+        let normalised = |x: &[f32], blocks: &[(Normalizer, usize)]| {
+            let mut v = x.to_vec();
+            for (n, start) in blocks {
+                n.apply(&mut v[*start..start + n.dim()]);
+            }
+            v
+        };
+        for _ in 0..20 {
+            let x: Vec<f32> = (0..6).map(|_| rng.random_range(-5.0..5.0)).collect();
+            let (a, b) = (net.predict(&normalised(&x, &from), 1), re.predict(&normalised(&x, &to), 1));
+            for (a, b) in a.iter().zip(&b) {
+                assert!((a - b).abs() < 1e-4 * (1.0 + a.abs()), "{a} vs {b}");
+            }
+        }
+    }
+}

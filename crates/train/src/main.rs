@@ -35,6 +35,9 @@ enum Cmd {
     Bench(BenchArgs),
     /// (Re)draw a run directory's plots from its train_log.csv and checkpoint.bin.
     Plot(PlotArgs),
+    /// Average the networks of checkpoints of one lineage (a model soup) into a checkpoint
+    /// to export: the last one's normaliser, counters and optimiser state.
+    Average(AverageArgs),
     /// Train the blind terrain estimator: the shipped library walks random multi-class
     /// courses, a classifier learns the class under the feet from the last proprioceptive
     /// frames.
@@ -43,6 +46,17 @@ enum Cmd {
     /// observation, reward, termination) as JSON: the reference a binding of the task
     /// (the Python `loco_sim` VecEnv) is checked against step for step.
     Trace(TraceArgs),
+}
+
+#[derive(clap::Args)]
+struct AverageArgs {
+    /// The checkpoints, comma-separated (e.g. a run's checkpoints at 100, 150 and 200);
+    /// the last one gives the normaliser and everything but the networks.
+    #[arg(long, value_delimiter = ',', required = true)]
+    checkpoints: Vec<PathBuf>,
+    /// The averaged checkpoint to write (never one of the inputs).
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(clap::Args)]
@@ -270,6 +284,7 @@ fn main() {
         Cmd::Play(a) => play(a),
         Cmd::Bench(a) => bench(a),
         Cmd::Plot(a) => plot_run(a),
+        Cmd::Average(a) => average(a),
         Cmd::Estimator(a) => estimator(a),
         Cmd::Trace(a) => trace(a),
     };
@@ -743,6 +758,18 @@ fn export(a: ExportArgs) -> Result<(), String> {
     }
     let r = loco_train::export::export(&a.checkpoint, &a.policies, &name, a.terrain.as_deref())?;
     println!("{}", serde_json::to_string(&r).unwrap());
+    Ok(())
+}
+
+fn average(a: AverageArgs) -> Result<(), String> {
+    if a.out.exists() && a.checkpoints.iter().any(|c| c.canonicalize().ok() == a.out.canonicalize().ok()) {
+        return Err(format!("--out {} is one of the checkpoints averaged: write the average elsewhere", a.out.display()));
+    }
+    let cks = a.checkpoints.iter().map(|p| Checkpoint::load(p).map_err(|e| e.to_string())).collect::<Result<Vec<_>, _>>()?;
+    let avg = loco_train::checkpoint::average(&cks)?;
+    avg.save(&a.out).map_err(|e| e.to_string())?;
+    let its: Vec<String> = cks.iter().map(|c| c.header.iteration.to_string()).collect();
+    eprintln!("averaged {} checkpoints (iterations {}) into {}", cks.len(), its.join(", "), a.out.display());
     Ok(())
 }
 

@@ -355,3 +355,38 @@ fn every_shipped_recipe_describes_its_checkpoint() {
     checked.sort();
     assert_eq!(checked, ["boxes", "flat", "flat_oil", "generalist", "stepping_stones", "waves"]);
 }
+
+/// `loco-train average`: a checkpoint averaged with itself is itself (the networks to
+/// within float rounding, everything else the last checkpoint's), checkpoints of two
+/// shipped policies average into one that exports, and the average is never written over
+/// one of its inputs.
+#[test]
+fn averaged_checkpoints_are_the_mean_network_and_export() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().unwrap();
+    let dir = tmp("average");
+    let (flat, boxes) = (root.join("policies/flat/checkpoint.bin"), root.join("policies/boxes/checkpoint.bin"));
+    let same = dir.join("same.bin");
+    let list = |a: &Path, b: &Path| format!("{},{}", a.display(), b.display());
+    let (ok, _, err) = run(bin().args(["average", "--checkpoints", &list(&flat, &flat), "--out"]).arg(&same));
+    assert!(ok, "{err}");
+    let (a, b) = (Checkpoint::load(&flat).unwrap(), Checkpoint::load(&same).unwrap());
+    let close = |x: &[f32], y: &[f32]| x.len() == y.len() && x.iter().zip(y).all(|(x, y)| (x - y).abs() <= 1e-6 * (1.0 + x.abs()));
+    assert!(close(&a.ppo.ac.actor.params, &b.ppo.ac.actor.params) && close(&a.ppo.ac.critic.params, &b.ppo.ac.critic.params));
+    assert!(close(&a.ppo.ac.log_std, &b.ppo.ac.log_std));
+    assert_eq!((b.header.iteration, b.header.normalizer.mean.clone()), (a.header.iteration, a.header.normalizer.mean.clone()));
+    let mixed = dir.join("mixed.bin");
+    let (ok, _, err) = run(bin().args(["average", "--checkpoints", &list(&flat, &boxes), "--out"]).arg(&mixed));
+    assert!(ok, "{err}");
+    let m = Checkpoint::load(&mixed).unwrap();
+    assert_eq!(m.header.iteration, Checkpoint::load(&boxes).unwrap().header.iteration, "the last checkpoint's counters");
+    let lib = dir.join("lib");
+    std::fs::create_dir_all(&lib).unwrap();
+    let (ok, _, err) =
+        run(bin().args(["export", "--name", "soup", "--terrain", "boxes", "--checkpoint"]).arg(&mixed).arg("--policies").arg(&lib));
+    assert!(ok, "{err}");
+    assert!(lib.join("soup.onnx").is_file());
+    let before = std::fs::read(&same).unwrap();
+    let (ok, _, err) = run(bin().args(["average", "--checkpoints", &list(&flat, &same), "--out"]).arg(&same));
+    assert!(!ok && err.contains("is one of the checkpoints averaged"), "{err}");
+    assert_eq!(std::fs::read(&same).unwrap(), before, "the input is untouched");
+}

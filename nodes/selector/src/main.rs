@@ -10,6 +10,9 @@
 //! `hysteresis`. The privileged class is the truth, so it is taken as it comes (the
 //! dwell applies to both). A blind estimate made while the robot does not walk (class
 //! "unknown", `loco_policy::estimate::NOT_WALKING_CLASS_ID`) keeps the selection in force.
+//! A blind class whose smoothed probability is under `min_confidence` is too unsure to
+//! choose a specialist by: the default policy (the generalist) serves, published with
+//! terrain "uncertain", until the estimate is sure again and the dwell has passed.
 //!
 //! A silent estimator (dead, stalled, disconnected) must not leave a specialist in charge
 //! of ground it was not chosen for: when the robot's clock (the stamps of its
@@ -30,6 +33,8 @@ use locomotion_msgs as m;
 use serde::{Deserialize, Serialize};
 
 const NODE: &str = "selector";
+/// The `terrain` of a selection made because the blind estimate is too unsure.
+const UNCERTAIN_TERRAIN: &str = "uncertain";
 
 #[derive(Parser)]
 #[command(name = "selector", about = "Terrain class -> policy selection")]
@@ -54,6 +59,9 @@ struct Params {
     smoothing_s: f64,
     /// Proprioceptive estimates: lead a new class needs over the current one (smoothed).
     hysteresis: f32,
+    /// Proprioceptive estimates: smoothed probability the class needs for its specialist
+    /// to serve; below it the default policy (the generalist) does. 0: always the class's.
+    min_confidence: f32,
 }
 
 impl Default for Params {
@@ -65,6 +73,7 @@ impl Default for Params {
             estimate_timeout_s: 0.5,
             smoothing_s: loco_policy::estimate::DEFAULT_SMOOTHING_S,
             hysteresis: loco_policy::estimate::DEFAULT_HYSTERESIS,
+            min_confidence: loco_policy::estimate::DEFAULT_MIN_CONFIDENCE,
         }
     }
 }
@@ -85,7 +94,9 @@ fn run() -> Result<(), String> {
             return Err(format!("parameter {name} must be a duration in (0, 3600] s (dwell_s may be 0), got {v}"));
         }
     }
-    let mut filter = ClassFilter::new(p.smoothing_s, p.hysteresis).map_err(|e| format!("parameters smoothing_s / hysteresis: {e}"))?;
+    let mut filter = ClassFilter::new(p.smoothing_s, p.hysteresis)
+        .and_then(|f| f.with_min_confidence(p.min_confidence))
+        .map_err(|e| format!("parameters smoothing_s / hysteresis / min_confidence: {e}"))?;
     let manifest = Manifest::load(&path).map_err(|e| e.to_string())?;
     let names: Vec<String> = manifest.policies.iter().map(|p| format!("{} ({})", p.name, p.terrain)).collect();
     let mut selector = Selector::new(manifest, p.dwell_s)?;
@@ -111,7 +122,12 @@ fn run() -> Result<(), String> {
             header: m::Header { stamp, frame_id: String::new() },
             policy_name: sel.policy_name.clone(),
             policy_index: sel.policy_index as u32,
-            terrain: sel.terrain.map_or("unknown", |c| c.name()).into(),
+            terrain: match sel.terrain {
+                Some(c) => c.name(),
+                None if sel.uncertain => UNCERTAIN_TERRAIN,
+                None => "unknown",
+            }
+            .into(),
             fallback: sel.fallback,
             switch_count: sel.switch_count,
         });
@@ -121,9 +137,10 @@ fn run() -> Result<(), String> {
     loop {
         if diagnostics.due() {
             let age = last_estimate_s.map(|t| last_stamp.as_secs() - t);
-            let lost = selector.current().is_some_and(|c| c.terrain.is_none());
+            let lost = selector.current().is_some_and(|c| c.terrain.is_none() && !c.uncertain);
             let (level, message) = match selector.current() {
                 _ if lost => (loco_ros::Level::Warn, "no /terrain/estimate: the default policy serves".to_string()),
+                Some(c) if c.uncertain => (loco_ros::Level::Ok, "the blind estimate is unsure: the default policy serves".to_string()),
                 None if not_walking => {
                     (loco_ros::Level::Ok, "the robot stands: no blind estimate yet, the default policy serves".to_string())
                 }
@@ -140,7 +157,13 @@ fn run() -> Result<(), String> {
                 &message,
                 &[
                     ("policy", current.map_or("none".into(), |c| c.policy_name.clone())),
-                    ("terrain", current.and_then(|c| c.terrain).map_or("unknown".into(), |t| t.name().to_string())),
+                    (
+                        "terrain",
+                        match current {
+                            Some(c) if c.uncertain => UNCERTAIN_TERRAIN.into(),
+                            c => c.and_then(|c| c.terrain).map_or("unknown".into(), |t| t.name().to_string()),
+                        },
+                    ),
                     ("switches", current.map_or(0, |c| c.switch_count).to_string()),
                     ("estimate_age_s", age.map_or("none yet".into(), |a| format!("{a:.2}"))),
                 ],
@@ -173,6 +196,24 @@ fn run() -> Result<(), String> {
             not_walking = false;
             let class = if e.source == "proprioceptive" {
                 match filter.update(&e.probabilities, e.header.stamp.as_secs()) {
+                    Ok(_) if !filter.confident() => {
+                        last_stamp = e.header.stamp;
+                        last_estimate_s = Some(e.header.stamp.as_secs());
+                        if let Some(sel) = selector.estimate_uncertain().cloned() {
+                            let c = filter.current().map_or("?", |c| c.name());
+                            log!(
+                                NODE,
+                                "blind estimate unsure ({c} at {:.2}, under {}): policy {} (default) (switch {})",
+                                filter.current().map_or(0.0, |c| filter.smoothed()[c.id() as usize]),
+                                p.min_confidence,
+                                sel.policy_name,
+                                sel.switch_count
+                            );
+                            publish(&sel, e.header.stamp);
+                            last_pub = Instant::now();
+                        }
+                        continue;
+                    }
                     Ok(c) => c,
                     Err(err) => {
                         log!(NODE, "ignored proprioceptive estimate: {err}");
