@@ -266,6 +266,13 @@ def test_blind_estimation_across_a_boundary_changes_estimate_and_selection(stack
     assert most(flat) == "flat" and most(waves) == "waves", (flat, waves)
     sel = [m.terrain for m in msgs["/selector/active_policy"]]
     assert "flat" in sel and "waves" in sel[sel.index("flat"):], sel
+    # While the estimate is unsure (under the selector's min_confidence) the generalist
+    # serves, flagged as a fallback; a specialist serves only a class it was chosen for.
+    for m in msgs["/selector/active_policy"]:
+        if m.terrain == "uncertain":
+            assert (m.policy_name, m.fallback) == ("generalist", True), m
+        else:
+            assert m.terrain in ("flat", "flat_oil", "waves", "stepping_stones", "boxes"), m
     # Nothing was selected on an "unknown" estimate: the first selection follows the first
     # estimate made walking.
     stamp = lambda m: (m.header.stamp.sec, m.header.stamp.nanosec)
