@@ -82,6 +82,15 @@ fn main() {
     loco_ros::exit_on_error(NODE, run());
 }
 
+/// The `terrain` a selection is published and diagnosed with: its class, `uncertain` when
+/// the blind estimate was too unsure, `unknown` when there is no estimate (or no selection).
+fn terrain_label(sel: Option<&loco_policy::selector::Selection>) -> &'static str {
+    match sel {
+        Some(s) if s.uncertain => UNCERTAIN_TERRAIN,
+        s => s.and_then(|s| s.terrain).map_or("unknown", |c| c.name()),
+    }
+}
+
 fn run() -> Result<(), String> {
     let cli = Cli::parse_from(loco_ros::ros_args::init()?);
     let mut p: Params = loco_ros::params::load(cli.params.as_deref(), NODE)?;
@@ -122,12 +131,7 @@ fn run() -> Result<(), String> {
             header: m::Header { stamp, frame_id: String::new() },
             policy_name: sel.policy_name.clone(),
             policy_index: sel.policy_index as u32,
-            terrain: match sel.terrain {
-                Some(c) => c.name(),
-                None if sel.uncertain => UNCERTAIN_TERRAIN,
-                None => "unknown",
-            }
-            .into(),
+            terrain: terrain_label(Some(sel)).into(),
             fallback: sel.fallback,
             switch_count: sel.switch_count,
         });
@@ -157,13 +161,7 @@ fn run() -> Result<(), String> {
                 &message,
                 &[
                     ("policy", current.map_or("none".into(), |c| c.policy_name.clone())),
-                    (
-                        "terrain",
-                        match current {
-                            Some(c) if c.uncertain => UNCERTAIN_TERRAIN.into(),
-                            c => c.and_then(|c| c.terrain).map_or("unknown".into(), |t| t.name().to_string()),
-                        },
-                    ),
+                    ("terrain", terrain_label(current).into()),
                     ("switches", current.map_or(0, |c| c.switch_count).to_string()),
                     ("estimate_age_s", age.map_or("none yet".into(), |a| format!("{a:.2}"))),
                 ],
@@ -194,27 +192,10 @@ fn run() -> Result<(), String> {
                 continue;
             }
             not_walking = false;
+            // The class to select by; None: the blind estimate is too unsure to pick by.
             let class = if e.source == "proprioceptive" {
                 match filter.update(&e.probabilities, e.header.stamp.as_secs()) {
-                    Ok(_) if !filter.confident() => {
-                        last_stamp = e.header.stamp;
-                        last_estimate_s = Some(e.header.stamp.as_secs());
-                        if let Some(sel) = selector.estimate_uncertain().cloned() {
-                            let c = filter.current().map_or("?", |c| c.name());
-                            log!(
-                                NODE,
-                                "blind estimate unsure ({c} at {:.2}, under {}): policy {} (default) (switch {})",
-                                filter.current().map_or(0.0, |c| filter.smoothed()[c.id() as usize]),
-                                p.min_confidence,
-                                sel.policy_name,
-                                sel.switch_count
-                            );
-                            publish(&sel, e.header.stamp);
-                            last_pub = Instant::now();
-                        }
-                        continue;
-                    }
-                    Ok(c) => c,
+                    Ok(c) => filter.confident().then_some(c),
                     Err(err) => {
                         log!(NODE, "ignored proprioceptive estimate: {err}");
                         continue;
@@ -226,19 +207,35 @@ fn run() -> Result<(), String> {
                     log!(NODE, "ignored estimate with unknown class id {}", e.class_id);
                     continue;
                 };
-                class
+                Some(class)
             };
             last_stamp = e.header.stamp;
             last_estimate_s = Some(e.header.stamp.as_secs());
-            if let Some(sel) = selector.update(class, e.header.stamp.as_secs()).cloned() {
-                log!(
-                    NODE,
-                    "terrain {} -> policy {}{} (switch {})",
-                    class.name(),
-                    sel.policy_name,
-                    if sel.fallback { " (no specialist: default policy)" } else { "" },
-                    sel.switch_count
-                );
+            let changed = match class {
+                Some(class) => selector.update(class, e.header.stamp.as_secs()).cloned().inspect(|sel| {
+                    log!(
+                        NODE,
+                        "terrain {} -> policy {}{} (switch {})",
+                        class.name(),
+                        sel.policy_name,
+                        if sel.fallback { " (no specialist: default policy)" } else { "" },
+                        sel.switch_count
+                    )
+                }),
+                None => selector.estimate_uncertain().cloned().inspect(|sel| {
+                    let c = filter.current().expect("an unsure filter has a class");
+                    log!(
+                        NODE,
+                        "blind estimate unsure ({} at {:.2}, under {}): policy {} (default) (switch {})",
+                        c.name(),
+                        filter.smoothed()[c.id() as usize],
+                        p.min_confidence,
+                        sel.policy_name,
+                        sel.switch_count
+                    )
+                }),
+            };
+            if let Some(sel) = changed {
                 publish(&sel, e.header.stamp);
                 last_pub = Instant::now();
             }
