@@ -157,6 +157,14 @@ impl Checkpoint {
                 if privileged { "one" } else { "none" }
             )));
         }
+        let want_actor = crate::trainer::actor_dim(&header.config.ppo);
+        if header.actor_dims.first() != Some(&want_actor) {
+            return Err(bad(format!(
+                "the actor has {:?} inputs, where `privileged_actor = {}` needs {want_actor}",
+                header.actor_dims.first(),
+                header.config.ppo.privileged_actor
+            )));
+        }
         if let Some(i) = actor.iter().chain(&critic).chain(&log_std).position(|v| !v.is_finite()) {
             return Err(bad(format!("network parameter {i} is not finite")));
         }
@@ -204,6 +212,9 @@ pub fn average(checkpoints: &[Checkpoint]) -> Result<Checkpoint, String> {
         if c.header.privileged_normalizer.is_some() != h.privileged_normalizer.is_some() {
             return Err(format!("checkpoint {} and the last one differ in having a privileged critic", i + 1));
         }
+        if c.header.config.ppo.privileged_actor != h.config.ppo.privileged_actor {
+            return Err(format!("checkpoint {} and the last one differ in having a privileged actor", i + 1));
+        }
     }
     // (normaliser, first input) of each normalised block of an input row.
     let blocks = |c: &Checkpoint| -> Vec<(Normalizer, usize)> {
@@ -221,7 +232,9 @@ pub fn average(checkpoints: &[Checkpoint]) -> Result<Checkpoint, String> {
     avg.ppo.ac.log_std.iter_mut().for_each(|v| *v = 0.0);
     for c in checkpoints {
         let from = blocks(c);
-        let actor = rebase_first_layer(&c.ppo.ac.actor, &from[..1], &target[..1]);
+        // A privileged teacher's actor reads both blocks, a blind one the first.
+        let actor_blocks = if c.header.config.ppo.privileged_actor { from.len() } else { 1 };
+        let actor = rebase_first_layer(&c.ppo.ac.actor, &from[..actor_blocks], &target[..actor_blocks]);
         let critic = rebase_first_layer(&c.ppo.ac.critic, &from, &target);
         for (a, v) in avg.ppo.ac.actor.params.iter_mut().zip(&actor.params) {
             *a += v / n;

@@ -31,6 +31,7 @@ use serde::{Deserialize, Serialize};
 use crate::checkpoint::Checkpoint;
 use crate::nn::{Adam, Mlp};
 use crate::normalizer::Normalizer;
+use crate::privileged::PRIVILEGED_DIM;
 
 /// `[distill]` of a recipe: the teachers and the schedule.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -139,10 +140,15 @@ impl DistillConfig {
     }
 }
 
-/// One teacher: a specialist's actor and the normaliser it was trained with.
+/// One teacher: a specialist's actor and the normaliser it was trained with. A blind
+/// policy reads the 509 policy inputs; a privileged teacher (`[ppo] privileged_actor`) reads
+/// them and then the privileged row (`crate::privileged`), each block through its own
+/// normaliser.
 #[derive(Clone, Debug)]
 pub struct Teacher {
     pub normalizer: Normalizer,
+    /// A privileged teacher's normaliser of the privileged rows; None: a blind policy.
+    pub privileged_normalizer: Option<Normalizer>,
     pub actor: Mlp<f32>,
     /// The checkpoint it came from (for messages).
     pub source: String,
@@ -150,40 +156,100 @@ pub struct Teacher {
 
 impl Teacher {
     /// The actor and normaliser of a `loco-train` checkpoint (a path relative to the
-    /// repository root, or absolute), checked against the policy contract; errors start
-    /// with `what`, the setting that named it.
+    /// repository root, or absolute), checked against the policy contract (509 inputs, or
+    /// 509 and the privileged row for a privileged teacher); errors start with `what`, the
+    /// setting that named it.
     pub fn load(path: &Path, what: &str) -> Result<Self, String> {
         let full = if path.is_absolute() { path.to_path_buf() } else { loco_sim::repo_root().join(path) };
         let ck = Checkpoint::load(&full).map_err(|e| format!("{what}: {e}"))?;
         let dims = &ck.ppo.ac.actor.dims;
-        if dims.first() != Some(&OBS_DIM) || dims.last() != Some(&NUM_JOINTS) {
+        let privileged = ck.header.config.ppo.privileged_actor;
+        let inputs = OBS_DIM + if privileged { PRIVILEGED_DIM } else { 0 };
+        if dims.first() != Some(&inputs) || dims.last() != Some(&NUM_JOINTS) {
             return Err(format!(
-                "{what}: {} maps {:?} inputs to {:?} actions, the contract is {OBS_DIM} -> {NUM_JOINTS}",
+                "{what}: {} maps {:?} inputs to {:?} actions, the contract is {inputs} -> {NUM_JOINTS}",
                 full.display(),
                 dims.first(),
                 dims.last()
             ));
         }
-        Ok(Teacher { normalizer: ck.header.normalizer, actor: ck.ppo.ac.actor, source: full.display().to_string() })
+        let privileged_normalizer = if privileged {
+            Some(
+                ck.header
+                    .privileged_normalizer
+                    .ok_or_else(|| format!("{what}: {} is a privileged teacher without the privileged rows' normaliser", full.display()))?,
+            )
+        } else {
+            None
+        };
+        Ok(Teacher { normalizer: ck.header.normalizer, privileged_normalizer, actor: ck.ppo.ac.actor, source: full.display().to_string() })
     }
 
-    /// Mean actions for `n` raw (unnormalised) observation rows.
+    /// [`Self::load`], refusing a privileged teacher: for the policies that stand in for what
+    /// runs on the robot (an anchor, a handover driver), which sense no ground.
+    pub fn load_blind(path: &Path, what: &str) -> Result<Self, String> {
+        let t = Self::load(path, what)?;
+        if t.is_privileged() {
+            return Err(format!(
+                "{what}: {} is a privileged teacher (`[ppo] privileged_actor`: it reads the ground around its feet); name a blind policy here",
+                t.source
+            ));
+        }
+        Ok(t)
+    }
+
+    /// Whether it reads the privileged row too.
+    pub fn is_privileged(&self) -> bool {
+        self.privileged_normalizer.is_some()
+    }
+
+    /// Mean actions for `n` raw (unnormalised) observation rows of a blind policy.
     pub fn actions(&self, raw: &[f32], n: usize) -> Vec<f32> {
+        assert!(!self.is_privileged(), "{}: a privileged teacher needs the privileged rows (Teacher::actions_with)", self.source);
+        self.actions_with(raw, None, n)
+    }
+
+    /// Mean actions for `n` raw observation rows and, for a privileged teacher, their raw
+    /// privileged rows (`privileged`, [n, PRIVILEGED_DIM]; ignored by a blind policy).
+    pub fn actions_with(&self, raw: &[f32], privileged: Option<&[f32]>, n: usize) -> Vec<f32> {
         let mut x = raw.to_vec();
         self.normalizer.apply(&mut x);
-        let a: Vec<f32> = x.par_chunks(128 * OBS_DIM).flat_map_iter(|c| self.actor.predict(c, c.len() / OBS_DIM)).collect();
+        let x = match &self.privileged_normalizer {
+            None => x,
+            Some(pn) => {
+                let mut p = privileged.expect("a privileged teacher's actions need the privileged rows").to_vec();
+                assert_eq!(p.len(), n * PRIVILEGED_DIM, "one privileged row per observation row");
+                pn.apply(&mut p);
+                let mut c = Vec::with_capacity(n * (OBS_DIM + PRIVILEGED_DIM));
+                for i in 0..n {
+                    c.extend_from_slice(&x[i * OBS_DIM..(i + 1) * OBS_DIM]);
+                    c.extend_from_slice(&p[i * PRIVILEGED_DIM..(i + 1) * PRIVILEGED_DIM]);
+                }
+                c
+            }
+        };
+        let width = self.actor.dims[0];
+        let a: Vec<f32> = x.par_chunks(128 * width).flat_map_iter(|c| self.actor.predict(c, c.len() / width)).collect();
         debug_assert_eq!(a.len(), n * NUM_JOINTS);
         a
     }
 
-    /// Its mean actions for rows `rows` of the raw observations `raw`, written to the same
-    /// rows of `out` ([N, 12]); the other rows are left as they are.
-    pub fn act_on_rows(&self, raw: &[f32], rows: &[usize], out: &mut [f32]) {
+    /// Its mean actions for rows `rows` of the raw observations `raw` (and of the raw
+    /// privileged rows, for a privileged teacher), written to the same rows of `out`
+    /// ([N, 12]); the other rows are left as they are.
+    pub fn act_on_rows(&self, raw: &[f32], privileged: Option<&[f32]>, rows: &[usize], out: &mut [f32]) {
         let mut x = Vec::with_capacity(rows.len() * OBS_DIM);
         for &i in rows {
             x.extend_from_slice(&raw[i * OBS_DIM..(i + 1) * OBS_DIM]);
         }
-        let a = self.actions(&x, rows.len());
+        let p = privileged.filter(|_| self.is_privileged()).map(|p| {
+            let mut v = Vec::with_capacity(rows.len() * PRIVILEGED_DIM);
+            for &i in rows {
+                v.extend_from_slice(&p[i * PRIVILEGED_DIM..(i + 1) * PRIVILEGED_DIM]);
+            }
+            v
+        });
+        let a = self.actions_with(&x, p.as_deref(), rows.len());
         for (k, &i) in rows.iter().enumerate() {
             out[i * NUM_JOINTS..(i + 1) * NUM_JOINTS].copy_from_slice(&a[k * NUM_JOINTS..(k + 1) * NUM_JOINTS]);
         }
@@ -228,9 +294,16 @@ impl Teachers {
         Self { by_class }
     }
 
-    /// Each row's teacher action: the teacher of `classes[i]` on raw row i. A class without
-    /// a teacher (a config that skipped [`DistillConfig::validate`]) is an error naming it.
-    pub fn actions(&self, raw: &[f32], classes: &[TerrainClass]) -> Result<Vec<f32>, String> {
+    /// Whether any teacher is privileged (its labels then need the privileged rows).
+    pub fn any_privileged(&self) -> bool {
+        self.by_class.iter().flatten().any(Teacher::is_privileged)
+    }
+
+    /// Each row's teacher action: the teacher of `classes[i]` on raw row i (and on raw
+    /// privileged row i, for a privileged teacher). A class without a teacher (a config that
+    /// skipped [`DistillConfig::validate`]), or a privileged teacher without the privileged
+    /// rows, is an error naming it.
+    pub fn actions(&self, raw: &[f32], privileged: Option<&[f32]>, classes: &[TerrainClass]) -> Result<Vec<f32>, String> {
         let n = classes.len();
         assert_eq!(raw.len(), n * OBS_DIM, "one raw observation row per class");
         let mut out = vec![0.0f32; n * NUM_JOINTS];
@@ -242,7 +315,14 @@ impl Teachers {
             let teacher = self.by_class[class.id() as usize]
                 .as_ref()
                 .ok_or_else(|| format!("no teacher for class {} (add it to [distill.teachers])", class.name()))?;
-            teacher.act_on_rows(raw, &rows, &mut out);
+            if teacher.is_privileged() && privileged.is_none() {
+                return Err(format!(
+                    "the teacher of {} ({}) is privileged and no privileged rows were given",
+                    class.name(),
+                    teacher.source
+                ));
+            }
+            teacher.act_on_rows(raw, privileged, &rows, &mut out);
         }
         Ok(out)
     }
@@ -404,18 +484,18 @@ mod tests {
             let w = m.params.len() - NUM_JOINTS;
             m.params[..w].iter_mut().for_each(|p| *p = 0.0);
             m.params[w..].iter_mut().for_each(|p| *p = value);
-            Teacher { normalizer: Normalizer::new(OBS_DIM), actor: m, source: format!("constant {value}") }
+            Teacher { normalizer: Normalizer::new(OBS_DIM), privileged_normalizer: None, actor: m, source: format!("constant {value}") }
         };
         let teachers =
             Teachers::from_parts(vec![(TerrainClass::Flat, constant(1.0, &mut rng)), (TerrainClass::Waves, constant(-2.0, &mut rng))]);
         let classes = [TerrainClass::Waves, TerrainClass::Flat, TerrainClass::Waves, TerrainClass::Flat, TerrainClass::Flat];
         let raw: Vec<f32> = (0..classes.len() * OBS_DIM).map(|k| (k % 7) as f32 * 0.1).collect();
-        let a = teachers.actions(&raw, &classes).unwrap();
+        let a = teachers.actions(&raw, None, &classes).unwrap();
         for (i, c) in classes.iter().enumerate() {
             let want = if *c == TerrainClass::Flat { 1.0 } else { -2.0 };
             assert!(a[i * NUM_JOINTS..(i + 1) * NUM_JOINTS].iter().all(|&v| v == want), "row {i}: {:?}", &a[i * NUM_JOINTS..]);
         }
-        let e = teachers.actions(&raw[..OBS_DIM], &[TerrainClass::Boxes]).unwrap_err();
+        let e = teachers.actions(&raw[..OBS_DIM], None, &[TerrainClass::Boxes]).unwrap_err();
         assert!(e.contains("no teacher for class boxes"), "{e}");
     }
 

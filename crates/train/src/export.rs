@@ -62,6 +62,12 @@ pub fn export(checkpoint: &Path, policies_dir: &Path, name: &str, terrain: Optio
     let ck = Checkpoint::load(checkpoint).map_err(|e| e.to_string())?;
     let h = &ck.header;
     let ac = &ck.ppo.ac;
+    if h.config.ppo.privileged_actor {
+        return Err(format!(
+            "{} is a privileged teacher (`[ppo] privileged_actor`: its actor reads the ground around the feet, which the robot does not sense); it is not a policy to ship. Distil it into a blind student (name it in a recipe's [distill.teachers]) and export that",
+            checkpoint.display()
+        ));
+    }
     if ac.actor.dims[0] != OBS_DIM || ac.act_dim() != NUM_JOINTS {
         return Err(format!(
             "checkpoint network is [{} -> {}], this build's contract is [{OBS_DIM} -> {NUM_JOINTS}]",

@@ -172,6 +172,9 @@ impl Handovers {
     /// Load the drivers of `cfg`.
     pub fn load(cfg: &HandoverConfig, envs: usize) -> Result<Self, String> {
         let drivers = Teachers::load_named(&cfg.drivers, "[handover.drivers]")?;
+        if drivers.any_privileged() {
+            return Err("[handover.drivers]: a driver stands in for a blind specialist of the track; a privileged teacher (`[ppo] privileged_actor`) cannot be one".into());
+        }
         Ok(Self::new(drivers, envs, loco_policy::selector::DEFAULT_DWELL_S, cfg.max_drive_s)
             .with_lookahead(cfg.lookahead_m)
             .with_learner_s(cfg.learner_s))
@@ -206,7 +209,7 @@ impl Handovers {
             if rows.is_empty() {
                 continue;
             }
-            driver.act_on_rows(raw_obs, &rows, actions);
+            driver.act_on_rows(raw_obs, None, &rows, actions);
             for &i in &rows {
                 learner[i] = false;
             }
@@ -263,7 +266,12 @@ mod tests {
         use rand::SeedableRng;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let actor = crate::nn::Mlp::<f32>::new(&[OBS_DIM, 4, NUM_JOINTS], 1.0, &mut rng);
-        let driver = crate::distill::Teacher { normalizer: crate::normalizer::Normalizer::new(OBS_DIM), actor, source: "w".into() };
+        let driver = crate::distill::Teacher {
+            normalizer: crate::normalizer::Normalizer::new(OBS_DIM),
+            privileged_normalizer: None,
+            actor,
+            source: "w".into(),
+        };
         let drivers = Teachers::from_parts(vec![(Waves, driver)]);
         // Dwell 0 (a new class selects at once), learner_s 2 steps, no drive cap to speak of.
         let mut h = Handovers::new(drivers, 2, 0.0, 100.0).with_learner_s(Some(2.0 * POLICY_DT as f64));

@@ -376,6 +376,21 @@ impl<T: Real> Mlp<T> {
     pub fn cast<U: Real>(&self) -> Mlp<U> {
         Mlp { dims: self.dims.clone(), params: self.params.iter().map(|v| U::from_f64(v.to_f64())).collect() }
     }
+
+    /// The same network on `extra` more inputs after its present ones, with zero weights on
+    /// them: its outputs do not change until training moves those weights.
+    pub fn with_more_inputs(&self, extra: usize) -> Self {
+        let (din, dout) = (self.dims[0], self.dims[1]);
+        let mut params = Vec::with_capacity(self.params.len() + extra * dout);
+        for o in 0..dout {
+            params.extend_from_slice(&self.params[o * din..(o + 1) * din]);
+            params.extend(std::iter::repeat_n(T::zero(), extra));
+        }
+        params.extend_from_slice(&self.params[din * dout..]);
+        let mut dims = self.dims.clone();
+        dims[0] = din + extra;
+        Mlp { dims, params }
+    }
 }
 
 /// Adam (Kingma & Ba), the optimiser of rsl_rl's PPO; the learning rate is set from

@@ -49,6 +49,14 @@ pub struct PpoConfig {
     /// the paper's 509 inputs. Not in the paper.
     #[serde(default)]
     pub privileged_critic: bool,
+    /// A privileged *teacher*: the actor too sees the privileged row (the critic's input,
+    /// 509 + [`crate::privileged::PRIVILEGED_DIM`] values; needs `privileged_critic`). Such
+    /// a policy reads the ground around its feet, which no robot of this stack senses, so it
+    /// is never exported: it teaches a blind student by distillation (`[distill] teachers`,
+    /// Lee et al. 2020's teacher-student training on ANYmal). A fine-tune of a blind policy
+    /// starts with zero weights on the new inputs, i.e. as that policy.
+    #[serde(default)]
+    pub privileged_actor: bool,
     /// How a fresh network's weights are drawn (a fine-tune loads its base's instead).
     #[serde(default)]
     pub init: WeightInit,
@@ -114,6 +122,9 @@ impl PpoConfig {
             (None, true) => return Err("ppo.anchor_coef needs ppo.anchor_checkpoint (the policy to anchor to)".into()),
             _ => {}
         }
+        if self.privileged_actor && !self.privileged_critic {
+            return Err("ppo.privileged_actor needs ppo.privileged_critic = true (the actor reads the critic's input: the policy inputs, then the privileged row)".into());
+        }
         Ok(())
     }
 }
@@ -168,6 +179,7 @@ impl Default for PpoConfig {
             mirror_augmentation: false,
             dual_clip: 0.0,
             privileged_critic: false,
+            privileged_actor: false,
             init: WeightInit::Scaled,
             fine_tune_std: 0.0,
             kl_rows: KlRows::Rollout,
@@ -210,15 +222,14 @@ impl<T: Real> ActorCritic<T> {
     /// them: it computes the same values until training moves those weights (a base run's
     /// critic carried into an asymmetric one).
     pub fn with_wider_critic(mut self, extra: usize) -> Self {
-        let (din, dout) = (self.critic.dims[0], self.critic.dims[1]);
-        let mut params = Vec::with_capacity(self.critic.params.len() + extra * dout);
-        for o in 0..dout {
-            params.extend_from_slice(&self.critic.params[o * din..(o + 1) * din]);
-            params.extend(std::iter::repeat_n(T::zero(), extra));
-        }
-        params.extend_from_slice(&self.critic.params[din * dout..]);
-        self.critic.dims[0] = din + extra;
-        self.critic.params = params;
+        self.critic = self.critic.with_more_inputs(extra);
+        self
+    }
+    /// The actor given `extra` more inputs after its present ones, with zero weights on
+    /// them: the same actions until training moves those weights (a blind policy carried
+    /// into a privileged teacher, [`PpoConfig::privileged_actor`]).
+    pub fn with_wider_actor(mut self, extra: usize) -> Self {
+        self.actor = self.actor.with_more_inputs(extra);
         self
     }
     pub fn act_dim(&self) -> usize {

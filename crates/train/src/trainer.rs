@@ -160,7 +160,7 @@ impl Trainer {
     /// that do not fit the run: as its difficulty configuration says) and velocity grid.
     fn starting_at(model: Arc<RobotModel>, cfg: TrainConfig, levels: Option<&[u8]>, grid: GridCurriculum) -> loco_sim::SimResult<Self> {
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-        let ppo = Ppo::new(cfg.ppo.clone(), OBS_DIM, critic_dim(&cfg.ppo), NUM_JOINTS, &mut rng);
+        let ppo = Ppo::new(cfg.ppo.clone(), actor_dim(&cfg.ppo), critic_dim(&cfg.ppo), NUM_JOINTS, &mut rng);
         let task = LocomotionTask::new(model, cfg.task.clone(), grid, levels, cfg.seed)?;
         let privileged = cfg.ppo.privileged_critic.then(|| Normalizer::new(PRIVILEGED_DIM));
         Ok(Self::assemble(cfg, task, ppo, Normalizer::new(OBS_DIM), privileged, 0, 0, 0.0, vec![], rng))
@@ -194,7 +194,7 @@ impl Trainer {
     /// network, action noise, normaliser and learning rate of another run. A
     /// specialist fine-tuned from a walking policy learns its terrain in a fraction
     /// of the samples of a run from scratch (docs/training.md).
-    pub fn from_base(model: Arc<RobotModel>, mut cfg: TrainConfig, base: &Checkpoint, base_path: &Path) -> loco_sim::SimResult<Self> {
+    pub fn from_base(model: Arc<RobotModel>, mut cfg: TrainConfig, base: &Checkpoint, base_path: &Path) -> Result<Self, String> {
         let b = &base.header;
         cfg.init_from = Some(BaseRun {
             checkpoint: base_path.display().to_string(),
@@ -211,7 +211,7 @@ impl Trainer {
         // the grid otherwise spends hundreds of iterations unlocking it again from (0, 0)
         // (boxes_v5: 300 iterations to 258 cells, its base having 302).
         let grid = if cfg.task.inherit_velocity_grid { b.curriculum.clone() } else { GridCurriculum::paper() };
-        let mut t = Self::starting_at(model, cfg, levels, grid)?;
+        let mut t = Self::starting_at(model, cfg, levels, grid).map_err(|e| e.to_string())?;
         let (want, has) = (t.ppo.ac.critic_dim(), base.ppo.ac.critic_dim());
         t.ppo.ac = if t.ppo.ac.actor.dims[1..] != base.ppo.ac.actor.dims[1..] {
             // Another network shape (`[ppo] hidden`, e.g. a larger student to distil into):
@@ -227,6 +227,17 @@ impl Trainer {
             // A privileged base fine-tuned without: the base's actor, a fresh critic.
             crate::ppo::ActorCritic { critic: t.ppo.ac.critic.clone(), ..base.ppo.ac.clone() }
         };
+        let (want_actor, has_actor) = (actor_dim(&t.cfg.ppo), t.ppo.ac.obs_dim());
+        if want_actor == has_actor + PRIVILEGED_DIM {
+            // A blind base made a privileged teacher: zero weights on the privileged row, so
+            // it starts as the base's policy.
+            t.ppo.ac = t.ppo.ac.clone().with_wider_actor(PRIVILEGED_DIM);
+        } else if want_actor != has_actor {
+            return Err(format!(
+                "init_from {}: its actor reads {has_actor} inputs, this run's {want_actor} (a privileged teacher, `[ppo] privileged_actor`, teaches a blind policy by distillation, not by fine-tuning)",
+                base_path.display()
+            ));
+        }
         t.ppo.learning_rate = base.ppo.learning_rate;
         if t.cfg.ppo.fine_tune_std > 0.0 {
             let log_std = t.cfg.ppo.fine_tune_std.ln() as f32;
@@ -256,7 +267,7 @@ impl Trainer {
         Self {
             term_names: cfg.task.rewards.names(),
             last_terms: vec![],
-            rollout: Rollout::asymmetric(n, OBS_DIM, critic_dim(&cfg.ppo), NUM_JOINTS),
+            rollout: Rollout::asymmetric(n, actor_dim(&cfg.ppo), critic_dim(&cfg.ppo), NUM_JOINTS),
             cfg,
             task,
             ppo,
@@ -285,6 +296,9 @@ impl Trainer {
     pub fn load_teachers(&mut self) -> Result<(), String> {
         if let Some(d) = self.cfg.distill.as_ref().filter(|_| self.distilling()) {
             d.validate(self.cfg.task.terrain)?;
+            if self.cfg.ppo.privileged_actor {
+                return Err("[distill] with ppo.privileged_actor: the student of a distillation is the blind policy that ships; drop privileged_actor".into());
+            }
             self.teachers = Some(Teachers::load(d)?);
             self.dataset = Dataset::new(d.dataset_rollouts);
         }
@@ -304,7 +318,7 @@ impl Trainer {
     /// Load the anchor of an anchored fine-tune (`[ppo] anchor_checkpoint`; nothing without).
     pub fn load_anchor(&mut self) -> Result<(), String> {
         self.anchor = match &self.cfg.ppo.anchor_checkpoint {
-            Some(path) => Some(Teacher::load(path, "ppo.anchor_checkpoint")?),
+            Some(path) => Some(Teacher::load_blind(path, "ppo.anchor_checkpoint")?),
             None => None,
         };
         Ok(())
@@ -356,8 +370,19 @@ impl Trainer {
 
     /// Normalised observations of the current step (updating the normalisers), and for an
     /// asymmetric critic its normalised inputs: each row's observation, then its
-    /// privileged row.
+    /// privileged row. A privileged teacher's actor reads the critic's input, so for it that
+    /// input is the observation and there is no separate critic input.
     fn observe(&mut self, update_normalizer: bool) -> (Vec<f32>, Option<Vec<f32>>) {
+        let (obs, critic) = self.observe_blocks(update_normalizer);
+        match critic {
+            Some(c) if self.cfg.ppo.privileged_actor => (c, None),
+            other => (obs, other),
+        }
+    }
+
+    /// [`Self::observe`]'s two blocks: the normalised policy inputs, and the critic's input
+    /// where the critic is asymmetric.
+    fn observe_blocks(&mut self, update_normalizer: bool) -> (Vec<f32>, Option<Vec<f32>>) {
         self.task.observations(&mut self.obs_raw);
         let n = self.task.len();
         if update_normalizer {
@@ -454,7 +479,13 @@ impl Trainer {
             let classes: Vec<loco_sim::TerrainClass> =
                 self.task.venv.states().map(|s| d.label_class(s.terrain_class, s.base_pos[0], s.base_pos[1])).collect();
             let teachers = self.teachers.as_ref().expect("Trainer::load_teachers before the first distillation iteration");
-            let label = teachers.actions(&self.obs_raw, &classes).map_err(loco_sim::SimError::InvalidAction)?;
+            // A privileged teacher labels from the ground around the feet as well.
+            let privileged_raw = teachers.any_privileged().then(|| {
+                let mut p = Vec::new();
+                self.task.privileged(&mut p);
+                p
+            });
+            let label = teachers.actions(&self.obs_raw, privileged_raw.as_deref(), &classes).map_err(loco_sim::SimError::InvalidAction)?;
             let student = self.ppo.act_mean(&obs);
             let values = self.ppo.values(critic_obs.as_deref().unwrap_or(&obs));
             for (i, c) in classes.iter().enumerate() {
@@ -582,7 +613,12 @@ impl Trainer {
                 let (offset, divisor) = ([offset.clone(), po].concat(), [divisor.clone(), pd].concat());
                 NormalizedMirror::new((&cm.source, &cm.sign), (&act.source, &act.sign), &offset, &divisor)
             });
-            (Some(obs_mirror), critic_mirror)
+            if self.cfg.ppo.privileged_actor {
+                // The actor's input is the critic's: one mirror for both.
+                (critic_mirror, None)
+            } else {
+                (Some(obs_mirror), critic_mirror)
+            }
         } else {
             (None, None)
         };
@@ -660,6 +696,12 @@ impl Trainer {
             anchor_loss: st.anchor_loss,
         })
     }
+}
+
+/// The actor's input width: the policy inputs, and the privileged row for a privileged
+/// teacher.
+pub fn actor_dim(ppo: &crate::ppo::PpoConfig) -> usize {
+    OBS_DIM + if ppo.privileged_actor { PRIVILEGED_DIM } else { 0 }
 }
 
 /// The critic's input width: the policy inputs, and the privileged row if it has one.

@@ -43,7 +43,8 @@ fn config(anchor_coef: f64) -> TrainConfig {
 /// The mean squared difference between the actor's means and the anchor's on `raw`.
 fn distance_to(anchor: &Teacher, t: &Trainer, raw: &[f32]) -> f64 {
     let rows = raw.len() / OBS_DIM;
-    let now = Teacher { normalizer: t.normalizer.clone(), actor: t.ppo.ac.actor.clone(), source: String::new() };
+    let now =
+        Teacher { normalizer: t.normalizer.clone(), privileged_normalizer: None, actor: t.ppo.ac.actor.clone(), source: String::new() };
     let (a, b) = (anchor.actions(raw, rows), now.actions(raw, rows));
     a.iter().zip(&b).map(|(x, y)| ((x - y) as f64).powi(2)).sum::<f64>() / a.len() as f64
 }
@@ -56,7 +57,12 @@ fn an_anchored_update_stays_nearer_its_anchor_than_a_free_one() {
         let mut t = Trainer::new(model.clone(), config(coef)).unwrap();
         t.cfg.ppo.validate().unwrap();
         // The anchor is the policy as it starts (a fine-tune's base).
-        let anchor = Teacher { normalizer: t.normalizer.clone(), actor: t.ppo.ac.actor.clone(), source: "start".into() };
+        let anchor = Teacher {
+            normalizer: t.normalizer.clone(),
+            privileged_normalizer: None,
+            actor: t.ppo.ac.actor.clone(),
+            source: "start".into(),
+        };
         if coef > 0.0 {
             t.set_anchor(anchor.clone());
         }

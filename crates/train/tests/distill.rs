@@ -59,7 +59,7 @@ fn crouching_teacher() -> Teachers {
     for (j, p) in actor.params[biases..].iter_mut().enumerate() {
         *p = [0.0, 0.3, -0.3][j % 3];
     }
-    let teacher = Teacher { normalizer: Normalizer::new(OBS_DIM), actor, source: "crouching".into() };
+    let teacher = Teacher { normalizer: Normalizer::new(OBS_DIM), privileged_normalizer: None, actor, source: "crouching".into() };
     Teachers::from_parts(vec![(TerrainClass::Flat, teacher)])
 }
 

@@ -60,7 +60,7 @@ fn crouching_waves_driver(max_drive_s: f64) -> Handovers {
     for (j, p) in actor.params[biases..].iter_mut().enumerate() {
         *p = CROUCH[j % 3];
     }
-    let driver = Teacher { normalizer: Normalizer::new(OBS_DIM), actor, source: "crouching".into() };
+    let driver = Teacher { normalizer: Normalizer::new(OBS_DIM), privileged_normalizer: None, actor, source: "crouching".into() };
     Handovers::new(Teachers::from_parts(vec![(TerrainClass::Waves, driver)]), ENVS, loco_policy::selector::DEFAULT_DWELL_S, max_drive_s)
 }
 
@@ -121,6 +121,7 @@ fn without_a_driver_of_the_stripes_class_the_learner_walks_it() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
     let oil = Teacher {
         normalizer: Normalizer::new(OBS_DIM),
+        privileged_normalizer: None,
         actor: Mlp::<f32>::new(&[OBS_DIM, 8, NUM_JOINTS], 1.0, &mut rng),
         source: "oil".into(),
     };
