@@ -700,7 +700,7 @@ impl Trainer {
 
 /// The actor's input width: the policy inputs, and the privileged row for a privileged
 /// teacher.
-pub fn actor_dim(ppo: &crate::ppo::PpoConfig) -> usize {
+pub fn actor_dim(ppo: &PpoConfig) -> usize {
     OBS_DIM + if ppo.privileged_actor { PRIVILEGED_DIM } else { 0 }
 }
 
