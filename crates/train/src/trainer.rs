@@ -117,6 +117,10 @@ pub struct IterationLog {
     pub handover_share: f64,
     /// Anchored fine-tunes: the anchor loss before its coefficient (0 without an anchor).
     pub anchor_loss: f64,
+    /// Share of the rollout's steps with the base over ground of its patch's own class (not
+    /// the flat apron around the patch, nor a crossing stripe): how much of what a
+    /// specialist trains on is its terrain.
+    pub own_ground_share: f64,
 }
 
 pub struct Trainer {
@@ -149,6 +153,8 @@ pub struct Trainer {
     dataset: Dataset,
     /// The last distillation rollout's student error by class (for the log).
     student_error_by_class: [f64; loco_sim::TerrainClass::COUNT],
+    /// Steps of the current rollout with the base over its patch's own class.
+    own_ground_steps: usize,
 }
 
 impl Trainer {
@@ -286,6 +292,7 @@ impl Trainer {
             anchor: None,
             dataset: Dataset::new(0),
             student_error_by_class: Default::default(),
+            own_ground_steps: 0,
         }
     }
 
@@ -577,6 +584,8 @@ impl Trainer {
             let rows = OBS_SAMPLE_ROWS.min(self.task.len());
             self.obs_sample = self.obs_raw[..rows * OBS_DIM].to_vec();
         }
+        let patches = self.task.patch_classes();
+        self.own_ground_steps += self.task.venv.states().zip(&patches).filter(|(s, c)| s.terrain_class == **c).count();
         for input in self.obs_raw.chunks_exact(OBS_DIM) {
             let [vx, wz] = loco_policy::obs::tracking_errors(input);
             self.tracking_error_sums[0] += vx as f64;
@@ -694,6 +703,7 @@ impl Trainer {
             student_error_by_class: if distilled[1] > 0.0 { self.student_error_by_class } else { Default::default() },
             handover_share: self.rollout.acted.iter().filter(|a| !**a).count() as f64 / n,
             anchor_loss: st.anchor_loss,
+            own_ground_share: std::mem::take(&mut self.own_ground_steps) as f64 / n,
         })
     }
 }
@@ -767,7 +777,7 @@ impl CsvLog {
                     mean_step_reward,learning_rate,lr_min,lr_max,kl,surrogate,value_loss,entropy,clip_fraction,grad_norm,\
                     action_std,unlocked_cells,vx_min,vx_max,wz_min,wz_max,mean_difficulty,full_difficulty_share,vx_error,wz_error,\
                     teacher_share,imitation_loss,student_error,student_error_flat,student_error_flat_oil,student_error_waves,\
-                    student_error_stepping_stones,student_error_boxes,mirror_kl,mirror_clip_fraction,mirror_error,mirror_loss,handover_share,anchor_loss";
+                    student_error_stepping_stones,student_error_boxes,mirror_kl,mirror_clip_fraction,mirror_error,mirror_loss,handover_share,anchor_loss,own_ground_share";
         let terms: Vec<String> = term_names.iter().map(|t| format!("rew_{t}")).collect();
         format!("{base},{}", terms.join(","))
     }
@@ -776,7 +786,7 @@ impl CsvLog {
         let t: Vec<String> = terms.iter().map(|v| format!("{v:.5}")).collect();
         writeln!(
             self.file,
-            "{},{},{:.2},{:.3},{:.3},{:.1},{:.4},{:.3},{:.4},{},{:.5},{:.3e},{:.3e},{:.3e},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.3},{:.5},{:.5},{},{:.5},{:.4},{:.4},{:.5},{:.4},{:.5},{}",
+            "{},{},{:.2},{:.3},{:.3},{:.1},{:.4},{:.3},{:.4},{},{:.5},{:.3e},{:.3e},{:.3e},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.3},{:.5},{:.5},{},{:.5},{:.4},{:.4},{:.5},{:.4},{:.5},{:.4},{}",
             l.iteration,
             l.samples,
             l.wall_s,
@@ -817,6 +827,7 @@ impl CsvLog {
             l.mirror_loss,
             l.handover_share,
             l.anchor_loss,
+            l.own_ground_share,
             t.join(",")
         )?;
         self.file.flush()

@@ -148,3 +148,17 @@ fn the_checkpoint_keeps_the_settings_and_bad_ones_are_named() {
     let e = Trainer::new(model(), cfg).unwrap().load_drivers().unwrap_err();
     assert!(e.contains("share > 0"), "{e}");
 }
+
+#[test]
+fn the_log_tells_how_much_of_a_rollout_is_on_the_patchs_own_ground() {
+    // Spawned on the patch's own spawn pad, no robot leaves its class within a rollout of
+    // 8 steps; spawned on a crossing stripe, none reaches it.
+    for (share, want) in [(0.0, 1.0), (1.0, 0.0)] {
+        let mut cfg = config();
+        cfg.handover = None;
+        cfg.task.crossings.share = share;
+        let mut t = Trainer::new(model(), cfg).unwrap();
+        let log = t.iterate().unwrap();
+        assert_eq!(log.own_ground_share, want, "crossings share {share}");
+    }
+}
