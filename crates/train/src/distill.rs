@@ -218,14 +218,8 @@ impl Teacher {
             None => x,
             Some(pn) => {
                 let mut p = privileged.expect("a privileged teacher's actions need the privileged rows").to_vec();
-                assert_eq!(p.len(), n * PRIVILEGED_DIM, "one privileged row per observation row");
                 pn.apply(&mut p);
-                let mut c = Vec::with_capacity(n * (OBS_DIM + PRIVILEGED_DIM));
-                for i in 0..n {
-                    c.extend_from_slice(&x[i * OBS_DIM..(i + 1) * OBS_DIM]);
-                    c.extend_from_slice(&p[i * PRIVILEGED_DIM..(i + 1) * PRIVILEGED_DIM]);
-                }
-                c
+                crate::privileged::with_privileged_rows(&x, &p, n)
             }
         };
         let width = self.actor.dims[0];

@@ -62,6 +62,19 @@ pub fn privileged_row(env: &SimEnv, out: &mut [f32]) {
     }
 }
 
+/// Each row's policy inputs, then its privileged row: the input of an asymmetric critic
+/// and of a privileged teacher's actor (`n` rows of each, normalised or raw alike).
+pub fn with_privileged_rows(obs: &[f32], privileged: &[f32], n: usize) -> Vec<f32> {
+    let od = obs.len() / n.max(1);
+    assert_eq!(privileged.len(), n * PRIVILEGED_DIM, "one privileged row per observation row");
+    let mut c = Vec::with_capacity(n * (od + PRIVILEGED_DIM));
+    for i in 0..n {
+        c.extend_from_slice(&obs[i * od..(i + 1) * od]);
+        c.extend_from_slice(&privileged[i * PRIVILEGED_DIM..(i + 1) * PRIVILEGED_DIM]);
+    }
+    c
+}
+
 /// The left-right mirror of a privileged row.
 pub fn privileged_mirror() -> SignedPermutation {
     let mut source: Vec<usize> = (0..PRIVILEGED_DIM).collect();

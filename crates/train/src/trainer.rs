@@ -404,12 +404,7 @@ impl Trainer {
                 pn.update(&p, n);
             }
             pn.apply(&mut p);
-            let mut c = Vec::with_capacity(n * (OBS_DIM + PRIVILEGED_DIM));
-            for i in 0..n {
-                c.extend_from_slice(&obs[i * OBS_DIM..(i + 1) * OBS_DIM]);
-                c.extend_from_slice(&p[i * PRIVILEGED_DIM..(i + 1) * PRIVILEGED_DIM]);
-            }
-            c
+            crate::privileged::with_privileged_rows(&obs, &p, n)
         });
         (obs, critic)
     }
