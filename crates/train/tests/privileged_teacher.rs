@@ -158,3 +158,11 @@ fn a_teacher_labels_from_the_ground_and_what_stands_for_the_robot_refuses_it() {
     std::fs::remove_file(&path).ok();
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn a_blind_run_cannot_be_fine_tuned_from_a_teacher() {
+    let mut teacher = Trainer::new(model(), config(true)).unwrap();
+    teacher.iterate().unwrap();
+    let err = Trainer::from_base(model(), config(false), &teacher.checkpoint(), Path::new("teacher.bin")).err().unwrap();
+    assert!(err.contains("teacher.bin") && err.contains("distillation"), "{err}");
+}
