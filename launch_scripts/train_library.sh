@@ -16,6 +16,8 @@
 # policies/training/<name>/.lock while it trains). Export a finished run with
 #   target/release/loco-train export --checkpoint policies/training/<name>/checkpoint.bin
 #
+# Since 2026-12-23 first: the running-pace boxes teacher and its students (library v8.3), and
+# the generalist distilled with the privileged boxes teacher (generalist_sym_distill_priv).
 # Priority since 2026-12-18: the symmetric lineage (flat_sym and the specialists fine-tuned
 # from it with mirror augmentation, docs/training.md "From a symmetric start"), then the rest.
 # Earlier priority: the classes whose ground the terrain-truth fix changed (2026-12-16: stone
@@ -39,7 +41,7 @@ while [ $# -gt 0 ]; do
   esac
 done
 
-library="boxes_walk_big_batch boxes_teacher boxes_student boxes_teacher_free boxes_student_free generalist_sym_ppo_anchor boxes_sym_anchor_grid_walk2 generalist_sym_distill_v2_more generalist_sym_distill_v3 boxes_sym_anchor_grid_run boxes_sym_anchor_grid_walk boxes_sym_anchor_grid_walk_s2 generalist_sym_distill_v2 boxes_sym_anchor_grid_s2 flat_sym boxes_sym waves_sym flat_oil_sym boxes_sym_high boxes_sym_high_nomirror waves_sym_high generalist_sym_distill stepping_stones_sym_grid boxes_sym_v2 boxes_sym_cross boxes_sym_handover boxes_sym_handover_nm waves_sym_cross_boxes waves_sym_cross_boxes_s2 waves_sym_cross_boxes_share05 flat_sym_cross_stones boxes_sym_anchor boxes_sym_anchor5 boxes_sym_cross_s2 boxes_sym_anchor_grid boxes_sym_fwd boxes_sym_handover_short flat_oil_sym_handover flat_oil_sym_nm stepping_stones_sym generalist_distill boxes_v7 boxes_v6 waves_v5 boxes_v5 waves_v4 generalist_v3 generalist_v4 boxes_v3 waves_v3 flat_oil_v3 flat_v3 boxes_yaw_mirror boxes_yaw_cells boxes_v4 waves stepping_stones stepping_stones_v5 boxes generalist flat_oil"
+library="boxes_student_run boxes_teacher_run boxes_student_teacher_run generalist_sym_distill_priv boxes_walk_big_batch boxes_teacher boxes_student boxes_teacher_free boxes_student_free generalist_sym_ppo_anchor boxes_sym_anchor_grid_walk2 generalist_sym_distill_v2_more generalist_sym_distill_v3 boxes_sym_anchor_grid_run boxes_sym_anchor_grid_walk boxes_sym_anchor_grid_walk_s2 generalist_sym_distill_v2 boxes_sym_anchor_grid_s2 flat_sym boxes_sym waves_sym flat_oil_sym boxes_sym_high boxes_sym_high_nomirror waves_sym_high generalist_sym_distill stepping_stones_sym_grid boxes_sym_v2 boxes_sym_cross boxes_sym_handover boxes_sym_handover_nm waves_sym_cross_boxes waves_sym_cross_boxes_s2 waves_sym_cross_boxes_share05 flat_sym_cross_stones boxes_sym_anchor boxes_sym_anchor5 boxes_sym_cross_s2 boxes_sym_anchor_grid boxes_sym_fwd boxes_sym_handover_short flat_oil_sym_handover flat_oil_sym_nm stepping_stones_sym generalist_distill boxes_v7 boxes_v6 waves_v5 boxes_v5 waves_v4 generalist_v3 generalist_v4 boxes_v3 waves_v3 flat_oil_v3 flat_v3 boxes_yaw_mirror boxes_yaw_cells boxes_v4 waves stepping_stones stepping_stones_v5 boxes generalist flat_oil"
 if [ -n "${runs:-}" ]; then
   for name in $runs; do
     [ -f "policies/training/$name/train.toml" ] || { echo "--runs: no run '$name' (no policies/training/$name/train.toml; runs: $library)" >&2; exit 2; }

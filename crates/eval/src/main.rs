@@ -14,6 +14,7 @@ use loco_eval::plot;
 use loco_eval::report;
 use loco_eval::sweep::{plan_for, run_sweep, Shard, SweepConfig, SweepResult};
 use loco_eval::track::{replay_episode, run_episode, switching_summary, ClassSource, Controller, SwitchingSummary, TrialResult};
+use loco_policy::drive::TRACK_SPEEDS;
 use loco_policy::{Contract, Manifest};
 use loco_sim::spec::POLICY_DT;
 use loco_sim::{ActuatorConfig, RobotModel, TerrainClass, Track};
@@ -109,7 +110,9 @@ struct TrackArgs {
     /// `selector` (specialists by privileged class) or a policy name.
     #[arg(long, default_value = "selector")]
     controller: String,
-    #[arg(long, value_delimiter = ',', default_value = "0.5,1.0,1.5,2.0,2.5")]
+    /// Commanded speeds, m/s, comma-separated [default: the paper's 0.5,1.0,1.5,2.0,2.5,
+    /// `loco_policy::drive::TRACK_SPEEDS`].
+    #[arg(long, value_delimiter = ',')]
     speeds: Vec<f64>,
     #[arg(long, default_value_t = 25)]
     trials: usize,
@@ -652,6 +655,7 @@ fn run_track(
                 class_steps: ep.class_steps,
                 class_right: ep.class_right,
                 unsure_steps: ep.unsure_steps,
+                final_policy: ep.final_policy,
             })
         })
         .collect::<Result<_, String>>()?;
@@ -662,7 +666,7 @@ fn run_track(
 fn write_track(r: &TrackResult, dir: &Path) -> Result<(), String> {
     let stem = format!("track_{}", r.controller);
     let mut csv = String::from(
-        "vx_cmd,trial,success,tracking_error,distance_m,fail_distance_m,left_course,switches,falls_within_1s_of_a_switch,class_accuracy\n",
+        "vx_cmd,trial,success,tracking_error,distance_m,fail_distance_m,left_course,switches,falls_within_1s_of_a_switch,class_accuracy,final_policy\n",
     );
     for t in &r.trials {
         let m = &t.metrics;
@@ -670,18 +674,22 @@ fn write_track(r: &TrackResult, dir: &Path) -> Result<(), String> {
         let acc = if t.class_steps > 0 { format!("{:.4}", t.class_right as f64 / t.class_steps as f64) } else { String::new() };
         let falls = t.switches.iter().filter(|s| s.fell_within).count();
         csv += &format!(
-            "{},{},{},{:.5},{:.3},{fd},{},{},{falls},{acc}\n",
+            "{},{},{},{:.5},{:.3},{fd},{},{},{falls},{acc},{}\n",
             t.vx,
             t.trial,
             m.success,
             m.tracking_error,
             m.distance_m,
             m.left_course,
-            t.switches.len()
+            t.switches.len(),
+            t.final_policy
         );
     }
     write(&dir.join(format!("{stem}.csv")), &csv)?;
     write(&dir.join(format!("{stem}.json")), &track_summary(r).to_string())?;
+    // Every trial with its switches (time, from, to), for a look at how each one failed.
+    let trials = serde_json::to_string(&r.trials).map_err(|e| format!("track trials: {e}"))?;
+    write(&dir.join(format!("{stem}_trials.json")), &trials)?;
     Ok(())
 }
 
@@ -700,9 +708,7 @@ fn track_plots(curves: &[(&str, &[SpeedSummary])], dir: &Path, stem: &str) {
 fn track(a: TrackArgs) -> Result<(), String> {
     let (manifest, model) = setup(&a.common)?;
     let track = load_track(&a.track)?;
-    if a.speeds.is_empty() {
-        return Err("--speeds is empty".into());
-    }
+    let speeds = if a.speeds.is_empty() { TRACK_SPEEDS.to_vec() } else { a.speeds.clone() };
     let shard = a.shard.as_deref().map(Shard::parse).transpose()?;
     if let Some(dir) = &a.record_view {
         std::fs::create_dir_all(dir).map_err(|e| format!("--record-view {}: {e}", dir.display()))?;
@@ -728,12 +734,12 @@ fn track(a: TrackArgs) -> Result<(), String> {
         return Err(format!("--blend-steps must be at most 50 (1 s), got {}", a.blend_steps));
     }
     let plan =
-        TrialPlan { speeds: &a.speeds, trials: a.trials, shard, record_view: a.record_view.as_deref(), source, blend_steps: a.blend_steps };
+        TrialPlan { speeds: &speeds, trials: a.trials, shard, record_view: a.record_view.as_deref(), source, blend_steps: a.blend_steps };
     let r = run_track(&model, &track, &manifest, &a.controller, &plan, &a.common)?;
     let dir = out_dir(&a.common, "results")?;
     if let Some(sh) = shard {
         let path = dir.join(format!("track_{}.shard-{}-of-{}.json", r.controller, sh.index, sh.count));
-        let part = TrackShard::of(&r, &a.track, &a.speeds, a.trials, &a.common, sh);
+        let part = TrackShard::of(&r, &a.track, &speeds, a.trials, &a.common, sh);
         write(&path, &serde_json::to_string(&part).map_err(|e| e.to_string())?)?;
         if a.common.json {
             println!("{}", json!({ "shard": path, "trials": part.results.len(), "wall_s": part.wall_s }));
@@ -920,7 +926,7 @@ fn report_cmd(a: ReportArgs) -> Result<(), String> {
 }
 
 /// The track speeds of the report (the paper's).
-const REPORT_SPEEDS: [f64; 5] = [0.5, 1.0, 1.5, 2.0, 2.5];
+const REPORT_SPEEDS: [f64; 5] = TRACK_SPEEDS;
 
 /// Where a report goes.
 struct ReportOut<'a> {

@@ -73,6 +73,8 @@ pub struct Episode {
     /// Blind selector only: steps the default policy served because the estimate was
     /// unsure (under the filter's minimum confidence).
     pub unsure_steps: u32,
+    /// The policy that ran the last step: the one in charge when a trial fell.
+    pub final_policy: String,
 }
 
 /// One trial of a track run, as the CSV, the JSON, the shards and the report hold it.
@@ -86,6 +88,9 @@ pub struct TrialResult {
     pub class_right: u32,
     #[serde(default)]
     pub unsure_steps: u32,
+    /// The policy that ran the last step (empty in results written before it was kept).
+    #[serde(default)]
+    pub final_policy: String,
 }
 
 /// Switches, and those a fall followed within [`SWITCH_FALL_WINDOW_S`].
@@ -281,7 +286,8 @@ pub fn run_episode(
         }
     }
     judge_switches(&mut switches, &trial);
-    Ok(Episode { trial, switches, class_steps, class_right, unsure_steps })
+    let final_policy = previous.map(|p| manifest.policies[p].name.clone()).unwrap_or_default();
+    Ok(Episode { trial, switches, class_steps, class_right, unsure_steps, final_policy })
 }
 
 /// Replay a recorded run in-process: at step k the policy and command the
@@ -299,6 +305,7 @@ pub fn replay_episode(
     let mut run = CourseRun::new(model, track, manifest, (0.0, 0.0), seed)?;
     let mut trial = Trial { vx_cmd, end_x: track.end_x() as f64, ..Trial::default() };
     let mut switches = Vec::new();
+    let mut final_policy = String::new();
     for (k, input) in inputs.iter().enumerate() {
         let policy = if input.policy.is_empty() {
             None
@@ -314,12 +321,13 @@ pub fn replay_episode(
             switches.push(Switch { t, from: inputs[k - 1].policy.clone(), to: input.policy.clone(), fell_within: false });
         }
         let s = run.step(policy, Command { vx: input.vx, wz: input.wz })?;
+        final_policy.clone_from(&input.policy);
         if k >= first_step && record(&mut trial, track, s, (k + 1 - first_step) as f64 * POLICY_DT as f64) {
             break;
         }
     }
     judge_switches(&mut switches, &trial);
-    Ok(Episode { trial, switches, class_steps: 0, class_right: 0, unsure_steps: 0 })
+    Ok(Episode { trial, switches, class_steps: 0, class_right: 0, unsure_steps: 0, final_policy })
 }
 
 #[cfg(test)]
@@ -348,7 +356,16 @@ mod tests {
         judge_switches(&mut a, &fell);
         let m = crate::metrics::trial_metrics(&fell, 0.02);
         let trials = vec![
-            TrialResult { vx: 1.0, trial: 0, metrics: m, switches: a, class_steps: 100, class_right: 90, unsure_steps: 10 },
+            TrialResult {
+                vx: 1.0,
+                trial: 0,
+                metrics: m,
+                switches: a,
+                class_steps: 100,
+                class_right: 90,
+                unsure_steps: 10,
+                final_policy: "waves".into(),
+            },
             TrialResult {
                 vx: 2.0,
                 trial: 0,
@@ -357,6 +374,7 @@ mod tests {
                 class_steps: 100,
                 class_right: 70,
                 unsure_steps: 0,
+                final_policy: "boxes".into(),
             },
         ];
         let s = switching_summary(&trials, &[1.0, 2.0]);

@@ -205,8 +205,24 @@ fn blind_selection_runs_the_manifest_estimator_and_needs_one() {
     assert!(v["switching"]["total"]["switches"].as_u64().unwrap() >= 1, "{v}");
     let csv = std::fs::read_to_string(d.join("track_selector_proprioceptive.csv")).unwrap();
     assert!(csv.starts_with(
-        "vx_cmd,trial,success,tracking_error,distance_m,fail_distance_m,left_course,switches,falls_within_1s_of_a_switch,class_accuracy"
+        "vx_cmd,trial,success,tracking_error,distance_m,fail_distance_m,left_course,switches,falls_within_1s_of_a_switch,class_accuracy,final_policy\n"
     ));
+    // Each trial names the policy that ran its last step, one of the library's.
+    let names = ["flat", "flat_oil", "waves", "stepping_stones", "boxes", "generalist"];
+    for row in csv.lines().skip(1) {
+        let last = row.rsplit(',').next().unwrap();
+        assert!(names.contains(&last), "final_policy '{last}' in row '{row}'");
+    }
+    // The trials file holds the same trials, with their switches.
+    let trials: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(d.join("track_selector_proprioceptive_trials.json")).unwrap()).unwrap();
+    assert_eq!(trials.len(), csv.lines().count() - 1);
+    let switches: usize = trials.iter().map(|t| t["switches"].as_array().unwrap().len()).sum();
+    assert_eq!(switches as u64, v["switching"]["total"]["switches"].as_u64().unwrap(), "{trials:?}");
+    for t in &trials {
+        let last = t["switches"].as_array().unwrap().last().map(|s| s["to"].clone());
+        assert!(last.is_none_or(|to| to == t["final_policy"]), "the last switch leads to the final policy: {t}");
+    }
     // The shipped library, less its estimator.
     let lib = out_dir("library_without_estimator");
     std::fs::create_dir_all(&lib).unwrap();

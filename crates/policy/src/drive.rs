@@ -11,6 +11,10 @@ use loco_sim::{yaw_of, EnvConfig, RobotModel, RobotState, Scenario, SimEnv, Trac
 
 use crate::{ActionMapping, Command, Manifest, OnnxPolicy, PolicyStep, ProprioFrame};
 
+/// The speeds of the paper's multi-terrain evaluation, m/s (constant vx per trial): what
+/// `loco-eval track` and `report` run, and what the blind estimator's data are walked at.
+pub const TRACK_SPEEDS: [f64; 5] = [0.5, 1.0, 1.5, 2.0, 2.5];
+
 /// Heading P controller gains (the same as launch_scripts/drive_track.py's defaults).
 pub const K_HEADING: f64 = 1.5;
 pub const K_LATERAL: f64 = 0.8;

@@ -26,7 +26,7 @@
 
 use std::sync::Arc;
 
-use loco_policy::drive::{heading_command, CourseRun};
+use loco_policy::drive::{heading_command, CourseRun, TRACK_SPEEDS};
 use loco_policy::estimate::span;
 use loco_policy::selector::Selector;
 use loco_policy::{Command, FrameWindow, Manifest, ProprioFrame, FRAME_DIM};
@@ -44,8 +44,6 @@ use crate::normalizer::Normalizer;
 pub const CLASSES: usize = TerrainClass::COUNT;
 /// Width of the random courses, m (the shipped track's).
 const COURSE_WIDTH: f32 = 4.0;
-/// Speeds an episode is driven at, m/s (the track protocol's, up to 2).
-const SPEEDS: [f32; 4] = [0.5, 1.0, 1.5, 2.0];
 /// Selector dwell, s (the selector node's default).
 const DWELL_S: f64 = loco_policy::selector::DEFAULT_DWELL_S;
 
@@ -58,13 +56,17 @@ pub struct CourseSpec {
     pub segments: usize,
     pub ranges: TerrainRanges,
     pub drivers: [u32; 3],
+    /// The constant speeds an episode is driven at, m/s, one drawn per episode (default:
+    /// the track protocol's, `loco_policy::drive::TRACK_SPEEDS`; the shipped estimator of
+    /// 2026-12-22 was collected at 0.5-2.0, before 2.5 was added).
+    pub speeds: Vec<f64>,
 }
 
 impl CourseSpec {
     /// Courses of `segments` segments from the training ranges, walked by the default
     /// drivers (half the episodes the selector, a quarter each the others).
     pub fn new(segments: usize) -> Self {
-        Self { segments, ranges: TerrainRanges::default(), drivers: Driver::DEFAULT_WEIGHTS }
+        Self { segments, ranges: TerrainRanges::default(), drivers: Driver::DEFAULT_WEIGHTS, speeds: TRACK_SPEEDS.to_vec() }
     }
 
     /// An error naming the class whose ranges give ground the simulator refuses (an
@@ -76,6 +78,9 @@ impl CourseSpec {
         }
         if self.drivers.iter().map(|w| *w as u64).sum::<u64>() == 0 {
             return Err(format!("the driver weights (selector, default, random) need a positive sum, got {:?}", self.drivers));
+        }
+        if self.speeds.is_empty() || self.speeds.iter().any(|v| !(v.is_finite() && (0.1..=3.0).contains(v))) {
+            return Err(format!("the speeds must be one or more in [0.1, 3] m/s, got {:?}", self.speeds));
         }
         let r = &self.ranges;
         for (name, range) in [
@@ -192,7 +197,7 @@ impl Driver {
 fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, courses: &CourseSpec, input: InputShape) -> Result<Dataset, String> {
     let course = random_course(seed, courses);
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x9e37_79b9);
-    let vx = SPEEDS[rng.random_range(0..SPEEDS.len())];
+    let vx = courses.speeds[rng.random_range(0..courses.speeds.len())] as f32;
     let driver = Driver::draw(courses.drivers, &mut rng);
     let default = manifest.default_policy.as_deref().and_then(|d| manifest.index_of(d)).unwrap_or(0);
     // RandomPerSegment: the policy of each segment, drawn up front.
@@ -494,6 +499,17 @@ mod tests {
         let mut spec = CourseSpec::new(4);
         spec.drivers = [0, 0, 0];
         assert!(spec.validate().unwrap_err().contains("positive sum"));
+    }
+
+    #[test]
+    fn episodes_are_driven_at_the_track_speeds_and_bad_speeds_are_refused() {
+        let spec = CourseSpec::new(4);
+        assert_eq!(spec.speeds, loco_policy::drive::TRACK_SPEEDS, "the default: every speed of the track protocol");
+        spec.validate().unwrap();
+        for bad in [vec![], vec![1.0, f64::NAN], vec![0.0], vec![3.5]] {
+            let spec = CourseSpec { speeds: bad.clone(), ..CourseSpec::new(4) };
+            assert!(spec.validate().unwrap_err().contains("speeds"), "{bad:?}");
+        }
     }
 
     #[test]

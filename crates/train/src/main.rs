@@ -110,6 +110,10 @@ struct EstimatorArgs {
     /// the default policy throughout, a random policy per segment (comma-separated).
     #[arg(long, default_value = "2,1,1", value_delimiter = ',')]
     drivers: Vec<u32>,
+    /// The constant speeds, m/s, an episode is driven at, one drawn per episode,
+    /// comma-separated [default: the track protocol's 0.5,1.0,1.5,2.0,2.5].
+    #[arg(long, value_delimiter = ',')]
+    speeds: Vec<f64>,
     /// Make it the library's estimator: write the `[estimator]` entry of `--manifest`
     /// (`--out` must be inside the manifest's directory).
     #[arg(long)]
@@ -583,7 +587,10 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
     if let Some(path) = &a.ranges {
         courses.ranges = loco_train::recipe::ranges_from_file(path).map_err(|e| format!("--ranges {e}"))?;
     }
-    courses.validate().map_err(|e| format!("--ranges / --drivers: {e}"))?;
+    if !a.speeds.is_empty() {
+        courses.speeds = a.speeds.clone();
+    }
+    courses.validate().map_err(|e| format!("--ranges / --drivers / --speeds: {e}"))?;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads.unwrap_or(0)).build().map_err(|e| e.to_string())?;
     let mut manifest = loco_policy::Manifest::load(&a.manifest).map_err(|e| e.to_string())?;
     // Where the entry will point, checked before the minutes of collection.
@@ -695,6 +702,7 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
         "inference_p99_us": inference_p99_us,
         "held_out": report,
         "ranges": courses.ranges,
+        "speeds": courses.speeds,
         "held_out_default_ranges": held_out_default_ranges,
         "command": std::env::args().collect::<Vec<_>>().join(" "),
     });
