@@ -892,7 +892,7 @@ fn report_cmd(a: ReportArgs) -> Result<(), String> {
         } else {
             (name.as_str(), ClassSource::Privileged { lookahead_m: 0.0 })
         };
-        let plan = TrialPlan { speeds: &REPORT_SPEEDS, trials: a.trials, shard, record_view: None, source, blend_steps: 0 };
+        let plan = TrialPlan { speeds: &TRACK_SPEEDS, trials: a.trials, shard, record_view: None, source, blend_steps: 0 };
         let r = run_track(&model, &track, &manifest, controller, &plan, &a.common)?;
         eprintln!("track {name}: {:.0} s", r.wall_s);
         tracks.push(r);
@@ -908,7 +908,7 @@ fn report_cmd(a: ReportArgs) -> Result<(), String> {
             quick: a.common.quick,
             shard: sh,
             sweeps,
-            tracks: tracks.iter().map(|r| TrackShard::of(r, &a.track, &REPORT_SPEEDS, a.trials, &a.common, sh)).collect(),
+            tracks: tracks.iter().map(|r| TrackShard::of(r, &a.track, &TRACK_SPEEDS, a.trials, &a.common, sh)).collect(),
             wall_s: t0.elapsed().as_secs_f64(),
         };
         let path = dir.join(format!("report.shard-{}-of-{}.json", sh.index, sh.count));
@@ -924,9 +924,6 @@ fn report_cmd(a: ReportArgs) -> Result<(), String> {
     let info = (a.common.quick, a.common.seed, a.trials);
     write_report(&manifest, &plan, &sweeps, &tracks, info, t0.elapsed().as_secs_f64(), &out)
 }
-
-/// The track speeds of the report (the paper's).
-const REPORT_SPEEDS: [f64; 5] = TRACK_SPEEDS;
 
 /// Where a report goes.
 struct ReportOut<'a> {

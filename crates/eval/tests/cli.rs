@@ -208,10 +208,11 @@ fn blind_selection_runs_the_manifest_estimator_and_needs_one() {
         "vx_cmd,trial,success,tracking_error,distance_m,fail_distance_m,left_course,switches,falls_within_1s_of_a_switch,class_accuracy,final_policy\n"
     ));
     // Each trial names the policy that ran its last step, one of the library's.
-    let names = ["flat", "flat_oil", "waves", "stepping_stones", "boxes", "generalist"];
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../policies/manifest.toml");
+    let names: Vec<String> = loco_policy::Manifest::load(&shipped).unwrap().policies.into_iter().map(|p| p.name).collect();
     for row in csv.lines().skip(1) {
         let last = row.rsplit(',').next().unwrap();
-        assert!(names.contains(&last), "final_policy '{last}' in row '{row}'");
+        assert!(names.iter().any(|n| n == last), "final_policy '{last}' in row '{row}'");
     }
     // The trials file holds the same trials, with their switches.
     let trials: Vec<serde_json::Value> =
