@@ -8,7 +8,7 @@
 use std::sync::Arc;
 
 use loco_policy::drive::{heading_command, CourseRun};
-use loco_policy::estimate::{BlindEstimator, ClassFilter};
+use loco_policy::estimate::BlindSelection;
 use loco_policy::selector::Selector;
 use loco_policy::{Command, Manifest, ProprioFrame};
 use loco_sim::spec::POLICY_DT;
@@ -202,10 +202,9 @@ pub fn run_episode(
         Controller::Fixed(_) => ClassSource::Privileged { lookahead_m: 0.0 },
     };
     let mut blind = match source {
-        ClassSource::Proprioceptive { smoothing_s, hysteresis, min_confidence } if fixed.is_none() => Some((
-            BlindEstimator::load(manifest, 1).map_err(|e| e.to_string())?,
-            ClassFilter::new(smoothing_s, hysteresis)?.with_min_confidence(min_confidence)?,
-        )),
+        ClassSource::Proprioceptive { smoothing_s, hysteresis, min_confidence } if fixed.is_none() => {
+            Some(BlindSelection::load(manifest, smoothing_s, hysteresis, min_confidence)?)
+        }
         _ => None,
     };
     let mut selector = Selector::new(manifest.clone(), DWELL_S)?;
@@ -225,36 +224,20 @@ pub fn run_episode(
         let active = match fixed {
             Some(i) => i,
             None => {
-                // A blind estimate while the robot does not walk (the start) changes
-                // nothing, as in the ROS graph (nodes/selector): neither the filter nor the
-                // selector is fed, so the selection in force (before any, the default
-                // policy) stays and a pending dwell goes on. `class` is what the class
-                // statistics count.
-                let (class, feed, confident) = match (&mut blind, source) {
-                    (Some((estimator, filter)), _) => {
-                        estimator.observe(&ProprioFrame::from_state(s));
-                        let p = estimator.probabilities().map_err(|e| e.to_string())?;
-                        if estimator.walking() {
-                            let class = filter.update(&p, t_step)?;
-                            (Some(class), true, filter.confident())
-                        } else {
-                            (filter.current(), false, true)
-                        }
+                // `class` is what the class statistics count: the blind estimate in force
+                // (one made while the robot does not walk changes nothing, as in the ROS
+                // graph), or the privileged class.
+                let class = match (&mut blind, source) {
+                    (Some(blind), _) => blind.step(&ProprioFrame::from_state(s), &mut selector, t_step)?.0,
+                    (None, ClassSource::Privileged { lookahead_m }) => {
+                        let class = run.env.class_ahead(lookahead_m);
+                        selector.update(class, t_step);
+                        Some(class)
                     }
-                    (None, ClassSource::Privileged { lookahead_m }) => (Some(run.env.class_ahead(lookahead_m)), true, true),
                     (None, ClassSource::Proprioceptive { .. }) => unreachable!("the estimator is loaded for this source"),
                 };
                 class_steps += 1;
                 class_right += (class == Some(run.env.class_under_feet())) as u32;
-                match class.filter(|_| feed) {
-                    Some(_) if !confident => {
-                        selector.estimate_uncertain();
-                    }
-                    Some(class) => {
-                        selector.update(class, t_step);
-                    }
-                    None => {}
-                }
                 unsure_steps += selector.current().is_some_and(|c| c.uncertain) as u32;
                 selector.current().map_or(selector.default_policy(), |c| c.policy_index)
             }

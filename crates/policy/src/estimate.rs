@@ -16,6 +16,7 @@ use crate::error::{PolicyError, PolicyResult};
 use crate::manifest::Manifest;
 use crate::obs::{FrameWindow, ProprioFrame};
 use crate::runtime::OnnxEstimator;
+use crate::selector::Selector;
 
 /// Probabilities per class, [`TerrainClass::ALL`] order.
 pub type ClassProbs = [f32; TerrainClass::COUNT];
@@ -203,6 +204,46 @@ impl ClassFilter {
             self.current = Some(best);
         }
         Ok(self.current.unwrap())
+    }
+}
+
+/// The blind loop of one robot, estimator -> filter -> selector, one call per policy step:
+/// what `loco-eval track --estimator proprioceptive` runs and what `loco-train estimator`'s
+/// blind driver walks its courses with (the ROS graph splits the same steps between the
+/// `terrain_estimator` and `selector` nodes).
+pub struct BlindSelection {
+    estimator: BlindEstimator,
+    filter: ClassFilter,
+}
+
+impl BlindSelection {
+    /// The estimator of `manifest` behind a filter with these settings.
+    pub fn load(manifest: &Manifest, smoothing_s: f64, hysteresis: f32, min_confidence: f32) -> Result<Self, String> {
+        let estimator = BlindEstimator::load(manifest, 1).map_err(|e| e.to_string())?;
+        let filter = ClassFilter::new(smoothing_s, hysteresis)?.with_min_confidence(min_confidence)?;
+        Ok(Self { estimator, filter })
+    }
+
+    /// One policy step at time `t` (s): observe the robot's `frame` and, while it walks
+    /// ([`BlindEstimator::walking`]), feed the filtered class to `selector`, or hand the
+    /// robot to its default policy while the estimate is unsure
+    /// ([`ClassFilter::confident`]). While the robot does not walk nothing is fed: the
+    /// selection in force (before any, the default policy) stays and a pending dwell goes
+    /// on. Returns the class the estimate holds (None before the first) and whether it was
+    /// fed this step.
+    pub fn step(&mut self, frame: &ProprioFrame, selector: &mut Selector, t: f64) -> Result<(Option<TerrainClass>, bool), String> {
+        self.estimator.observe(frame);
+        if !self.estimator.walking() {
+            return Ok((self.filter.current(), false));
+        }
+        let p = self.estimator.probabilities().map_err(|e| e.to_string())?;
+        let class = self.filter.update(&p, t)?;
+        if self.filter.confident() {
+            selector.update(class, t);
+        } else {
+            selector.estimate_uncertain();
+        }
+        Ok((Some(class), true))
     }
 }
 

@@ -10,7 +10,8 @@
 //!   first); every step's window of frames is a row,
 //!   labelled with the class under the feet (the majority of the four, ties to the class
 //!   under the base). Which policy walks is drawn per episode ([`Driver`]): the selector on
-//!   the privileged class, the generalist throughout, or a random policy per segment. With
+//!   the privileged class, the generalist throughout, a random policy per segment, or the
+//!   blind selection of the library's installed estimator (its own closed loop). With
 //!   the selector alone the active policy would name the class, and a classifier could
 //!   learn to recognise the policy's gait instead of the ground: in closed loop, where its
 //!   own estimate picks the policy, it would then confirm itself. The input holds neither
@@ -27,7 +28,7 @@
 use std::sync::Arc;
 
 use loco_policy::drive::{heading_command, CourseRun, TRACK_SPEEDS};
-use loco_policy::estimate::span;
+use loco_policy::estimate::{span, BlindSelection, DEFAULT_HYSTERESIS, DEFAULT_MIN_CONFIDENCE, DEFAULT_SMOOTHING_S};
 use loco_policy::selector::Selector;
 use loco_policy::{Command, FrameWindow, Manifest, ProprioFrame, FRAME_DIM};
 use loco_sim::spec::POLICY_DT;
@@ -50,12 +51,12 @@ const DWELL_S: f64 = loco_policy::selector::DEFAULT_DWELL_S;
 /// What the data's courses are made of: `segments` segments per course, each class's
 /// parameters drawn from `ranges` (`loco-train estimator --ranges FILE`; the training
 /// defaults otherwise); and who walks them: the weights of the [`Driver`]s (selector,
-/// default policy, random policy per segment; `--drivers`).
+/// default policy, random policy per segment, blind selection; `--drivers`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct CourseSpec {
     pub segments: usize,
     pub ranges: TerrainRanges,
-    pub drivers: [u32; 3],
+    pub drivers: [u32; Driver::COUNT],
     /// The constant speeds an episode is driven at, m/s, one drawn per episode (default:
     /// the track protocol's, `loco_policy::drive::TRACK_SPEEDS`; the shipped estimator of
     /// 2026-12-22 was collected at 0.5-2.0, before 2.5 was added).
@@ -77,7 +78,7 @@ impl CourseSpec {
             return Err(format!("a course needs at least 2 segments, got {}", self.segments));
         }
         if self.drivers.iter().map(|w| *w as u64).sum::<u64>() == 0 {
-            return Err(format!("the driver weights (selector, default, random) need a positive sum, got {:?}", self.drivers));
+            return Err(format!("the driver weights (selector, default, random, blind) need a positive sum, got {:?}", self.drivers));
         }
         if self.speeds.is_empty() || self.speeds.iter().any(|v| !(v.is_finite() && (0.1..=3.0).contains(v))) {
             return Err(format!("the speeds must be one or more in [0.1, 3] m/s, got {:?}", self.speeds));
@@ -172,23 +173,35 @@ pub enum Driver {
     Default,
     /// A uniformly random manifest policy, drawn again at every segment boundary.
     RandomPerSegment,
+    /// The selector on the blind estimate of the library's installed estimator, with the
+    /// run-time filter and gate (`loco_policy::estimate::BlindSelection`, the defaults of
+    /// `loco-eval track --estimator proprioceptive`): the frames the estimator meets in its
+    /// own closed loop, where its errors choose the policy that walks (the generalist while
+    /// it is unsure, a wrong specialist when it is wrong). Rows of a new estimator from
+    /// them are DAgger for the estimator: the states its predecessor visits, labelled with
+    /// the truth.
+    Blind,
 }
 
 impl Driver {
-    /// Half the episodes with the selector, a quarter each with the others.
-    pub const DEFAULT_WEIGHTS: [u32; 3] = [2, 1, 1];
+    pub const COUNT: usize = 4;
+    /// Half the episodes with the selector, a quarter each with the default and the random
+    /// policy, none blind (the draw of the estimators shipped until 2026-12-23).
+    pub const DEFAULT_WEIGHTS: [u32; Driver::COUNT] = [2, 1, 1, 0];
 
-    /// A driver by the weights (selector, default, random per segment). The default
+    /// A driver by the weights (selector, default, random per segment, blind). The default
     /// weights draw the same random numbers as the fixed draw before the weights existed,
     /// so the shipped estimator's command still reproduces it.
-    fn draw(weights: [u32; 3], rng: &mut impl Rng) -> Self {
+    fn draw(weights: [u32; Driver::COUNT], rng: &mut impl Rng) -> Self {
         let u = rng.random_range(0..weights.iter().sum::<u32>());
         if u < weights[0] {
             Driver::Selector
         } else if u < weights[0] + weights[1] {
             Driver::Default
-        } else {
+        } else if u < weights[0] + weights[1] + weights[2] {
             Driver::RandomPerSegment
+        } else {
+            Driver::Blind
         }
     }
 }
@@ -213,6 +226,13 @@ fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, courses: &Co
     };
     let mut run = CourseRun::new(model.clone(), &course, manifest, spawn_offset, seed)?;
     let mut selector = Selector::new(manifest.clone(), DWELL_S)?;
+    let mut blind = match driver {
+        Driver::Blind => Some(
+            BlindSelection::load(manifest, DEFAULT_SMOOTHING_S, DEFAULT_HYSTERESIS, DEFAULT_MIN_CONFIDENCE)
+                .map_err(|e| format!("the blind driver walks with the library's installed estimator: {e}"))?,
+        ),
+        _ => None,
+    };
     let end_x = course.end_x();
     let limit = stand_steps + ((end_x - run.env.state().base_pos[0]) / vx * 2.0 / POLICY_DT) as usize;
     let mut frames = FrameWindow::new(span(input.window, input.stride));
@@ -220,9 +240,17 @@ fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, courses: &Co
     let mut out = Dataset { dim: input.dim(), ..Dataset::default() };
     for k in 0..limit {
         let s = run.env.state();
-        selector.update(s.terrain_class, k as f64 * POLICY_DT as f64);
+        let t = k as f64 * POLICY_DT as f64;
+        match &mut blind {
+            Some(blind) => {
+                blind.step(&ProprioFrame::from_state(s), &mut selector, t)?;
+            }
+            None => {
+                selector.update(s.terrain_class, t);
+            }
+        }
         let active = match driver {
-            Driver::Selector => selector.current().map(|c| c.policy_index).unwrap_or(default),
+            Driver::Selector | Driver::Blind => selector.current().map(|c| c.policy_index).unwrap_or(default),
             Driver::Default => default,
             Driver::RandomPerSegment => course.segment_at(s.base_pos[0]).map_or(default, |(i, _)| per_segment[i]),
         };
@@ -493,11 +521,14 @@ mod tests {
             assert_eq!(a.random::<u64>(), b.random::<u64>(), "seed {seed}: the streams diverged");
         }
         let mut rng = ChaCha8Rng::seed_from_u64(1);
-        let random = (0..400).filter(|_| Driver::draw([1, 1, 2], &mut rng) == Driver::RandomPerSegment).count();
+        let random = (0..400).filter(|_| Driver::draw([1, 1, 2, 0], &mut rng) == Driver::RandomPerSegment).count();
         assert!((160..=240).contains(&random), "{random} of 400 random-policy episodes at weights 1, 1, 2");
-        assert!((0..50).all(|_| Driver::draw([0, 0, 1], &mut rng) == Driver::RandomPerSegment));
+        assert!((0..50).all(|_| Driver::draw([0, 0, 1, 0], &mut rng) == Driver::RandomPerSegment));
+        assert!((0..50).all(|_| Driver::draw([0, 0, 0, 1], &mut rng) == Driver::Blind));
+        let blind = (0..400).filter(|_| Driver::draw([2, 1, 1, 4], &mut rng) == Driver::Blind).count();
+        assert!((160..=240).contains(&blind), "{blind} of 400 blind episodes at weights 2, 1, 1, 4");
         let mut spec = CourseSpec::new(4);
-        spec.drivers = [0, 0, 0];
+        spec.drivers = [0, 0, 0, 0];
         assert!(spec.validate().unwrap_err().contains("positive sum"));
     }
 

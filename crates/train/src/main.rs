@@ -107,7 +107,9 @@ struct EstimatorArgs {
     #[arg(long, default_value_t = 0.0)]
     standing_start: f64,
     /// Who walks the courses, as weights of episodes: the selector on the privileged class,
-    /// the default policy throughout, a random policy per segment (comma-separated).
+    /// the default policy throughout, a random policy per segment, and (optional fourth)
+    /// the selector on the blind estimate of the manifest's installed estimator, its own
+    /// closed loop (comma-separated).
     #[arg(long, default_value = "2,1,1", value_delimiter = ',')]
     drivers: Vec<u32>,
     /// The constant speeds, m/s, an episode is driven at, one drawn per episode,
@@ -582,8 +584,12 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
     }
     let input = loco_train::estimator::InputShape { window: a.window, stride: a.stride, standing_start: a.standing_start };
     let mut courses = loco_train::estimator::CourseSpec::new(a.segments);
-    courses.drivers = <[u32; 3]>::try_from(a.drivers.as_slice())
-        .map_err(|_| format!("--drivers needs three weights (selector, default, random), got {:?}", a.drivers))?;
+    // Three weights leave the blind driver out (the form before it existed).
+    courses.drivers = match *a.drivers.as_slice() {
+        [selector, default, random] => [selector, default, random, 0],
+        [selector, default, random, blind] => [selector, default, random, blind],
+        _ => return Err(format!("--drivers needs three or four weights (selector, default, random[, blind]), got {:?}", a.drivers)),
+    };
     if let Some(path) = &a.ranges {
         courses.ranges = loco_train::recipe::ranges_from_file(path).map_err(|e| format!("--ranges {e}"))?;
     }
@@ -602,6 +608,15 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
             .strip_prefix(&dir)
             .map_err(|_| format!("--install: --out {} is not inside the manifest's directory {}", out.display(), dir.display()))?;
         Some(rel.join("terrain_estimator.onnx"))
+    } else {
+        None
+    };
+    // The blind driver walks with the estimator the manifest has now (the one this run
+    // replaces when it installs), checked before the minutes of collection.
+    let blind_driver_estimator = if courses.drivers[3] > 0 {
+        let e = manifest.estimator().map_err(|e| format!("--drivers gives the blind driver weight {}: {e}", courses.drivers[3]))?;
+        loco_policy::estimate::BlindEstimator::load(&manifest, 1).map_err(|e| format!("--drivers, the blind driver's estimator: {e}"))?;
+        Some(serde_json::json!({ "file": e.file, "training_command": e.training_command, "held_out_accuracy": e.held_out_accuracy }))
     } else {
         None
     };
@@ -703,6 +718,8 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
         "held_out": report,
         "ranges": courses.ranges,
         "speeds": courses.speeds,
+        "drivers": courses.drivers,
+        "blind_driver_estimator": blind_driver_estimator,
         "held_out_default_ranges": held_out_default_ranges,
         "command": std::env::args().collect::<Vec<_>>().join(" "),
     });

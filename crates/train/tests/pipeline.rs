@@ -323,6 +323,47 @@ fn the_estimator_is_trained_exported_and_checked() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// The blind driver (`--drivers` fourth weight) walks the courses in the closed loop of the
+/// library's installed estimator, and the report names that estimator; a library without
+/// one is refused before any collection, naming the driver.
+#[test]
+fn the_blind_driver_walks_with_the_installed_estimator_and_needs_one() {
+    let dir = tmp("estimator_blind");
+    let policies = loco_sim::repo_root().join("policies");
+    let (ok, stdout, err) = run(bin()
+        .args(["estimator", "--episodes", "2", "--holdout", "2", "--segments", "3", "--epochs", "1", "--threads", "1"])
+        .args(["--drivers", "0,0,0,1", "--manifest"])
+        .arg(policies.join("manifest.toml"))
+        .arg("--out")
+        .arg(dir.join("out")));
+    assert!(ok, "estimator failed: {err}");
+    let r: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert_eq!(r["drivers"], serde_json::json!([0, 0, 0, 1]), "{r}");
+    assert_eq!(r["blind_driver_estimator"]["file"], "estimator/terrain_estimator.onnx", "{r}");
+    assert!(r["rows"].as_u64().unwrap() > 100, "{r}");
+    // The same library without its [estimator] entry.
+    let lib = dir.join("lib");
+    std::fs::create_dir_all(&lib).unwrap();
+    let text = std::fs::read_to_string(policies.join("manifest.toml")).unwrap();
+    let cut = text.find("[estimator]").expect("the shipped manifest has an estimator");
+    std::fs::write(lib.join("manifest.toml"), &text[..cut]).unwrap();
+    for entry in std::fs::read_dir(&policies).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "onnx") {
+            std::fs::copy(&path, lib.join(path.file_name().unwrap())).unwrap();
+        }
+    }
+    let (ok, _, err) = run(bin()
+        .args(["estimator", "--episodes", "2", "--threads", "1", "--drivers", "2,1,1,1", "--manifest"])
+        .arg(lib.join("manifest.toml"))
+        .arg("--out")
+        .arg(dir.join("out2")));
+    assert!(!ok && err.contains("blind driver") && err.contains("estimator"), "{err}");
+    let (ok, _, err) = run(bin().args(["estimator", "--drivers", "1,1"]));
+    assert!(!ok && err.contains("three or four weights"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 /// `policies/<name>/train.toml` reproduces the shipped policy only while it still describes
 /// the run: a default changed since the run trained (stone gaps, the Coriolis terms, the
 /// analytic wave contact all did on 2026-12-16) silently changes what the recipe trains. So
