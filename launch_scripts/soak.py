@@ -15,6 +15,7 @@ import math
 import os
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -110,9 +111,10 @@ def main():
     if bag.exists():
         raise SystemExit(f"{bag} exists: pick another --out (a bag is never overwritten)")
     log = open(a.out / "stack.log", "w")
-    stack = subprocess.Popen([str(ROOT / "launch_scripts/run_stack.sh"), "--terrain", "flat", "--record", str(bag)],
-                             stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, start_new_session=True,
-                             env={**os.environ, "LOCO_NO_BUILD": "1"})
+    launch = lambda: subprocess.Popen([str(ROOT / "launch_scripts/run_stack.sh"), "--terrain", "flat", "--record", str(bag)],
+                                      stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, start_new_session=True,
+                                      env={**os.environ, "LOCO_NO_BUILD": "1"})
+    stack = launch()
     rclpy.init()
     node = Node("soak_driver")
     pub = node.create_publisher(Twist, "/cmd_vel", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
@@ -120,18 +122,37 @@ def main():
     last = {"odom": None}
     node.create_subscription(Odometry, "/odom", lambda m: last.__setitem__("odom", m), 10)
     t0 = time.time()
-    # Discovery between this process (Fast DDS) and the nodes (RustDDS) took over 60 s
-    # once on 2 cores loaded by other work (CI, 2026-12-21): wait up to 120 s, and say
-    # what was seen if nothing came.
+    # The stack's first /odom normally comes in about a second. Twice in CI (2026-12-21,
+    # 2026-12-23) none came for 121 s: this participant (Fast DDS) never discovered the
+    # simulator's (RustDDS) (docs/ros.md, "Discovery stalls"). A stack without /odom after
+    # 60 s is stopped and started once more, its stalled bag kept aside as bag_stalled_start
+    # and the restart counted in soak.json; a second one without /odom after 120 s stops
+    # the soak, saying what was seen.
+    restarts = []
     while last["odom"] is None:
         rclpy.spin_once(node, timeout_sec=0.1)
-        if time.time() - t0 > 120 or stack.poll() is not None:
+        waited = time.time() - t0
+        if (waited > 60 and not restarts) or waited > 120 or stack.poll() is not None:
             seen = sorted(n for n, _ in node.get_topic_names_and_types())
-            state = f"exited {stack.returncode}" if stack.poll() is not None else "running (stopped now)"
-            publishers = node.count_publishers("/odom")
+            exited = stack.poll() is not None
+            state = f"exited {stack.returncode}" if exited else "running (stopped now)"
+            # Which of the simulator's writers this participant matched, and which nodes it
+            # saw at all: participant discovery (SPDP) missing leaves every count at 0 and
+            # sim_node unseen; endpoint discovery (SEDP) missing leaves sim_node seen.
+            publishers = {t: node.count_publishers(t) for t in ("/odom", "/clock", "/imu", "/joint_states", "/tf", "/robot_description")}
+            nodes = sorted(node.get_node_names())
             stop_stack(stack)
-            raise SystemExit(f"the stack did not come up (see stack.log): no /odom after {time.time() - t0:.0f} s; "
-                             f"stack {state}; /odom publishers seen {publishers}; topics seen {seen}")
+            what = (f"no /odom after {waited:.0f} s; stack {state}; publishers seen {publishers}; nodes seen {nodes}; "
+                    f"topics seen {seen}")
+            if exited or restarts:
+                raise SystemExit(f"the stack did not come up (see stack.log): {what}; restarts {restarts}")
+            print(f"soak: the stack did not come up ({what}): starting it once more", file=sys.stderr, flush=True)
+            log.write(f"[soak] {what}: stopped, starting the stack once more\n")
+            log.flush()
+            restarts.append(what)
+            if bag.exists():
+                bag.rename(a.out / "bag_stalled_start")
+            stack, t0 = launch(), time.time()
     series, falls, died = [], 0, []
     start, next_sample, fallen_since = time.time(), 0.0, None
     prev_cpu = {}
@@ -179,7 +200,7 @@ def main():
         per_node[n] = {"rss_first_mib": rss[0], "rss_last_mib": rss[-1], "rss_max_mib": max(rss),
                        "rss_growth_mib": round(sum(rss[-k:]) / k - sum(rss[1:k + 1]) / k, 1) if len(rss) > 2 else 0.0,
                        "cpu_mean_pct": round(sum(cpu) / len(cpu), 1) if cpu else None}
-    report = {"minutes": a.minutes, "falls": falls, "nodes_died": died, "nodes": per_node, "bag": bag_stats, "samples": series}
+    report = {"minutes": a.minutes, "falls": falls, "nodes_died": died, "discovery_restarts": restarts, "nodes": per_node, "bag": bag_stats, "samples": series}
     (a.out / "soak.json").write_text(json.dumps(report, indent=1))
     md = [f"# Soak: {a.minutes:g} min, realtime stack on flat, command pattern of circles", "",
           "| node | RSS first / last / max (MiB) | RSS growth (MiB) | CPU mean (%) |", "|---|---|---|---|"]
@@ -189,7 +210,8 @@ def main():
     md += ["", f"- steps recorded {b.get('steps')} of {b.get('expected_steps')} (missing {b.get('missing_steps')})",
            f"- deadline misses (targets > 20 ms after the state, at the recorder): {b.get('deadline_misses')} of {b.get('answered')} "
            f"({100 * b.get('miss_share', 0):.3f}%); state -> targets p50 {b.get('state_to_targets_ms_p50')} ms, p99 {b.get('state_to_targets_ms_p99')} ms",
-           f"- falls (reset after 2 s): {falls}; nodes died: {died or 'none'}"]
+           f"- falls (reset after 2 s): {falls}; nodes died: {died or 'none'}",
+           f"- stack restarts for a discovery stall at start: {len(restarts)}"]
     (a.out / "soak.md").write_text("\n".join(md) + "\n")
     print("\n".join(md))
     ok = not died and b.get("missing_steps", 1) == 0 and b.get("steps", 0) > 0

@@ -35,16 +35,21 @@ def wait_until(pred, timeout, what, node=None, period=0.02):
 class Stack:
     """The nodes of one test, with their logs under tmp_path."""
 
-    def __init__(self, tmp_path: Path):
+    def __init__(self, tmp_path: Path, node=None):
         self.tmp = tmp_path
+        self.node = node
         self.procs = {}
+        self.commands = {}
+        self.discovery_restarts = []
 
-    def start(self, name, *args, key=None):
+    def start(self, name, *args, key=None, log_mode="w", env=None):
         """Start node binary `name`; `key` names the process and its log (default: `name`),
-        so one binary can run twice (two namespaced stacks)."""
+        so one binary can run twice (two namespaced stacks); `env`: variables to set."""
         key = key or name
-        log = open(self.tmp / f"{key}.log", "w")
-        self.procs[key] = (subprocess.Popen([str(BIN / name), *map(str, args)], stdout=log, stderr=subprocess.STDOUT, cwd=ROOT), log)
+        log = open(self.tmp / f"{key}.log", log_mode)
+        self.commands[key] = (name, args, env)
+        full_env = {**os.environ, **(env or {})}
+        self.procs[key] = (subprocess.Popen([str(BIN / name), *map(str, args)], stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, env=full_env), log)
         return self
 
     def full(self, mode="realtime", record=None, sim_args=(), ctl_args=(), est_args=()):
@@ -54,6 +59,41 @@ class Stack:
         self.start("selector", "--manifest", MANIFEST)
         self.start("terrain_estimator", "--manifest", MANIFEST, *est_args)
         self.start("sim_node", "--mode", mode, *sim_args)
+        return self.await_discovered()
+
+    def await_discovered(self, keys=None, restart_after_s=20.0, timeout_s=60.0):
+        """Wait until this test's rclpy participant has discovered every node in `keys`
+        (default: all running, un-namespaced). A node still unseen after `restart_after_s` is
+        restarted once: in about 1 of 40 stack starts (CI, 2026-12-21 and 2026-12-23; here
+        1 of 40 on 2026-12-23) Fast DDS never discovers one or two of the RustDDS
+        participants of a stack, none of their writers, for as long as anyone waited (60 and
+        121 s) while it sees the others (docs/ros.md, "Discovery stalls"); a new participant
+        of that node is discovered at once. The restart is logged in the node's log and
+        counted in `discovery_restarts`; a node still unseen at `timeout_s` fails the test
+        with what was seen."""
+        if self.node is None:
+            return self
+        # The recorder is left out: restarting it would cut its bag, and what it records
+        # does not go through this participant. A node that has exited is not waited for
+        # (the tests of refusals at start read its log).
+        keys = [k for k in (keys or list(self.procs)) if self.commands[k][0] == k and k != "bag_recorder"]
+        missing = lambda: [k for k in keys if k in self.procs and self.alive(k) and k not in self.node.get_node_names()]
+        t0, restarted = time.time(), False
+        while missing():
+            rclpy.spin_once(self.node, timeout_sec=0.05)
+            waited = time.time() - t0
+            if not restarted and waited > restart_after_s and missing():
+                for k in missing():
+                    name, args, env = self.commands[k]
+                    self.stop(k, sig="TERM")
+                    with open(self.tmp / f"{k}.log", "a") as log:
+                        log.write(f"[harness] {k} not discovered by rclpy in {waited:.0f} s: restarted\n")
+                    self.start(name, *args, key=k, log_mode="a", env=env)
+                    self.discovery_restarts.append(k)
+                restarted = True
+            if waited > timeout_s:
+                raise AssertionError(f"nodes {missing()} not discovered in {timeout_s:.0f} s (restarted: {self.discovery_restarts}); "
+                                     f"nodes seen {sorted(self.node.get_node_names())}")
         return self
 
     def log(self, name):
@@ -87,8 +127,8 @@ class Stack:
 
 
 @pytest.fixture
-def stack(tmp_path):
-    s = Stack(tmp_path)
+def stack(tmp_path, node):
+    s = Stack(tmp_path, node)
     yield s
     s.stop_all()
 

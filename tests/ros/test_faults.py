@@ -1,9 +1,11 @@
 """Faults an operator meets: a node dies (SIGKILL) mid-walk, a node restarts, a node
 goes silent. The robot must be kept safe and the stack must pick up again."""
 import json
+import os
 import subprocess
 import time
 
+import pytest
 import rclpy
 from geometry_msgs.msg import Twist
 
@@ -124,3 +126,19 @@ def test_a_recorder_killed_mid_split_leaves_a_bag_loco_eval_scores(stack, node, 
     assert v["messages"] > 0 and v["steps"] > 0, v
     if v["truncated_file"]:
         assert "ends early" in r.stderr, r.stderr
+
+
+def test_a_node_the_harness_never_discovers_is_restarted_once_then_named(stack, node):
+    """The harness's guard against the rare Fast DDS <-> RustDDS discovery stall
+    (`Stack.await_discovered`, docs/ros.md "Discovery stalls"): a node this participant
+    cannot discover (here: one on another ROS_DOMAIN_ID, so it never can) is restarted once,
+    logged in its log, and then fails the test by name; a discovered one is left alone."""
+    other = str((int(os.environ.get("ROS_DOMAIN_ID", "0")) + 1) % 233)
+    stack.start("selector", "--manifest", MANIFEST)
+    stack.start("sim_node", env={"ROS_DOMAIN_ID": other})
+    with pytest.raises(AssertionError) as e:
+        stack.await_discovered(restart_after_s=3.0, timeout_s=8.0)
+    assert "nodes ['sim_node'] not discovered" in str(e.value) and "restarted: ['sim_node']" in str(e.value), e.value
+    assert stack.discovery_restarts == ["sim_node"]
+    assert "sim_node not discovered by rclpy in 3 s: restarted" in stack.log("sim_node")
+    assert "selector" in node.get_node_names() and stack.alive("selector") and stack.alive("sim_node")

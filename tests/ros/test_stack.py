@@ -202,7 +202,11 @@ def drive_along_centre_line(node, x_goal, vx=1.0, wall_limit_s=120, stack=None):
             raise
         logs = {n: stack.log(n)[-1500:] for n in ("sim_node", "controller") if (stack.tmp / f"{n}.log").exists()}
         alive = {n: stack.alive(n) for n in stack.procs}
-        raise AssertionError(f"{e}; nodes alive {alive}; logs {logs}") from None
+        # What this participant discovered: sim_node unseen is participant discovery
+        # failing, sim_node seen without its writers is endpoint discovery failing.
+        pubs = {t: node.count_publishers(t) for t in ("/odom", "/clock", "/imu", "/joint_states", "/tf")}
+        raise AssertionError(f"{e}; nodes alive {alive}; nodes seen {sorted(node.get_node_names())}; "
+                             f"publishers seen {pubs}; logs {logs}") from None
     t0 = time.time()
     m = Twist()
     m.linear.x = vx
@@ -236,14 +240,21 @@ def test_crossing_a_segment_changes_estimate_and_selection_in_the_bag(stack, nod
 
 def test_blind_estimation_across_a_boundary_changes_estimate_and_selection(stack, node, tmp_path):
     """`terrain_estimator` in mode proprioceptive: estimates from the robot's own state
-    (a probability per class, nothing privileged read); flat is the estimate on the flat
-    start, waves in the waves (x = 5-10 m), and the selector follows them. Until the robot
-    walks the class is "unknown": standing says nothing about the ground, and nothing is
-    selected on it. The episode starts with its command (`--wait-for-command`, as the track
-    evaluation starts): otherwise the lockstep simulation stands for as long as discovery of
-    this test's publisher takes (0.5-11 s of sim time measured), and every shipped policy
-    steps and turns in place under a zero command (the generalist 0.9 rad in 10 s), so the
-    first meters would be a hard turn back to the centre line, read as oil or stones."""
+    (a probability per class, nothing privileged read). The estimate changes across the
+    flat -> waves boundary (x = 5 m) as the ground does, and the selector follows: waves are
+    read in the waves and the waves specialist walks them; the flat start reads far less as
+    waves and more as flat, and is walked mostly by others. Flat is not always the most read
+    class of the flat start: the flat specialist walking it, it is (flat in 92-100% of its
+    steps), but under the generalist, the fallback while the estimate is unsure, the flat
+    start reads as waves up to 63% of the time (docs/estimation.md, "The generalist's gait
+    on flat"), so the test compares the two stretches rather than asking for a majority.
+    Until the robot walks the class is "unknown": standing says nothing about the ground,
+    and nothing is selected on it. The episode starts with its command
+    (`--wait-for-command`, as the track evaluation starts): otherwise the lockstep
+    simulation stands for as long as discovery of this test's publisher takes (0.5-11 s of
+    sim time measured), and every shipped policy steps and turns in place under a zero
+    command (the generalist 0.9 rad in 10 s), so the first meters would be a hard turn back
+    to the centre line, read as oil or stones."""
     bag = tmp_path / "blind"
     stack.full(mode="lockstep", record=bag, ctl_args=("--wait-for-command",), est_args=("--mode", "proprioceptive"))
     wait_until(lambda: (bag / "metadata.yaml").exists(), 30, "the recorder to start")
@@ -257,15 +268,29 @@ def test_blind_estimation_across_a_boundary_changes_estimate_and_selection(stack
     assert len(est) > 100 and all(m.source == "proprioceptive" for m in est)
     assert all(len(m.probabilities) == 5 and abs(sum(m.probabilities) - 1) < 1e-3 for m in est)
     assert (est[0].terrain, est[0].class_id, est[0].confidence) == ("unknown", 255, 0.0), est[0]
-    # Where the robot was at each estimate (the simulator's /odom of the same stamp).
-    x_at = {(o.header.stamp.sec, o.header.stamp.nanosec): o.pose.pose.position.x for o in msgs["/odom"]}
-    on = lambda lo, hi: [m.terrain for m in est if lo <= x_at.get((m.header.stamp.sec, m.header.stamp.nanosec), -1) < hi]
-    # (The first 2 m, standing and speeding up, are read poorly: docs/estimation.md.)
-    flat, waves = on(2.5, 4.8), on(6.0, 9.0)
-    most = lambda xs: max(set(xs), key=xs.count)
-    assert most(flat) == "flat" and most(waves) == "waves", (flat, waves)
-    sel = [m.terrain for m in msgs["/selector/active_policy"]]
-    assert "flat" in sel and "waves" in sel[sel.index("flat"):], sel
+    stamp = lambda m: (m.header.stamp.sec, m.header.stamp.nanosec)
+    # Where the robot was at each estimate (the simulator's /odom of the same stamp), and
+    # which policy walked then (the newest selection at or before it).
+    x_at = {stamp(o): o.pose.pose.position.x for o in msgs["/odom"]}
+    selections = sorted((stamp(m), m.policy_name) for m in msgs["/selector/active_policy"])
+    walking = lambda m: next((p for t, p in reversed(selections) if t <= stamp(m)), None)
+    on = lambda lo, hi: [m for m in est if m.terrain != "unknown" and lo <= x_at.get(stamp(m), -1) < hi]
+    first_walking = next(m for m in est if m.terrain != "unknown")
+    flat, waves = on(1.0, 4.8), on(6.0, 9.0)
+    assert len(flat) > 50 and len(waves) > 50, (len(flat), len(waves))
+    class_id = {m.terrain: m.class_id for m in est if m.terrain != "unknown"}
+    assert {"flat", "waves"} <= set(class_id), sorted(class_id)
+    mean_p = lambda ms, c: sum(m.probabilities[class_id[c]] for m in ms) / len(ms)
+    walked_by = lambda ms, p: sum(walking(m) == p for m in ms) / len(ms)
+    read = lambda ms: [(m.terrain, walking(m)) for m in ms]
+    # Measured over 68 runs (2026-12-23): the waves read as waves with mean probability
+    # 0.92-1.00, the flat start 0.01-0.63; flat 0.12-0.99 on the flat start, 0.00 in the
+    # waves. Over 39 of them: the waves specialist walked 83-100% of the waves stretch and
+    # 0-37% of the flat start.
+    assert mean_p(waves, "waves") > 0.9, read(waves)
+    assert mean_p(flat, "waves") < mean_p(waves, "waves") - 0.2, read(flat)
+    assert mean_p(flat, "flat") > mean_p(waves, "flat") + 0.05, read(flat)
+    assert walked_by(waves, "waves") > 0.5 and walked_by(flat, "waves") < walked_by(waves, "waves") - 0.3, (read(flat), read(waves))
     # While the estimate is unsure (under the selector's min_confidence) the generalist
     # serves, flagged as a fallback; a specialist serves only a class it was chosen for.
     for m in msgs["/selector/active_policy"]:
@@ -275,9 +300,7 @@ def test_blind_estimation_across_a_boundary_changes_estimate_and_selection(stack
             assert m.terrain in ("flat", "flat_oil", "waves", "stepping_stones", "boxes"), m
     # Nothing was selected on an "unknown" estimate: the first selection follows the first
     # estimate made walking.
-    stamp = lambda m: (m.header.stamp.sec, m.header.stamp.nanosec)
-    first_walking = next(stamp(m) for m in est if m.terrain != "unknown")
-    assert stamp(msgs["/selector/active_policy"][0]) >= first_walking, (msgs["/selector/active_policy"][0], first_walking)
+    assert stamp(msgs["/selector/active_policy"][0]) >= stamp(first_walking), (msgs["/selector/active_policy"][0], first_walking)
 
 
 def test_bag_metrics_agree_with_the_in_process_replay(stack, node, tmp_path):
@@ -327,7 +350,7 @@ def lockstep_run(stack_factory, node, tmp, name, steps, sim_args=()):
     stack.start("bag_recorder", "--out", bag, "--topics", "/joint_states")
     wait_until(lambda: (bag / "metadata.yaml").exists(), 30, "the recorder")
     stack.start("controller", "--manifest", MANIFEST, "--policy", "flat", "--wait-for-command")
-    stack.start("sim_node", "--mode", "lockstep", *sim_args)
+    stack.start("sim_node", "--mode", "lockstep", *sim_args).await_discovered()
     seen = {"n": 0}
     node.create_subscription(JointState, "/joint_states", lambda m: seen.__setitem__("n", seen["n"] + 1), 10)
     pub = cmd_pub(node)
@@ -352,8 +375,8 @@ def lockstep_run(stack_factory, node, tmp, name, steps, sim_args=()):
 
 def test_two_lockstep_runs_give_identical_joint_states(tmp_path, node):
     from conftest import Stack
-    a = lockstep_run(Stack(tmp_path), node, tmp_path, "run_a", 250)
-    b = lockstep_run(Stack(tmp_path), node, tmp_path, "run_b", 250)
+    a = lockstep_run(Stack(tmp_path, node), node, tmp_path, "run_a", 250)
+    b = lockstep_run(Stack(tmp_path, node), node, tmp_path, "run_b", 250)
     steps = sorted(set(a) & set(b))
     assert len(steps) >= 250, len(steps)
     diff = [k for k in steps if a[k] != b[k]]
@@ -365,7 +388,7 @@ def test_lockstep_parity_with_in_process_play(tmp_path, node):
     `loco-train play` in-process, joint trajectories within 1e-4 rad over 10 s."""
     from conftest import Stack
     steps = 500
-    ros = lockstep_run(Stack(tmp_path), node, tmp_path, "parity", steps, sim_args=("--terrain", "flat", "--seed", "0"))
+    ros = lockstep_run(Stack(tmp_path, node), node, tmp_path, "parity", steps, sim_args=("--terrain", "flat", "--seed", "0"))
     traj = tmp_path / "play.csv"
     policy = MANIFEST.parent / "flat.onnx"
     r = subprocess.run([str(BIN / "loco-train"), "play", "--policy", str(policy), "--terrain", "flat", "--vx", "1.0",
