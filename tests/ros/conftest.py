@@ -16,6 +16,10 @@ from rclpy.node import Node
 ROOT = Path(__file__).resolve().parents[2]
 BIN = ROOT / "target" / "release"
 MANIFEST = Path(os.environ.get("LOCO_TEST_MANIFEST", ROOT / "policies" / "manifest.toml"))
+# The selector with every class its specialist, the manifest's [selection] table ignored:
+# for the tests of switching itself, since the shipped table runs the generalist on both
+# sides of the track's first boundary (flat -> waves at x = 5 m).
+SPECIALISTS = ("--ros-args", "-p", "selection:=specialists")
 
 
 def wait_until(pred, timeout, what, node=None, period=0.02):
@@ -52,11 +56,11 @@ class Stack:
         self.procs[key] = (subprocess.Popen([str(BIN / name), *map(str, args)], stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, env=full_env), log)
         return self
 
-    def full(self, mode="realtime", record=None, sim_args=(), ctl_args=(), est_args=()):
+    def full(self, mode="realtime", record=None, sim_args=(), ctl_args=(), est_args=(), sel_args=()):
         if record:
             self.start("bag_recorder", "--out", record)
         self.start("controller", "--manifest", MANIFEST, *ctl_args)
-        self.start("selector", "--manifest", MANIFEST)
+        self.start("selector", "--manifest", MANIFEST, *sel_args)
         self.start("terrain_estimator", "--manifest", MANIFEST, *est_args)
         self.start("sim_node", "--mode", mode, *sim_args)
         return self.await_discovered()

@@ -9,7 +9,7 @@ import pytest
 import rclpy
 from geometry_msgs.msg import Twist
 
-from conftest import BIN, MANIFEST, wait_until
+from conftest import BIN, MANIFEST, SPECIALISTS, wait_until
 from test_stack import OdomWatch, cmd_pub, drive, read_bag, spin_for
 
 
@@ -88,7 +88,9 @@ def test_a_restarted_simulator_is_followed_by_the_controller(stack, node):
 
 def test_a_silent_estimator_hands_control_to_the_generalist_until_it_returns(stack, node, tmp_path):
     bag = tmp_path / "silent"
-    stack.full(record=bag)
+    # Every class its specialist: under the shipped [selection] the generalist walks flat
+    # already, and the handover would not show.
+    stack.full(record=bag, sel_args=SPECIALISTS)
     odom = OdomWatch(node)
     pub = cmd_pub(node)
     wait_until(lambda: odom.last is not None, 30, "/odom", node)

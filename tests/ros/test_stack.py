@@ -16,7 +16,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import JointState
 
-from conftest import BIN, MANIFEST, ROOT, wait_until
+from conftest import BIN, MANIFEST, ROOT, SPECIALISTS, wait_until
 
 EXPECTED_TOPICS = {
     "/cmd_vel": "geometry_msgs/msg/Twist",
@@ -236,20 +236,26 @@ def test_crossing_a_segment_changes_estimate_and_selection_in_the_bag(stack, nod
     assert all(m.source == "privileged" for m in msgs["/terrain/estimate"])
     sel = [(m.terrain, m.policy_name, m.fallback) for m in msgs["/selector/active_policy"]]
     assert sel[0][0] == "flat" and any(s[0] == "waves" for s in sel), sel
+    # Each class ran the policy the manifest's [selection] names for it (else its
+    # specialist), chosen, not fallen back to.
+    import tomllib
+    manifest = tomllib.loads(MANIFEST.read_text())
+    specialist = {p["terrain"]: p["name"] for p in manifest["policy"]}
+    want = lambda c: manifest.get("selection", {}).get(c, specialist.get(c))
+    assert all((p, fb) == (want(t), False) for t, p, fb in sel), (sel, manifest.get("selection"))
 
 
 def test_blind_estimation_across_a_boundary_changes_estimate_and_selection(stack, node, tmp_path):
     """`terrain_estimator` in mode proprioceptive: estimates from the robot's own state
     (a probability per class, nothing privileged read). The estimate changes across the
     flat -> waves boundary (x = 5 m) as the ground does, and the selector follows: waves are
-    read in the waves and the waves specialist walks them; the flat start reads far less as
-    waves and more as flat, and is walked mostly by others. Flat is not always the most read
-    class of the flat start: the flat specialist walking it, it is (flat in 92-100% of its
-    steps), but under the generalist, the fallback while the estimate is unsure, the flat
-    start reads as waves up to 63% of the time (docs/estimation.md, "The generalist's gait
-    on flat"), so the test compares the two stretches rather than asking for a majority.
-    Until the robot walks the class is "unknown": standing says nothing about the ground,
-    and nothing is selected on it. The episode starts with its command
+    read and selected in the waves; the flat start reads far less as waves and more as flat,
+    and is selected as waves far less. The shipped `[selection]` runs the generalist on both
+    classes, so each selection must run the policy the table names for its class (the
+    generalist, as a choice, not a fallback); the specialists' switching is tested by
+    `test_a_silent_estimator_hands_control_to_the_generalist_until_it_returns` and the replay
+    page's policy bands. Until the robot walks the class is "unknown": standing says nothing
+    about the ground, and nothing is selected on it. The episode starts with its command
     (`--wait-for-command`, as the track evaluation starts): otherwise the lockstep
     simulation stands for as long as discovery of this test's publisher takes (0.5-11 s of
     sim time measured), and every shipped policy steps and turns in place under a zero
@@ -270,10 +276,10 @@ def test_blind_estimation_across_a_boundary_changes_estimate_and_selection(stack
     assert (est[0].terrain, est[0].class_id, est[0].confidence) == ("unknown", 255, 0.0), est[0]
     stamp = lambda m: (m.header.stamp.sec, m.header.stamp.nanosec)
     # Where the robot was at each estimate (the simulator's /odom of the same stamp), and
-    # which policy walked then (the newest selection at or before it).
+    # what was selected then (the newest selection at or before it).
     x_at = {stamp(o): o.pose.pose.position.x for o in msgs["/odom"]}
-    selections = sorted((stamp(m), m.policy_name) for m in msgs["/selector/active_policy"])
-    walking = lambda m: next((p for t, p in reversed(selections) if t <= stamp(m)), None)
+    selections = sorted(((stamp(m), m.terrain) for m in msgs["/selector/active_policy"]), key=lambda s: s[0])
+    selected = lambda m: next((c for t, c in reversed(selections) if t <= stamp(m)), None)
     on = lambda lo, hi: [m for m in est if m.terrain != "unknown" and lo <= x_at.get(stamp(m), -1) < hi]
     first_walking = next(m for m in est if m.terrain != "unknown")
     flat, waves = on(1.0, 4.8), on(6.0, 9.0)
@@ -281,23 +287,37 @@ def test_blind_estimation_across_a_boundary_changes_estimate_and_selection(stack
     class_id = {m.terrain: m.class_id for m in est if m.terrain != "unknown"}
     assert {"flat", "waves"} <= set(class_id), sorted(class_id)
     mean_p = lambda ms, c: sum(m.probabilities[class_id[c]] for m in ms) / len(ms)
-    walked_by = lambda ms, p: sum(walking(m) == p for m in ms) / len(ms)
-    read = lambda ms: [(m.terrain, walking(m)) for m in ms]
-    # Measured over 68 runs (2026-12-23): the waves read as waves with mean probability
-    # 0.92-1.00, the flat start 0.01-0.63; flat 0.12-0.99 on the flat start, 0.00 in the
-    # waves. Over 39 of them: the waves specialist walked 83-100% of the waves stretch and
-    # 0-37% of the flat start.
+    selected_as = lambda ms, c: sum(selected(m) == c for m in ms) / len(ms)
+    read = lambda ms: [(m.terrain, selected(m)) for m in ms]
+    if os.environ.get("LOCO_TEST_DUMP"):  # the figures the thresholds below were set from
+        with open(os.environ["LOCO_TEST_DUMP"], "a") as f:
+            f.write(json.dumps({"p_waves": [mean_p(flat, "waves"), mean_p(waves, "waves")],
+                                "p_flat": [mean_p(flat, "flat"), mean_p(waves, "flat")],
+                                "selected_waves": [selected_as(flat, "waves"), selected_as(waves, "waves")]},
+                               default=float) + "\n")
+    # Measured over 28 runs with the library v9 (2026-12-24, `LOCO_TEST_DUMP`): mean
+    # probability of waves 0.97-1.00 in the waves, 0.04-0.43 on the flat start; of flat
+    # 0.44-0.95 on the flat start, 0.00 in the waves; waves selected over 88-100% of the waves
+    # stretch and 0-18% of the flat start. Flat is not always the most read class of the flat
+    # start (a margin of 0.01 over waves in the worst run): under the generalist its gait
+    # there reads partly as the 5 cm waves (docs/estimation.md, "The generalist's gait on
+    # flat"), so the test compares the two stretches rather than asking for a majority.
     assert mean_p(waves, "waves") > 0.9, read(waves)
-    assert mean_p(flat, "waves") < mean_p(waves, "waves") - 0.2, read(flat)
-    assert mean_p(flat, "flat") > mean_p(waves, "flat") + 0.05, read(flat)
-    assert walked_by(waves, "waves") > 0.5 and walked_by(flat, "waves") < walked_by(waves, "waves") - 0.3, (read(flat), read(waves))
-    # While the estimate is unsure (under the selector's min_confidence) the generalist
-    # serves, flagged as a fallback; a specialist serves only a class it was chosen for.
+    assert mean_p(flat, "waves") < mean_p(waves, "waves") - 0.4, read(flat)
+    assert mean_p(flat, "flat") > mean_p(waves, "flat") + 0.3, read(flat)
+    assert selected_as(waves, "waves") > 0.5 and selected_as(flat, "waves") < selected_as(waves, "waves") - 0.3, (read(flat), read(waves))
+    # Each class ran what the manifest's [selection] names for it (else its specialist), as
+    # a choice; while the estimate is unsure (under the selector's min_confidence) the
+    # generalist serves, flagged as a fallback.
+    import tomllib
+    manifest = tomllib.loads(MANIFEST.read_text())
+    specialist = {p["terrain"]: p["name"] for p in manifest["policy"]}
     for m in msgs["/selector/active_policy"]:
         if m.terrain == "uncertain":
             assert (m.policy_name, m.fallback) == ("generalist", True), m
         else:
-            assert m.terrain in ("flat", "flat_oil", "waves", "stepping_stones", "boxes"), m
+            want = manifest.get("selection", {}).get(m.terrain, specialist.get(m.terrain))
+            assert (m.policy_name, m.fallback) == (want, False), m
     # Nothing was selected on an "unknown" estimate: the first selection follows the first
     # estimate made walking.
     assert stamp(msgs["/selector/active_policy"][0]) >= stamp(first_walking), (msgs["/selector/active_policy"][0], first_walking)
@@ -462,11 +482,21 @@ def test_bad_values_are_refused_by_name_before_anything_is_written(tmp_path):
     assert r.returncode != 0 and "loco-train estimator --install" in r.stderr, r.stderr
     r = subprocess.run([str(BIN / "terrain_estimator"), "--mode", "psychic"], capture_output=True, text=True, timeout=30)
     assert r.returncode != 0 and "unknown mode 'psychic'" in r.stderr, r.stderr
-    for bad in ("hysteresis: 1.5", "min_confidence: -0.5"):
+    for bad in ("hysteresis: 1.5", "min_confidence: -0.5", "selection: paper"):
         params.write_text(f"selector:\n  ros__parameters:\n    {bad}\n")
         r = subprocess.run([str(BIN / "selector"), "--params", str(params), "--manifest", str(MANIFEST)],
                            capture_output=True, text=True, timeout=30)
         assert r.returncode != 0 and bad.split(":")[0] in r.stderr, (bad, r.stderr)
+    # A [selection] line that runs a specialist off its class stops the selector, naming it.
+    assert "\n[selection]\n" in text, "the shipped library has a selection table"
+    wrong = tmp_path / "wrong_selection"
+    wrong.mkdir()
+    head, policies = text.split("\n[[policy]]", 1)
+    head = "\n".join(l for l in head.split("\n") if not l.startswith("stepping_stones ="))
+    head = head.replace("\n[selection]\n", '\n[selection]\nstepping_stones = "boxes"\n', 1)
+    (wrong / "manifest.toml").write_text(head + "\n[[policy]]" + policies)
+    r = subprocess.run([str(BIN / "selector"), "--manifest", str(wrong / "manifest.toml")], capture_output=True, text=True, timeout=30)
+    assert r.returncode != 0 and "[selection] stepping_stones = 'boxes'" in r.stderr, r.stderr
     existing = tmp_path / "existing_bag"
     existing.mkdir()
     (existing / "keep.txt").write_text("data")

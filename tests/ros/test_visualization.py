@@ -10,7 +10,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
-from conftest import ROOT, wait_until
+from conftest import ROOT, SPECIALISTS, wait_until
 from test_stack import drive_along_centre_line, read_bag, spin_for
 
 LATCHED = {
@@ -123,7 +123,8 @@ def test_the_replay_page_shows_the_run_in_a_real_browser(stack, node, tmp_path):
     if chromium is None or not (ROOT / "viewer/node_modules/playwright-core").exists():
         pytest.skip("Chromium or viewer/node_modules is not installed (launch_scripts/setup_viewer.sh installs them; needs root for apt)")
     bag = tmp_path / "replay"
-    stack.full(mode="lockstep", record=bag)
+    # Every class its specialist, so that a band changes at the flat -> waves boundary.
+    stack.full(mode="lockstep", record=bag, sel_args=SPECIALISTS)
     wait_until(lambda: (bag / "metadata.yaml").exists(), 30, "the recorder to start")
     drive_along_centre_line(node, 6.5, stack=stack)  # across flat -> waves at x = 5 m
     stack.stop("sim_node")

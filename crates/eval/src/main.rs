@@ -12,6 +12,7 @@ use loco_eval::bag::read_bag;
 use loco_eval::metrics::{summarize, trial_metrics, SpeedSummary, TrialMetrics};
 use loco_eval::plot;
 use loco_eval::report;
+use loco_eval::report::SPECIALISTS_SELECTOR;
 use loco_eval::sweep::{plan_for, run_sweep, Shard, SweepConfig, SweepResult};
 use loco_eval::track::{replay_episode, run_episode, switching_summary, ClassSource, Controller, SwitchingSummary, TrialResult};
 use loco_policy::drive::TRACK_SPEEDS;
@@ -107,7 +108,9 @@ struct SweepArgs {
 struct TrackArgs {
     #[arg(long, default_value = "assets/tracks/multi_terrain.toml")]
     track: PathBuf,
-    /// `selector` (specialists by privileged class) or a policy name.
+    /// `selector` (the policy the manifest's `[selection]` names for the class, else its
+    /// specialist), `selector_specialists` (every class its specialist, the table ignored: the
+    /// paper's selection) or a policy name.
     #[arg(long, default_value = "selector")]
     controller: String,
     /// Commanded speeds, m/s, comma-separated [default: the paper's 0.5,1.0,1.5,2.0,2.5,
@@ -566,9 +569,11 @@ impl TrackResult {
 
 fn controller_of(manifest: &Manifest, name: &str) -> Result<Controller, String> {
     match name {
-        "selector" => Ok(Controller::Selector(ClassSource::Privileged { lookahead_m: 0.0 })),
+        "selector" | SPECIALISTS_SELECTOR => Ok(Controller::Selector(ClassSource::Privileged { lookahead_m: 0.0 })),
         n if manifest.get(n).is_some() => Ok(Controller::Fixed(n.to_string())),
-        n => Err(format!("unknown controller '{n}': 'selector' or a policy of the manifest ({})", names(manifest))),
+        n => {
+            Err(format!("unknown controller '{n}': 'selector', '{SPECIALISTS_SELECTOR}' or a policy of the manifest ({})", names(manifest)))
+        }
     }
 }
 
@@ -593,6 +598,13 @@ fn run_track(
     plan: &TrialPlan,
     c: &Common,
 ) -> Result<TrackResult, String> {
+    let specialists;
+    let manifest = if name == SPECIALISTS_SELECTOR {
+        specialists = manifest.specialists_only();
+        &specialists
+    } else {
+        manifest
+    };
     let (controller, label) = match controller_of(manifest, name)? {
         Controller::Selector(_) => {
             let label = match plan.source {

@@ -49,8 +49,10 @@ pub struct ReportPlan {
     /// (policy, terrain): each specialist on its own class; the generalist (when
     /// shipped) on every class that has a specialist to compare with.
     pub sweeps: Vec<(String, TerrainClass)>,
-    /// `selector` when any specialist is shipped, the generalist when shipped; with
-    /// no generalist, the manifest's default policy alone as the single-policy baseline.
+    /// `selector` when any specialist is shipped (and [`SPECIALISTS_SELECTOR`] beside it when
+    /// the manifest's `[selection]` runs another policy than the specialist on some class), the
+    /// blind selector when an estimator is shipped, the generalist when shipped; with no
+    /// generalist, the manifest's default policy alone as the single-policy baseline.
     pub track_controllers: Vec<String>,
     pub generalist: Option<String>,
 }
@@ -73,6 +75,11 @@ pub fn plan(manifest: &Manifest) -> ReportPlan {
     let mut track_controllers = Vec::new();
     if !specialists.is_empty() {
         track_controllers.push("selector".to_string());
+        let table_differs =
+            TerrainClass::ALL.iter().any(|&c| manifest.policy_for(c).map(|p| &p.name) != manifest.specialist_for(c).map(|p| &p.name));
+        if table_differs {
+            track_controllers.push(SPECIALISTS_SELECTOR.to_string());
+        }
         if manifest.estimator.is_some() {
             track_controllers.push(BLIND_SELECTOR.to_string());
         }
@@ -90,6 +97,9 @@ pub fn plan(manifest: &Manifest) -> ReportPlan {
 
 /// The track controller of the blind selection: the selector on the library's estimator.
 pub const BLIND_SELECTOR: &str = "selector_proprioceptive";
+/// The track controller of the paper's selection: every class its specialist, the
+/// manifest's `[selection]` table ignored ([`Manifest::specialists_only`]).
+pub const SPECIALISTS_SELECTOR: &str = "selector_specialists";
 
 pub struct TrackView<'a> {
     pub controller: &'a str,
@@ -147,6 +157,16 @@ pub fn markdown(manifest: &Manifest, plan: &ReportPlan, sweeps: &[SweepResult], 
             p.vx_range[1],
             p.wz_range[0],
             p.wz_range[1]
+        );
+    }
+    if !manifest.selection.is_empty() {
+        let table: Vec<String> = TerrainClass::ALL
+            .iter()
+            .map(|&c| format!("{} -> {}", c.name(), manifest.policy_for(c).map_or("default", |p| p.name.as_str())))
+            .collect();
+        s += &format!(
+            "\nSelection (the manifest's `[selection]`: the policy `selector` runs on each class): {}. `{SPECIALISTS_SELECTOR}` runs every class's specialist instead (the paper's selection).\n",
+            table.join(", ")
         );
     }
     if plan.generalist.is_none() {
@@ -231,9 +251,9 @@ pub fn markdown(manifest: &Manifest, plan: &ReportPlan, sweeps: &[SweepResult], 
             };
             let is_gen = plan.generalist.as_deref() == Some(t.controller);
             let paper = PAPER_TRACK.iter().find(|p| (p.0 - v).abs() < 1e-9).map(|p| if is_gen { p.1 } else { p.2 });
-            // The paper's rows are "Specialized" (the selector) and "Generalist";
-            // a lone default policy has no paper row.
-            let paper = if t.controller == "selector" || is_gen { paper } else { None };
+            // The paper's rows are "Specialized" (the selector, ours with its table or with
+            // every specialist) and "Generalist"; a lone default policy has no paper row.
+            let paper = if t.controller == "selector" || t.controller == SPECIALISTS_SELECTOR || is_gen { paper } else { None };
             let pcols = match paper {
                 Some(p) => format!(
                     "{}% | {:.3} +- {:.3} | {:.2} +- {:.2} | {:.2} +- {:.2}",
@@ -335,5 +355,14 @@ mod tests {
             ]
         );
         assert_eq!(p.track_controllers, vec!["selector".to_string(), "generalist".into()]);
+    }
+
+    #[test]
+    fn a_selection_table_adds_the_specialists_selector_beside_it() {
+        let mut m = manifest(&[("generalist", "all"), ("flat", "flat"), ("boxes", "boxes")]);
+        m.selection.insert("boxes".into(), "boxes".into());
+        assert_eq!(plan(&m).track_controllers, vec!["selector".to_string(), "generalist".into()], "the table changes nothing");
+        m.selection.insert("flat".into(), "generalist".into());
+        assert_eq!(plan(&m).track_controllers, vec!["selector".to_string(), SPECIALISTS_SELECTOR.into(), "generalist".into()]);
     }
 }

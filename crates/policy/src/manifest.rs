@@ -3,9 +3,16 @@
 //! order, action scale, default pose and PD gains it was trained with, the command
 //! ranges it was trained on, and how it was produced (command, git revision).
 //!
+//! The optional `[selection]` table names the policy the selector runs on a class
+//! (`boxes = "boxes"`, `waves = "generalist"`): a library is judged on the whole course,
+//! and a specialist that walks its class no better than the generalist costs a handover at
+//! each boundary and buys nothing (docs/training.md, "Library v9"). A class the table does
+//! not name runs its specialist, or without one the default policy.
+//!
 //! [`Contract`] is what a consumer (trainer, controller node) expects; loading a
 //! policy whose entry differs fails with a message listing every difference.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use loco_sim::spec::{DEFAULT_JOINT_POS, JOINT_NAMES, NUM_JOINTS};
@@ -223,6 +230,10 @@ pub struct Manifest {
     /// Policy used for a class with no specialist (the generalist when shipped).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub default_policy: Option<String>,
+    /// Class name -> the policy the selector runs there (a specialist of that class or a
+    /// generalist); a class not named runs its specialist ([`Manifest::policy_for`]).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub selection: BTreeMap<String, String>,
     #[serde(default, rename = "policy")]
     pub policies: Vec<PolicyEntry>,
     /// The blind terrain estimator, if the library has one.
@@ -284,6 +295,24 @@ impl Manifest {
                 return Err(format!("default_policy '{d}' is not a listed policy"));
             }
         }
+        for (class, name) in &self.selection {
+            let Some(c) = TerrainClass::from_name(class) else {
+                return Err(format!(
+                    "[selection]: unknown terrain class '{class}' (expected one of {})",
+                    TerrainClass::ALL.map(|c| c.name()).join(", ")
+                ));
+            };
+            let Some(p) = self.get(name) else {
+                return Err(format!("[selection] {class} = '{name}': not a listed policy ({})", self.names().join(", ")));
+            };
+            if !p.is_generalist() && p.terrain_class() != Some(c) {
+                return Err(format!(
+                    "[selection] {class} = '{name}': '{name}' is the {} specialist; name the {class} specialist or a generalist \
+                     (terrain = '{GENERALIST_TERRAIN}'), or delete the line to run the class's specialist",
+                    p.terrain
+                ));
+            }
+        }
         if let Some(e) = &self.estimator {
             let d = e.differences();
             if !d.is_empty() {
@@ -311,6 +340,27 @@ impl Manifest {
         })
     }
 
+    fn names(&self) -> Vec<&str> {
+        self.policies.iter().map(|p| p.name.as_str()).collect()
+    }
+
+    /// The policy the selector runs on a class: the `[selection]` table's choice, else the
+    /// class's specialist; None when neither exists (the default policy serves, flagged as a
+    /// fallback).
+    pub fn policy_for(&self, class: TerrainClass) -> Option<&PolicyEntry> {
+        match self.selection.get(class.name()) {
+            Some(name) => self.get(name),
+            None => self.specialist_for(class),
+        }
+    }
+
+    /// This library with its `[selection]` table dropped: every class runs its specialist,
+    /// the paper's selection (`loco-eval track --controller selector_specialists`, the
+    /// selector node's `selection: specialists`).
+    pub fn specialists_only(&self) -> Self {
+        Self { selection: BTreeMap::new(), ..self.clone() }
+    }
+
     /// The specialist for a class, if the library has one.
     pub fn specialist_for(&self, class: TerrainClass) -> Option<&PolicyEntry> {
         self.policies.iter().find(|p| p.terrain_class() == Some(class))
@@ -330,7 +380,9 @@ impl Manifest {
         self.validate().map_err(err)?;
         let text = toml::to_string_pretty(self).map_err(|e| err(e.to_string()))?;
         let header = "# Policy library: one [[policy]] per ONNX file. Written by `loco-train export`;\n\
-                      # the controller checks each entry's contract (layout, joints, scale, pose, gains) at load.\n\n";
+                      # the controller checks each entry's contract (layout, joints, scale, pose, gains) at load.\n\
+                      # [selection]: the policy the selector runs on each class it names (its specialist or\n\
+                      # a generalist); a class it does not name runs its specialist (docs/training.md).\n\n";
         let tmp = path.with_extension("toml.tmp");
         std::fs::write(&tmp, format!("{header}{text}")).map_err(|e| err(e.to_string()))?;
         std::fs::rename(&tmp, path).map_err(|e| err(e.to_string()))
@@ -419,6 +471,45 @@ mod tests {
         let e = Manifest::load(&path).unwrap_err().to_string();
         assert!(e.contains("[estimator]") && e.contains("window must be") && e.contains("classes: estimator has [flat_oil, flat"), "{e}");
         assert!(m.estimator().unwrap_err().to_string().contains("loco-train estimator --install"));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn the_selection_table_overrides_the_specialist_and_is_checked() {
+        let dir = std::env::temp_dir().join(format!("manifest-selection-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("manifest.toml");
+        let c = Contract::current(&ActuatorConfig::default());
+        let mut m = Manifest::default();
+        for (name, terrain) in [("flat", "flat"), ("boxes", "boxes"), ("generalist", "all")] {
+            m.upsert(c.entry(name, terrain, &format!("{name}.onnx")));
+        }
+        m.default_policy = Some("generalist".into());
+        m.selection.insert("flat".into(), "generalist".into());
+        m.selection.insert("boxes".into(), "boxes".into());
+        m.save(&path).unwrap();
+        let back = Manifest::load(&path).unwrap();
+        assert_eq!(back.selection, m.selection);
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.contains("[selection]\nboxes = \"boxes\"\nflat = \"generalist\""), "{text}");
+        let name = |m: &Manifest, c| m.policy_for(c).map(|p| p.name.clone());
+        assert_eq!(name(&back, TerrainClass::Flat).as_deref(), Some("generalist"), "the table's choice");
+        assert_eq!(name(&back, TerrainClass::Boxes).as_deref(), Some("boxes"));
+        assert_eq!(name(&back, TerrainClass::Waves), None, "neither named nor a specialist");
+        let plain = back.specialists_only();
+        assert!(plain.selection.is_empty() && plain.policies == back.policies);
+        assert_eq!(name(&plain, TerrainClass::Flat).as_deref(), Some("flat"), "without the table, the specialist");
+        // Every bad line is refused at load, naming the line and what to do.
+        for (line, want) in [
+            ("lava = \"generalist\"", "unknown terrain class 'lava'"),
+            ("waves = \"gone\"", "[selection] waves = 'gone': not a listed policy (flat, boxes, generalist)"),
+            ("waves = \"boxes\"", "'boxes' is the boxes specialist; name the waves specialist or a generalist"),
+        ] {
+            let bad = text.replace("[selection]\n", &format!("[selection]\n{line}\n"));
+            std::fs::write(&path, bad).unwrap();
+            let e = Manifest::load(&path).unwrap_err().to_string();
+            assert!(e.contains(want), "{line}: {e}");
+        }
         std::fs::remove_dir_all(&dir).ok();
     }
 }

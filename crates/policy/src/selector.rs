@@ -1,4 +1,4 @@
-//! Terrain class -> policy, with a dwell time so a noisy estimate cannot make the
+//! Terrain class -> policy (the manifest's `[selection]`, else the class's specialist), with a dwell time so a noisy estimate cannot make the
 //! controller chatter between specialists.
 
 use loco_sim::TerrainClass;
@@ -17,8 +17,9 @@ pub struct Selection {
     /// The class the policy was chosen for; None when the estimate was lost
     /// ([`Selector::estimate_lost`]) or too unsure ([`Selector::estimate_uncertain`]).
     pub terrain: Option<TerrainClass>,
-    /// True when the default policy was chosen because the class has no specialist, the
-    /// estimate was lost or it is too unsure.
+    /// True when the default policy serves because the class has no policy (neither named
+    /// in the manifest's `[selection]` nor a specialist), the estimate was lost or it is too
+    /// unsure. A generalist the `[selection]` names for the class is a choice, not a fallback.
     pub fallback: bool,
     /// True when the default policy serves because the (blind) estimate is too unsure to
     /// choose a specialist by ([`Selector::estimate_uncertain`]).
@@ -49,8 +50,10 @@ impl Selector {
         self.current.as_ref()
     }
 
+    /// The policy for `class` (the manifest's `[selection]`, else the class's specialist) and
+    /// whether the default serves instead because there is none.
     fn choose(&self, class: TerrainClass) -> (usize, bool) {
-        if let Some(p) = self.manifest.specialist_for(class) {
+        if let Some(p) = self.manifest.policy_for(class) {
             return (self.manifest.index_of(&p.name).unwrap(), false);
         }
         (self.default_policy(), true)
@@ -199,5 +202,23 @@ mod tests {
         assert_eq!((sel.policy_name.as_str(), sel.switch_count), ("generalist", 0));
         // A lost estimate is not an unsure one: it is reported as lost.
         assert!(!s.estimate_lost().unwrap().uncertain);
+    }
+
+    #[test]
+    fn the_manifest_s_selection_is_a_choice_not_a_fallback() {
+        let mut m = manifest();
+        m.selection.insert("flat".into(), "generalist".into());
+        let mut s = Selector::new(m.clone(), 0.3).unwrap();
+        let sel = s.update(TerrainClass::Flat, 0.0).unwrap().clone();
+        assert_eq!((sel.policy_name.as_str(), sel.terrain, sel.fallback), ("generalist", Some(TerrainClass::Flat), false));
+        // Oil is not named: its specialist. Waves neither named nor a specialist: a fallback.
+        s.update(TerrainClass::FlatOil, 1.0);
+        assert_eq!(s.update(TerrainClass::FlatOil, 1.4).unwrap().policy_name, "oil");
+        s.update(TerrainClass::Waves, 2.0);
+        let sel = s.update(TerrainClass::Waves, 2.4).unwrap();
+        assert_eq!((sel.policy_name.as_str(), sel.fallback), ("generalist", true));
+        // Without the table the flat specialist serves flat again.
+        let mut s = Selector::new(m.specialists_only(), 0.3).unwrap();
+        assert_eq!(s.update(TerrainClass::Flat, 0.0).unwrap().policy_name, "flat");
     }
 }

@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 use loco_policy::runtime::{INPUT_NAME, OUTPUT_NAME};
 use loco_policy::{Contract, Manifest, OnnxPolicy, OBS_DIM};
 use loco_sim::spec::NUM_JOINTS;
+use loco_sim::TerrainClass;
 use serde::Serialize;
 
 use crate::checkpoint::Checkpoint;
@@ -152,6 +153,17 @@ pub fn export(checkpoint: &Path, policies_dir: &Path, name: &str, terrain: Optio
         manifest.default_policy = Some(name.to_string());
     }
     manifest.save(&manifest_path).map_err(|e| e.to_string())?;
+    // A specialist the table passes over is never selected: say so, and how to change it.
+    if let Some(c) = TerrainClass::from_name(&terrain) {
+        if let Some(p) = manifest.policy_for(c).filter(|p| p.name != name) {
+            eprintln!(
+                "note: {}'s [selection] runs '{}' on {terrain}, not '{name}': the selector runs '{name}' there once that \
+                 line is deleted (or with the selector's `selection: specialists`)",
+                manifest_path.display(),
+                p.name
+            );
+        }
+    }
     // Ship the run's evidence beside the policy: log, plots, latest checkpoint.
     let report_dir = policies_dir.join(name);
     std::fs::create_dir_all(&report_dir).map_err(|e| e.to_string())?;

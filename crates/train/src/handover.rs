@@ -251,7 +251,8 @@ mod tests {
         let manifest = loco_policy::Manifest::load(&loco_sim::repo_root().join("policies/manifest.toml")).expect("shipped manifest");
         let dwell_s = 3.0 * POLICY_DT as f64;
         let manifest_name = |c: TerrainClass| manifest.specialist_for(c).unwrap().name.clone();
-        let mut selector = loco_policy::selector::Selector::new(manifest.clone(), dwell_s).unwrap();
+        // Handover episodes switch between specialists: the selection without its table.
+        let mut selector = loco_policy::selector::Selector::new(manifest.specialists_only(), dwell_s).unwrap();
         let mut env = EnvSelection::default();
         let trace = [Waves, Waves, Boxes, Boxes, Waves, Boxes, Boxes, Boxes, Boxes, Boxes, Waves, Boxes];
         for (k, &c) in trace.iter().enumerate() {

@@ -62,6 +62,10 @@ struct Params {
     /// Proprioceptive estimates: smoothed probability the class needs for its specialist
     /// to serve; below it the default policy (the generalist) does. 0: always the class's.
     min_confidence: f32,
+    /// `manifest`: each class runs the policy the manifest's `[selection]` names (else its
+    /// specialist); `specialists`: each class its specialist, the table ignored (the paper's
+    /// selection).
+    selection: String,
 }
 
 impl Default for Params {
@@ -74,6 +78,7 @@ impl Default for Params {
             smoothing_s: loco_policy::estimate::DEFAULT_SMOOTHING_S,
             hysteresis: loco_policy::estimate::DEFAULT_HYSTERESIS,
             min_confidence: loco_policy::estimate::DEFAULT_MIN_CONFIDENCE,
+            selection: "manifest".into(),
         }
     }
 }
@@ -107,7 +112,16 @@ fn run() -> Result<(), String> {
         .and_then(|f| f.with_min_confidence(p.min_confidence))
         .map_err(|e| format!("parameters smoothing_s / hysteresis / min_confidence: {e}"))?;
     let manifest = Manifest::load(&path).map_err(|e| e.to_string())?;
+    let manifest = match p.selection.as_str() {
+        "manifest" => manifest,
+        "specialists" => manifest.specialists_only(),
+        other => return Err(format!("parameter selection must be 'manifest' or 'specialists', got '{other}'")),
+    };
     let names: Vec<String> = manifest.policies.iter().map(|p| format!("{} ({})", p.name, p.terrain)).collect();
+    let table: Vec<String> = TerrainClass::ALL
+        .iter()
+        .map(|&c| format!("{} -> {}", c.name(), manifest.policy_for(c).map_or("default", |e| e.name.as_str())))
+        .collect();
     let mut selector = Selector::new(manifest, p.dwell_s)?;
     let mut node = RosNode::new(NODE)?;
     let mut est = node.subscription::<m::TerrainEstimate>("/terrain/estimate", qos::reliable(10))?;
@@ -118,7 +132,15 @@ fn run() -> Result<(), String> {
     waiter.watch(&mut robot_clock)?;
     let out =
         node.publisher::<m::PolicySelection>("/selector/active_policy", qos::reliable(10).durability(qos::Durability::TransientLocal))?;
-    log!(NODE, "policies: {}; dwell {} s; estimate timeout {} s", names.join(", "), p.dwell_s, p.estimate_timeout_s);
+    log!(
+        NODE,
+        "policies: {}; selection ({}): {}; dwell {} s; estimate timeout {} s",
+        names.join(", "),
+        p.selection,
+        table.join(", "),
+        p.dwell_s,
+        p.estimate_timeout_s
+    );
     let mut errors = 0;
     let mut last_pub = Instant::now();
     let mut last_stamp = m::Time::default();
@@ -218,7 +240,7 @@ fn run() -> Result<(), String> {
                         "terrain {} -> policy {}{} (switch {})",
                         class.name(),
                         sel.policy_name,
-                        if sel.fallback { " (no specialist: default policy)" } else { "" },
+                        if sel.fallback { " (no policy for it: default policy)" } else { "" },
                         sel.switch_count
                     )
                 }),
