@@ -5,6 +5,7 @@ Run through tests/ros/run.sh, which puts the whole session in a loopback-only
 network namespace with its own ROS_DOMAIN_ID (DESIGN.md, "Tests that speak DDS").
 """
 import os
+import tomllib
 import subprocess
 import time
 from pathlib import Path
@@ -20,6 +21,14 @@ MANIFEST = Path(os.environ.get("LOCO_TEST_MANIFEST", ROOT / "policies" / "manife
 # for the tests of switching itself, since the shipped table runs the generalist on both
 # sides of the track's first boundary (flat -> waves at x = 5 m).
 SPECIALISTS = ("--ros-args", "-p", "selection:=specialists")
+
+
+def selected_policy(terrain):
+    """The policy the selector runs on class `terrain` with the manifest's selection: its
+    `[selection]` line, else the class's specialist (`loco_policy::Manifest::policy_for`)."""
+    manifest = tomllib.loads(MANIFEST.read_text())
+    specialist = {p["terrain"]: p["name"] for p in manifest["policy"]}
+    return manifest.get("selection", {}).get(terrain, specialist.get(terrain))
 
 
 def wait_until(pred, timeout, what, node=None, period=0.02):

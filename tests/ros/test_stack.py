@@ -16,7 +16,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import JointState
 
-from conftest import BIN, MANIFEST, ROOT, SPECIALISTS, wait_until
+from conftest import BIN, MANIFEST, ROOT, SPECIALISTS, selected_policy, wait_until
 
 EXPECTED_TOPICS = {
     "/cmd_vel": "geometry_msgs/msg/Twist",
@@ -238,11 +238,7 @@ def test_crossing_a_segment_changes_estimate_and_selection_in_the_bag(stack, nod
     assert sel[0][0] == "flat" and any(s[0] == "waves" for s in sel), sel
     # Each class ran the policy the manifest's [selection] names for it (else its
     # specialist), chosen, not fallen back to.
-    import tomllib
-    manifest = tomllib.loads(MANIFEST.read_text())
-    specialist = {p["terrain"]: p["name"] for p in manifest["policy"]}
-    want = lambda c: manifest.get("selection", {}).get(c, specialist.get(c))
-    assert all((p, fb) == (want(t), False) for t, p, fb in sel), (sel, manifest.get("selection"))
+    assert all((p, fb) == (selected_policy(t), False) for t, p, fb in sel), sel
 
 
 def test_blind_estimation_across_a_boundary_changes_estimate_and_selection(stack, node, tmp_path):
@@ -309,15 +305,11 @@ def test_blind_estimation_across_a_boundary_changes_estimate_and_selection(stack
     # Each class ran what the manifest's [selection] names for it (else its specialist), as
     # a choice; while the estimate is unsure (under the selector's min_confidence) the
     # generalist serves, flagged as a fallback.
-    import tomllib
-    manifest = tomllib.loads(MANIFEST.read_text())
-    specialist = {p["terrain"]: p["name"] for p in manifest["policy"]}
     for m in msgs["/selector/active_policy"]:
         if m.terrain == "uncertain":
             assert (m.policy_name, m.fallback) == ("generalist", True), m
         else:
-            want = manifest.get("selection", {}).get(m.terrain, specialist.get(m.terrain))
-            assert (m.policy_name, m.fallback) == (want, False), m
+            assert (m.policy_name, m.fallback) == (selected_policy(m.terrain), False), m
     # Nothing was selected on an "unknown" estimate: the first selection follows the first
     # estimate made walking.
     assert stamp(msgs["/selector/active_policy"][0]) >= stamp(first_walking), (msgs["/selector/active_policy"][0], first_walking)
@@ -665,7 +657,7 @@ def test_every_node_reports_its_health_on_diagnostics(stack, node, tmp_path):
         assert level == 0, (name, level, message)  # DiagnosticStatus.OK
         for k in keys:
             assert k in values, (name, k, values)
-    assert latest["/controller"][2]["cmd_vel"] == "live" and latest["/controller"][2]["policy"] == "flat", latest["/controller"]
+    assert latest["/controller"][2]["cmd_vel"] == "live" and latest["/controller"][2]["policy"] == selected_policy("flat"), latest["/controller"]
     assert float(latest["/sim_node"][2]["steps_per_s"]) > 40, latest["/sim_node"]
     assert latest["/sim_node"][2]["targets"] == "controller"
     assert f"pinned to cores [{core}]" in latest["/controller"][2]["realtime"], latest["/controller"]
