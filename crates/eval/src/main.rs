@@ -144,8 +144,8 @@ struct TrackArgs {
     #[arg(long, default_value_t = loco_policy::estimate::DEFAULT_HYSTERESIS)]
     hysteresis: f32,
     /// Proprioceptive selector: the smoothed probability the estimated class needs for its
-    /// specialist to be chosen; below it the default policy (the generalist) serves (0:
-    /// always the estimated class's specialist).
+    /// policy (the manifest's `[selection]`, else its specialist) to be chosen; below it the
+    /// default policy (the generalist) serves (0: always the estimated class's policy).
     #[arg(long, default_value_t = loco_policy::estimate::DEFAULT_MIN_CONFIDENCE)]
     min_confidence: f32,
     /// Also write each trial as a replay page (`loco-eval view`'s HTML, from the

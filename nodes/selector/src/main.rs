@@ -59,8 +59,9 @@ struct Params {
     smoothing_s: f64,
     /// Proprioceptive estimates: lead a new class needs over the current one (smoothed).
     hysteresis: f32,
-    /// Proprioceptive estimates: smoothed probability the class needs for its specialist
-    /// to serve; below it the default policy (the generalist) does. 0: always the class's.
+    /// Proprioceptive estimates: smoothed probability the class needs for its policy (the
+    /// manifest's `[selection]`, else its specialist) to serve; below it the default policy
+    /// (the generalist) does. 0: always the class's.
     min_confidence: f32,
     /// `manifest`: each class runs the policy the manifest's `[selection]` names (else its
     /// specialist); `specialists`: each class its specialist, the table ignored (the paper's
