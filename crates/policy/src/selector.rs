@@ -1,5 +1,6 @@
-//! Terrain class -> policy (the manifest's `[selection]`, else the class's specialist), with a dwell time so a noisy estimate cannot make the
-//! controller chatter between specialists.
+//! Terrain class -> policy (the manifest's `[selection]`, else the class's specialist),
+//! with a dwell time so a noisy estimate cannot make the controller chatter between
+//! policies.
 
 use loco_sim::TerrainClass;
 
