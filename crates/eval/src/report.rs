@@ -160,13 +160,9 @@ pub fn markdown(manifest: &Manifest, plan: &ReportPlan, sweeps: &[SweepResult], 
         );
     }
     if !manifest.selection.is_empty() {
-        let table: Vec<String> = TerrainClass::ALL
-            .iter()
-            .map(|&c| format!("{} -> {}", c.name(), manifest.policy_for(c).map_or("default", |p| p.name.as_str())))
-            .collect();
         s += &format!(
             "\nSelection (the manifest's `[selection]`: the policy `selector` runs on each class): {}. `{SPECIALISTS_SELECTOR}` runs every class's specialist instead (the paper's selection).\n",
-            table.join(", ")
+            manifest.selection_summary()
         );
     }
     if plan.generalist.is_none() {

@@ -354,6 +354,16 @@ impl Manifest {
         }
     }
 
+    /// What the selector runs on each class, as logs and reports print it:
+    /// `flat -> generalist, ..., boxes -> boxes` (`default` where the default policy serves).
+    pub fn selection_summary(&self) -> String {
+        let rows: Vec<String> = TerrainClass::ALL
+            .iter()
+            .map(|&c| format!("{} -> {}", c.name(), self.policy_for(c).map_or("default", |p| p.name.as_str())))
+            .collect();
+        rows.join(", ")
+    }
+
     /// This library with its `[selection]` table dropped: every class runs its specialist,
     /// the paper's selection (`loco-eval track --controller selector_specialists`, the
     /// selector node's `selection: specialists`).

@@ -119,10 +119,7 @@ fn run() -> Result<(), String> {
         other => return Err(format!("parameter selection must be 'manifest' or 'specialists', got '{other}'")),
     };
     let names: Vec<String> = manifest.policies.iter().map(|p| format!("{} ({})", p.name, p.terrain)).collect();
-    let table: Vec<String> = TerrainClass::ALL
-        .iter()
-        .map(|&c| format!("{} -> {}", c.name(), manifest.policy_for(c).map_or("default", |e| e.name.as_str())))
-        .collect();
+    let table = manifest.selection_summary();
     let mut selector = Selector::new(manifest, p.dwell_s)?;
     let mut node = RosNode::new(NODE)?;
     let mut est = node.subscription::<m::TerrainEstimate>("/terrain/estimate", qos::reliable(10))?;
@@ -138,7 +135,7 @@ fn run() -> Result<(), String> {
         "policies: {}; selection ({}): {}; dwell {} s; estimate timeout {} s",
         names.join(", "),
         p.selection,
-        table.join(", "),
+        table,
         p.dwell_s,
         p.estimate_timeout_s
     );
