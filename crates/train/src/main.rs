@@ -395,6 +395,10 @@ fn train(a: TrainArgs) -> Result<(), String> {
         a.rewards,
         RewardTable::NAMES.join(", ")
     ))?;
+    let rewards = match &recipe {
+        Some(r) => r.reward_table(rewards)?,
+        None => rewards,
+    };
     let name = a.name.clone().unwrap_or_else(|| terrain.map(|c| c.name().to_string()).unwrap_or("generalist".into()));
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(&name));
     let files = RunFiles { dir: out.clone() };

@@ -12,6 +12,8 @@
 //! max = 0.12
 //! [ppo]                                      # PpoConfig fields that differ
 //! entropy_coef = 0.003
+//! [reward_terms.track_ang_vel_z]             # a row of the reward table: weight, parameters
+//! weight = 1.0
 //! [[phase]]                                  # settings of the iterations before 2125 only
 //! until_iteration = 2125
 //! [phase.task.env.solver]
@@ -35,6 +37,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::ppo::PpoConfig;
+use crate::rewards::RewardTable;
 use crate::task::TaskConfig;
 
 #[derive(Clone, Debug, Deserialize, PartialEq)]
@@ -59,6 +62,10 @@ pub struct Recipe {
     /// Overrides of [`PpoConfig`] fields.
     #[serde(default)]
     pub ppo: toml::Table,
+    /// `[reward_terms.<name>]`: rows of the reward table changed, by term name: its `weight`
+    /// and its function's parameters (`sigma2`, ...). The row keeps its name and function.
+    #[serde(default)]
+    pub reward_terms: toml::Table,
     /// `[[phase]]`: overrides for the iterations before a given one.
     #[serde(default)]
     pub phase: Vec<Phase>,
@@ -86,6 +93,26 @@ impl Recipe {
     pub fn load(path: &Path) -> Result<Self, String> {
         let text = std::fs::read_to_string(path).map_err(|e| format!("recipe {}: {e}", path.display()))?;
         toml::from_str(&text).map_err(|e| format!("recipe {}: {e}", path.display()))
+    }
+
+    /// The reward table `base` with the recipe's `[reward_terms]` rows changed. A term the
+    /// table does not have, a setting its row does not have, or a change of its function is
+    /// an error naming it.
+    pub fn reward_table(&self, base: RewardTable) -> Result<RewardTable, String> {
+        let mut table = base;
+        let names = table.names();
+        for (name, over) in &self.reward_terms {
+            let at = format!("reward_terms.{name}");
+            let over = over.as_table().ok_or(format!("[{at}] must be a table of the row's settings (weight = ..., sigma2 = ...)"))?;
+            if let Some(key) = ["name", "fn"].into_iter().find(|k| over.contains_key(*k)) {
+                return Err(format!("[{at}] cannot change the row's '{key}': add a reward table to RewardTable for another function"));
+            }
+            let Some(row) = table.terms.iter_mut().find(|t| t.name == *name) else {
+                return Err(format!("[{at}]: the reward table has no term '{name}' (terms: {})", names.join(", ")));
+            };
+            *row = overridden(&*row, over, &at)?;
+        }
+        Ok(table)
     }
 
     /// `task` with the recipe's `[task]` overrides and those of every phase that holds
@@ -170,7 +197,7 @@ fn merge(into: &mut toml::Table, over: &toml::Table, keys: &serde_json::Value, a
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rewards::RewardTable;
+    use crate::rewards::RewardFn;
 
     fn parse(s: &str) -> Recipe {
         toml::from_str(s).unwrap()
@@ -229,6 +256,25 @@ mod tests {
         assert!(e.contains("ppo"), "{e}");
         let e = toml::from_str::<Recipe>("terrain = 'waves'\nenvz = 3\n").unwrap_err().to_string();
         assert!(e.contains("envz"), "{e}");
+    }
+
+    #[test]
+    fn reward_terms_change_only_the_rows_they_name_and_refuse_unknown_ones() {
+        let r = parse("terrain = 'flat_oil'\n[reward_terms.track_ang_vel_z]\nweight = 1.0\nsigma2 = 0.5\n");
+        let table = r.reward_table(RewardTable::paper()).unwrap();
+        let yaw = table.terms.iter().find(|t| t.name == "track_ang_vel_z").unwrap();
+        assert_eq!((yaw.weight, &yaw.func), (1.0, &RewardFn::TrackAngVelZ { sigma2: 0.5 }));
+        let others = |t: &RewardTable| t.terms.iter().filter(|t| t.name != "track_ang_vel_z").cloned().collect::<Vec<_>>();
+        assert_eq!(others(&table), others(&RewardTable::paper()));
+        assert_eq!(parse("terrain = 'flat'\n").reward_table(RewardTable::paper()).unwrap(), RewardTable::paper());
+        let e = parse("terrain = 'flat'\n[reward_terms.track_yaw]\nweight = 1.0\n").reward_table(RewardTable::paper()).unwrap_err();
+        assert!(e.contains("track_yaw") && e.contains("track_ang_vel_z"), "{e}");
+        let e = parse("terrain = 'flat'\n[reward_terms.track_ang_vel_z]\nsigma = 1.0\n").reward_table(RewardTable::paper()).unwrap_err();
+        assert!(e.contains("reward_terms.track_ang_vel_z.sigma") && e.contains("sigma2"), "{e}");
+        let e = parse("terrain = 'flat'\n[reward_terms.torques]\nfn = 'joint_acc'\n").reward_table(RewardTable::paper()).unwrap_err();
+        assert!(e.contains("'fn'"), "{e}");
+        let e = parse("terrain = 'flat'\n[reward_terms]\ntorques = 2.0\n").reward_table(RewardTable::paper()).unwrap_err();
+        assert!(e.contains("reward_terms.torques"), "{e}");
     }
 
     #[test]
