@@ -105,7 +105,9 @@ impl Recipe {
             let at = format!("reward_terms.{name}");
             let over = over.as_table().ok_or(format!("[{at}] must be a table of the row's settings (weight = ..., sigma2 = ...)"))?;
             if let Some(key) = ["name", "fn"].into_iter().find(|k| over.contains_key(*k)) {
-                return Err(format!("[{at}] cannot change the row's '{key}': add a reward table to RewardTable for another function"));
+                return Err(format!(
+                    "[{at}] cannot change the row's '{key}': a row keeps its function; another function is another table (RewardTable::by_name)"
+                ));
             }
             let Some(row) = table.terms.iter_mut().find(|t| t.name == *name) else {
                 return Err(format!("[{at}]: the reward table has no term '{name}' (terms: {})", names.join(", ")));
