@@ -16,7 +16,9 @@
 # policies/training/<name>/.lock while it trains). Export a finished run with
 #   target/release/loco-train export --checkpoint policies/training/<name>/checkpoint.bin
 #
-# Since 2026-12-23 first: the running-pace boxes teacher and its students (library v8.3), and
+# Since 2026-12-24 first: the sweep runs of the library v10 (mirror-augmented specialists from
+# the generalist, and boxes fine-tunes from the shipped boxes policy; docs/training.md).
+# Before that, from 2026-12-23: the running-pace boxes teacher and its students (library v8.3), and
 # the generalist distilled with the privileged boxes teacher (generalist_sym_distill_priv).
 # Priority since 2026-12-18: the symmetric lineage (flat_sym and the specialists fine-tuned
 # from it with mirror augmentation, docs/training.md "From a symmetric start"), then the rest.
