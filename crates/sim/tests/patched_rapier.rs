@@ -3,7 +3,8 @@
 //! Coriolis terms, the mass matrix by composite inertias), factorises them by blocks or with
 //! its own LU, and skips the solves of joint limits that are not violated. These tests hold
 //! the patched computation to upstream's dense one on the robot in motion on every terrain
-//! class (its contacts' `M^-1 J^T` go through the same solves), check its LU against
+//! class (its contacts' `M^-1 J^T` go through the same solves), the free accelerations and
+//! every contact row of the robot's real contacts likewise, check its LU against
 //! nalgebra's, check that a violated limit still stops the joint, that the tighter
 //! broad-phase margin of the fast settings finds contacts at the same step, that skipping
 //! the unchanged start-of-step kinematics steps bit for bit like upstream (and still sees
@@ -54,6 +55,91 @@ fn patched_matrices_equal_upstream(class: TerrainClass, solver: SolverSettings) 
     assert!(worst.1 < 1e-5, "mass matrix differs from upstream by {:.2e} (relative)", worst.1);
     assert!(worst.2 < 1e-5, "augmented mass matrix differs from upstream by {:.2e} (relative)", worst.2);
     assert!(worst_solve < 1e-4, "solves with the patched factorisations differ from nalgebra's LU by {worst_solve:.2e} (relative)");
+}
+
+#[test]
+fn patched_accelerations_and_contact_rows_equal_upstream_on_every_terrain() {
+    // PATCH(sparse-mass-matrix) computes the free accelerations' `J^T f` over each link's
+    // chain, PATCH(explicit-coriolis) solves them with `M`, PATCH(contact-rows) builds every
+    // contact row's `J^T f` on contiguous columns and solves it by blocks. Held to upstream's
+    // dense code on the robot's real contacts on every terrain class, in both Coriolis modes.
+    for class in TerrainClass::ALL {
+        for implicit_coriolis in [true, false] {
+            let solver = SolverSettings { implicit_coriolis, ..SolverSettings::fast() };
+            let mut env = patch_env(TerrainParams::nominal(class), solver, 3);
+            let robot = env.robot().clone();
+            let (mut worst, mut rows_checked) = ([0.0f32; 5], 0usize);
+            for k in 0..120 {
+                env.step(&trot_targets(k as f32 * POLICY_DT)).unwrap();
+                if k % 10 != 9 {
+                    continue;
+                }
+                let world = env.world_mut();
+                let rows = contact_rows(world, &robot);
+                rows_checked += rows.len();
+                let index = world.multibody_joints.rigid_body_link(robot.body_handles[0]).unwrap().multibody;
+                let mb = world.multibody_joints.get_multibody_mut(index).unwrap();
+                let e = mb
+                    .patched_accelerations_and_contact_rows_error(PHYSICS_DT, &world.bodies, &rows)
+                    .expect("ANYmal has no kinematic DoFs and regular mass matrices");
+                let e = [
+                    e.accelerations,
+                    e.accelerations_without_damping_and_springs,
+                    e.contact_jacobians,
+                    e.contact_inv_mass_jacobians,
+                    e.contact_scalars,
+                ];
+                for (w, e) in worst.iter_mut().zip(e) {
+                    *w = w.max(e);
+                }
+            }
+            eprintln!(
+                "{class:?}, implicit Coriolis {implicit_coriolis}: {rows_checked} contact rows; worst relative errors: \
+                 accelerations {:.1e} (without damping and springs {:.1e}), J^T f {:.1e}, M^-1 J^T f {:.1e}, \
+                 J M^-1 J^T and J v {:.1e}",
+                worst[0], worst[1], worst[2], worst[3], worst[4]
+            );
+            // The feet are on the ground in every sampled step of a trot: at least two feet
+            // (two points, three rows each) in each of the 12 samples.
+            assert!(rows_checked >= 12 * 2 * 3, "{class:?}: only {rows_checked} contact rows to check");
+            // f32 round-off of a different summation order and factorisation (~1e-6); a dropped
+            // column or a wrong Coriolis term is O(1).
+            let names = [
+                "free accelerations",
+                "free accelerations without damping and springs",
+                "contact rows' J^T f",
+                "contact rows' M^-1 J^T f",
+                "contact rows' J M^-1 J^T or J v",
+            ];
+            for (name, w) in names.iter().zip(worst) {
+                assert!(w < 1e-4, "{class:?}, implicit Coriolis {implicit_coriolis}: {name} differ from upstream by {w:.2e} (relative)");
+            }
+        }
+    }
+}
+
+/// Every row the contact constraints hand the robot's multibody: for each contact point of
+/// each robot collider's solver manifolds, the normal and two tangents, with their torques
+/// about the link's centre of mass (as the generic contact constraint builder forms them).
+fn contact_rows(world: &PhysicsWorld, robot: &Robot) -> Vec<(usize, Vector, Vector)> {
+    let mut rows = Vec::new();
+    for collider in &robot.colliders {
+        let body = world.colliders[collider.handle].parent().unwrap();
+        let link = world.multibody_joints.rigid_body_link(body).unwrap().id;
+        let com = world.bodies[body].center_of_mass();
+        for pair in world.narrow_phase.contact_pairs_with(collider.handle) {
+            let pose1 = *world.colliders[pair.collider1].position();
+            for manifold in pair.solver_manifolds() {
+                let normal = manifold.data.normal;
+                let (tangent1, tangent2) = normal.any_orthonormal_pair();
+                for point in &manifold.points {
+                    let arm = pose1 * point.local_p1 - com;
+                    rows.extend([normal, tangent1, tangent2].map(|dir| (link, dir, arm.cross(dir))));
+                }
+            }
+        }
+    }
+    rows
 }
 
 #[test]
