@@ -10,7 +10,7 @@ use std::sync::Arc;
 use loco_policy::drive::{heading_command, CourseRun};
 use loco_policy::estimate::BlindSelection;
 use loco_policy::selector::Selector;
-use loco_policy::{Command, Manifest, ProprioFrame};
+use loco_policy::{Command, Manifest, SensedFrame};
 use loco_sim::spec::POLICY_DT;
 use loco_sim::{RobotModel, RobotState, Track};
 use serde::{Deserialize, Serialize};
@@ -228,7 +228,7 @@ pub fn run_episode(
                 // (one made while the robot does not walk changes nothing, as in the ROS
                 // graph), or the privileged class.
                 let class = match (&mut blind, source) {
-                    (Some(blind), _) => blind.step(&ProprioFrame::from_state(s), &mut selector, t_step)?.0,
+                    (Some(blind), _) => blind.step(&SensedFrame::from_state(s), &mut selector, t_step)?.0,
                     (None, ClassSource::Privileged { lookahead_m }) => {
                         let class = run.env.class_ahead(lookahead_m);
                         selector.update(class, t_step);

@@ -3,7 +3,8 @@
 //! filter that turns its per-step probabilities into a class the selector can act on.
 //!
 //! ```text
-//! frame (the policy's 33 values) -> BlindEstimator (window of frames -> ONNX) -> probabilities
+//! frame (the policy's 33 values, and the joint torques if its layout reads them)
+//!     -> BlindEstimator (window of frames -> ONNX) -> probabilities
 //!     -> ClassFilter (smoothing + hysteresis) -> class -> Selector (dwell) -> policy
 //! ```
 //! The in-process track (`loco-eval track --estimator proprioceptive`), the estimator's
@@ -14,9 +15,10 @@ use loco_sim::TerrainClass;
 
 use crate::error::{PolicyError, PolicyResult};
 use crate::manifest::Manifest;
-use crate::obs::{FrameWindow, ProprioFrame};
+use crate::obs::{FrameLayout, FrameWindow, SensedFrame};
 use crate::runtime::OnnxEstimator;
 use crate::selector::Selector;
+use loco_sim::spec::NUM_JOINTS;
 
 /// Probabilities per class, [`TerrainClass::ALL`] order.
 pub type ClassProbs = [f32; TerrainClass::COUNT];
@@ -47,8 +49,11 @@ pub const NOT_WALKING_TERRAIN: &str = "unknown";
 /// The library's estimator with its own window of frames.
 pub struct BlindEstimator {
     onnx: OnnxEstimator,
+    layout: FrameLayout,
     /// Every frame of the span the input covers.
     window: FrameWindow,
+    /// The joint torques of the same steps, when the layout reads them.
+    torques: Option<FrameWindow<NUM_JOINTS>>,
     stride: usize,
     input: Vec<f32>,
 }
@@ -57,9 +62,22 @@ impl BlindEstimator {
     /// The estimator of `manifest` (its `[estimator]` entry, checked at manifest load).
     pub fn load(manifest: &Manifest, threads: usize) -> PolicyResult<Self> {
         let e = manifest.estimator()?;
-        let onnx = OnnxEstimator::load(&manifest.dir.join(&e.file), threads, e.window)?;
-        let window = FrameWindow::new(span(e.window, e.stride));
-        Ok(Self { onnx, input: vec![0.0; e.window * crate::obs::FRAME_DIM], window, stride: e.stride })
+        let layout = e.layout()?;
+        let onnx = OnnxEstimator::load(&manifest.dir.join(&e.file), threads, e.window, layout)?;
+        let len = span(e.window, e.stride);
+        Ok(Self {
+            onnx,
+            layout,
+            input: vec![0.0; e.window * layout.step_dim()],
+            window: FrameWindow::new(len),
+            torques: layout.reads_torques().then(|| FrameWindow::new(len)),
+            stride: e.stride,
+        })
+    }
+
+    /// What the estimator reads of each step.
+    pub fn layout(&self) -> FrameLayout {
+        self.layout
     }
 
     /// Frames per input.
@@ -75,11 +93,30 @@ impl BlindEstimator {
     /// Forget the frames (a reset episode, a restarted simulator).
     pub fn reset(&mut self) {
         self.window.reset();
+        if let Some(t) = &mut self.torques {
+            t.reset();
+        }
     }
 
-    /// The state of one policy step.
-    pub fn observe(&mut self, frame: &ProprioFrame) {
-        self.window.push(frame);
+    /// The state of one policy step. An estimator that reads joint torques refuses a frame
+    /// without them (or with a non-finite one), and then observes nothing of that step.
+    pub fn observe(&mut self, frame: &SensedFrame) -> PolicyResult<()> {
+        if let Some(window) = &mut self.torques {
+            let Some(torque) = frame.joint_torque else {
+                return Err(PolicyError::InvalidObservation(format!(
+                    "the terrain estimator reads the measured joint torques (frame layout '{}'), and this step has none: \
+                     publish /joint_states with its effort field, or install an estimator of layout '{}'",
+                    self.layout.name(),
+                    FrameLayout::Proprio.name()
+                )));
+            };
+            if let Some(j) = torque.iter().position(|t| !t.is_finite()) {
+                return Err(PolicyError::InvalidObservation(format!("joint torque {j} is {}", torque[j])));
+            }
+            window.push_values(&torque);
+        }
+        self.window.push(&frame.proprio);
+        Ok(())
     }
 
     /// Whether the robot walked through the whole window (planar speed at least
@@ -95,7 +132,11 @@ impl BlindEstimator {
         if self.window.is_empty() {
             return Err(PolicyError::InvalidObservation("the estimator has observed no frame yet".into()));
         }
-        self.window.write_strided(self.stride, &mut self.input);
+        let frames = self.window.strided_len(self.stride) * crate::obs::FRAME_DIM;
+        self.window.write_strided(self.stride, &mut self.input[..frames]);
+        if let Some(t) = &self.torques {
+            t.write_strided(self.stride, &mut self.input[frames..]);
+        }
         let p = self.onnx.run(&self.input)?;
         let probs: ClassProbs = p.as_slice().try_into().map_err(|_| PolicyError::Runtime(format!("{} class probabilities", p.len())))?;
         if probs.iter().any(|v| !v.is_finite()) {
@@ -231,8 +272,8 @@ impl BlindSelection {
     /// selection in force (before any, the default policy) stays and a pending dwell goes
     /// on. Returns the class the estimate holds (None before the first) and whether it was
     /// fed this step.
-    pub fn step(&mut self, frame: &ProprioFrame, selector: &mut Selector, t: f64) -> Result<(Option<TerrainClass>, bool), String> {
-        self.estimator.observe(frame);
+    pub fn step(&mut self, frame: &SensedFrame, selector: &mut Selector, t: f64) -> Result<(Option<TerrainClass>, bool), String> {
+        self.estimator.observe(frame).map_err(|e| e.to_string())?;
         if !self.estimator.walking() {
             return Ok((self.filter.current(), false));
         }

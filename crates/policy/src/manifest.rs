@@ -178,7 +178,8 @@ impl Contract {
 pub struct EstimatorEntry {
     /// ONNX file, relative to the manifest's directory.
     pub file: String,
-    /// Layout of one frame ([`crate::obs::FRAME_LAYOUT`]).
+    /// What the estimator reads of each step ([`crate::obs::FrameLayout`]: the policy's
+    /// frame, [`crate::obs::FRAME_LAYOUT`], or that and the joint torques).
     pub frame_layout: String,
     /// Frames per input, oldest first.
     pub window: usize,
@@ -195,6 +196,14 @@ pub struct EstimatorEntry {
     pub held_out_accuracy: f64,
 }
 
+impl EstimatorEntry {
+    /// The entry's frame layout (an unknown one is refused when the manifest loads).
+    pub fn layout(&self) -> PolicyResult<crate::obs::FrameLayout> {
+        crate::obs::FrameLayout::from_name(&self.frame_layout)
+            .ok_or_else(|| PolicyError::ContractMismatch { name: self.file.clone(), differences: self.differences() })
+    }
+}
+
 /// Longest estimator window accepted, frames (10 s at 50 Hz), and the largest stride.
 pub const MAX_ESTIMATOR_WINDOW: usize = 500;
 pub const MAX_ESTIMATOR_STRIDE: usize = 50;
@@ -207,8 +216,9 @@ impl EstimatorEntry {
     /// Every way the entry differs from what this build reads (empty: compatible).
     pub fn differences(&self) -> Vec<String> {
         let mut d = Vec::new();
-        if self.frame_layout != crate::obs::FRAME_LAYOUT {
-            d.push(format!("frame layout: estimator has '{}', expected '{}'", self.frame_layout, crate::obs::FRAME_LAYOUT));
+        if crate::obs::FrameLayout::from_name(&self.frame_layout).is_none() {
+            let known: Vec<&str> = crate::obs::FrameLayout::ALL.iter().map(|l| l.name()).collect();
+            d.push(format!("frame layout: estimator has '{}', this build reads '{}'", self.frame_layout, known.join("' or '")));
         }
         if !(1..=MAX_ESTIMATOR_WINDOW).contains(&self.window) {
             d.push(format!("window must be 1-{MAX_ESTIMATOR_WINDOW} frames, got {}", self.window));
@@ -475,6 +485,21 @@ mod tests {
         });
         with.save(&path).unwrap();
         assert_eq!(Manifest::load(&path).unwrap().estimator, with.estimator);
+        // Both frame layouts are read; another is refused, naming the two.
+        with.estimator.as_mut().unwrap().frame_layout = crate::obs::FRAME_LAYOUT_WITH_TORQUES.into();
+        with.save(&path).unwrap();
+        let back = Manifest::load(&path).unwrap();
+        assert_eq!(back.estimator().unwrap().layout().unwrap(), crate::obs::FrameLayout::ProprioAndTorques);
+        with.estimator.as_mut().unwrap().frame_layout = "anymal_d.proprio40.v9".into();
+        std::fs::write(&path, toml::to_string(&with).unwrap()).unwrap();
+        let e = Manifest::load(&path).unwrap_err().to_string();
+        assert!(
+            e.contains("'anymal_d.proprio40.v9'")
+                && e.contains(crate::obs::FRAME_LAYOUT)
+                && e.contains(crate::obs::FRAME_LAYOUT_WITH_TORQUES),
+            "{e}"
+        );
+        with.estimator.as_mut().unwrap().frame_layout = crate::obs::FRAME_LAYOUT.into();
         with.estimator.as_mut().unwrap().classes.swap(0, 1);
         with.estimator.as_mut().unwrap().window = 0;
         std::fs::write(&path, toml::to_string(&with).unwrap()).unwrap();

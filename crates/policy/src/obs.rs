@@ -26,6 +26,68 @@ pub const OBS_LAYOUT: &str = "anymal_d.proprio33.hist15.cmd2.act12.v1";
 /// Layout identifier of one frame alone (the terrain estimator's input is a window of
 /// frames, see [`FrameWindow`]); bump it when the frame changes.
 pub const FRAME_LAYOUT: &str = "anymal_d.proprio33.v1";
+/// The same frames followed by the measured joint torques (`FrameLayout::ProprioAndTorques`).
+pub const FRAME_LAYOUT_WITH_TORQUES: &str = "anymal_d.proprio33.torque12.v1";
+
+/// What a terrain estimator reads of each policy step (the manifest's `frame_layout`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FrameLayout {
+    /// The policy's 33 frame values ([`FRAME_LAYOUT`]). Input: `window` frames, oldest first.
+    Proprio,
+    /// Those and the 12 measured joint torques, Nm, canonical joint order
+    /// ([`FRAME_LAYOUT_WITH_TORQUES`]; /joint_states `effort`). Input: `window` frames oldest
+    /// first, then the `window` torque vectors of the same steps, oldest first.
+    ProprioAndTorques,
+}
+
+impl FrameLayout {
+    pub const ALL: [FrameLayout; 2] = [FrameLayout::Proprio, FrameLayout::ProprioAndTorques];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            FrameLayout::Proprio => FRAME_LAYOUT,
+            FrameLayout::ProprioAndTorques => FRAME_LAYOUT_WITH_TORQUES,
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|l| l.name() == name)
+    }
+
+    /// Values per step of the input.
+    pub fn step_dim(self) -> usize {
+        match self {
+            FrameLayout::Proprio => FRAME_DIM,
+            FrameLayout::ProprioAndTorques => FRAME_DIM + NUM_JOINTS,
+        }
+    }
+
+    pub fn reads_torques(self) -> bool {
+        self == FrameLayout::ProprioAndTorques
+    }
+}
+
+/// Written as its name (as the manifest has it).
+impl serde::Serialize for FrameLayout {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
+    }
+}
+
+/// One policy step as the terrain estimator senses it: the policy's frame and, where the
+/// robot reports them, the measured joint torques (canonical order, Nm).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SensedFrame {
+    pub proprio: ProprioFrame,
+    pub joint_torque: Option<[f32; NUM_JOINTS]>,
+}
+
+impl SensedFrame {
+    /// The simulator's state: frame and the torques applied over the last physics step.
+    pub fn from_state(s: &RobotState) -> Self {
+        Self { proprio: ProprioFrame::from_state(s), joint_torque: Some(s.joint_torque) }
+    }
+}
 
 /// How far the robot is from its command in one policy input (raw, as the task or the
 /// controller builds it): `[|vx_cmd - vx|, |wz_cmd - wz|]`, from the command and the newest
@@ -93,19 +155,21 @@ impl ProprioFrame {
 /// the first frame (as Isaac Lab's history buffers do), so the first input looks like a
 /// robot that has been standing still. The policy's history ([`ObservationHistory`]) is
 /// one of 15 frames; the terrain estimator keeps its own, of its own length.
+/// The window is generic in the width of what it holds: the policy's frames
+/// ([`FRAME_DIM`], the default) or the estimator's joint torques ([`NUM_JOINTS`]).
 #[derive(Clone, Debug)]
-pub struct FrameWindow {
-    frames: Vec<[f32; FRAME_DIM]>,
+pub struct FrameWindow<const W: usize = FRAME_DIM> {
+    frames: Vec<[f32; W]>,
     /// Index of the oldest frame.
     head: usize,
     started: bool,
 }
 
-impl FrameWindow {
+impl<const W: usize> FrameWindow<W> {
     /// A window of `len` frames (at least one).
     pub fn new(len: usize) -> Self {
         assert!(len >= 1, "a frame window holds at least one frame");
-        Self { frames: vec![[0.0; FRAME_DIM]; len], head: 0, started: false }
+        Self { frames: vec![[0.0; W]; len], head: 0, started: false }
     }
 
     /// Frames held.
@@ -113,9 +177,9 @@ impl FrameWindow {
         self.frames.len()
     }
 
-    /// Values written by [`Self::write`]: `len * FRAME_DIM`.
+    /// Values written by [`Self::write`]: `len * W`.
     pub fn dim(&self) -> usize {
-        self.frames.len() * FRAME_DIM
+        self.frames.len() * W
     }
 
     /// Forget everything: the next `push` fills the whole window.
@@ -128,25 +192,16 @@ impl FrameWindow {
         !self.started
     }
 
-    pub fn push(&mut self, frame: &ProprioFrame) {
-        let v = frame.values();
+    /// Append one step's values (the first fills the whole window).
+    pub fn push_values(&mut self, v: &[f32; W]) {
         if !self.started {
-            self.frames.iter_mut().for_each(|f| *f = v);
+            self.frames.iter_mut().for_each(|f| *f = *v);
             self.head = 0;
             self.started = true;
         } else {
-            self.frames[self.head] = v;
+            self.frames[self.head] = *v;
             self.head = (self.head + 1) % self.frames.len();
         }
-    }
-
-    /// The slowest planar speed of the base over the frames held (the norm of its x-y
-    /// velocity in the base frame, m/s); 0 before the first push.
-    pub fn min_planar_speed(&self) -> f32 {
-        if !self.started {
-            return 0.0;
-        }
-        self.frames.iter().map(|f| f[BASE_LIN_VEL_OFFSET].hypot(f[BASE_LIN_VEL_OFFSET + 1])).fold(f32::INFINITY, f32::min)
     }
 
     /// Write the frames, oldest first, into `out` (`dim()` values).
@@ -161,17 +216,32 @@ impl FrameWindow {
     }
 
     /// Write the newest frame and every `stride`-th one before it, oldest first, into
-    /// `out` (`strided_len(stride) * FRAME_DIM` values): a long horizon in a short input.
+    /// `out` (`strided_len(stride) * W` values): a long horizon in a short input.
     pub fn write_strided(&self, stride: usize, out: &mut [f32]) {
         let stride = stride.max(1);
         let (n, m) = (self.frames.len(), self.strided_len(stride));
-        assert_eq!(out.len(), m * FRAME_DIM, "frame window buffer must hold {} values", m * FRAME_DIM);
+        assert_eq!(out.len(), m * W, "frame window buffer must hold {} values", m * W);
         for k in 0..m {
             // Age 0 is the newest frame, at position n - 1 from the oldest.
             let age = (m - 1 - k) * stride;
             let f = &self.frames[(self.head + n - 1 - age) % n];
-            out[k * FRAME_DIM..(k + 1) * FRAME_DIM].copy_from_slice(f);
+            out[k * W..(k + 1) * W].copy_from_slice(f);
         }
+    }
+}
+
+impl FrameWindow<FRAME_DIM> {
+    pub fn push(&mut self, frame: &ProprioFrame) {
+        self.push_values(&frame.values());
+    }
+
+    /// The slowest planar speed of the base over the frames held (the norm of its x-y
+    /// velocity in the base frame, m/s); 0 before the first push.
+    pub fn min_planar_speed(&self) -> f32 {
+        if !self.started {
+            return 0.0;
+        }
+        self.frames.iter().map(|f| f[BASE_LIN_VEL_OFFSET].hypot(f[BASE_LIN_VEL_OFFSET + 1])).fold(f32::INFINITY, f32::min)
     }
 }
 
@@ -240,6 +310,25 @@ pub(crate) mod tests {
             w.push(&moving(2.0, 0.0));
         }
         assert_eq!(w.min_planar_speed(), 2.0, "the slow frame left the window");
+    }
+
+    #[test]
+    fn frame_layouts_round_trip_by_name_and_a_torque_window_writes_like_a_frame_window() {
+        for l in FrameLayout::ALL {
+            assert_eq!(FrameLayout::from_name(l.name()), Some(l));
+        }
+        assert_eq!(FrameLayout::from_name("anymal_d.proprio33"), None);
+        assert_eq!((FrameLayout::Proprio.step_dim(), FrameLayout::ProprioAndTorques.step_dim()), (33, 45));
+        // Five steps kept, every second one written, oldest first.
+        let mut t = FrameWindow::<NUM_JOINTS>::new(5);
+        t.push_values(&[1.0; NUM_JOINTS]);
+        for k in 2..=6 {
+            t.push_values(&[k as f32; NUM_JOINTS]);
+        }
+        let mut out = vec![0.0; t.strided_len(2) * NUM_JOINTS];
+        t.write_strided(2, &mut out);
+        let firsts: Vec<f32> = out.chunks(NUM_JOINTS).map(|c| c[0]).collect();
+        assert_eq!(firsts, [2.0, 4.0, 6.0]);
     }
 
     /// A frame whose every value moves with `x` (upright), for the tests of this crate.

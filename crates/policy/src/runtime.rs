@@ -12,7 +12,7 @@ use ort::session::Session;
 use ort::value::Tensor;
 
 use crate::error::{PolicyError, PolicyResult};
-use crate::obs::{ACTION_DIM, FRAME_DIM, OBS_DIM};
+use crate::obs::{ACTION_DIM, OBS_DIM};
 
 pub const INPUT_NAME: &str = "obs";
 pub const OUTPUT_NAME: &str = "actions";
@@ -149,17 +149,17 @@ impl OnnxPolicy {
 pub const ESTIMATOR_INPUT_NAME: &str = "frames";
 pub const ESTIMATOR_OUTPUT_NAME: &str = "class_probs";
 
-/// The blind terrain estimator's graph: input `frames` [N, window * 33] (the last `window`
-/// proprioceptive frames, oldest first, see [`crate::obs::FrameWindow`]) -> output
+/// The blind terrain estimator's graph: input `frames` [N, window * step values] (the last
+/// `window` steps as its [`crate::obs::FrameLayout`] lays them out, oldest first) -> output
 /// `class_probs` [N, 5], the probability of each class in `TerrainClass::ALL` order.
 pub struct OnnxEstimator(OnnxMlp);
 
 impl OnnxEstimator {
-    /// Load a graph that reads `window` frames; any other width is refused at load.
-    pub fn load(path: &Path, threads: usize, window: usize) -> PolicyResult<Self> {
+    /// Load a graph that reads `window` steps of `layout`; any other width is refused at load.
+    pub fn load(path: &Path, threads: usize, window: usize, layout: crate::obs::FrameLayout) -> PolicyResult<Self> {
         let io = Interface {
             input: ESTIMATOR_INPUT_NAME,
-            input_width: window * FRAME_DIM,
+            input_width: window * layout.step_dim(),
             output: ESTIMATOR_OUTPUT_NAME,
             width: loco_sim::TerrainClass::COUNT,
             what: "class probabilities",
@@ -171,7 +171,7 @@ impl OnnxEstimator {
         &self.0.path
     }
 
-    /// Class probabilities for a batch of windows (row-major [N, window * 33]) -> [N, 5].
+    /// Class probabilities for a batch of inputs (row-major [N, window * step values]) -> [N, 5].
     pub fn run(&mut self, frames: &[f32]) -> PolicyResult<Vec<f32>> {
         self.0.run(frames)
     }

@@ -30,8 +30,8 @@ use std::sync::Arc;
 use loco_policy::drive::{heading_command, CourseRun, TRACK_SPEEDS};
 use loco_policy::estimate::{span, BlindSelection, DEFAULT_HYSTERESIS, DEFAULT_MIN_CONFIDENCE, DEFAULT_SMOOTHING_S};
 use loco_policy::selector::Selector;
-use loco_policy::{Command, FrameWindow, Manifest, ProprioFrame, FRAME_DIM};
-use loco_sim::spec::POLICY_DT;
+use loco_policy::{Command, FrameLayout, FrameWindow, Manifest, ProprioFrame, SensedFrame, FRAME_DIM};
+use loco_sim::spec::{NUM_JOINTS, POLICY_DT};
 use loco_sim::track::Segment;
 use loco_sim::{RobotModel, TerrainClass, TerrainRanges, Track};
 use rand::{Rng, SeedableRng};
@@ -134,7 +134,7 @@ pub fn random_course(seed: u64, spec: &CourseSpec) -> Track {
 /// Labelled rows: raw windows of frames [rows, dim], the class under the feet, the episode.
 #[derive(Clone, Debug, Default)]
 pub struct Dataset {
-    /// Values per row (window * 33).
+    /// Values per row (window * the layout's values per step).
     pub dim: usize,
     pub x: Vec<f32>,
     pub y: Vec<u8>,
@@ -237,13 +237,17 @@ fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, courses: &Co
     let limit = stand_steps + ((end_x - run.env.state().base_pos[0]) / vx * 2.0 / POLICY_DT) as usize;
     let mut frames = FrameWindow::new(span(input.window, input.stride));
     frames.push(&ProprioFrame::from_state(run.env.state()));
+    let mut torques = input.layout.reads_torques().then(|| FrameWindow::<NUM_JOINTS>::new(span(input.window, input.stride)));
+    if let Some(t) = &mut torques {
+        t.push_values(&run.env.state().joint_torque);
+    }
     let mut out = Dataset { dim: input.dim(), ..Dataset::default() };
     for k in 0..limit {
         let s = run.env.state();
         let t = k as f64 * POLICY_DT as f64;
         match &mut blind {
             Some(blind) => {
-                blind.step(&ProprioFrame::from_state(s), &mut selector, t)?;
+                blind.step(&SensedFrame::from_state(s), &mut selector, t)?;
             }
             None => {
                 selector.update(s.terrain_class, t);
@@ -263,10 +267,18 @@ fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, courses: &Co
         out.episode.push(seed as u32);
         let row = out.x.len();
         out.x.resize(row + out.dim, 0.0);
-        frames.write_strided(input.stride, &mut out.x[row..]);
+        // The layout's order: the frames, then (if read) the torques of the same steps.
+        let frame_values = input.window * FRAME_DIM;
+        frames.write_strided(input.stride, &mut out.x[row..row + frame_values]);
+        if let Some(t) = &torques {
+            t.write_strided(input.stride, &mut out.x[row + frame_values..]);
+        }
         let s = run.step(Some(active), Command { vx: cvx, wz: cwz })?;
         let done = s.pose_fallen() || !s.is_finite() || !course.on_course(s.base_pos[1]) || s.base_pos[0] >= end_x;
         frames.push(&ProprioFrame::from_state(s));
+        if let Some(t) = &mut torques {
+            t.push_values(&s.joint_torque);
+        }
         if done {
             break;
         }
@@ -274,7 +286,7 @@ fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, courses: &Co
     Ok(out)
 }
 
-/// The estimator's input: `window` frames, `stride` policy steps apart (as
+/// The estimator's input: `window` steps of `layout`, `stride` policy steps apart (as
 /// `loco_policy::estimate::BlindEstimator` reads them); and the share of episodes that
 /// begin standing still.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -282,11 +294,12 @@ pub struct InputShape {
     pub window: usize,
     pub stride: usize,
     pub standing_start: f64,
+    pub layout: FrameLayout,
 }
 
 impl InputShape {
     pub fn dim(&self) -> usize {
-        self.window * FRAME_DIM
+        self.window * self.layout.step_dim()
     }
 }
 

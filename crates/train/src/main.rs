@@ -106,6 +106,10 @@ struct EstimatorArgs {
     /// Share of the episodes that begin standing still (zero command) for 0.5-2 s.
     #[arg(long, default_value_t = 0.0)]
     standing_start: f64,
+    /// Read the measured joint torques too (frame layout anymal_d.proprio33.torque12.v1:
+    /// /joint_states effort on the robot), not only the policy's 33 frame values.
+    #[arg(long)]
+    torques: bool,
     /// Who walks the courses, as weights of episodes: the selector on the privileged class,
     /// the default policy throughout, a random policy per segment, and (optional fourth)
     /// the selector on the blind estimate of the manifest's installed estimator, its own
@@ -586,7 +590,8 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
     if !(0.0..=1.0).contains(&a.standing_start) {
         return Err(format!("--standing-start must be a share in [0, 1], got {}", a.standing_start));
     }
-    let input = loco_train::estimator::InputShape { window: a.window, stride: a.stride, standing_start: a.standing_start };
+    let layout = if a.torques { loco_policy::FrameLayout::ProprioAndTorques } else { loco_policy::FrameLayout::Proprio };
+    let input = loco_train::estimator::InputShape { window: a.window, stride: a.stride, standing_start: a.standing_start, layout };
     let mut courses = loco_train::estimator::CourseSpec::new(a.segments);
     // Three weights leave the blind driver out (the form before it existed).
     courses.drivers = match *a.drivers.as_slice() {
@@ -659,13 +664,16 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
     let classes: Vec<&str> = TerrainClass::ALL.iter().map(|c| c.name()).collect();
     let metadata = vec![
         ("classes".to_string(), classes.join(",")),
-        ("frame_layout".to_string(), loco_policy::FRAME_LAYOUT.to_string()),
+        ("frame_layout".to_string(), layout.name().to_string()),
         ("window".to_string(), a.window.to_string()),
         ("stride".to_string(), a.stride.to_string()),
     ];
     let doc = format!(
-        "ANYmal-D blind terrain estimator: frames [N, {}] ({} proprioceptive frames {} steps apart, oldest first) -> class_probs [N, 5] (normalisation baked in)",
-        data.dim, a.window, a.stride
+        "ANYmal-D blind terrain estimator: frames [N, {}] ({} proprioceptive frames {} steps apart, oldest first{}) -> class_probs [N, 5] (normalisation baked in)",
+        data.dim,
+        a.window,
+        a.stride,
+        if a.torques { ", then the joint torques of the same steps, oldest first" } else { "" }
     );
     let bytes = loco_train::onnx::export_mlp(
         &classifier.net,
@@ -679,7 +687,7 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
     );
     std::fs::write(&onnx_path, bytes).map_err(|e| format!("{}: {e}", onnx_path.display()))?;
     // The file computes what the classifier does (through ONNX Runtime, on held-out rows).
-    let mut ort = loco_policy::OnnxEstimator::load(&onnx_path, 1, a.window).map_err(|e| e.to_string())?;
+    let mut ort = loco_policy::OnnxEstimator::load(&onnx_path, 1, a.window, layout).map_err(|e| e.to_string())?;
     let rows: Vec<usize> = test.iter().copied().step_by((test.len() / 256).max(1)).take(256).collect();
     let x = data.gather(&rows);
     let want = classifier.probabilities(&x);
@@ -731,7 +739,7 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
     if let Some(file) = installed_file {
         manifest.estimator = Some(loco_policy::EstimatorEntry {
             file: file.display().to_string(),
-            frame_layout: loco_policy::FRAME_LAYOUT.to_string(),
+            frame_layout: layout.name().to_string(),
             window: a.window,
             stride: a.stride,
             classes: classes.iter().map(|c| c.to_string()).collect(),

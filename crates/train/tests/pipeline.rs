@@ -323,6 +323,46 @@ fn the_estimator_is_trained_exported_and_checked() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// `loco-train estimator --torques`: an estimator that reads the joint torques too is
+/// installed with its layout in the manifest, and at run time it refuses a step without
+/// torques (a driver that leaves /joint_states effort empty), naming the field.
+#[test]
+fn an_estimator_of_the_torque_layout_is_installed_and_needs_torques() {
+    let dir = tmp("estimator_torques");
+    let policies = loco_sim::repo_root().join("policies");
+    let lib = dir.join("lib");
+    std::fs::create_dir_all(&lib).unwrap();
+    for entry in std::fs::read_dir(&policies).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "onnx" || e == "toml") {
+            std::fs::copy(&path, lib.join(path.file_name().unwrap())).unwrap();
+        }
+    }
+    let (ok, stdout, err) = run(bin()
+        .args(["estimator", "--episodes", "4", "--holdout", "2", "--segments", "3", "--epochs", "1", "--threads", "1"])
+        .args(["--window", "4", "--stride", "2", "--torques", "--install", "--manifest"])
+        .arg(lib.join("manifest.toml"))
+        .arg("--out")
+        .arg(lib.join("estimator")));
+    assert!(ok, "estimator failed: {err}");
+    let r: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert!(r["onnx_max_abs_diff"].as_f64().unwrap() <= 1e-4, "{r}");
+    let manifest = loco_policy::Manifest::load(&lib.join("manifest.toml")).unwrap();
+    assert_eq!(manifest.estimator().unwrap().frame_layout, loco_policy::FRAME_LAYOUT_WITH_TORQUES);
+    let mut estimator = loco_policy::estimate::BlindEstimator::load(&manifest, 1).unwrap();
+    assert_eq!(estimator.layout(), loco_policy::FrameLayout::ProprioAndTorques);
+    let state = loco_sim::RobotState { projected_gravity: [0.0, 0.0, -1.0], ..Default::default() };
+    let mut sensed = loco_policy::SensedFrame::from_state(&state);
+    sensed.joint_torque = None;
+    let e = estimator.observe(&sensed).unwrap_err().to_string();
+    assert!(e.contains("joint torques") && e.contains("effort"), "{e}");
+    assert!(estimator.probabilities().is_err(), "a refused step is not observed");
+    estimator.observe(&loco_policy::SensedFrame::from_state(&state)).unwrap();
+    let p = estimator.probabilities().unwrap();
+    assert!((p.iter().sum::<f32>() - 1.0).abs() < 1e-4, "{p:?}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 /// The blind driver (`--drivers` fourth weight) walks the courses in the closed loop of the
 /// library's installed estimator, and the report names that estimator; a library without
 /// one is refused before any collection, naming the driver.

@@ -26,6 +26,24 @@ pub fn joints_canonical(js: &m::JointState) -> Result<([f32; NUM_JOINTS], [f32; 
     Ok((q, qd))
 }
 
+/// The measured joint torques in canonical order (/joint_states `effort`, Nm): None when
+/// the message carries no effort (a driver may leave it empty), an error when it has another
+/// count than the joints or a non-finite value.
+pub fn joint_torques_canonical(js: &m::JointState) -> Result<Option<[f32; NUM_JOINTS]>, String> {
+    if js.effort.is_empty() {
+        return Ok(None);
+    }
+    if js.effort.len() != NUM_JOINTS {
+        return Err(format!("{} efforts, expected {NUM_JOINTS} (or none)", js.effort.len()));
+    }
+    let order = loco_sim::spec::canonical_order(&js.name)?;
+    let tau: [f32; NUM_JOINTS] = std::array::from_fn(|j| js.effort[order[j]] as f32);
+    if let Some(j) = tau.iter().position(|t| !t.is_finite()) {
+        return Err(format!("non-finite effort of joint {}", JOINT_NAMES[j]));
+    }
+    Ok(Some(tau))
+}
+
 /// The policy's proprioceptive frame from one step's three messages (bit-identical to
 /// the simulator's own, see the tests).
 pub fn frame(js: &m::JointState, imu: &m::Imu, odom: &m::Odometry) -> Result<ProprioFrame, String> {
@@ -59,7 +77,7 @@ pub fn messages_of(s: &loco_sim::RobotState, step: u64) -> (m::JointState, m::Im
             name: JOINT_NAMES.iter().map(|s| s.to_string()).collect(),
             position: s.joint_pos.iter().map(|&v| v as f64).collect(),
             velocity: s.joint_vel.iter().map(|&v| v as f64).collect(),
-            ..Default::default()
+            effort: s.joint_torque.iter().map(|&v| v as f64).collect(),
         },
         m::Imu { header: header.clone(), orientation: q, angular_velocity: v3(s.base_ang_vel), ..Default::default() },
         m::Odometry {
@@ -71,4 +89,28 @@ pub fn messages_of(s: &loco_sim::RobotState, step: u64) -> (m::JointState, m::Im
             ..Default::default()
         },
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn joint_torques_come_in_canonical_order_or_not_at_all_and_bad_ones_are_refused() {
+        let s = loco_sim::RobotState { joint_torque: std::array::from_fn(|j| j as f32 - 5.5), ..Default::default() };
+        let (mut js, _, _) = messages_of(&s, 3);
+        assert_eq!(joint_torques_canonical(&js).unwrap(), Some(s.joint_torque));
+        // Another message order: still canonical out.
+        js.name.reverse();
+        js.effort.reverse();
+        assert_eq!(joint_torques_canonical(&js).unwrap(), Some(s.joint_torque));
+        let mut short = js.clone();
+        short.effort.pop();
+        assert!(joint_torques_canonical(&short).unwrap_err().contains("11 efforts"));
+        let mut nan = js.clone();
+        nan.effort[0] = f64::NAN;
+        assert!(joint_torques_canonical(&nan).unwrap_err().contains("non-finite effort"));
+        js.effort.clear();
+        assert_eq!(joint_torques_canonical(&js).unwrap(), None, "a driver without effort");
+    }
 }

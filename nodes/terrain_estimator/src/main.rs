@@ -19,8 +19,8 @@ use std::time::{Duration, Instant};
 
 use clap::Parser;
 use loco_policy::estimate::{most_probable, BlindEstimator, ClassProbs, NOT_WALKING_CLASS_ID, NOT_WALKING_TERRAIN};
-use loco_policy::Manifest;
-use loco_ros::robot_state::{frame, step_of};
+use loco_policy::{Manifest, SensedFrame};
+use loco_ros::robot_state::{frame, joint_torques_canonical, step_of};
 use loco_ros::step_sync::StepSync;
 use loco_ros::{log, qos, take_all, RosNode};
 use locomotion_msgs as m;
@@ -62,11 +62,16 @@ impl Default for Params {
 struct Proprioceptive {
     estimator: BlindEstimator,
     sync: StepSync<m::JointState, m::Imu, m::Odometry>,
+    /// Steps the estimator refused (an estimator of the torque layout fed /joint_states
+    /// without effort): said at the first and then every `REFUSED_LOG_EVERY`, not 50 times a second.
+    refused: u64,
 }
+
+const REFUSED_LOG_EVERY: u64 = 500;
 
 impl Proprioceptive {
     fn new(estimator: BlindEstimator, state_timeout: Duration) -> Self {
-        Self { estimator, sync: StepSync::new(state_timeout) }
+        Self { estimator, sync: StepSync::new(state_timeout), refused: 0 }
     }
 
     /// The estimate of the newest ready step, with the log lines of what happened on the
@@ -83,14 +88,26 @@ impl Proprioceptive {
             logs.push(format!("step {}: /imu or /odom missing: no estimate", v.step));
             return None;
         };
-        let f = match frame(&v.joints, imu, odom) {
+        // The torques are read only by an estimator whose layout has them: another one
+        // ignores whatever /joint_states carries in `effort`.
+        let reads_torques = self.estimator.layout().reads_torques();
+        let f = match frame(&v.joints, imu, odom).and_then(|proprio| {
+            let joint_torque = if reads_torques { joint_torques_canonical(&v.joints)? } else { None };
+            Ok(SensedFrame { proprio, joint_torque })
+        }) {
             Ok(f) => f,
             Err(e) => {
                 logs.push(format!("step {}: invalid state ({e}): no estimate", v.step));
                 return None;
             }
         };
-        self.estimator.observe(&f);
+        if let Err(e) = self.estimator.observe(&f) {
+            if self.refused.is_multiple_of(REFUSED_LOG_EVERY) {
+                logs.push(format!("step {}: {e}: no estimate ({} steps so far)", v.step, self.refused + 1));
+            }
+            self.refused += 1;
+            return None;
+        }
         match self.estimator.probabilities() {
             Ok(p) => Some(estimate(&p, self.estimator.walking(), v.joints.header.stamp)),
             Err(e) => {
@@ -254,7 +271,7 @@ fn run() -> Result<(), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use loco_policy::ProprioFrame;
+    use loco_policy::SensedFrame;
     use loco_policy::{drive::CourseRun, Command};
     use loco_ros::robot_state::messages_of;
     use loco_sim::{RobotModel, Track};
@@ -290,7 +307,7 @@ mod tests {
             node.sync.imu(100 + k, imu, now);
             node.sync.odom(100 + k, odom, now);
             let e = node.next(now, &mut logs).expect("an estimate per complete step");
-            reference.observe(&ProprioFrame::from_state(&s));
+            reference.observe(&SensedFrame::from_state(&s)).unwrap();
             let want = reference.probabilities().unwrap();
             assert_eq!(e.probabilities, want.to_vec(), "step {k}");
             assert_eq!(e.source, "proprioceptive");
