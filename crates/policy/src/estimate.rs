@@ -46,14 +46,86 @@ pub const MIN_WALKING_SPEED: f32 = 0.2;
 pub const NOT_WALKING_CLASS_ID: u8 = u8::MAX;
 pub const NOT_WALKING_TERRAIN: &str = "unknown";
 
+/// The estimator's window of sensed steps in its layout: the frames and, when the layout
+/// reads them, the joint torques of the same steps. [`BlindEstimator`] runs it and
+/// `loco-train estimator` writes its rows with it, so the input is laid out in one place.
+#[derive(Clone, Debug)]
+pub struct SensedWindow {
+    layout: FrameLayout,
+    frames: FrameWindow,
+    torques: Option<FrameWindow<NUM_JOINTS>>,
+}
+
+impl SensedWindow {
+    /// A window of `len` steps (at least one).
+    pub fn new(layout: FrameLayout, len: usize) -> Self {
+        Self { layout, frames: FrameWindow::new(len), torques: layout.reads_torques().then(|| FrameWindow::new(len)) }
+    }
+
+    pub fn layout(&self) -> FrameLayout {
+        self.layout
+    }
+
+    /// Forget everything: the next `push` fills the whole window.
+    pub fn reset(&mut self) {
+        self.frames.reset();
+        if let Some(t) = &mut self.torques {
+            t.reset();
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
+    }
+
+    /// Steps [`Self::write_strided`] writes with `stride`.
+    pub fn strided_len(&self, stride: usize) -> usize {
+        self.frames.strided_len(stride)
+    }
+
+    /// The slowest planar speed of the base over the steps held ([`FrameWindow::min_planar_speed`]).
+    pub fn min_planar_speed(&self) -> f32 {
+        self.frames.min_planar_speed()
+    }
+
+    /// Append one step. A layout that reads joint torques refuses a step without them (or
+    /// with a non-finite one), and then holds nothing of that step.
+    pub fn push(&mut self, frame: &SensedFrame) -> PolicyResult<()> {
+        if let Some(window) = &mut self.torques {
+            let Some(torque) = frame.joint_torque else {
+                return Err(PolicyError::InvalidObservation(format!(
+                    "the terrain estimator reads the measured joint torques (frame layout '{}'), and this step has none: \
+                     publish /joint_states with its effort field, or install an estimator of layout '{}'",
+                    self.layout.name(),
+                    FrameLayout::Proprio.name()
+                )));
+            };
+            if let Some(j) = torque.iter().position(|t| !t.is_finite()) {
+                return Err(PolicyError::InvalidObservation(format!("joint torque {j} is {}", torque[j])));
+            }
+            window.push_values(&torque);
+        }
+        self.frames.push(&frame.proprio);
+        Ok(())
+    }
+
+    /// The input in the layout's order: the newest frame and every `stride`-th one before it,
+    /// oldest first, then (if read) the torques of the same steps, oldest first
+    /// (`strided_len(stride) * layout.step_dim()` values).
+    pub fn write_strided(&self, stride: usize, out: &mut [f32]) {
+        let frames = self.frames.strided_len(stride) * crate::obs::FRAME_DIM;
+        self.frames.write_strided(stride, &mut out[..frames]);
+        if let Some(t) = &self.torques {
+            t.write_strided(stride, &mut out[frames..]);
+        }
+    }
+}
+
 /// The library's estimator with its own window of frames.
 pub struct BlindEstimator {
     onnx: OnnxEstimator,
-    layout: FrameLayout,
-    /// Every frame of the span the input covers.
-    window: FrameWindow,
-    /// The joint torques of the same steps, when the layout reads them.
-    torques: Option<FrameWindow<NUM_JOINTS>>,
+    /// Every step of the span the input covers.
+    window: SensedWindow,
     stride: usize,
     input: Vec<f32>,
 }
@@ -64,20 +136,17 @@ impl BlindEstimator {
         let e = manifest.estimator()?;
         let layout = e.layout()?;
         let onnx = OnnxEstimator::load(&manifest.dir.join(&e.file), threads, e.window, layout)?;
-        let len = span(e.window, e.stride);
         Ok(Self {
             onnx,
-            layout,
             input: vec![0.0; e.window * layout.step_dim()],
-            window: FrameWindow::new(len),
-            torques: layout.reads_torques().then(|| FrameWindow::new(len)),
+            window: SensedWindow::new(layout, span(e.window, e.stride)),
             stride: e.stride,
         })
     }
 
     /// What the estimator reads of each step.
     pub fn layout(&self) -> FrameLayout {
-        self.layout
+        self.window.layout()
     }
 
     /// Frames per input.
@@ -93,30 +162,12 @@ impl BlindEstimator {
     /// Forget the frames (a reset episode, a restarted simulator).
     pub fn reset(&mut self) {
         self.window.reset();
-        if let Some(t) = &mut self.torques {
-            t.reset();
-        }
     }
 
     /// The state of one policy step. An estimator that reads joint torques refuses a frame
     /// without them (or with a non-finite one), and then observes nothing of that step.
     pub fn observe(&mut self, frame: &SensedFrame) -> PolicyResult<()> {
-        if let Some(window) = &mut self.torques {
-            let Some(torque) = frame.joint_torque else {
-                return Err(PolicyError::InvalidObservation(format!(
-                    "the terrain estimator reads the measured joint torques (frame layout '{}'), and this step has none: \
-                     publish /joint_states with its effort field, or install an estimator of layout '{}'",
-                    self.layout.name(),
-                    FrameLayout::Proprio.name()
-                )));
-            };
-            if let Some(j) = torque.iter().position(|t| !t.is_finite()) {
-                return Err(PolicyError::InvalidObservation(format!("joint torque {j} is {}", torque[j])));
-            }
-            window.push_values(&torque);
-        }
-        self.window.push(&frame.proprio);
-        Ok(())
+        self.window.push(frame)
     }
 
     /// Whether the robot walked through the whole window (planar speed at least
@@ -132,11 +183,7 @@ impl BlindEstimator {
         if self.window.is_empty() {
             return Err(PolicyError::InvalidObservation("the estimator has observed no frame yet".into()));
         }
-        let frames = self.window.strided_len(self.stride) * crate::obs::FRAME_DIM;
-        self.window.write_strided(self.stride, &mut self.input[..frames]);
-        if let Some(t) = &self.torques {
-            t.write_strided(self.stride, &mut self.input[frames..]);
-        }
+        self.window.write_strided(self.stride, &mut self.input);
         let p = self.onnx.run(&self.input)?;
         let probs: ClassProbs = p.as_slice().try_into().map_err(|_| PolicyError::Runtime(format!("{} class probabilities", p.len())))?;
         if probs.iter().any(|v| !v.is_finite()) {

@@ -28,10 +28,10 @@
 use std::sync::Arc;
 
 use loco_policy::drive::{heading_command, CourseRun, TRACK_SPEEDS};
-use loco_policy::estimate::{span, BlindSelection, DEFAULT_HYSTERESIS, DEFAULT_MIN_CONFIDENCE, DEFAULT_SMOOTHING_S};
+use loco_policy::estimate::{span, BlindSelection, SensedWindow, DEFAULT_HYSTERESIS, DEFAULT_MIN_CONFIDENCE, DEFAULT_SMOOTHING_S};
 use loco_policy::selector::Selector;
-use loco_policy::{Command, FrameLayout, FrameWindow, Manifest, ProprioFrame, SensedFrame, FRAME_DIM};
-use loco_sim::spec::{NUM_JOINTS, POLICY_DT};
+use loco_policy::{Command, FrameLayout, Manifest, SensedFrame};
+use loco_sim::spec::POLICY_DT;
 use loco_sim::track::Segment;
 use loco_sim::{RobotModel, TerrainClass, TerrainRanges, Track};
 use rand::{Rng, SeedableRng};
@@ -235,12 +235,8 @@ fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, courses: &Co
     };
     let end_x = course.end_x();
     let limit = stand_steps + ((end_x - run.env.state().base_pos[0]) / vx * 2.0 / POLICY_DT) as usize;
-    let mut frames = FrameWindow::new(span(input.window, input.stride));
-    frames.push(&ProprioFrame::from_state(run.env.state()));
-    let mut torques = input.layout.reads_torques().then(|| FrameWindow::<NUM_JOINTS>::new(span(input.window, input.stride)));
-    if let Some(t) = &mut torques {
-        t.push_values(&run.env.state().joint_torque);
-    }
+    let mut window = SensedWindow::new(input.layout, span(input.window, input.stride));
+    window.push(&SensedFrame::from_state(run.env.state())).map_err(|e| e.to_string())?;
     let mut out = Dataset { dim: input.dim(), ..Dataset::default() };
     for k in 0..limit {
         let s = run.env.state();
@@ -267,18 +263,10 @@ fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, courses: &Co
         out.episode.push(seed as u32);
         let row = out.x.len();
         out.x.resize(row + out.dim, 0.0);
-        // The layout's order: the frames, then (if read) the torques of the same steps.
-        let frame_values = input.window * FRAME_DIM;
-        frames.write_strided(input.stride, &mut out.x[row..row + frame_values]);
-        if let Some(t) = &torques {
-            t.write_strided(input.stride, &mut out.x[row + frame_values..]);
-        }
+        window.write_strided(input.stride, &mut out.x[row..]);
         let s = run.step(Some(active), Command { vx: cvx, wz: cwz })?;
         let done = s.pose_fallen() || !s.is_finite() || !course.on_course(s.base_pos[1]) || s.base_pos[0] >= end_x;
-        frames.push(&ProprioFrame::from_state(s));
-        if let Some(t) = &mut torques {
-            t.push_values(&s.joint_torque);
-        }
+        window.push(&SensedFrame::from_state(s)).map_err(|e| e.to_string())?;
         if done {
             break;
         }
@@ -596,7 +584,7 @@ mod tests {
     fn the_classifier_learns_a_separable_toy_problem_and_the_report_counts_boundaries() {
         // Four episodes of 200 rows; the class is written in input 0 (shifted per class):
         // after training, every row is right and each boundary is seen at once.
-        let mut d = Dataset { dim: 2 * FRAME_DIM, ..Dataset::default() };
+        let mut d = Dataset { dim: 2 * loco_policy::FRAME_DIM, ..Dataset::default() };
         for ep in 0..4u32 {
             for k in 0..200 {
                 let y = ((k / 50) % CLASSES) as u8;
