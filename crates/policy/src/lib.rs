@@ -31,8 +31,8 @@ pub use action::ActionMapping;
 pub use error::{PolicyError, PolicyResult};
 pub use manifest::{Contract, EstimatorEntry, Manifest, PolicyEntry};
 pub use obs::{
-    Command, FrameLayout, FrameWindow, ObservationHistory, ProprioFrame, SensedFrame, FRAME_DIM, FRAME_LAYOUT, FRAME_LAYOUT_WITH_TORQUES,
-    HISTORY_LEN, OBS_DIM, OBS_LAYOUT,
+    command_of, Command, FrameLayout, FrameWindow, ObservationHistory, ProprioFrame, SensedFrame, FRAME_DIM, FRAME_LAYOUT,
+    FRAME_LAYOUT_WITH_TORQUES, HISTORY_LEN, OBS_DIM, OBS_LAYOUT,
 };
 pub use runtime::{OnnxEstimator, OnnxPolicy};
 pub use step::PolicyStep;

@@ -20,7 +20,9 @@ const BASE_ANG_VEL_OFFSET: usize = BASE_LIN_VEL_OFFSET + 3;
 pub const HISTORY_LEN: usize = 15;
 pub const COMMAND_DIM: usize = 2;
 pub const ACTION_DIM: usize = NUM_JOINTS;
-pub const OBS_DIM: usize = HISTORY_LEN * FRAME_DIM + COMMAND_DIM + ACTION_DIM;
+/// Where the command (vx, wz) starts in a policy input: after the frames.
+pub const COMMAND_OFFSET: usize = HISTORY_LEN * FRAME_DIM;
+pub const OBS_DIM: usize = COMMAND_OFFSET + COMMAND_DIM + ACTION_DIM;
 /// Layout identifier stored in the manifest; bump it when anything above changes.
 pub const OBS_LAYOUT: &str = "anymal_d.proprio33.hist15.cmd2.act12.v1";
 /// Layout identifier of one frame alone (the terrain estimator's input is a window of
@@ -96,9 +98,14 @@ impl SensedFrame {
 pub fn tracking_errors(input: &[f32]) -> [f32; 2] {
     assert_eq!(input.len(), OBS_DIM, "a policy input has {OBS_DIM} values");
     let newest = (HISTORY_LEN - 1) * FRAME_DIM;
-    let command = HISTORY_LEN * FRAME_DIM;
     let (vx, wz) = (input[newest + 27], input[newest + 32]);
-    [(input[command] - vx).abs(), (input[command + 1] - wz).abs()]
+    let command = command_of(input);
+    [(command.vx - vx).abs(), (command.wz - wz).abs()]
+}
+
+/// The command of one policy input (raw, as the task or the controller builds it).
+pub fn command_of(input: &[f32]) -> Command {
+    Command { vx: input[COMMAND_OFFSET], wz: input[COMMAND_OFFSET + 1] }
 }
 
 /// Velocity command: forward speed vx [m/s] and yaw rate wz [rad/s].
@@ -272,7 +279,7 @@ impl ObservationHistory {
     /// Write the 509-value policy input into `out`.
     pub fn write_input(&self, command: Command, prev_action: &[f32; ACTION_DIM], out: &mut [f32]) {
         assert_eq!(out.len(), OBS_DIM, "policy input buffer must hold {OBS_DIM} values");
-        let c = HISTORY_LEN * FRAME_DIM;
+        let c = COMMAND_OFFSET;
         self.0.write(&mut out[..c]);
         out[c] = command.vx;
         out[c + 1] = command.wz;

@@ -13,7 +13,7 @@
 
 use loco_sim::spec::{MIRROR_JOINT, MIRROR_SIGN, NUM_JOINTS};
 
-use crate::obs::{ACTION_DIM, COMMAND_DIM, FRAME_DIM, HISTORY_LEN, OBS_DIM};
+use crate::obs::{ACTION_DIM, COMMAND_DIM, COMMAND_OFFSET, FRAME_DIM, HISTORY_LEN, OBS_DIM};
 
 /// `out[k] = sign[k] * x[source[k]]`.
 #[derive(Clone, Debug, PartialEq)]
@@ -76,7 +76,7 @@ pub fn observation_mirror() -> SignedPermutation {
             sign.push(g);
         }
     }
-    let cmd = HISTORY_LEN * FRAME_DIM;
+    let cmd = COMMAND_OFFSET;
     source.extend([cmd, cmd + 1]);
     sign.extend([1.0, -1.0]);
     let act = cmd + COMMAND_DIM;

@@ -21,7 +21,7 @@
 use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
 
-use loco_policy::OBS_DIM;
+use loco_policy::{command_of, OBS_DIM};
 use loco_sim::spec::NUM_JOINTS;
 use loco_sim::TerrainClass;
 use rand::Rng;
@@ -66,6 +66,46 @@ pub struct DistillConfig {
     /// Oil pads keep oil's teacher: the pad has the patch's friction.
     #[serde(default)]
     pub spawn_pad_teacher: Option<String>,
+    /// `[distill.forward_teacher]`: a teacher for the track's regime of commands (forward
+    /// at vx in `vx`, |wz| <= `wz_max`), which labels those rows instead of their class's
+    /// teacher. None: every row gets its class's teacher.
+    #[serde(default)]
+    pub forward_teacher: Option<ForwardTeacher>,
+}
+
+/// `[distill.forward_teacher]`: the teacher of the rows whose command is forward walking as
+/// the track drives it (the region of `[task.forward_commands]`), whatever the class. Why: a
+/// policy that walks the track well and one that turns well are merged into one student, each
+/// teaching the commands it is good at (docs/training.md "Two teachers by command"). The
+/// region is read from each row's own command (its policy input), so the label is a function
+/// of what the student sees.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ForwardTeacher {
+    /// A `loco-train` checkpoint (relative to the repository root).
+    pub checkpoint: PathBuf,
+    /// Forward speeds [min, max] in m/s of the region.
+    pub vx: [f32; 2],
+    /// The largest |yaw rate| in rad/s of the region.
+    pub wz_max: f32,
+}
+
+impl ForwardTeacher {
+    /// Whether a command (vx, wz) lies in the region.
+    pub fn covers(&self, vx: f32, wz: f32) -> bool {
+        (self.vx[0]..=self.vx[1]).contains(&vx) && wz.abs() <= self.wz_max
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        let [lo, hi] = self.vx;
+        if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+            return Err(format!("[distill.forward_teacher] vx = {:?}: must be [min, max] with min <= max", self.vx));
+        }
+        if !(self.wz_max.is_finite() && self.wz_max >= 0.0) {
+            return Err(format!("[distill.forward_teacher] wz_max = {}: must be a number >= 0", self.wz_max));
+        }
+        Ok(())
+    }
 }
 
 fn default_teacher_iterations() -> u64 {
@@ -108,6 +148,9 @@ impl DistillConfig {
             if !self.teachers.contains_key(p) {
                 return Err(format!("[distill] spawn_pad_teacher = '{p}': not one of [distill.teachers]"));
             }
+        }
+        if let Some(f) = &self.forward_teacher {
+            f.validate()?;
         }
         if self.iterations == 0 {
             return Err("[distill] iterations = 0: distil for at least one iteration, or drop [distill]".into());
@@ -250,16 +293,28 @@ impl Teacher {
     }
 }
 
-/// The teachers, by class id.
+/// The teachers, by class id, and the optional teacher of the forward commands
+/// ([`ForwardTeacher`]), which takes precedence over the class's on the rows it covers.
 #[derive(Clone, Debug)]
 pub struct Teachers {
     by_class: Vec<Option<Teacher>>,
+    forward: Option<(ForwardTeacher, Teacher)>,
 }
 
 impl Teachers {
     /// Load every teacher of `cfg` (paths relative to the repository root).
     pub fn load(cfg: &DistillConfig) -> Result<Self, String> {
-        Self::load_named(&cfg.teachers, "[distill.teachers]")
+        let mut t = Self::load_named(&cfg.teachers, "[distill.teachers]")?;
+        if let Some(f) = &cfg.forward_teacher {
+            t.forward = Some((f.clone(), Teacher::load(&f.checkpoint, "[distill.forward_teacher] checkpoint")?));
+        }
+        Ok(t)
+    }
+
+    /// These teachers with `teacher` labelling the commands of `region` (tests).
+    pub fn with_forward_teacher(mut self, region: ForwardTeacher, teacher: Teacher) -> Self {
+        self.forward = Some((region, teacher));
+        self
     }
 
     /// Load a policy per class from `loco-train` checkpoints named by class name (paths
@@ -271,7 +326,7 @@ impl Teachers {
             let class = TerrainClass::from_name(name).ok_or_else(|| format!("{table}: unknown terrain class '{name}'"))?;
             by_class[class.id() as usize] = Some(Teacher::load(path, &format!("{table} {name}"))?);
         }
-        Ok(Self { by_class })
+        Ok(Self { by_class, forward: None })
     }
 
     /// The policy of `class`, if one was loaded.
@@ -285,24 +340,41 @@ impl Teachers {
         for (c, t) in parts {
             by_class[c.id() as usize] = Some(t);
         }
-        Self { by_class }
+        Self { by_class, forward: None }
     }
 
     /// Whether any teacher is privileged (its labels then need the privileged rows).
     pub fn any_privileged(&self) -> bool {
-        self.by_class.iter().flatten().any(Teacher::is_privileged)
+        self.by_class.iter().flatten().chain(self.forward.as_ref().map(|(_, t)| t)).any(Teacher::is_privileged)
     }
 
-    /// Each row's teacher action: the teacher of `classes[i]` on raw row i (and on raw
-    /// privileged row i, for a privileged teacher). A class without a teacher (a config that
-    /// skipped [`DistillConfig::validate`]), or a privileged teacher without the privileged
-    /// rows, is an error naming it.
+    /// Whether raw observation row `i` is the forward teacher's (its command in the region).
+    fn is_forward_row(&self, raw: &[f32], i: usize) -> bool {
+        let command = command_of(&raw[i * OBS_DIM..(i + 1) * OBS_DIM]);
+        self.forward.as_ref().is_some_and(|(region, _)| region.covers(command.vx, command.wz))
+    }
+
+    /// Each row's teacher action: the forward teacher's on the rows whose command it covers,
+    /// the teacher of `classes[i]` on the other raw rows i (each on raw privileged row i too,
+    /// for a privileged teacher). A class without a teacher (a config that skipped
+    /// [`DistillConfig::validate`]), or a privileged teacher without the privileged rows, is
+    /// an error naming it.
     pub fn actions(&self, raw: &[f32], privileged: Option<&[f32]>, classes: &[TerrainClass]) -> Result<Vec<f32>, String> {
         let n = classes.len();
         assert_eq!(raw.len(), n * OBS_DIM, "one raw observation row per class");
         let mut out = vec![0.0f32; n * NUM_JOINTS];
+        let forward: Vec<bool> = (0..n).map(|i| self.is_forward_row(raw, i)).collect();
+        if let Some((_, teacher)) = &self.forward {
+            let rows: Vec<usize> = (0..n).filter(|&i| forward[i]).collect();
+            if !rows.is_empty() {
+                if teacher.is_privileged() && privileged.is_none() {
+                    return Err(format!("the forward teacher ({}) is privileged and no privileged rows were given", teacher.source));
+                }
+                teacher.act_on_rows(raw, privileged, &rows, &mut out);
+            }
+        }
         for class in TerrainClass::ALL {
-            let rows: Vec<usize> = (0..n).filter(|&i| classes[i] == class).collect();
+            let rows: Vec<usize> = (0..n).filter(|&i| classes[i] == class && !forward[i]).collect();
             if rows.is_empty() {
                 continue;
             }
@@ -421,6 +493,7 @@ mod tests {
             minibatch_rows: 4096,
             learning_rate: 5e-4,
             spawn_pad_teacher: None,
+            forward_teacher: None,
         }
     }
 
@@ -441,8 +514,16 @@ mod tests {
         assert!(zero.validate(None).unwrap_err().contains("iterations = 0"));
         let nan = DistillConfig { learning_rate: f64::NAN, ..c.clone() };
         assert!(nan.validate(None).unwrap_err().contains("learning_rate"));
-        let pad = DistillConfig { spawn_pad_teacher: Some("flats".into()), ..c };
+        let pad = DistillConfig { spawn_pad_teacher: Some("flats".into()), ..c.clone() };
         assert!(pad.validate(None).unwrap_err().contains("spawn_pad_teacher = 'flats'"));
+        let region = |vx: [f32; 2], wz_max: f32| DistillConfig {
+            forward_teacher: Some(ForwardTeacher { checkpoint: "x".into(), vx, wz_max }),
+            ..c.clone()
+        };
+        assert!(region([0.3, 2.5], 0.5).validate(None).is_ok());
+        assert!(region([2.5, 0.3], 0.5).validate(None).unwrap_err().contains("forward_teacher] vx"));
+        assert!(region([0.3, 2.5], -0.1).validate(None).unwrap_err().contains("wz_max"));
+        assert!(region([0.3, f32::NAN], 0.5).validate(None).unwrap_err().contains("forward_teacher] vx"));
     }
 
     #[test]
@@ -468,20 +549,68 @@ mod tests {
         assert_eq!(DistillConfig { teacher_iterations: 0, ..c }.teacher_share(0), 0.0);
     }
 
+    fn constant_teacher(value: f32, rng: &mut ChaCha8Rng) -> Teacher {
+        let mut m = Mlp::<f32>::new(&[OBS_DIM, 8, NUM_JOINTS], 1.0, rng);
+        let w = m.params.len() - NUM_JOINTS;
+        m.params[..w].iter_mut().for_each(|p| *p = 0.0);
+        m.params[w..].iter_mut().for_each(|p| *p = value);
+        Teacher { normalizer: Normalizer::new(OBS_DIM), privileged_normalizer: None, actor: m, source: format!("constant {value}") }
+    }
+
+    /// The forward teacher labels exactly the rows whose own command lies in its region
+    /// (edges included), on every class; the rest keep their class's teacher.
+    #[test]
+    fn the_forward_teacher_labels_the_rows_whose_command_it_covers() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let region = ForwardTeacher { checkpoint: "unused".into(), vx: [0.3, 2.5], wz_max: 0.5 };
+        let teachers = Teachers::from_parts(vec![
+            (TerrainClass::Flat, constant_teacher(1.0, &mut rng)),
+            (TerrainClass::Boxes, constant_teacher(-2.0, &mut rng)),
+        ])
+        .with_forward_teacher(region.clone(), constant_teacher(7.0, &mut rng));
+        // (class, vx, wz, whose label)
+        let rows = [
+            (TerrainClass::Boxes, 1.5, 0.0, 7.0),
+            (TerrainClass::Boxes, 1.5, 0.6, -2.0),
+            (TerrainClass::Boxes, 1.5, -0.5, 7.0),
+            (TerrainClass::Flat, 0.3, 0.2, 7.0),
+            (TerrainClass::Flat, 0.2, 0.0, 1.0),
+            (TerrainClass::Flat, -1.0, 0.0, 1.0),
+            (TerrainClass::Boxes, 2.6, 0.0, -2.0),
+            (TerrainClass::Boxes, 2.5, 0.0, 7.0),
+        ];
+        let mut raw = vec![0.05f32; rows.len() * OBS_DIM];
+        for (i, &(_, vx, wz, _)) in rows.iter().enumerate() {
+            raw[i * OBS_DIM + loco_policy::obs::COMMAND_OFFSET] = vx;
+            raw[i * OBS_DIM + loco_policy::obs::COMMAND_OFFSET + 1] = wz;
+        }
+        let classes: Vec<TerrainClass> = rows.iter().map(|r| r.0).collect();
+        let a = teachers.actions(&raw, None, &classes).unwrap();
+        for (i, &(class, vx, wz, want)) in rows.iter().enumerate() {
+            assert_eq!(region.covers(vx, wz), want == 7.0, "row {i}");
+            assert!(
+                a[i * NUM_JOINTS..(i + 1) * NUM_JOINTS].iter().all(|&v| v == want),
+                "row {i} ({class:?}, vx {vx}, wz {wz}): {}",
+                a[i * NUM_JOINTS]
+            );
+        }
+        // A row the forward teacher covers needs no class teacher.
+        let mut only = vec![0.0f32; OBS_DIM];
+        only[loco_policy::obs::COMMAND_OFFSET] = 1.0;
+        assert_eq!(teachers.actions(&only, None, &[TerrainClass::Waves]).unwrap()[0], 7.0);
+        only[loco_policy::obs::COMMAND_OFFSET + 1] = 2.0;
+        assert!(teachers.actions(&only, None, &[TerrainClass::Waves]).unwrap_err().contains("no teacher for class waves"));
+    }
+
     /// Each row is labelled by the teacher of its own class: two teachers with constant
     /// outputs (zero weights, distinct biases) and rows of both classes interleaved.
     #[test]
     fn every_row_gets_its_own_class_teacher() {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
-        let constant = |value: f32, rng: &mut ChaCha8Rng| {
-            let mut m = Mlp::<f32>::new(&[OBS_DIM, 8, NUM_JOINTS], 1.0, rng);
-            let w = m.params.len() - NUM_JOINTS;
-            m.params[..w].iter_mut().for_each(|p| *p = 0.0);
-            m.params[w..].iter_mut().for_each(|p| *p = value);
-            Teacher { normalizer: Normalizer::new(OBS_DIM), privileged_normalizer: None, actor: m, source: format!("constant {value}") }
-        };
-        let teachers =
-            Teachers::from_parts(vec![(TerrainClass::Flat, constant(1.0, &mut rng)), (TerrainClass::Waves, constant(-2.0, &mut rng))]);
+        let teachers = Teachers::from_parts(vec![
+            (TerrainClass::Flat, constant_teacher(1.0, &mut rng)),
+            (TerrainClass::Waves, constant_teacher(-2.0, &mut rng)),
+        ]);
         let classes = [TerrainClass::Waves, TerrainClass::Flat, TerrainClass::Waves, TerrainClass::Flat, TerrainClass::Flat];
         let raw: Vec<f32> = (0..classes.len() * OBS_DIM).map(|k| (k % 7) as f32 * 0.1).collect();
         let a = teachers.actions(&raw, None, &classes).unwrap();

@@ -8,7 +8,7 @@ use std::sync::Arc;
 use loco_policy::OBS_DIM;
 use loco_sim::spec::NUM_JOINTS;
 use loco_sim::{RobotModel, TerrainClass};
-use loco_train::distill::{DistillConfig, Teacher, Teachers};
+use loco_train::distill::{DistillConfig, ForwardTeacher, Teacher, Teachers};
 use loco_train::nn::Mlp;
 use loco_train::normalizer::Normalizer;
 use loco_train::ppo::PpoConfig;
@@ -44,6 +44,7 @@ fn config(distill_iterations: u64) -> TrainConfig {
             minibatch_rows: 64,
             learning_rate: 3e-3,
             spawn_pad_teacher: None,
+            forward_teacher: None,
         }),
         handover: None,
     }
@@ -118,6 +119,14 @@ fn missing_or_unreadable_teachers_are_named() {
     let mut t = Trainer::new(model(), config(4)).unwrap();
     let e = t.load_teachers().unwrap_err();
     assert!(e.contains("[distill.teachers] flat") && e.contains("unused"), "{e}");
+    // A forward teacher that cannot be read is named too (the class teacher here is real).
+    let mut cfg = config(4);
+    let d = cfg.distill.as_mut().unwrap();
+    d.teachers.insert("flat".into(), "policies/flat/checkpoint.bin".into());
+    d.forward_teacher =
+        Some(ForwardTeacher { checkpoint: "policies/training/no_such_run/checkpoint.bin".into(), vx: [0.3, 2.5], wz_max: 0.5 });
+    let e = Trainer::new(model(), cfg).unwrap().load_teachers().unwrap_err();
+    assert!(e.contains("[distill.forward_teacher] checkpoint") && e.contains("no_such_run"), "{e}");
 }
 
 /// A fine-tune into another network shape (a wider student) starts with fresh networks of

@@ -141,6 +141,7 @@ fn a_teacher_labels_from_the_ground_and_what_stands_for_the_robot_refuses_it() {
         minibatch_rows: 16,
         learning_rate: 5e-4,
         spawn_pad_teacher: None,
+        forward_teacher: None,
     });
     let mut student = Trainer::new(model(), cfg.clone()).unwrap();
     assert!(student.load_teachers().unwrap_err().contains("drop privileged_actor"));
