@@ -16,7 +16,7 @@
 # policies/training/<name>/.lock while it trains). Export a finished run with
 #   target/release/loco-train export --checkpoint policies/training/<name>/checkpoint.bin
 #
-# Since 2026-12-24 (third session) first: boxes_sym_yaw_spread_from_shipped (at its target, not shipped), the yaw-weighted boxes
+# Since 2026-12-24 (fourth session) first: the two-teacher boxes distillations (boxes_two_teachers*; boxes_two_teachers_fine ships as the library v11 boxes policy) and the turning teacher they read, boxes_sym_yaw_at_150 (docs/training.md "Two teachers by command"). Before them, from 2026-12-24 (third session): boxes_sym_yaw_spread_from_shipped (at its target, not shipped), the yaw-weighted boxes
 # fine-tune with every command spread over the grid (docs/training.md). Before it, from 2026-12-24: the sweep runs of the library v10 (mirror-augmented specialists from
 # the generalist, and boxes fine-tunes from the shipped boxes policy; docs/training.md).
 # Before that, from 2026-12-23: the running-pace boxes teacher and its students (library v8.3), and
