@@ -298,7 +298,12 @@ def test_blind_estimation_across_a_boundary_changes_estimate_and_selection(stack
     # start (a margin of 0.01 over waves in the worst run): under the generalist its gait
     # there reads partly as the 5 cm waves (docs/estimation.md, "The generalist's gait on
     # flat"), so the test compares the two stretches rather than asking for a majority.
-    assert mean_p(waves, "waves") > 0.9, read(waves)
+    # With the library v11 (2026-12-24, 21 runs: 20 with `LOCO_TEST_DUMP` and one CI run) the
+    # waves read 0.82-1.00 (20 runs with v10's boxes policy in the same library: 0.94-1.00):
+    # where the estimate names boxes for a moment in the waves, the boxes policy walks them,
+    # and v11's, taught its off-track commands by a policy that turns, reads less as waves
+    # there. The comparisons below held with margins of 0.14 or more in all 20 runs.
+    assert mean_p(waves, "waves") > 0.75, read(waves)
     assert mean_p(flat, "waves") < mean_p(waves, "waves") - 0.4, read(flat)
     assert mean_p(flat, "flat") > mean_p(waves, "flat") + 0.3, read(flat)
     assert selected_as(waves, "waves") > 0.5 and selected_as(flat, "waves") < selected_as(waves, "waves") - 0.3, (read(flat), read(waves))
