@@ -26,6 +26,7 @@ selector:
     smoothing_s: 0.1          # proprioceptive estimates: smoothing of the class probabilities
     hysteresis: 0.2           # proprioceptive estimates: lead a new class needs over the current one
     min_confidence: 0.7       # proprioceptive estimates: below this smoothed probability the default policy serves
+    filter_by: policy         # proprioceptive estimates: decide between the policies the classes select (policy) or the classes (class)
     selection: manifest       # manifest: the manifest's [selection] table, else each class's specialist; specialists: always the specialist
 controller:
   ros__parameters:

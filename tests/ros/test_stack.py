@@ -1,4 +1,5 @@
 """The ROS 2 graph from a user's side: real rclpy (Fast DDS) against our nodes."""
+import collections
 import csv
 import json
 import math
@@ -246,9 +247,9 @@ def test_blind_estimation_across_a_boundary_changes_estimate_and_selection(stack
     (a probability per class, nothing privileged read). The estimate changes across the
     flat -> waves boundary (x = 5 m) as the ground does, and the selector follows: waves are
     read and selected in the waves; the flat start reads far less as waves and more as flat,
-    and is selected as waves far less. The shipped `[selection]` runs the generalist on both
-    classes, so each selection must run the policy the table names for its class (the
-    generalist, as a choice, not a fallback); the specialists' switching is tested by
+    and is selected as waves far less. Each selection must run the policy the shipped
+    `[selection]` names for its class (the generalist on flat, the boxes policy on the waves,
+    as a choice, not a fallback); the specialists' switching is tested by
     `test_a_silent_estimator_hands_control_to_the_generalist_until_it_returns` and the replay
     page's policy bands. Until the robot walks the class is "unknown": standing says nothing
     about the ground, and nothing is selected on it. The episode starts with its command
@@ -289,7 +290,9 @@ def test_blind_estimation_across_a_boundary_changes_estimate_and_selection(stack
         with open(os.environ["LOCO_TEST_DUMP"], "a") as f:
             f.write(json.dumps({"p_waves": [mean_p(flat, "waves"), mean_p(waves, "waves")],
                                 "p_flat": [mean_p(flat, "flat"), mean_p(waves, "flat")],
-                                "selected_waves": [selected_as(flat, "waves"), selected_as(waves, "waves")]},
+                                "selected_waves": [selected_as(flat, "waves"), selected_as(waves, "waves")],
+                                "p_boxes": [mean_p(flat, "boxes"), mean_p(waves, "boxes")] if "boxes" in class_id else None,
+                                "selected": [collections.Counter(selected(m) for m in ms) for ms in (flat, waves)]},
                                default=float) + "\n")
     # Measured over 28 runs with the library v9 (2026-12-24, `LOCO_TEST_DUMP`): mean
     # probability of waves 0.97-1.00 in the waves, 0.04-0.43 on the flat start; of flat
@@ -299,14 +302,21 @@ def test_blind_estimation_across_a_boundary_changes_estimate_and_selection(stack
     # there reads partly as the 5 cm waves (docs/estimation.md, "The generalist's gait on
     # flat"), so the test compares the two stretches rather than asking for a majority.
     # With the library v11 (2026-12-24, 21 runs: 20 with `LOCO_TEST_DUMP` and one CI run) the
-    # waves read 0.82-1.00 (20 runs with v10's boxes policy in the same library: 0.94-1.00):
-    # where the estimate names boxes for a moment in the waves, the boxes policy walks them,
-    # and v11's, taught its off-track commands by a policy that turns, reads less as waves
-    # there. The comparisons below held with margins of 0.14 or more in all 20 runs.
-    assert mean_p(waves, "waves") > 0.75, read(waves)
-    assert mean_p(flat, "waves") < mean_p(waves, "waves") - 0.4, read(flat)
-    assert mean_p(flat, "flat") > mean_p(waves, "flat") + 0.3, read(flat)
-    assert selected_as(waves, "waves") > 0.5 and selected_as(flat, "waves") < selected_as(waves, "waves") - 0.3, (read(flat), read(waves))
+    # waves read 0.82-1.00 (20 runs with v10's boxes policy in the same library: 0.94-1.00).
+    # The library v12 runs the boxes policy on the waves (its [selection]), with an estimator
+    # retrained on it, and the selector's filter decides between policies (`filter_by: policy`).
+    # Over 12 runs (`LOCO_TEST_DUMP`): waves 0.94-0.99 in the waves, selected over 96-100% of
+    # them; on the flat start waves 0.01-0.52 and selected over at most 30% (where the filter
+    # takes the waves' policy for a moment, the boxes policy walks the flat and its gait there
+    # reads as waves), flat 0.35-0.98 there and 0.00 in the waves. With `filter_by: class`
+    # (20 runs) the waves read 0.57-0.78 in 3 runs, where the boxes policy's gait reads partly
+    # as boxes and the generalist walks most of the stretch "uncertain" (docs/estimation.md,
+    # "The library v12"). The bounds below hold with margins of 0.05 or more in all 32.
+    assert mean_p(waves, "waves") > 0.5, read(waves)
+    assert mean_p(flat, "waves") < mean_p(waves, "waves") - 0.25, read(flat)
+    assert mean_p(flat, "flat") > mean_p(waves, "flat") + 0.2, read(flat)
+    assert selected_as(waves, "waves") + selected_as(waves, "uncertain") > 0.9, read(waves)
+    assert selected_as(flat, "waves") < 0.45 and selected_as(flat, "waves") < selected_as(waves, "waves") - 0.05, (read(flat), read(waves))
     # Each class ran what the manifest's [selection] names for it (else its specialist), as
     # a choice; while the estimate is unsure (under the selector's min_confidence) the
     # generalist serves, flagged as a fallback.
@@ -479,21 +489,21 @@ def test_bad_values_are_refused_by_name_before_anything_is_written(tmp_path):
     assert r.returncode != 0 and "loco-train estimator --install" in r.stderr, r.stderr
     r = subprocess.run([str(BIN / "terrain_estimator"), "--mode", "psychic"], capture_output=True, text=True, timeout=30)
     assert r.returncode != 0 and "unknown mode 'psychic'" in r.stderr, r.stderr
-    for bad in ("hysteresis: 1.5", "min_confidence: -0.5", "selection: paper"):
+    for bad in ("hysteresis: 1.5", "min_confidence: -0.5", "selection: paper", "filter_by: terrain"):
         params.write_text(f"selector:\n  ros__parameters:\n    {bad}\n")
         r = subprocess.run([str(BIN / "selector"), "--params", str(params), "--manifest", str(MANIFEST)],
                            capture_output=True, text=True, timeout=30)
         assert r.returncode != 0 and bad.split(":")[0] in r.stderr, (bad, r.stderr)
-    # A [selection] line that runs a specialist off its class stops the selector, naming it.
+    # A [selection] line that names no listed policy stops the selector, naming it.
     assert "\n[selection]\n" in text, "the shipped library has a selection table"
     wrong = tmp_path / "wrong_selection"
     wrong.mkdir()
     head, policies = text.split("\n[[policy]]", 1)
     head = "\n".join(l for l in head.split("\n") if not l.startswith("stepping_stones ="))
-    head = head.replace("\n[selection]\n", '\n[selection]\nstepping_stones = "boxes"\n', 1)
+    head = head.replace("\n[selection]\n", '\n[selection]\nstepping_stones = "stones_v0"\n', 1)
     (wrong / "manifest.toml").write_text(head + "\n[[policy]]" + policies)
     r = subprocess.run([str(BIN / "selector"), "--manifest", str(wrong / "manifest.toml")], capture_output=True, text=True, timeout=30)
-    assert r.returncode != 0 and "[selection] stepping_stones = 'boxes'" in r.stderr, r.stderr
+    assert r.returncode != 0 and "[selection] stepping_stones = 'stones_v0': not a listed policy" in r.stderr, r.stderr
     existing = tmp_path / "existing_bag"
     existing.mkdir()
     (existing / "keep.txt").write_text("data")

@@ -136,6 +136,10 @@ struct TrackArgs {
     /// steps after a switch (0: switch at once, as the controller node does).
     #[arg(long, default_value_t = 0)]
     blend_steps: usize,
+    /// Selector: how long a new class must persist before its policy takes over, s (the
+    /// selector node's `dwell_s`).
+    #[arg(long, default_value_t = loco_policy::selector::DEFAULT_DWELL_S)]
+    dwell_s: f64,
     /// Proprioceptive selector: smoothing time constant of the class probabilities, s.
     #[arg(long, default_value_t = loco_policy::estimate::DEFAULT_SMOOTHING_S)]
     smoothing_s: f64,
@@ -148,6 +152,10 @@ struct TrackArgs {
     /// default policy (the generalist) serves (0: always the estimated class's policy).
     #[arg(long, default_value_t = loco_policy::estimate::DEFAULT_MIN_CONFIDENCE)]
     min_confidence: f32,
+    /// Proprioceptive selector: what the filter decides between: `policy` (the classes that
+    /// select the same policy count as one, their probabilities summed) or `class`.
+    #[arg(long, default_value = loco_policy::estimate::DEFAULT_FILTER_BY.name())]
+    filter_by: String,
     /// Also write each trial as a replay page (`loco-eval view`'s HTML, from the
     /// simulator's own state): DIR/track_<controller>_v<speed>_<trial>.html, 4-13 MB each.
     #[arg(long)]
@@ -588,6 +596,8 @@ struct TrialPlan<'a> {
     source: ClassSource,
     /// Action blending after a switch, steps.
     blend_steps: usize,
+    /// The selector's dwell, s.
+    dwell_s: f64,
 }
 
 fn run_track(
@@ -651,6 +661,7 @@ fn run_track(
                 (0.2 * u(1), 0.2 * u(2)),
                 c.seed + k as u64,
                 plan.blend_steps,
+                plan.dwell_s,
                 view.as_mut(),
             )?;
             if let (Some(dir), Some(view)) = (plan.record_view, view) {
@@ -738,15 +749,26 @@ fn track(a: TrackArgs) -> Result<(), String> {
         "proprioceptive" => {
             // The filter's own checks, before the trials.
             loco_policy::estimate::ClassFilter::new(a.smoothing_s, a.hysteresis)?.with_min_confidence(a.min_confidence)?;
-            ClassSource::Proprioceptive { smoothing_s: a.smoothing_s, hysteresis: a.hysteresis, min_confidence: a.min_confidence }
+            let by = loco_policy::estimate::FilterBy::parse(&a.filter_by).map_err(|e| format!("--filter-by: {e}"))?;
+            ClassSource::Proprioceptive { smoothing_s: a.smoothing_s, hysteresis: a.hysteresis, min_confidence: a.min_confidence, by }
         }
         other => return Err(format!("unknown --estimator '{other}': privileged or proprioceptive")),
     };
     if a.blend_steps > 50 {
         return Err(format!("--blend-steps must be at most 50 (1 s), got {}", a.blend_steps));
     }
-    let plan =
-        TrialPlan { speeds: &speeds, trials: a.trials, shard, record_view: a.record_view.as_deref(), source, blend_steps: a.blend_steps };
+    if !(a.dwell_s.is_finite() && (0.0..=5.0).contains(&a.dwell_s)) {
+        return Err(format!("--dwell-s must be in [0, 5] s, got {}", a.dwell_s));
+    }
+    let plan = TrialPlan {
+        speeds: &speeds,
+        trials: a.trials,
+        shard,
+        record_view: a.record_view.as_deref(),
+        source,
+        blend_steps: a.blend_steps,
+        dwell_s: a.dwell_s,
+    };
     let r = run_track(&model, &track, &manifest, &a.controller, &plan, &a.common)?;
     let dir = out_dir(&a.common, "results")?;
     if let Some(sh) = shard {
@@ -899,12 +921,21 @@ fn report_cmd(a: ReportArgs) -> Result<(), String> {
                 smoothing_s: loco_policy::estimate::DEFAULT_SMOOTHING_S,
                 hysteresis: loco_policy::estimate::DEFAULT_HYSTERESIS,
                 min_confidence: loco_policy::estimate::DEFAULT_MIN_CONFIDENCE,
+                by: loco_policy::estimate::DEFAULT_FILTER_BY,
             };
             ("selector", p)
         } else {
             (name.as_str(), ClassSource::Privileged { lookahead_m: 0.0 })
         };
-        let plan = TrialPlan { speeds: &TRACK_SPEEDS, trials: a.trials, shard, record_view: None, source, blend_steps: 0 };
+        let plan = TrialPlan {
+            speeds: &TRACK_SPEEDS,
+            trials: a.trials,
+            shard,
+            record_view: None,
+            source,
+            blend_steps: 0,
+            dwell_s: loco_policy::selector::DEFAULT_DWELL_S,
+        };
         let r = run_track(&model, &track, &manifest, controller, &plan, &a.common)?;
         eprintln!("track {name}: {:.0} s", r.wall_s);
         tracks.push(r);

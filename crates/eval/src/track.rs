@@ -8,7 +8,7 @@
 use std::sync::Arc;
 
 use loco_policy::drive::{heading_command, CourseRun};
-use loco_policy::estimate::BlindSelection;
+use loco_policy::estimate::{BlindSelection, FilterBy};
 use loco_policy::selector::Selector;
 use loco_policy::{Command, Manifest, SensedFrame};
 use loco_sim::spec::POLICY_DT;
@@ -17,9 +17,6 @@ use serde::{Deserialize, Serialize};
 
 use crate::bag::StepInput;
 use crate::metrics::{Sample, Trial, TrialMetrics};
-
-/// Selector dwell time, s (the selector node's default).
-pub const DWELL_S: f64 = loco_policy::selector::DEFAULT_DWELL_S;
 
 /// Where the selector's class comes from.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -30,7 +27,8 @@ pub enum ClassSource {
     /// The library's blind estimator on the robot's frames, through the class filter
     /// (`loco_policy::estimate`), as the `terrain_estimator` node in `mode: proprioceptive`
     /// and the `selector` node run it.
-    Proprioceptive { smoothing_s: f64, hysteresis: f32, min_confidence: f32 },
+    /// `by`: what the filter decides between (`loco_policy::estimate::FilterBy`).
+    Proprioceptive { smoothing_s: f64, hysteresis: f32, min_confidence: f32, by: FilterBy },
 }
 
 impl ClassSource {
@@ -57,6 +55,9 @@ pub const SWITCH_FALL_WINDOW_S: f64 = 1.0;
 pub struct Switch {
     /// Time of the first step the new policy ran, s from the start of the trial.
     pub t: f64,
+    /// Where the base was along the track then, m (0 in results written before it was kept).
+    #[serde(default)]
+    pub x_m: f64,
     pub from: String,
     pub to: String,
     /// The trial fell (not: left the course) within [`SWITCH_FALL_WINDOW_S`] after it.
@@ -191,6 +192,7 @@ pub fn run_episode(
     spawn_offset: (f32, f32),
     seed: u64,
     blend_steps: usize,
+    dwell_s: f64,
     mut view: Option<&mut crate::view::ViewRecorder>,
 ) -> Result<Episode, String> {
     let fixed = match controller {
@@ -202,12 +204,12 @@ pub fn run_episode(
         Controller::Fixed(_) => ClassSource::Privileged { lookahead_m: 0.0 },
     };
     let mut blind = match source {
-        ClassSource::Proprioceptive { smoothing_s, hysteresis, min_confidence } if fixed.is_none() => {
-            Some(BlindSelection::load(manifest, smoothing_s, hysteresis, min_confidence)?)
+        ClassSource::Proprioceptive { smoothing_s, hysteresis, min_confidence, by } if fixed.is_none() => {
+            Some(BlindSelection::load(manifest, smoothing_s, hysteresis, min_confidence, by)?)
         }
         _ => None,
     };
-    let mut selector = Selector::new(manifest.clone(), DWELL_S)?;
+    let mut selector = Selector::new(manifest.clone(), dwell_s)?;
     let mut run = CourseRun::new(model, track, manifest, spawn_offset, seed)?;
     let (mut switches, mut class_steps, mut class_right, mut unsure_steps) = (Vec::new(), 0u32, 0u32, 0u32);
     let mut previous: Option<usize> = None;
@@ -245,6 +247,7 @@ pub fn run_episode(
         if let Some(p) = previous.filter(|&p| p != active) {
             switches.push(Switch {
                 t: t_step,
+                x_m: s.base_pos[0] as f64,
                 from: manifest.policies[p].name.clone(),
                 to: manifest.policies[active].name.clone(),
                 fell_within: false,
@@ -301,7 +304,8 @@ pub fn replay_episode(
         };
         if k > 0 && inputs[k - 1].policy != input.policy && !input.policy.is_empty() && k >= first_step {
             let t = (k - first_step) as f64 * POLICY_DT as f64;
-            switches.push(Switch { t, from: inputs[k - 1].policy.clone(), to: input.policy.clone(), fell_within: false });
+            let x_m = run.env.state().base_pos[0] as f64;
+            switches.push(Switch { t, x_m, from: inputs[k - 1].policy.clone(), to: input.policy.clone(), fell_within: false });
         }
         let s = run.step(policy, Command { vx: input.vx, wz: input.wz })?;
         final_policy.clone_from(&input.policy);
@@ -326,7 +330,7 @@ mod tests {
     /// finish ends it as it was.
     #[test]
     fn a_fall_within_a_second_of_a_switch_counts_against_it_and_the_summary_adds_up() {
-        let sw = |t: f64, from: &str, to: &str| Switch { t, from: from.into(), to: to.into(), fell_within: false };
+        let sw = |t: f64, from: &str, to: &str| Switch { t, x_m: 0.0, from: from.into(), to: to.into(), fell_within: false };
         let mut fell = Trial { fell_at: Some(10.5), ..Trial::default() };
         let mut a = vec![sw(3.0, "flat", "boxes"), sw(9.8, "boxes", "waves"), sw(10.6, "waves", "flat")];
         judge_switches(&mut a, &fell);

@@ -208,6 +208,11 @@ pub const DEFAULT_HYSTERESIS: f32 = 0.2;
 /// "Unsure estimates").
 pub const DEFAULT_MIN_CONFIDENCE: f32 = 0.7;
 
+/// Default: the filter decides between the policies the classes select. With the library
+/// v12's estimator it makes half the switches of the filter by class at the same success on
+/// the track (docs/estimation.md, "Deciding between policies").
+pub const DEFAULT_FILTER_BY: FilterBy = FilterBy::Policy;
+
 /// Smoothed probabilities with hysteresis: the class changes only when another one leads
 /// the current one by `hysteresis` in probabilities smoothed over `smoothing_s`, so one
 /// wrong step, or two classes near a tie, cannot flip it back and forth. The selector's
@@ -220,6 +225,45 @@ pub struct ClassFilter {
     last_t: Option<f64>,
     current: Option<TerrainClass>,
     min_confidence: f32,
+    /// The group of each class (`TerrainClass::ALL` order): the filter decides between
+    /// groups, by their summed probability. Each class its own group by default;
+    /// [`ClassFilter::grouped_by_policy`] puts the classes that select the same policy in one.
+    groups: [u8; TerrainClass::COUNT],
+}
+
+/// What the blind filter decides between (`loco-eval track --filter-by`, the selector node's
+/// `filter_by`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FilterBy {
+    /// The policies the classes select: classes that select the same policy are one choice,
+    /// their probabilities summed ([`ClassFilter::grouped_by_policy`]).
+    Policy,
+    /// The classes, each on its own.
+    Class,
+}
+
+impl FilterBy {
+    pub fn parse(s: &str) -> Result<Self, String> {
+        match s {
+            "policy" => Ok(Self::Policy),
+            "class" => Ok(Self::Class),
+            other => Err(format!("filter by '{other}': expected 'policy' or 'class'")),
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Policy => "policy",
+            Self::Class => "class",
+        }
+    }
+}
+
+/// Which classes select the same policy under `manifest`'s `[selection]` (the default policy
+/// where a class names none): a group id per class, `TerrainClass::ALL` order.
+pub fn policy_groups(manifest: &Manifest) -> [u8; TerrainClass::COUNT] {
+    let policy = TerrainClass::ALL.map(|c| manifest.policy_index_for(c));
+    std::array::from_fn(|i| policy.iter().position(|&p| p == policy[i]).unwrap() as u8)
 }
 
 impl ClassFilter {
@@ -230,7 +274,15 @@ impl ClassFilter {
         if !(hysteresis.is_finite() && (0.0..1.0).contains(&hysteresis)) {
             return Err(format!("hysteresis must be in [0, 1), got {hysteresis}"));
         }
-        Ok(Self { smoothing_s, hysteresis, smoothed: [0.0; TerrainClass::COUNT], last_t: None, current: None, min_confidence: 0.0 })
+        Ok(Self {
+            smoothing_s,
+            hysteresis,
+            smoothed: [0.0; TerrainClass::COUNT],
+            last_t: None,
+            current: None,
+            min_confidence: 0.0,
+            groups: std::array::from_fn(|i| i as u8),
+        })
     }
 
     /// The smoothed probability the class in force needs for the estimate to be acted on
@@ -247,7 +299,43 @@ impl ClassFilter {
     /// it the estimate is too unsure to pick a specialist by, and the selector serves its
     /// default policy (the generalist) instead.
     pub fn confident(&self) -> bool {
-        self.current.is_some_and(|c| self.smoothed[c.id() as usize] >= self.min_confidence)
+        self.confidence().is_some_and(|p| p >= self.min_confidence)
+    }
+
+    /// The smoothed probability of the class in force (of its group, when grouped): what
+    /// [`ClassFilter::confident`] compares with the minimum confidence. None before any estimate.
+    pub fn confidence(&self) -> Option<f32> {
+        self.current.map(|c| self.group_mass(self.groups[c.id() as usize]))
+    }
+
+    /// Decide between the policies of `groups` ([`policy_groups`]) rather than between
+    /// classes: a group's probability is the sum of its classes', the hysteresis and the
+    /// minimum confidence apply to it, and the class in force is the most probable one of the
+    /// group in force. Two classes that select the same policy then cannot make the estimate
+    /// unsure between them (docs/estimation.md, "Deciding between policies").
+    pub fn grouped_by_policy(mut self, groups: [u8; TerrainClass::COUNT]) -> Self {
+        self.groups = groups;
+        self
+    }
+
+    /// [`ClassFilter::grouped_by_policy`] of `manifest`'s selection for [`FilterBy::Policy`];
+    /// each class on its own for [`FilterBy::Class`].
+    pub fn deciding_by(self, by: FilterBy, manifest: &Manifest) -> Self {
+        match by {
+            FilterBy::Policy => self.grouped_by_policy(policy_groups(manifest)),
+            FilterBy::Class => self.grouped_by_policy(std::array::from_fn(|i| i as u8)),
+        }
+    }
+
+    /// Smoothed probability of group `g`.
+    fn group_mass(&self, g: u8) -> f32 {
+        self.smoothed.iter().zip(self.groups).filter(|(_, gc)| *gc == g).map(|(p, _)| p).sum()
+    }
+
+    /// The most probable class of group `g`.
+    fn best_of_group(&self, g: u8) -> TerrainClass {
+        let i = (0..TerrainClass::COUNT).filter(|&i| self.groups[i] == g).max_by(|&a, &b| self.smoothed[a].total_cmp(&self.smoothed[b]));
+        TerrainClass::ALL[i.expect("a group has a class")]
     }
 
     /// Start over: the next probabilities decide at once.
@@ -286,12 +374,26 @@ impl ClassFilter {
         for (s, v) in self.smoothed.iter_mut().zip(p) {
             *s = if alpha >= 1.0 { v } else { *s + alpha as f32 * (v - *s) };
         }
-        let best = most_probable(&self.smoothed);
-        let keep = self.current.is_some_and(|c| self.smoothed[best.id() as usize] < self.smoothed[c.id() as usize] + self.hysteresis);
-        if !keep {
-            self.current = Some(best);
-        }
-        Ok(self.current.unwrap())
+        // The leading group; ties go to the group of the most probable class.
+        let first = self.groups[most_probable(&self.smoothed).id() as usize];
+        let best = self.groups.iter().copied().fold(first, |b, g| if self.group_mass(g) > self.group_mass(b) { g } else { b });
+        let group = match self.current.map(|c| self.groups[c.id() as usize]) {
+            Some(cur) if self.group_mass(best) < self.group_mass(cur) + self.hysteresis => cur,
+            _ => best,
+        };
+        // Within the group the same rule: a class gives way to one that leads it by the hysteresis.
+        let lead = self.best_of_group(group);
+        let class = match self.current {
+            Some(c)
+                if self.groups[c.id() as usize] == group
+                    && self.smoothed[lead.id() as usize] < self.smoothed[c.id() as usize] + self.hysteresis =>
+            {
+                c
+            }
+            _ => lead,
+        };
+        self.current = Some(class);
+        Ok(class)
     }
 }
 
@@ -306,9 +408,9 @@ pub struct BlindSelection {
 
 impl BlindSelection {
     /// The estimator of `manifest` behind a filter with these settings.
-    pub fn load(manifest: &Manifest, smoothing_s: f64, hysteresis: f32, min_confidence: f32) -> Result<Self, String> {
+    pub fn load(manifest: &Manifest, smoothing_s: f64, hysteresis: f32, min_confidence: f32, by: FilterBy) -> Result<Self, String> {
         let estimator = BlindEstimator::load(manifest, 1).map_err(|e| e.to_string())?;
-        let filter = ClassFilter::new(smoothing_s, hysteresis)?.with_min_confidence(min_confidence)?;
+        let filter = ClassFilter::new(smoothing_s, hysteresis)?.with_min_confidence(min_confidence)?.deciding_by(by, manifest);
         Ok(Self { estimator, filter })
     }
 
@@ -397,6 +499,50 @@ mod tests {
         assert!(any.confident());
         for bad in [f32::NAN, -0.1, 1.0] {
             assert!(ClassFilter::new(0.1, 0.2).unwrap().with_min_confidence(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn grouped_by_policy_the_filter_decides_between_the_policies_the_classes_select() {
+        use crate::manifest::Contract;
+        use loco_sim::ActuatorConfig;
+        // The library v9's table: four classes run the generalist, boxes its specialist.
+        let c = Contract::current(&ActuatorConfig::default());
+        let mut m = Manifest::default();
+        m.upsert(c.entry("boxes", "boxes", "boxes.onnx"));
+        m.upsert(c.entry("generalist", "all", "generalist.onnx"));
+        m.default_policy = Some("generalist".into());
+        let groups = policy_groups(&m);
+        assert_eq!(groups, [0, 0, 0, 0, 4], "flat, flat_oil, waves and stones select the default policy, boxes its own");
+        m.selection.insert("waves".into(), "generalist".into());
+        assert_eq!(policy_groups(&m), groups, "a table line naming the default policy changes nothing");
+
+        // Three classes of one policy near a tie: unsure by class, sure by policy.
+        let split = [0.4, 0.35, 0.25, 0.0, 0.0];
+        let mut by_class = ClassFilter::new(0.0, 0.2).unwrap().with_min_confidence(0.7).unwrap();
+        let mut by_policy = by_class.clone().grouped_by_policy(groups);
+        assert_eq!(by_class.update(&split, 0.0).unwrap(), TerrainClass::Flat);
+        assert!(!by_class.confident());
+        assert_eq!(by_policy.update(&split, 0.0).unwrap(), TerrainClass::Flat, "the most probable class of the group in force");
+        assert!(by_policy.confident());
+        // Boxes against the rest: boxes' 0.45 is the most probable class, but the generalist's
+        // group holds 0.55, so the group in force stays; the class moves inside it only by the hysteresis.
+        assert_eq!(by_policy.update(&[0.2, 0.0, 0.0, 0.35, 0.45], 0.02).unwrap(), TerrainClass::Flat);
+        assert_eq!(by_policy.update(&[0.1, 0.0, 0.0, 0.45, 0.45], 0.04).unwrap(), TerrainClass::SteppingStones);
+        assert!(!by_policy.confident(), "the group in force holds 0.55");
+        // A lasting lead of the boxes group takes over; back only by the hysteresis.
+        assert_eq!(by_policy.update(&[0.0, 0.0, 0.0, 0.2, 0.8], 0.06).unwrap(), TerrainClass::Boxes);
+        assert!(by_policy.confident());
+        assert_eq!(by_policy.update(&[0.25, 0.0, 0.0, 0.2, 0.55], 0.08).unwrap(), TerrainClass::Boxes, "0.45 against 0.55");
+        assert_eq!(by_policy.update(&[0.4, 0.0, 0.0, 0.25, 0.35], 0.10).unwrap(), TerrainClass::Flat, "0.65 against 0.35");
+        // Each class its own group (the default), the filter is the one by class.
+        let mut plain = ClassFilter::new(0.0, 0.2).unwrap().grouped_by_policy(std::array::from_fn(|i| i as u8));
+        let mut classic = ClassFilter::new(0.0, 0.2).unwrap();
+        for (k, p) in [[0.5, 0.5, 0.0, 0.0, 0.0], [0.2, 0.8, 0.0, 0.0, 0.0], [0.45, 0.0, 0.1, 0.0, 0.45], [0.0, 0.0, 0.0, 0.1, 0.9]]
+            .iter()
+            .enumerate()
+        {
+            assert_eq!(plain.update(p, k as f64).unwrap(), classic.update(p, k as f64).unwrap(), "step {k}");
         }
     }
 }

@@ -6,8 +6,10 @@
 //! The optional `[selection]` table names the policy the selector runs on a class
 //! (`boxes = "boxes"`, `waves = "generalist"`): a library is judged on the whole course,
 //! and a specialist that walks its class no better than the generalist costs a handover at
-//! each boundary and buys nothing (docs/training.md, "Library v9"). A class the table does
-//! not name runs its specialist, or without one the default policy.
+//! each boundary and buys nothing (docs/training.md, "Library v9"). The table may name any
+//! listed policy, another class's specialist included: the boxes specialist on the waves
+//! before the box grid removes the handover there (docs/training.md, "Library v12"). A
+//! class the table does not name runs its specialist, or without one the default policy.
 //!
 //! [`Contract`] is what a consumer (trainer, controller node) expects; loading a
 //! policy whose entry differs fails with a message listing every difference.
@@ -306,21 +308,14 @@ impl Manifest {
             }
         }
         for (class, name) in &self.selection {
-            let Some(c) = TerrainClass::from_name(class) else {
+            if TerrainClass::from_name(class).is_none() {
                 return Err(format!(
                     "[selection]: unknown terrain class '{class}' (expected one of {})",
                     TerrainClass::ALL.map(|c| c.name()).join(", ")
                 ));
-            };
-            let Some(p) = self.get(name) else {
+            }
+            if self.get(name).is_none() {
                 return Err(format!("[selection] {class} = '{name}': not a listed policy ({})", self.names().join(", ")));
-            };
-            if !p.is_generalist() && p.terrain_class() != Some(c) {
-                return Err(format!(
-                    "[selection] {class} = '{name}': '{name}' is the {} specialist; name the {class} specialist or a generalist \
-                     (terrain = '{GENERALIST_TERRAIN}'), or delete the line to run the class's specialist",
-                    p.terrain
-                ));
             }
         }
         if let Some(e) = &self.estimator {
@@ -338,6 +333,21 @@ impl Manifest {
     pub fn index_of(&self, name: &str) -> Option<usize> {
         self.policies.iter().position(|p| p.name == name)
     }
+    /// The default policy, else the first generalist, else the first policy: what the
+    /// selector serves before the first selection, after a lost or an unsure estimate, and
+    /// on a class with no policy.
+    pub fn default_policy_index(&self) -> usize {
+        let default = self.default_policy.as_deref().and_then(|d| self.index_of(d));
+        let generalist = self.policies.iter().position(|p| p.is_generalist());
+        default.or(generalist).unwrap_or(0)
+    }
+
+    /// The index of the policy the selector runs on `class`: the table's, else the class's
+    /// specialist, else the default policy.
+    pub fn policy_index_for(&self, class: TerrainClass) -> usize {
+        self.policy_for(class).and_then(|p| self.index_of(&p.name)).unwrap_or_else(|| self.default_policy_index())
+    }
+
     pub fn file_path(&self, entry: &PolicyEntry) -> PathBuf {
         self.dir.join(&entry.file)
     }
@@ -401,8 +411,8 @@ impl Manifest {
         let text = toml::to_string_pretty(self).map_err(|e| err(e.to_string()))?;
         let header = "# Policy library: one [[policy]] per ONNX file. Written by `loco-train export`;\n\
                       # the controller checks each entry's contract (layout, joints, scale, pose, gains) at load.\n\
-                      # [selection]: the policy the selector runs on each class it names (its specialist or\n\
-                      # a generalist); a class it does not name runs its specialist (docs/training.md).\n\n";
+                      # [selection]: the policy the selector runs on each class it names (any listed policy);\n\
+                      # a class it does not name runs its specialist (docs/training.md).\n\n";
         let tmp = path.with_extension("toml.tmp");
         std::fs::write(&tmp, format!("{header}{text}")).map_err(|e| err(e.to_string()))?;
         std::fs::rename(&tmp, path).map_err(|e| err(e.to_string()))
@@ -534,11 +544,16 @@ mod tests {
         let plain = back.specialists_only();
         assert!(plain.selection.is_empty() && plain.policies == back.policies);
         assert_eq!(name(&plain, TerrainClass::Flat).as_deref(), Some("flat"), "without the table, the specialist");
+        // Another class's specialist is a choice the table may make.
+        std::fs::write(&path, text.replace("[selection]\n", "[selection]\nwaves = \"boxes\"\n")).unwrap();
+        let other = Manifest::load(&path).unwrap();
+        assert_eq!(name(&other, TerrainClass::Waves).as_deref(), Some("boxes"));
+        assert_eq!(other.policy_index_for(TerrainClass::Waves), other.policy_index_for(TerrainClass::Boxes));
+        assert_eq!(other.policy_index_for(TerrainClass::SteppingStones), other.default_policy_index(), "no policy: the default");
         // Every bad line is refused at load, naming the line and what to do.
         for (line, want) in [
             ("lava = \"generalist\"", "unknown terrain class 'lava'"),
             ("waves = \"gone\"", "[selection] waves = 'gone': not a listed policy (flat, boxes, generalist)"),
-            ("waves = \"boxes\"", "'boxes' is the boxes specialist; name the waves specialist or a generalist"),
         ] {
             let bad = text.replace("[selection]\n", &format!("[selection]\n{line}\n"));
             std::fs::write(&path, bad).unwrap();

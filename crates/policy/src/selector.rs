@@ -63,9 +63,7 @@ impl Selector {
     /// The manifest's default policy, else its generalist, else its first: what serves
     /// before the first selection and after a lost estimate.
     pub fn default_policy(&self) -> usize {
-        let default = self.manifest.default_policy.as_deref().and_then(|d| self.manifest.index_of(d));
-        let generalist = self.manifest.policies.iter().position(|p| p.is_generalist());
-        default.or(generalist).unwrap_or(0)
+        self.manifest.default_policy_index()
     }
 
     /// Feed one estimate at time `t` (s). Returns the new selection when it changed.

@@ -28,7 +28,9 @@
 use std::sync::Arc;
 
 use loco_policy::drive::{heading_command, CourseRun, TRACK_SPEEDS};
-use loco_policy::estimate::{span, BlindSelection, SensedWindow, DEFAULT_HYSTERESIS, DEFAULT_MIN_CONFIDENCE, DEFAULT_SMOOTHING_S};
+use loco_policy::estimate::{
+    span, BlindSelection, SensedWindow, DEFAULT_FILTER_BY, DEFAULT_HYSTERESIS, DEFAULT_MIN_CONFIDENCE, DEFAULT_SMOOTHING_S,
+};
 use loco_policy::selector::Selector;
 use loco_policy::{Command, FrameLayout, Manifest, SensedFrame};
 use loco_sim::spec::POLICY_DT;
@@ -228,7 +230,7 @@ fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, courses: &Co
     let mut selector = Selector::new(manifest.clone(), DWELL_S)?;
     let mut blind = match driver {
         Driver::Blind => Some(
-            BlindSelection::load(manifest, DEFAULT_SMOOTHING_S, DEFAULT_HYSTERESIS, DEFAULT_MIN_CONFIDENCE)
+            BlindSelection::load(manifest, DEFAULT_SMOOTHING_S, DEFAULT_HYSTERESIS, DEFAULT_MIN_CONFIDENCE, DEFAULT_FILTER_BY)
                 .map_err(|e| format!("the blind driver walks with the library's installed estimator: {e}"))?,
         ),
         _ => None,

@@ -7,7 +7,9 @@
 //! Estimates of the blind estimator (`source: proprioceptive`, with a probability per
 //! class) go through `loco_policy::estimate::ClassFilter` first: probabilities smoothed
 //! over `smoothing_s`, and a new class taken only when it leads the current one by
-//! `hysteresis`. The privileged class is the truth, so it is taken as it comes (the
+//! `hysteresis` (by default between the policies the classes select, their probabilities
+//! summed: `filter_by: policy`; `filter_by: class` decides between the classes). The
+//! privileged class is the truth, so it is taken as it comes (the
 //! dwell applies to both). A blind estimate made while the robot does not walk (class
 //! "unknown", `loco_policy::estimate::NOT_WALKING_CLASS_ID`) keeps the selection in force.
 //! A blind class whose smoothed probability is under `min_confidence` is too unsure to
@@ -24,7 +26,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use clap::Parser;
-use loco_policy::estimate::{ClassFilter, NOT_WALKING_CLASS_ID};
+use loco_policy::estimate::{ClassFilter, FilterBy, NOT_WALKING_CLASS_ID};
 use loco_policy::selector::Selector;
 use loco_policy::Manifest;
 use loco_ros::{log, qos, take_all, RosNode};
@@ -63,6 +65,10 @@ struct Params {
     /// manifest's `[selection]`, else its specialist) to serve; below it the default policy
     /// (the generalist) does. 0: always the class's.
     min_confidence: f32,
+    /// Proprioceptive estimates: what the filter decides between: `policy` (the classes that
+    /// select the same policy count as one, their probabilities summed:
+    /// `ClassFilter::grouped_by_policy`) or `class`.
+    filter_by: String,
     /// `manifest`: each class runs the policy the manifest's `[selection]` names (else its
     /// specialist); `specialists`: each class its specialist, the table ignored (the paper's
     /// selection).
@@ -79,6 +85,7 @@ impl Default for Params {
             smoothing_s: loco_policy::estimate::DEFAULT_SMOOTHING_S,
             hysteresis: loco_policy::estimate::DEFAULT_HYSTERESIS,
             min_confidence: loco_policy::estimate::DEFAULT_MIN_CONFIDENCE,
+            filter_by: loco_policy::estimate::DEFAULT_FILTER_BY.name().into(),
             selection: "manifest".into(),
         }
     }
@@ -118,6 +125,8 @@ fn run() -> Result<(), String> {
         "specialists" => manifest.specialists_only(),
         other => return Err(format!("parameter selection must be 'manifest' or 'specialists', got '{other}'")),
     };
+    let by = FilterBy::parse(&p.filter_by).map_err(|e| format!("parameter filter_by: {e}"))?;
+    filter = filter.deciding_by(by, &manifest);
     let names: Vec<String> = manifest.policies.iter().map(|p| format!("{} ({})", p.name, p.terrain)).collect();
     let table = manifest.selection_summary();
     let mut selector = Selector::new(manifest, p.dwell_s)?;
@@ -248,7 +257,7 @@ fn run() -> Result<(), String> {
                         NODE,
                         "blind estimate unsure ({} at {:.2}, under {}): policy {} (default) (switch {})",
                         c.name(),
-                        filter.smoothed()[c.id() as usize],
+                        filter.confidence().unwrap_or(0.0),
                         p.min_confidence,
                         sel.policy_name,
                         sel.switch_count
