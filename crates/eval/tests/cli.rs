@@ -299,6 +299,11 @@ fn unknown_inputs_are_clear_errors() {
         (&["track", "--estimator", "proprioceptive", "--hysteresis", "1.5", "--quick"], "hysteresis must be in [0, 1)"),
         (&["track", "--estimator", "proprioceptive", "--min-confidence", "1", "--quick"], "minimum confidence must be in [0, 1), got 1"),
         (&["track", "--blend-steps", "51", "--quick"], "--blend-steps must be at most 50"),
+        (
+            &["track", "--estimator", "proprioceptive", "--filter-by", "terrain", "--quick"],
+            "--filter-by: filter by 'terrain': expected 'policy' or 'class'",
+        ),
+        (&["track", "--dwell-s", "NaN", "--quick"], "--dwell-s must be in [0, 5] s, got NaN"),
     ];
     for (args, want) in cases {
         let o = eval(args);

@@ -259,6 +259,12 @@ impl FilterBy {
     }
 }
 
+/// Each class a group of its own ([`FilterBy::Class`], the filter's groups unless told
+/// otherwise).
+fn each_class_alone() -> [u8; TerrainClass::COUNT] {
+    std::array::from_fn(|i| i as u8)
+}
+
 /// Which classes select the same policy under `manifest`'s `[selection]` (the default policy
 /// where a class names none): a group id per class, `TerrainClass::ALL` order.
 pub fn policy_groups(manifest: &Manifest) -> [u8; TerrainClass::COUNT] {
@@ -281,7 +287,7 @@ impl ClassFilter {
             last_t: None,
             current: None,
             min_confidence: 0.0,
-            groups: std::array::from_fn(|i| i as u8),
+            groups: each_class_alone(),
         })
     }
 
@@ -323,7 +329,7 @@ impl ClassFilter {
     pub fn deciding_by(self, by: FilterBy, manifest: &Manifest) -> Self {
         match by {
             FilterBy::Policy => self.grouped_by_policy(policy_groups(manifest)),
-            FilterBy::Class => self.grouped_by_policy(std::array::from_fn(|i| i as u8)),
+            FilterBy::Class => self.grouped_by_policy(each_class_alone()),
         }
     }
 

@@ -342,10 +342,16 @@ impl Manifest {
         default.or(generalist).unwrap_or(0)
     }
 
-    /// The index of the policy the selector runs on `class`: the table's, else the class's
-    /// specialist, else the default policy.
+    /// The index of the policy the library names for `class`: the table's, else the class's
+    /// specialist; `None` when it names none (the default policy then serves).
+    pub fn named_policy_index(&self, class: TerrainClass) -> Option<usize> {
+        self.policy_for(class).and_then(|p| self.index_of(&p.name))
+    }
+
+    /// The index of the policy the selector runs on `class`: the one the library names for
+    /// it, else the default policy.
     pub fn policy_index_for(&self, class: TerrainClass) -> usize {
-        self.policy_for(class).and_then(|p| self.index_of(&p.name)).unwrap_or_else(|| self.default_policy_index())
+        self.named_policy_index(class).unwrap_or_else(|| self.default_policy_index())
     }
 
     pub fn file_path(&self, entry: &PolicyEntry) -> PathBuf {

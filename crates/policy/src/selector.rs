@@ -54,10 +54,10 @@ impl Selector {
     /// The policy for `class` (the manifest's `[selection]`, else the class's specialist) and
     /// whether the default serves instead because there is none.
     fn choose(&self, class: TerrainClass) -> (usize, bool) {
-        if let Some(p) = self.manifest.policy_for(class) {
-            return (self.manifest.index_of(&p.name).unwrap(), false);
+        match self.manifest.named_policy_index(class) {
+            Some(index) => (index, false),
+            None => (self.default_policy(), true),
         }
-        (self.default_policy(), true)
     }
 
     /// The manifest's default policy, else its generalist, else its first: what serves

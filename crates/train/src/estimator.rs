@@ -29,13 +29,14 @@ use std::sync::Arc;
 
 use loco_policy::drive::{heading_command, CourseRun, TRACK_SPEEDS};
 use loco_policy::estimate::{
-    span, BlindSelection, SensedWindow, DEFAULT_FILTER_BY, DEFAULT_HYSTERESIS, DEFAULT_MIN_CONFIDENCE, DEFAULT_SMOOTHING_S,
+    span, BlindSelection, ClassFilter, SensedWindow, DEFAULT_FILTER_BY, DEFAULT_HYSTERESIS, DEFAULT_MIN_CONFIDENCE, DEFAULT_SMOOTHING_S,
+    MIN_WALKING_SPEED,
 };
 use loco_policy::selector::Selector;
 use loco_policy::{Command, FrameLayout, Manifest, SensedFrame};
 use loco_sim::spec::POLICY_DT;
 use loco_sim::track::Segment;
-use loco_sim::{RobotModel, TerrainClass, TerrainRanges, Track};
+use loco_sim::{RobotModel, TerrainClass, TerrainParams, TerrainRanges, Track};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -141,6 +142,24 @@ pub struct Dataset {
     pub x: Vec<f32>,
     pub y: Vec<u8>,
     pub episode: Vec<u32>,
+    /// The size of the ground's defining feature under the base (`severity`): for the
+    /// report's figures by severity, not an input.
+    pub severity: Vec<f32>,
+    /// Whether the robot walked through the row's window (`BlindEstimator::walking`): the
+    /// run time takes a class from such rows only, and publishes `unknown` for the others.
+    pub walking: Vec<bool>,
+}
+
+/// The parameter that sets how far a class's ground is from level, grippy ground, the one
+/// the report bins by: the friction on flat and oil, the wave amplitude (m), the stone gap
+/// (m), the box grid's height range (m).
+pub fn severity(p: &TerrainParams) -> f32 {
+    match *p {
+        TerrainParams::Flat { friction } | TerrainParams::FlatOil { friction } => friction,
+        TerrainParams::Waves { amplitude, .. } => amplitude,
+        TerrainParams::SteppingStones { gap, .. } => gap,
+        TerrainParams::Boxes { max_height, .. } => max_height,
+    }
 }
 
 impl Dataset {
@@ -163,6 +182,8 @@ impl Dataset {
         self.x.extend(o.x);
         self.y.extend(o.y);
         self.episode.extend(o.episode);
+        self.severity.extend(o.severity);
+        self.walking.extend(o.walking);
     }
 }
 
@@ -263,6 +284,9 @@ fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, courses: &Co
         // policy reads its input.
         out.y.push(run.env.class_under_feet().id());
         out.episode.push(seed as u32);
+        // Off the segments (the run-up and run-out pads): flat ground of friction 1.
+        out.severity.push(course.segment_at(s.base_pos[0]).map_or(1.0, |(_, seg)| severity(&seg.terrain)));
+        out.walking.push(window.min_planar_speed() >= MIN_WALKING_SPEED);
         let row = out.x.len();
         out.x.resize(row + out.dim, 0.0);
         window.write_strided(input.stride, &mut out.x[row..]);
@@ -433,25 +457,103 @@ pub struct EstimatorReport {
     pub undetected: usize,
     pub delay_p50_steps: Option<usize>,
     pub delay_p90_steps: Option<usize>,
+    /// The rows the run time takes a class from (the robot walked through the window; on
+    /// the others it publishes `unknown`), and the figures on them alone.
+    pub walking_rows: usize,
+    pub walking_accuracy: f64,
+    pub walking_class_accuracy: Vec<Option<f64>>,
+    /// On the walking rows, the class of the run time's filter (`ClassFilter`, its default
+    /// smoothing and hysteresis, by class) fed the probabilities of the episode's walking
+    /// rows in order: the estimate the selector acts on, where `accuracy` scores each row's
+    /// own most probable class.
+    pub filtered_accuracy: f64,
+    pub filtered_class_accuracy: Vec<Option<f64>>,
+    /// Of the walking rows, those at least `settle_steps` after the last change of the label
+    /// in their episode (the window holds one class's ground only): what is left when the
+    /// delay after a boundary, judged by `delay_*`, is taken out.
+    pub settle_steps: usize,
+    pub settled_rows: usize,
+    pub settled_accuracy: f64,
+    pub settled_class_accuracy: Vec<Option<f64>>,
+    /// Settled rows by class and by the ground's `severity`, four bins of equal width over
+    /// the range of each class's settled rows.
+    pub by_severity: Vec<SeverityBin>,
 }
 
-/// The figures of `c` on the rows `rows` of `data` (whole episodes, in step order).
-pub fn evaluate(c: &Classifier, data: &Dataset, rows: &[usize]) -> EstimatorReport {
-    let pred = c.classify(&data.gather(rows));
+/// The settled rows of one class whose ground's `severity` lies in [min, max].
+#[derive(Clone, Debug, Serialize)]
+pub struct SeverityBin {
+    pub class: &'static str,
+    pub min: f32,
+    pub max: f32,
+    pub rows: usize,
+    pub accuracy: f64,
+    /// The class this bin's wrong rows are most often given, and its share of the bin's rows.
+    pub mistaken_for: Option<(&'static str, f64)>,
+}
+
+const SEVERITY_BINS: usize = 4;
+
+fn severity_bins(truth: &[u8], pred: &[u8], severity: &[f32]) -> Vec<SeverityBin> {
+    let mut out = Vec::new();
+    for class in TerrainClass::ALL {
+        let k = class.id();
+        let rows: Vec<usize> = (0..truth.len()).filter(|&i| truth[i] == k && severity[i].is_finite()).collect();
+        if rows.is_empty() {
+            continue;
+        }
+        let lo = rows.iter().map(|&i| severity[i]).fold(f32::INFINITY, f32::min);
+        let hi = rows.iter().map(|&i| severity[i]).fold(f32::NEG_INFINITY, f32::max);
+        let width = (hi - lo) / SEVERITY_BINS as f32;
+        for b in 0..SEVERITY_BINS {
+            let (min, max) = (lo + b as f32 * width, if b + 1 == SEVERITY_BINS { hi } else { lo + (b + 1) as f32 * width });
+            let bin_of = |v: f32| if width > 0.0 { (((v - lo) / width) as usize).min(SEVERITY_BINS - 1) } else { 0 };
+            let members: Vec<usize> = rows.iter().copied().filter(|&i| bin_of(severity[i]) == b).collect();
+            if members.is_empty() {
+                continue;
+            }
+            let mut given = [0usize; CLASSES];
+            members.iter().for_each(|&i| given[pred[i] as usize] += 1);
+            let n = members.len() as f64;
+            let wrong = (0..CLASSES).filter(|&c| c != k as usize).max_by_key(|&c| given[c]).filter(|&c| given[c] > 0);
+            out.push(SeverityBin {
+                class: class.name(),
+                min,
+                max,
+                rows: members.len(),
+                accuracy: given[k as usize] as f64 / n,
+                mistaken_for: wrong.map(|c| (TerrainClass::ALL[c].name(), given[c] as f64 / n)),
+            });
+        }
+    }
+    out
+}
+
+fn class_accuracy(confusion: &[Vec<u64>]) -> Vec<Option<f64>> {
+    (0..CLASSES)
+        .map(|k| {
+            let n: u64 = confusion[k].iter().sum();
+            (n > 0).then(|| confusion[k][k] as f64 / n as f64)
+        })
+        .collect()
+}
+
+/// The figures of `c` on the rows `rows` of `data` (whole episodes, in step order); a row
+/// counts as settled `settle_steps` after the last change of its label.
+pub fn evaluate(c: &Classifier, data: &Dataset, rows: &[usize], settle_steps: usize) -> EstimatorReport {
+    let probs = c.probabilities(&data.gather(rows));
+    let argmax = |p: &[f32]| p.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).unwrap().0 as u8;
+    let pred: Vec<u8> = probs.chunks(CLASSES).map(argmax).collect();
     let truth: Vec<u8> = rows.iter().map(|&r| data.y[r]).collect();
     let mut confusion = vec![vec![0u64; CLASSES]; CLASSES];
     for (t, p) in truth.iter().zip(&pred) {
         confusion[*t as usize][*p as usize] += 1;
     }
-    let class_accuracy = (0..CLASSES)
-        .map(|k| {
-            let n: u64 = confusion[k].iter().sum();
-            (n > 0).then(|| confusion[k][k] as f64 / n as f64)
-        })
-        .collect();
     let correct: u64 = (0..CLASSES).map(|k| confusion[k][k]).sum();
     // Boundaries: within one episode, where the label changes.
     let (mut delays, mut boundaries, mut undetected) = (Vec::new(), 0, 0);
+    let mut settled = Vec::new();
+    let mut filtered = vec![u8::MAX; rows.len()];
     let mut episodes = 0;
     let mut i = 0;
     while i < rows.len() {
@@ -461,6 +563,26 @@ pub fn evaluate(c: &Classifier, data: &Dataset, rows: &[usize]) -> EstimatorRepo
             j += 1;
         }
         episodes += 1;
+        // The filtered class, as the run time forms it: the filter is fed the walking rows
+        // only and keeps its class through the others.
+        let mut filter = ClassFilter::new(DEFAULT_SMOOTHING_S, DEFAULT_HYSTERESIS).expect("the default filter settings are valid");
+        for k in i..j {
+            if data.walking.get(rows[k]).copied().unwrap_or(true) {
+                let class = filter.update(&probs[k * CLASSES..(k + 1) * CLASSES], (k - i) as f64 * POLICY_DT as f64);
+                filtered[k] = class.map_or(u8::MAX, |c| c.id());
+            }
+        }
+        // The episode's first label counts as a change at its first row: the window is
+        // filled with the first frame then, not with the class's ground.
+        let mut last_change = i;
+        for k in i..j {
+            if k > i && truth[k] != truth[k - 1] {
+                last_change = k;
+            }
+            if k - last_change >= settle_steps && data.walking.get(rows[k]).copied().unwrap_or(true) {
+                settled.push(k);
+            }
+        }
         for k in i + 1..j {
             if truth[k] != truth[k - 1] {
                 boundaries += 1;
@@ -475,16 +597,39 @@ pub fn evaluate(c: &Classifier, data: &Dataset, rows: &[usize]) -> EstimatorRepo
     }
     delays.sort_unstable();
     let pct = |q: f64| (!delays.is_empty()).then(|| delays[((delays.len() - 1) as f64 * q).round() as usize]);
+    // Rows without the flag (a dataset from before it) count as walking.
+    let walking: Vec<usize> = (0..rows.len()).filter(|&k| data.walking.get(rows[k]).copied().unwrap_or(true)).collect();
+    let confusion_of = |subset: &[usize]| {
+        let mut m = vec![vec![0u64; CLASSES]; CLASSES];
+        subset.iter().for_each(|&k| m[truth[k] as usize][pred[k] as usize] += 1);
+        m
+    };
+    let correct_of = |m: &[Vec<u64>]| (0..CLASSES).map(|k| m[k][k]).sum::<u64>() as f64;
+    let (walking_confusion, settled_confusion) = (confusion_of(&walking), confusion_of(&settled));
+    let mut filtered_confusion = vec![vec![0u64; CLASSES]; CLASSES];
+    walking.iter().filter(|&&k| filtered[k] != u8::MAX).for_each(|&k| filtered_confusion[truth[k] as usize][filtered[k] as usize] += 1);
+    let pick = |v: &dyn Fn(usize) -> u8| settled.iter().map(|&k| v(k)).collect::<Vec<u8>>();
+    let severity: Vec<f32> = settled.iter().map(|&k| data.severity.get(rows[k]).copied().unwrap_or(f32::NAN)).collect();
     EstimatorReport {
         rows: rows.len(),
         episodes,
         accuracy: correct as f64 / rows.len().max(1) as f64,
-        class_accuracy,
+        class_accuracy: class_accuracy(&confusion),
         confusion,
         boundaries,
         undetected,
         delay_p50_steps: pct(0.5),
         delay_p90_steps: pct(0.9),
+        walking_rows: walking.len(),
+        walking_accuracy: correct_of(&walking_confusion) / walking.len().max(1) as f64,
+        walking_class_accuracy: class_accuracy(&walking_confusion),
+        filtered_accuracy: correct_of(&filtered_confusion) / walking.len().max(1) as f64,
+        filtered_class_accuracy: class_accuracy(&filtered_confusion),
+        settle_steps,
+        settled_rows: settled.len(),
+        settled_accuracy: correct_of(&settled_confusion) / settled.len().max(1) as f64,
+        settled_class_accuracy: class_accuracy(&settled_confusion),
+        by_severity: severity_bins(&pick(&|k| truth[k]), &pick(&|k| pred[k]), &severity),
     }
 }
 
@@ -596,6 +741,8 @@ mod tests {
                 d.x.extend(row);
                 d.y.push(y);
                 d.episode.push(ep);
+                d.severity.push((k % 50) as f32);
+                d.walking.push(k >= 5);
             }
         }
         let (train, test) = split_by_episode(&d, 2);
@@ -603,10 +750,20 @@ mod tests {
         let cfg = ClassifierConfig { epochs: 60, batch: 64, learning_rate: 3e-3, ..ClassifierConfig::default() };
         let (c, losses) = Classifier::train(&d, &train, &cfg);
         assert!(losses.last().unwrap() < &0.05, "{losses:?}");
-        let r = evaluate(&c, &d, &test);
+        let r = evaluate(&c, &d, &test, 10);
         assert_eq!(r.accuracy, 1.0, "{r:?}");
         assert_eq!((r.episodes, r.boundaries, r.undetected), (2, 6, 0));
         assert_eq!(r.delay_p90_steps, Some(0));
+        assert_eq!((r.walking_rows, r.walking_accuracy), (2 * 195, 1.0));
+        // The filter takes a clean change after a few steps: each of the 3 boundaries an
+        // episode costs it those rows, nothing else.
+        assert!(r.filtered_accuracy > 0.9 && r.filtered_accuracy < 1.0, "{}", r.filtered_accuracy);
+        // Each episode: 4 segments of 50 rows, the first 10 of each unsettled.
+        assert_eq!((r.settle_steps, r.settled_rows, r.settled_accuracy), (10, 2 * 4 * 40, 1.0));
+        // Classes 0-3 have settled rows (severity 10-49 in each), class 4 none; four bins each.
+        assert_eq!(r.by_severity.len(), 4 * 4, "{:?}", r.by_severity);
+        assert!(r.by_severity.iter().all(|b| b.rows == 20 && b.accuracy == 1.0 && b.mistaken_for.is_none()), "{:?}", r.by_severity);
+        assert_eq!((r.by_severity[0].min, r.by_severity[3].max), (10.0, 49.0));
         let probs = c.probabilities(d.row(0));
         assert!((probs.iter().sum::<f32>() - 1.0).abs() < 1e-5);
     }

@@ -642,7 +642,25 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
     let t1 = Instant::now();
     let (classifier, losses) = pool.install(|| Classifier::train(&data, &train, &cfg));
     let train_s = t1.elapsed().as_secs_f64();
-    let report = pool.install(|| evaluate(&classifier, &data, &test));
+    // Settled: the window holds the new class's ground only.
+    let settle_steps = loco_policy::estimate::span(a.window, a.stride);
+    let report = pool.install(|| evaluate(&classifier, &data, &test, settle_steps));
+    let pct =
+        |v: &[Option<f64>]| v.iter().map(|a| a.map_or("-".to_string(), |a| format!("{:.1}", 100.0 * a))).collect::<Vec<_>>().join(" / ");
+    eprintln!(
+        "held out {:.1}% ({} by class); walking {:.1}% ({}); filtered {:.1}% ({}); settled {} steps after a boundary {:.1}% ({}); delay p50 / p90 {:?} / {:?} steps",
+        100.0 * report.accuracy,
+        pct(&report.class_accuracy),
+        100.0 * report.walking_accuracy,
+        pct(&report.walking_class_accuracy),
+        100.0 * report.filtered_accuracy,
+        pct(&report.filtered_class_accuracy),
+        settle_steps,
+        100.0 * report.settled_accuracy,
+        pct(&report.settled_class_accuracy),
+        report.delay_p50_steps,
+        report.delay_p90_steps
+    );
     // Courses from other ranges than training's: the figures on the training ranges too,
     // on as many fresh episodes as were held out (seeds after the data's), so that a narrower
     // draw is never judged only on its own easier ground.
@@ -652,7 +670,7 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
         let fresh =
             pool.install(|| loco_train::estimator::collect(&model, &manifest, n, &default_ranges, input, a.seed + a.episodes as u64))?;
         let all: Vec<usize> = (0..fresh.rows()).collect();
-        let r = pool.install(|| evaluate(&classifier, &fresh, &all));
+        let r = pool.install(|| evaluate(&classifier, &fresh, &all, settle_steps));
         eprintln!("on {n} courses of the training ranges: {:.1}% right", 100.0 * r.accuracy);
         Some(r)
     } else {

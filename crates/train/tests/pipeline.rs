@@ -309,6 +309,14 @@ fn the_estimator_is_trained_exported_and_checked() {
     let r: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
     assert!(r["onnx_max_abs_diff"].as_f64().unwrap() <= 1e-4, "{r}");
     assert!(r["rows"].as_u64().unwrap() > 100 && r["held_out"]["episodes"] == 2, "{r}");
+    // The rows the run time acts on (walking), of them the settled ones, and those by the
+    // ground's severity: each a subset of the one before.
+    let h = &r["held_out"];
+    let count = |k: &str| h[k].as_u64().unwrap();
+    assert!(count("settled_rows") <= count("walking_rows") && count("walking_rows") <= count("rows"), "{h}");
+    let binned: u64 = h["by_severity"].as_array().unwrap().iter().map(|b| b["rows"].as_u64().unwrap()).sum();
+    assert_eq!(binned, count("settled_rows"), "{h}");
+    assert_eq!(h["settle_steps"], 15, "the span of the default window (15 frames, stride 1): {h}");
     for f in ["terrain_estimator.onnx", "report.json", "confusion.csv"] {
         assert!(dir.join(f).is_file(), "{f} missing");
     }
