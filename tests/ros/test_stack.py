@@ -312,6 +312,9 @@ def test_blind_estimation_across_a_boundary_changes_estimate_and_selection(stack
     # (20 runs) the waves read 0.57-0.78 in 3 runs, where the boxes policy's gait reads partly
     # as boxes and the generalist walks most of the stretch "uncertain" (docs/estimation.md,
     # "The library v12"). The bounds below hold with margins of 0.05 or more in all 32.
+    # With the estimator that reads the joint torques too (shipped 2026-12-24, sixth session;
+    # 12 runs, `filter_by: policy`): waves 0.73-1.00 in the waves, selected (with "uncertain")
+    # over all of them; on the flat start waves 0.02-0.14, never selected, flat 0.55-0.97.
     assert mean_p(waves, "waves") > 0.5, read(waves)
     assert mean_p(flat, "waves") < mean_p(waves, "waves") - 0.25, read(flat)
     assert mean_p(flat, "flat") > mean_p(waves, "flat") + 0.2, read(flat)
