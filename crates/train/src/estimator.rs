@@ -29,8 +29,8 @@ use std::sync::Arc;
 
 use loco_policy::drive::{heading_command, CourseRun, TRACK_SPEEDS};
 use loco_policy::estimate::{
-    span, BlindSelection, ClassFilter, SensedWindow, DEFAULT_FILTER_BY, DEFAULT_HYSTERESIS, DEFAULT_MIN_CONFIDENCE, DEFAULT_SMOOTHING_S,
-    MIN_WALKING_SPEED,
+    most_probable, span, BlindSelection, ClassFilter, ClassProbs, SensedWindow, DEFAULT_FILTER_BY, DEFAULT_HYSTERESIS,
+    DEFAULT_MIN_CONFIDENCE, DEFAULT_SMOOTHING_S, MIN_WALKING_SPEED,
 };
 use loco_policy::selector::Selector;
 use loco_policy::{Command, FrameLayout, Manifest, SensedFrame};
@@ -388,11 +388,6 @@ impl Classifier {
         z
     }
 
-    /// Most probable class of each row.
-    pub fn classify(&self, raw: &[f32]) -> Vec<u8> {
-        self.probabilities(raw).chunks(CLASSES).map(|p| p.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).unwrap().0 as u8).collect()
-    }
-
     /// Train on the rows `rows` of `data` by minibatch cross-entropy with Adam. Returns the
     /// classifier and the mean training loss of each epoch.
     pub fn train(data: &Dataset, rows: &[usize], cfg: &ClassifierConfig) -> (Self, Vec<f64>) {
@@ -494,11 +489,12 @@ pub struct SeverityBin {
 
 const SEVERITY_BINS: usize = 4;
 
-fn severity_bins(truth: &[u8], pred: &[u8], severity: &[f32]) -> Vec<SeverityBin> {
+/// The bins of the rows `subset` (indices into `truth`, `pred` and `severity`).
+fn severity_bins(subset: &[usize], truth: &[u8], pred: &[u8], severity: &[f32]) -> Vec<SeverityBin> {
     let mut out = Vec::new();
     for class in TerrainClass::ALL {
         let k = class.id();
-        let rows: Vec<usize> = (0..truth.len()).filter(|&i| truth[i] == k && severity[i].is_finite()).collect();
+        let rows: Vec<usize> = subset.iter().copied().filter(|&i| truth[i] == k && severity[i].is_finite()).collect();
         if rows.is_empty() {
             continue;
         }
@@ -529,6 +525,17 @@ fn severity_bins(truth: &[u8], pred: &[u8], severity: &[f32]) -> Vec<SeverityBin
     out
 }
 
+/// `confusion[true][predicted]` of the rows `subset` whose prediction is a class (not `u8::MAX`).
+fn confusion_of(subset: &[usize], truth: &[u8], pred: &[u8]) -> Vec<Vec<u64>> {
+    let mut m = vec![vec![0u64; CLASSES]; CLASSES];
+    subset.iter().filter(|&&k| pred[k] != u8::MAX).for_each(|&k| m[truth[k] as usize][pred[k] as usize] += 1);
+    m
+}
+
+fn correct_of(confusion: &[Vec<u64>]) -> f64 {
+    (0..CLASSES).map(|k| confusion[k][k]).sum::<u64>() as f64
+}
+
 fn class_accuracy(confusion: &[Vec<u64>]) -> Vec<Option<f64>> {
     (0..CLASSES)
         .map(|k| {
@@ -542,14 +549,13 @@ fn class_accuracy(confusion: &[Vec<u64>]) -> Vec<Option<f64>> {
 /// counts as settled `settle_steps` after the last change of its label.
 pub fn evaluate(c: &Classifier, data: &Dataset, rows: &[usize], settle_steps: usize) -> EstimatorReport {
     let probs = c.probabilities(&data.gather(rows));
-    let argmax = |p: &[f32]| p.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).unwrap().0 as u8;
-    let pred: Vec<u8> = probs.chunks(CLASSES).map(argmax).collect();
+    let prob_of = |k: usize| -> &ClassProbs { probs[k * CLASSES..(k + 1) * CLASSES].try_into().expect("a row of class probabilities") };
+    let pred: Vec<u8> = (0..rows.len()).map(|k| most_probable(prob_of(k)).id()).collect();
     let truth: Vec<u8> = rows.iter().map(|&r| data.y[r]).collect();
-    let mut confusion = vec![vec![0u64; CLASSES]; CLASSES];
-    for (t, p) in truth.iter().zip(&pred) {
-        confusion[*t as usize][*p as usize] += 1;
-    }
-    let correct: u64 = (0..CLASSES).map(|k| confusion[k][k]).sum();
+    // Rows without the flag (a dataset from before it) count as walking.
+    let walks: Vec<bool> = rows.iter().map(|&r| data.walking.get(r).copied().unwrap_or(true)).collect();
+    let all: Vec<usize> = (0..rows.len()).collect();
+    let walking: Vec<usize> = all.iter().copied().filter(|&k| walks[k]).collect();
     // Boundaries: within one episode, where the label changes.
     let (mut delays, mut boundaries, mut undetected) = (Vec::new(), 0, 0);
     let mut settled = Vec::new();
@@ -564,23 +570,21 @@ pub fn evaluate(c: &Classifier, data: &Dataset, rows: &[usize], settle_steps: us
         }
         episodes += 1;
         // The filtered class, as the run time forms it: the filter is fed the walking rows
-        // only and keeps its class through the others.
+        // only and keeps its class through the others. Settled: the episode's first label
+        // counts as a change at its first row (the window is filled with the first frame
+        // then, not with the class's ground).
         let mut filter = ClassFilter::new(DEFAULT_SMOOTHING_S, DEFAULT_HYSTERESIS).expect("the default filter settings are valid");
-        for k in i..j {
-            if data.walking.get(rows[k]).copied().unwrap_or(true) {
-                let class = filter.update(&probs[k * CLASSES..(k + 1) * CLASSES], (k - i) as f64 * POLICY_DT as f64);
-                filtered[k] = class.map_or(u8::MAX, |c| c.id());
-            }
-        }
-        // The episode's first label counts as a change at its first row: the window is
-        // filled with the first frame then, not with the class's ground.
         let mut last_change = i;
         for k in i..j {
             if k > i && truth[k] != truth[k - 1] {
                 last_change = k;
             }
-            if k - last_change >= settle_steps && data.walking.get(rows[k]).copied().unwrap_or(true) {
-                settled.push(k);
+            if walks[k] {
+                let class = filter.update(prob_of(k), (k - i) as f64 * POLICY_DT as f64);
+                filtered[k] = class.map_or(u8::MAX, |c| c.id());
+                if k - last_change >= settle_steps {
+                    settled.push(k);
+                }
             }
         }
         for k in i + 1..j {
@@ -597,23 +601,15 @@ pub fn evaluate(c: &Classifier, data: &Dataset, rows: &[usize], settle_steps: us
     }
     delays.sort_unstable();
     let pct = |q: f64| (!delays.is_empty()).then(|| delays[((delays.len() - 1) as f64 * q).round() as usize]);
-    // Rows without the flag (a dataset from before it) count as walking.
-    let walking: Vec<usize> = (0..rows.len()).filter(|&k| data.walking.get(rows[k]).copied().unwrap_or(true)).collect();
-    let confusion_of = |subset: &[usize]| {
-        let mut m = vec![vec![0u64; CLASSES]; CLASSES];
-        subset.iter().for_each(|&k| m[truth[k] as usize][pred[k] as usize] += 1);
-        m
-    };
-    let correct_of = |m: &[Vec<u64>]| (0..CLASSES).map(|k| m[k][k]).sum::<u64>() as f64;
-    let (walking_confusion, settled_confusion) = (confusion_of(&walking), confusion_of(&settled));
-    let mut filtered_confusion = vec![vec![0u64; CLASSES]; CLASSES];
-    walking.iter().filter(|&&k| filtered[k] != u8::MAX).for_each(|&k| filtered_confusion[truth[k] as usize][filtered[k] as usize] += 1);
-    let pick = |v: &dyn Fn(usize) -> u8| settled.iter().map(|&k| v(k)).collect::<Vec<u8>>();
-    let severity: Vec<f32> = settled.iter().map(|&k| data.severity.get(rows[k]).copied().unwrap_or(f32::NAN)).collect();
+    let confusion = confusion_of(&all, &truth, &pred);
+    let walking_confusion = confusion_of(&walking, &truth, &pred);
+    let filtered_confusion = confusion_of(&walking, &truth, &filtered);
+    let settled_confusion = confusion_of(&settled, &truth, &pred);
+    let severity: Vec<f32> = rows.iter().map(|&r| data.severity.get(r).copied().unwrap_or(f32::NAN)).collect();
     EstimatorReport {
         rows: rows.len(),
         episodes,
-        accuracy: correct as f64 / rows.len().max(1) as f64,
+        accuracy: correct_of(&confusion) / rows.len().max(1) as f64,
         class_accuracy: class_accuracy(&confusion),
         confusion,
         boundaries,
@@ -629,7 +625,7 @@ pub fn evaluate(c: &Classifier, data: &Dataset, rows: &[usize], settle_steps: us
         settled_rows: settled.len(),
         settled_accuracy: correct_of(&settled_confusion) / settled.len().max(1) as f64,
         settled_class_accuracy: class_accuracy(&settled_confusion),
-        by_severity: severity_bins(&pick(&|k| truth[k]), &pick(&|k| pred[k]), &severity),
+        by_severity: severity_bins(&settled, &truth, &pred, &severity),
     }
 }
 
