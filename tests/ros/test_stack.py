@@ -315,6 +315,9 @@ def test_blind_estimation_across_a_boundary_changes_estimate_and_selection(stack
     # With the estimator that reads the joint torques too (shipped 2026-12-24, sixth session;
     # 12 runs, `filter_by: policy`): waves 0.73-1.00 in the waves, selected (with "uncertain")
     # over all of them; on the flat start waves 0.02-0.14, never selected, flat 0.55-0.97.
+    # With the estimator of the separable ranges (shipped 2026-12-24, seventh session; 12 runs):
+    # waves 0.71-1.00 in the waves, selected (with "uncertain") over all of them; on the flat
+    # start waves 0.02-0.29, selected over at most 12% of it, flat 0.59-0.98.
     assert mean_p(waves, "waves") > 0.5, read(waves)
     assert mean_p(flat, "waves") < mean_p(waves, "waves") - 0.25, read(flat)
     assert mean_p(flat, "flat") > mean_p(waves, "flat") + 0.2, read(flat)

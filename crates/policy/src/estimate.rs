@@ -15,10 +15,12 @@ use loco_sim::TerrainClass;
 
 use crate::error::{PolicyError, PolicyResult};
 use crate::manifest::Manifest;
-use crate::obs::{FrameLayout, FrameWindow, SensedFrame};
+use crate::obs::{level_feet, FrameLayout, FrameWindow, SensedFrame, FEET_DIM};
 use crate::runtime::OnnxEstimator;
 use crate::selector::Selector;
 use loco_sim::spec::NUM_JOINTS;
+use loco_sim::RobotModel;
+use std::sync::{Arc, OnceLock};
 
 /// Probabilities per class, [`TerrainClass::ALL`] order.
 pub type ClassProbs = [f32; TerrainClass::COUNT];
@@ -54,12 +56,32 @@ pub struct SensedWindow {
     layout: FrameLayout,
     frames: FrameWindow,
     torques: Option<FrameWindow<NUM_JOINTS>>,
+    /// The robot's kinematics and the feet they give, when the layout reads them.
+    feet: Option<(Arc<RobotModel>, FrameWindow<FEET_DIM>)>,
+}
+
+/// The kinematics the feet of [`FrameLayout::ProprioTorquesFeet`] are computed with: the
+/// shipped ANYmal-D description (`RobotModel::anymal_d`, `LOCO_URDF` overrides it, as it
+/// does for the simulator), read once per process.
+pub fn estimator_kinematics() -> PolicyResult<Arc<RobotModel>> {
+    static MODEL: OnceLock<Result<Arc<RobotModel>, String>> = OnceLock::new();
+    MODEL.get_or_init(|| RobotModel::anymal_d().map(Arc::new).map_err(|e| e.to_string())).clone().map_err(|e| {
+        PolicyError::InvalidObservation(format!(
+            "the terrain estimator's frame layout '{}' computes the feet from the robot's description, which does not load: {e}",
+            FrameLayout::ProprioTorquesFeet.name()
+        ))
+    })
 }
 
 impl SensedWindow {
-    /// A window of `len` steps (at least one).
-    pub fn new(layout: FrameLayout, len: usize) -> Self {
-        Self { layout, frames: FrameWindow::new(len), torques: layout.reads_torques().then(|| FrameWindow::new(len)) }
+    /// A window of `len` steps (at least one). A layout that reads the feet loads the
+    /// robot's kinematics ([`estimator_kinematics`]), and fails if they do not load.
+    pub fn new(layout: FrameLayout, len: usize) -> PolicyResult<Self> {
+        let feet = match layout.reads_feet() {
+            true => Some((estimator_kinematics()?, FrameWindow::new(len))),
+            false => None,
+        };
+        Ok(Self { layout, frames: FrameWindow::new(len), torques: layout.reads_torques().then(|| FrameWindow::new(len)), feet })
     }
 
     pub fn layout(&self) -> FrameLayout {
@@ -71,6 +93,9 @@ impl SensedWindow {
         self.frames.reset();
         if let Some(t) = &mut self.torques {
             t.reset();
+        }
+        if let Some((_, f)) = &mut self.feet {
+            f.reset();
         }
     }
 
@@ -105,18 +130,27 @@ impl SensedWindow {
             }
             window.push_values(&torque);
         }
+        if let Some((model, window)) = &mut self.feet {
+            window.push_values(&level_feet(model, &frame.proprio));
+        }
         self.frames.push(&frame.proprio);
         Ok(())
     }
 
     /// The input in the layout's order: the newest frame and every `stride`-th one before it,
-    /// oldest first, then (if read) the torques of the same steps, oldest first
-    /// (`strided_len(stride) * layout.step_dim()` values).
+    /// oldest first, then (if read) the torques of the same steps, then (if read) their feet,
+    /// each oldest first (`strided_len(stride) * layout.step_dim()` values).
     pub fn write_strided(&self, stride: usize, out: &mut [f32]) {
-        let frames = self.frames.strided_len(stride) * crate::obs::FRAME_DIM;
+        let steps = self.frames.strided_len(stride);
+        let frames = steps * crate::obs::FRAME_DIM;
         self.frames.write_strided(stride, &mut out[..frames]);
+        let mut at = frames;
         if let Some(t) = &self.torques {
-            t.write_strided(stride, &mut out[frames..]);
+            t.write_strided(stride, &mut out[at..at + steps * NUM_JOINTS]);
+            at += steps * NUM_JOINTS;
+        }
+        if let Some((_, f)) = &self.feet {
+            f.write_strided(stride, &mut out[at..at + steps * FEET_DIM]);
         }
     }
 }
@@ -139,7 +173,7 @@ impl BlindEstimator {
         Ok(Self {
             onnx,
             input: vec![0.0; e.window * layout.step_dim()],
-            window: SensedWindow::new(layout, span(e.window, e.stride)),
+            window: SensedWindow::new(layout, span(e.window, e.stride))?,
             stride: e.stride,
         })
     }
@@ -451,6 +485,34 @@ mod tests {
         let mut p = [0.0; TerrainClass::COUNT];
         p[c.id() as usize] = 1.0;
         p
+    }
+
+    #[test]
+    fn a_sensed_window_lays_out_frames_then_torques_then_feet() {
+        use crate::obs::{tests::frame, FRAME_DIM};
+        let mut w = SensedWindow::new(FrameLayout::ProprioTorquesFeet, 3).unwrap();
+        let step = |x: f32| SensedFrame { proprio: frame(x), joint_torque: Some([10.0 + x; NUM_JOINTS]) };
+        let no_torques = SensedFrame { proprio: frame(0.0), joint_torque: None };
+        let e = w.push(&no_torques).unwrap_err().to_string();
+        assert!(e.contains("effort") && e.contains(FrameLayout::ProprioTorquesFeet.name()), "{e}");
+        assert!(w.is_empty(), "a refused step leaves nothing");
+        for k in 0..4 {
+            w.push(&step(0.1 * k as f32)).unwrap();
+        }
+        // Every second of the three steps kept: the steps 0.1 and 0.3.
+        let steps = w.strided_len(2);
+        let mut out = vec![0.0; steps * FrameLayout::ProprioTorquesFeet.step_dim()];
+        w.write_strided(2, &mut out);
+        let (frames, rest) = out.split_at(steps * FRAME_DIM);
+        let (torques, feet) = rest.split_at(steps * NUM_JOINTS);
+        assert_eq!(frames[FRAME_DIM..], frame(0.3).values());
+        assert_eq!(torques[..NUM_JOINTS], [10.1; NUM_JOINTS]);
+        let model = estimator_kinematics().unwrap();
+        assert_eq!(feet[..FEET_DIM], level_feet(&model, &frame(0.1)));
+        assert_eq!(feet[FEET_DIM..], level_feet(&model, &frame(0.3)));
+        // Standing in the default pose, the feet hang about half a metre under the base.
+        let standing = level_feet(&model, &frame(0.0));
+        assert!(standing.chunks(3).all(|f| (-0.7..-0.4).contains(&f[2])), "{standing:?}");
     }
 
     #[test]

@@ -32,7 +32,7 @@ pub use error::{PolicyError, PolicyResult};
 pub use manifest::{Contract, EstimatorEntry, Manifest, PolicyEntry};
 pub use obs::{
     command_of, Command, FrameLayout, FrameWindow, ObservationHistory, ProprioFrame, SensedFrame, FRAME_DIM, FRAME_LAYOUT,
-    FRAME_LAYOUT_WITH_TORQUES, HISTORY_LEN, OBS_DIM, OBS_LAYOUT,
+    FRAME_LAYOUT_WITH_TORQUES, FRAME_LAYOUT_WITH_TORQUES_AND_FEET, HISTORY_LEN, OBS_DIM, OBS_LAYOUT,
 };
 pub use runtime::{OnnxEstimator, OnnxPolicy};
 pub use step::PolicyStep;

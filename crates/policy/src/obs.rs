@@ -6,7 +6,7 @@
 //! previous action: 15 * 33 + 2 + 12 = 509 values. No scaling here: the empirical
 //! normalisation learned in training is baked into the ONNX graph.
 
-use loco_sim::spec::{DEFAULT_JOINT_POS, NUM_JOINTS};
+use loco_sim::spec::{DEFAULT_JOINT_POS, NUM_JOINTS, NUM_LEGS};
 use loco_sim::RobotState;
 
 use crate::error::{PolicyError, PolicyResult};
@@ -30,6 +30,10 @@ pub const OBS_LAYOUT: &str = "anymal_d.proprio33.hist15.cmd2.act12.v1";
 pub const FRAME_LAYOUT: &str = "anymal_d.proprio33.v1";
 /// The same frames followed by the measured joint torques (`FrameLayout::ProprioAndTorques`).
 pub const FRAME_LAYOUT_WITH_TORQUES: &str = "anymal_d.proprio33.torque12.v1";
+/// Frames, torques and the feet by forward kinematics (`FrameLayout::ProprioTorquesFeet`).
+pub const FRAME_LAYOUT_WITH_TORQUES_AND_FEET: &str = "anymal_d.proprio33.torque12.feet12.v1";
+/// Values of the feet in one step: x, y, z of each foot, canonical leg order.
+pub const FEET_DIM: usize = 3 * NUM_LEGS;
 
 /// What a terrain estimator reads of each policy step (the manifest's `frame_layout`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -40,15 +44,23 @@ pub enum FrameLayout {
     /// ([`FRAME_LAYOUT_WITH_TORQUES`]; /joint_states `effort`). Input: `window` frames oldest
     /// first, then the `window` torque vectors of the same steps, oldest first.
     ProprioAndTorques,
+    /// Those and the four feet's positions computed from the frame's joint positions by the
+    /// robot's forward kinematics, in the base frame levelled by the frame's projected
+    /// gravity ([`level_feet`]; [`FRAME_LAYOUT_WITH_TORQUES_AND_FEET`]). Input: the frames,
+    /// the torques, then the `window` feet vectors ([`FEET_DIM`] each), each oldest first.
+    /// What the ground under each stance foot is (a 6 cm box step, a 2 cm stone) shows
+    /// in the feet's heights, which the joint angles hold only through the legs' geometry.
+    ProprioTorquesFeet,
 }
 
 impl FrameLayout {
-    pub const ALL: [FrameLayout; 2] = [FrameLayout::Proprio, FrameLayout::ProprioAndTorques];
+    pub const ALL: [FrameLayout; 3] = [FrameLayout::Proprio, FrameLayout::ProprioAndTorques, FrameLayout::ProprioTorquesFeet];
 
     pub fn name(self) -> &'static str {
         match self {
             FrameLayout::Proprio => FRAME_LAYOUT,
             FrameLayout::ProprioAndTorques => FRAME_LAYOUT_WITH_TORQUES,
+            FrameLayout::ProprioTorquesFeet => FRAME_LAYOUT_WITH_TORQUES_AND_FEET,
         }
     }
 
@@ -61,12 +73,37 @@ impl FrameLayout {
         match self {
             FrameLayout::Proprio => FRAME_DIM,
             FrameLayout::ProprioAndTorques => FRAME_DIM + NUM_JOINTS,
+            FrameLayout::ProprioTorquesFeet => FRAME_DIM + NUM_JOINTS + FEET_DIM,
         }
     }
 
     pub fn reads_torques(self) -> bool {
-        self == FrameLayout::ProprioAndTorques
+        matches!(self, FrameLayout::ProprioAndTorques | FrameLayout::ProprioTorquesFeet)
     }
+
+    /// Whether the input holds the feet by forward kinematics (computed from the frames, so
+    /// the robot sends nothing more).
+    pub fn reads_feet(self) -> bool {
+        self == FrameLayout::ProprioTorquesFeet
+    }
+}
+
+/// The feet of `frame` for [`FrameLayout::ProprioTorquesFeet`]: each foot sphere centre by
+/// `model`'s forward kinematics from the joint positions, turned from the base frame into
+/// the base frame levelled by the projected gravity (the shortest rotation taking it onto
+/// -z: roll and pitch removed, heading kept), so z is each foot's height under the base
+/// along gravity and the stance feet's differences are the ground's. Metres, x y z per leg.
+pub fn level_feet(model: &loco_sim::RobotModel, frame: &ProprioFrame) -> [f32; FEET_DIM] {
+    use rapier3d::math::{Rotation, Vector};
+    let g = Vector::from_array(frame.projected_gravity);
+    // A frame of no gravity (never a robot's) is taken as level.
+    let level = if g.length() > 1e-3 { Rotation::from_rotation_arc(g.normalize(), -Vector::Z) } else { Rotation::IDENTITY };
+    let feet = model.foot_positions_in_base(&frame.joint_pos);
+    let mut out = [0.0; FEET_DIM];
+    for (leg, p) in feet.iter().enumerate() {
+        out[3 * leg..3 * leg + 3].copy_from_slice(&(level * *p).to_array());
+    }
+    out
 }
 
 /// Written as its name (as the manifest has it).
@@ -325,7 +362,9 @@ pub(crate) mod tests {
             assert_eq!(FrameLayout::from_name(l.name()), Some(l));
         }
         assert_eq!(FrameLayout::from_name("anymal_d.proprio33"), None);
-        assert_eq!((FrameLayout::Proprio.step_dim(), FrameLayout::ProprioAndTorques.step_dim()), (33, 45));
+        let dims = FrameLayout::ALL.map(|l| l.step_dim());
+        assert_eq!(dims, [33, 45, 57]);
+        assert_eq!(FrameLayout::ALL.map(|l| (l.reads_torques(), l.reads_feet())), [(false, false), (true, false), (true, true)]);
         // Five steps kept, every second one written, oldest first.
         let mut t = FrameWindow::<NUM_JOINTS>::new(5);
         t.push_values(&[1.0; NUM_JOINTS]);
@@ -336,6 +375,40 @@ pub(crate) mod tests {
         t.write_strided(2, &mut out);
         let firsts: Vec<f32> = out.chunks(NUM_JOINTS).map(|c| c[0]).collect();
         assert_eq!(firsts, [2.0, 4.0, 6.0]);
+    }
+
+    #[test]
+    fn level_feet_are_the_feet_under_the_base_along_gravity() {
+        // The robot spawned with its base rolled, pitched and turned: the levelled feet's z is
+        // each foot's world height less the base's, and the feet keep their horizontal
+        // distances (the levelled frame is the world's up to a turn about z).
+        use loco_sim::robot::Robot;
+        use loco_sim::{ActuatorConfig, RobotModel};
+        use rapier3d::math::{Pose, Rotation, Vector};
+        use rapier3d::prelude::PhysicsWorld;
+        let model = std::sync::Arc::new(RobotModel::anymal_d().unwrap());
+        for k in 0..5 {
+            let q: [f32; NUM_JOINTS] = std::array::from_fn(|j| DEFAULT_JOINT_POS[j] + 0.15 * ((j + 2 * k) % 5) as f32 - 0.3);
+            let rotation = Rotation::from_axis_angle(Vector::Z, 0.7 * k as f32)
+                * Rotation::from_axis_angle(Vector::Y, 0.08 * k as f32 - 0.15)
+                * Rotation::from_axis_angle(Vector::X, 0.2 - 0.06 * k as f32);
+            let base = Pose::from_parts(Vector::new(1.0, 2.0, 0.6), rotation);
+            let mut world = PhysicsWorld::new();
+            let robot = Robot::spawn(&mut world, model.clone(), base, &q, 0.0, &ActuatorConfig::default());
+            let world_feet = robot.foot_positions(&world);
+            let mut f = frame(0.0);
+            f.joint_pos = q;
+            f.projected_gravity = (rotation.inverse() * -Vector::Z).to_array();
+            let level = level_feet(&model, &f);
+            let foot = |leg: usize| Vector::new(level[3 * leg], level[3 * leg + 1], level[3 * leg + 2]);
+            for a in 0..NUM_LEGS {
+                assert!((foot(a).z - (world_feet[a].z - 0.6)).abs() < 1e-4, "config {k} leg {a}: {:?} vs {:?}", foot(a), world_feet[a]);
+                for b in 0..a {
+                    let (l, w) = (foot(a) - foot(b), world_feet[a] - world_feet[b]);
+                    assert!((l.x.hypot(l.y) - w.x.hypot(w.y)).abs() < 1e-4, "config {k} legs {a} {b}");
+                }
+            }
+        }
     }
 
     /// A frame whose every value moves with `x` (upright), for the tests of this crate.

@@ -128,6 +128,23 @@ impl RobotModel {
             .collect()
     }
 
+    /// Forward kinematics: the foot sphere centres in the base frame at joint positions `q`
+    /// (canonical order, rad). A joint turns its child body about its axis by `q` from the
+    /// joint frame, and the child's frame is the joint frame, as `Robot::spawn` builds the
+    /// multibody; a robot reads its own feet this way from its encoders (the blind terrain
+    /// estimator does, `loco_policy::FrameLayout::ProprioTorquesFeet`).
+    pub fn foot_positions_in_base(&self, q: &[f32; NUM_JOINTS]) -> [Vector; NUM_LEGS] {
+        // Bodies come parent first (the depth-first walk of `from_urdf_str`).
+        let mut poses = vec![Pose::IDENTITY; self.bodies.len()];
+        for (bi, b) in self.bodies.iter().enumerate() {
+            if let (Some(parent), Some(j)) = (b.parent, b.joint) {
+                let joint = &self.joints[j];
+                poses[bi] = poses[parent] * joint.origin * Pose::from_rotation(rapier3d::math::Rotation::from_axis_angle(joint.axis, q[j]));
+            }
+        }
+        std::array::from_fn(|leg| poses[self.feet[leg].body].transform_point(self.feet[leg].center))
+    }
+
     pub fn total_mass(&self) -> f32 {
         self.bodies.iter().map(|b| b.mass).sum()
     }

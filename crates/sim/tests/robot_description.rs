@@ -117,6 +117,34 @@ fn the_joint_mirror_is_the_urdf_kinematics_mirror() {
 }
 
 #[test]
+fn forward_kinematics_puts_the_feet_where_the_simulator_has_them() {
+    // `RobotModel::foot_positions_in_base` against the multibody: the robot spawned with its
+    // base tilted and displaced, in configurations across the joint ranges; the simulator's
+    // world feet taken into the base frame must be the kinematics' feet.
+    use loco_sim::robot::Robot;
+    use loco_sim::spec::{DEFAULT_JOINT_POS, NUM_JOINTS};
+    use rapier3d::math::{Pose, Rotation, Vector};
+    use rapier3d::prelude::PhysicsWorld;
+    use std::sync::Arc;
+    let model = Arc::new(RobotModel::anymal_d().unwrap());
+    for k in 0..6 {
+        let q: [f32; NUM_JOINTS] = std::array::from_fn(|j| DEFAULT_JOINT_POS[j] + 0.2 * ((j * 5 + k * 3) % 7) as f32 - 0.6);
+        let base = Pose::from_parts(
+            Vector::new(0.3 * k as f32, -0.2, 0.8),
+            Rotation::from_axis_angle(Vector::new(1.0, 0.5 * k as f32, 0.3).normalize(), 0.1 * k as f32),
+        );
+        let mut world = PhysicsWorld::new();
+        let robot = Robot::spawn(&mut world, model.clone(), base, &q, 0.0, &ActuatorConfig::default());
+        let simulated = robot.foot_positions(&world).map(|p| base.inverse_transform_point(p));
+        let kinematic = model.foot_positions_in_base(&q);
+        for leg in 0..4 {
+            let (s, f) = (simulated[leg], kinematic[leg]);
+            assert!((s - f).length() < 1e-4, "config {k} leg {leg}: simulator {s:?}, kinematics {f:?}");
+        }
+    }
+}
+
+#[test]
 fn the_safe_crouch_is_inside_the_joint_limits_and_keeps_the_base_off_the_ground() {
     use loco_sim::robot::Robot;
     use loco_sim::spec::SAFE_CROUCH_JOINT_POS;

@@ -258,7 +258,7 @@ fn episode(model: &Arc<RobotModel>, manifest: &Manifest, seed: u64, courses: &Co
     };
     let end_x = course.end_x();
     let limit = stand_steps + ((end_x - run.env.state().base_pos[0]) / vx * 2.0 / POLICY_DT) as usize;
-    let mut window = SensedWindow::new(input.layout, span(input.window, input.stride));
+    let mut window = SensedWindow::new(input.layout, span(input.window, input.stride)).map_err(|e| e.to_string())?;
     window.push(&SensedFrame::from_state(run.env.state())).map_err(|e| e.to_string())?;
     let mut out = Dataset { dim: input.dim(), ..Dataset::default() };
     for k in 0..limit {
@@ -326,11 +326,20 @@ pub fn collect(
     input: InputShape,
     seed: u64,
 ) -> Result<Dataset, String> {
-    let parts: Vec<Dataset> =
-        (0..episodes as u64).into_par_iter().map(|e| episode(model, manifest, seed + e, courses, input)).collect::<Result<_, _>>()?;
+    // A batch of episodes at a time, appended in order: the memory of a batch's episodes,
+    // once freed, serves the next batch. Collected all at once, the freed episodes stayed
+    // with the allocator beside their copy, twice the rows' gigabytes (15 GB of rows with
+    // the feet's layout, 1,000 episodes, killed for memory on 24 GB).
+    let batch = (8 * rayon::current_num_threads()).max(32) as u64;
     let mut all = Dataset { dim: input.dim(), ..Dataset::default() };
-    for p in parts {
-        all.extend(p);
+    for first in (0..episodes as u64).step_by(batch as usize) {
+        let parts: Vec<Dataset> = (first..(first + batch).min(episodes as u64))
+            .into_par_iter()
+            .map(|e| episode(model, manifest, seed + e, courses, input))
+            .collect::<Result<_, _>>()?;
+        for p in parts {
+            all.extend(p);
+        }
     }
     Ok(all)
 }
@@ -381,9 +390,19 @@ impl Classifier {
     /// Class probabilities of raw rows, [rows, CLASSES].
     pub fn probabilities(&self, raw: &[f32]) -> Vec<f32> {
         let d = self.input_dim();
-        let mut x = raw.to_vec();
+        // Chunk by chunk: a copy of all the rows would be gigabytes.
+        raw.par_chunks(1024 * d).flat_map_iter(|c| self.probabilities_of_chunk(c.to_vec())).collect()
+    }
+
+    /// Class probabilities of the rows `rows` of `data`, [rows, CLASSES], gathered a chunk at
+    /// a time.
+    pub fn probabilities_of(&self, data: &Dataset, rows: &[usize]) -> Vec<f32> {
+        rows.par_chunks(1024).flat_map_iter(|chunk| self.probabilities_of_chunk(data.gather(chunk))).collect()
+    }
+
+    fn probabilities_of_chunk(&self, mut x: Vec<f32>) -> Vec<f32> {
         self.normalizer.apply(&mut x);
-        let mut z: Vec<f32> = x.par_chunks(1024 * d).flat_map_iter(|c| self.net.predict(c, c.len() / d)).collect();
+        let mut z = self.net.predict(&x, x.len() / self.input_dim());
         softmax_rows(&mut z);
         z
     }
@@ -548,7 +567,7 @@ fn class_accuracy(confusion: &[Vec<u64>]) -> Vec<Option<f64>> {
 /// The figures of `c` on the rows `rows` of `data` (whole episodes, in step order); a row
 /// counts as settled `settle_steps` after the last change of its label.
 pub fn evaluate(c: &Classifier, data: &Dataset, rows: &[usize], settle_steps: usize) -> EstimatorReport {
-    let probs = c.probabilities(&data.gather(rows));
+    let probs = c.probabilities_of(data, rows);
     let prob_of = |k: usize| -> &ClassProbs { probs[k * CLASSES..(k + 1) * CLASSES].try_into().expect("a row of class probabilities") };
     let pred: Vec<u8> = (0..rows.len()).map(|k| most_probable(prob_of(k)).id()).collect();
     let truth: Vec<u8> = rows.iter().map(|&r| data.y[r]).collect();

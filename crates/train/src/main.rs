@@ -110,6 +110,11 @@ struct EstimatorArgs {
     /// /joint_states effort on the robot), not only the policy's 33 frame values.
     #[arg(long)]
     torques: bool,
+    /// Read the feet too, by forward kinematics from the frames' joint positions (with the
+    /// torques: frame layout anymal_d.proprio33.torque12.feet12.v1; the robot sends
+    /// nothing more).
+    #[arg(long, requires = "torques")]
+    feet: bool,
     /// Who walks the courses, as weights of episodes: the selector on the privileged class,
     /// the default policy throughout, a random policy per segment, and (optional fourth)
     /// the selector on the blind estimate of the manifest's installed estimator, its own
@@ -590,7 +595,11 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
     if !(0.0..=1.0).contains(&a.standing_start) {
         return Err(format!("--standing-start must be a share in [0, 1], got {}", a.standing_start));
     }
-    let layout = if a.torques { loco_policy::FrameLayout::ProprioAndTorques } else { loco_policy::FrameLayout::Proprio };
+    let layout = match (a.torques, a.feet) {
+        (true, true) => loco_policy::FrameLayout::ProprioTorquesFeet,
+        (true, false) => loco_policy::FrameLayout::ProprioAndTorques,
+        (false, _) => loco_policy::FrameLayout::Proprio,
+    };
     let input = loco_train::estimator::InputShape { window: a.window, stride: a.stride, standing_start: a.standing_start, layout };
     let mut courses = loco_train::estimator::CourseSpec::new(a.segments);
     // Three weights leave the blind driver out (the form before it existed).
@@ -691,7 +700,12 @@ fn estimator(a: EstimatorArgs) -> Result<(), String> {
         data.dim,
         a.window,
         a.stride,
-        if a.torques { ", then the joint torques of the same steps, oldest first" } else { "" }
+        match layout {
+            loco_policy::FrameLayout::Proprio => "",
+            loco_policy::FrameLayout::ProprioAndTorques => ", then the joint torques of the same steps, oldest first",
+            loco_policy::FrameLayout::ProprioTorquesFeet =>
+                ", then the joint torques of the same steps, then their feet by forward kinematics in the levelled base frame, each oldest first",
+        }
     );
     let bytes = loco_train::onnx::export_mlp(
         &classifier.net,

@@ -331,12 +331,24 @@ fn the_estimator_is_trained_exported_and_checked() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-/// `loco-train estimator --torques`: an estimator that reads the joint torques too is
-/// installed with its layout in the manifest, and at run time it refuses a step without
-/// torques (a driver that leaves /joint_states effort empty), naming the field.
+/// `loco-train estimator --torques` (and `--torques --feet`): an estimator that reads the
+/// joint torques too is installed with its layout in the manifest, and at run time it
+/// refuses a step without torques (a driver that leaves /joint_states effort empty), naming
+/// the field.
 #[test]
 fn an_estimator_of_the_torque_layout_is_installed_and_needs_torques() {
-    let dir = tmp("estimator_torques");
+    installed_estimator_needs_torques("estimator_torques", &["--torques"], loco_policy::FrameLayout::ProprioAndTorques);
+}
+
+#[test]
+fn an_estimator_of_the_feet_layout_is_installed_and_needs_torques() {
+    installed_estimator_needs_torques("estimator_feet", &["--torques", "--feet"], loco_policy::FrameLayout::ProprioTorquesFeet);
+    let (ok, _, err) = run(bin().args(["estimator", "--feet"]));
+    assert!(!ok && err.contains("--torques"), "the feet come with the torques: {err}");
+}
+
+fn installed_estimator_needs_torques(name: &str, flags: &[&str], layout: loco_policy::FrameLayout) {
+    let dir = tmp(name);
     let policies = loco_sim::repo_root().join("policies");
     let lib = dir.join("lib");
     std::fs::create_dir_all(&lib).unwrap();
@@ -348,7 +360,9 @@ fn an_estimator_of_the_torque_layout_is_installed_and_needs_torques() {
     }
     let (ok, stdout, err) = run(bin()
         .args(["estimator", "--episodes", "4", "--holdout", "2", "--segments", "3", "--epochs", "1", "--threads", "1"])
-        .args(["--window", "4", "--stride", "2", "--torques", "--install", "--manifest"])
+        .args(["--window", "4", "--stride", "2", "--install"])
+        .args(flags)
+        .arg("--manifest")
         .arg(lib.join("manifest.toml"))
         .arg("--out")
         .arg(lib.join("estimator")));
@@ -356,9 +370,9 @@ fn an_estimator_of_the_torque_layout_is_installed_and_needs_torques() {
     let r: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
     assert!(r["onnx_max_abs_diff"].as_f64().unwrap() <= 1e-4, "{r}");
     let manifest = loco_policy::Manifest::load(&lib.join("manifest.toml")).unwrap();
-    assert_eq!(manifest.estimator().unwrap().frame_layout, loco_policy::FRAME_LAYOUT_WITH_TORQUES);
+    assert_eq!(manifest.estimator().unwrap().frame_layout, layout.name());
     let mut estimator = loco_policy::estimate::BlindEstimator::load(&manifest, 1).unwrap();
-    assert_eq!(estimator.layout(), loco_policy::FrameLayout::ProprioAndTorques);
+    assert_eq!(estimator.layout(), layout);
     let state = loco_sim::RobotState { projected_gravity: [0.0, 0.0, -1.0], ..Default::default() };
     let mut sensed = loco_policy::SensedFrame::from_state(&state);
     sensed.joint_torque = None;
