@@ -77,11 +77,13 @@ impl SensedWindow {
     /// A window of `len` steps (at least one). A layout that reads the feet loads the
     /// robot's kinematics ([`estimator_kinematics`]), and fails if they do not load.
     pub fn new(layout: FrameLayout, len: usize) -> PolicyResult<Self> {
-        let feet = match layout.reads_feet() {
-            true => Some((estimator_kinematics()?, FrameWindow::new(len))),
-            false => None,
-        };
-        Ok(Self { layout, frames: FrameWindow::new(len), torques: layout.reads_torques().then(|| FrameWindow::new(len)), feet })
+        let kinematics = layout.reads_feet().then(estimator_kinematics).transpose()?;
+        Ok(Self {
+            layout,
+            frames: FrameWindow::new(len),
+            torques: layout.reads_torques().then(|| FrameWindow::new(len)),
+            feet: kinematics.map(|model| (model, FrameWindow::new(len))),
+        })
     }
 
     pub fn layout(&self) -> FrameLayout {

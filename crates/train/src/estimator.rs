@@ -330,10 +330,10 @@ pub fn collect(
     // once freed, serves the next batch. Collected all at once, the freed episodes stayed
     // with the allocator beside their copy, twice the rows' gigabytes (15 GB of rows with
     // the feet's layout, 1,000 episodes, killed for memory on 24 GB).
-    let batch = (8 * rayon::current_num_threads()).max(32) as u64;
+    let batch = (8 * rayon::current_num_threads()).max(32);
     let mut all = Dataset { dim: input.dim(), ..Dataset::default() };
-    for first in (0..episodes as u64).step_by(batch as usize) {
-        let parts: Vec<Dataset> = (first..(first + batch).min(episodes as u64))
+    for first in (0..episodes).step_by(batch) {
+        let parts: Vec<Dataset> = (first as u64..(first + batch).min(episodes) as u64)
             .into_par_iter()
             .map(|e| episode(model, manifest, seed + e, courses, input))
             .collect::<Result<_, _>>()?;
